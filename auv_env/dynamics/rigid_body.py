@@ -1,0 +1,390 @@
+"""Kirchhoff dynamics with damping and the RKMK4 Lie-group integrator (SPEC sections 3-4).
+
+Equations, body frame, ``(Omega, v)`` order, wrench ``phi = (tau, u)``:
+
+    I xi_dot = ad(xi)^T I xi - D(xi_r) xi_r + phi + disturbance,     g_dot = g hat6(xi)
+
+where ``xi_r = (Omega, v - R^T v_c)`` is the twist relative to the water (``v_c`` the inertial ocean
+current, zero unless given), so the current acts through the damping only. Integration: RKMK4, the
+classical RK4 tableau on ``u`` in the Lie algebra with ``g = g0 exp(u)``. Because ``xi`` is a body
+twist (``g_dot = g hat6(xi)``), ``u_dot = dexp^-1_{-u}(xi) = xi + [u, xi] / 2 + [u, [u, xi]] / 12``:
+SPEC section 4's ``- [u, a] / 2`` is the form for ``g = exp(u) g0`` and spatial twists, and with body
+twists it makes the scheme second order (``test_rkmk4_is_fourth_order_...`` catches it). The
+wrench, disturbance and current are held constant over a step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import njit
+
+from auv_env import lie
+from auv_env.dynamics.params import VehicleParams
+from auv_env.lie import kernels as lk
+
+__all__ = [
+    "body_acceleration",
+    "kinetic_energy",
+    "rkmk4_step",
+    "spatial_momentum",
+]
+
+
+STATUS_OK = 0
+STATUS_BAD_INPUT = 1
+STATUS_OVERFLOW = 2
+_NO_CURRENT = np.zeros((1, 3))
+_NO_CURRENT.setflags(write=False)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_apply(A, x, out):
+    """``out = blockdiag(A[:3, :3], A[3:, 3:]) x`` for the block-diagonal generalised inertia."""
+    for i in range(3):
+        out[i] = A[i, 0] * x[0] + A[i, 1] * x[1] + A[i, 2] * x[2]
+        out[i + 3] = A[i + 3, 3] * x[3] + A[i + 3, 4] * x[4] + A[i + 3, 5] * x[5]
+
+
+@njit(cache=True, error_model="numpy")
+def body_acceleration_into(R, xi, wrench, current, inertia, inertia_inv, damping, damping_quad, work, out):
+    """``out = I^-1 (ad(xi)^T I xi - D(xi_r) xi_r + wrench)`` for one vehicle.
+
+    ``inertia`` is ``blockdiag(J, M)`` (6x6) and ``inertia_inv`` its inverse; ``current`` is the
+    inertial water velocity (3,), used only when non-zero (``R`` then brings it into the body frame).
+    ``work`` is a (3, 6) scratch array.
+    """
+    mu = work[0]
+    force = work[1]
+    rel = work[2]
+    _block_apply(inertia, xi, mu)
+    for i in range(6):
+        rel[i] = xi[i]
+    if current[0] != 0.0 or current[1] != 0.0 or current[2] != 0.0:
+        for i in range(3):
+            rel[3 + i] -= R[0, i] * current[0] + R[1, i] * current[1] + R[2, i] * current[2]
+    lk.coad_into(xi, mu, force)
+    for i in range(6):
+        s = damping_quad[i] * abs(rel[i]) * rel[i]
+        for j in range(6):
+            s += damping[i, j] * rel[j]
+        force[i] += wrench[i] - s
+    _block_apply(inertia_inv, force, out)
+
+
+@njit(cache=True, error_model="numpy")
+def _stage_rotation(R0, u, work33, out):
+    """``out = R0 exp(hat u_Omega)``: the stage attitude, needed only for the current."""
+    lk.so3_exp_into(u[0:3], work33)
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = R0[i, 0] * work33[0, j] + R0[i, 1] * work33[1, j] + R0[i, 2] * work33[2, j]
+
+
+@njit(cache=True, error_model="numpy")
+def _advance_range(
+    pose,
+    twist,
+    wrench,
+    current,
+    inertia,
+    inertia_inv,
+    damping,
+    damping_quad,
+    dt,
+    substeps,
+    pose_out,
+    twist_out,
+    lo,
+    hi,
+):
+    """RKMK4 for vehicles ``lo <= a < hi``; see :func:`rkmk4_kernel` for the arguments and the status."""
+    k = np.empty((4, 6))  # stage slopes of u (dexp^-1 of the stage twists)
+    b = np.empty((4, 6))  # stage accelerations of xi
+    u = np.empty(6)
+    xi = np.empty(6)
+    scratch = np.empty(6)
+    work = np.empty((3, 6))
+    R = np.empty((3, 3))
+    work33 = np.empty((3, 3))
+    g = np.empty((4, 4))
+    step = np.empty((4, 4))
+    half = 0.5 * dt
+    sixth = dt / 6.0
+    for a in range(lo, hi):
+        has_current = False
+        for i in range(6):
+            if not (np.isfinite(twist[a, i]) and np.isfinite(wrench[a, i])):
+                return STATUS_BAD_INPUT
+        for i in range(3):
+            if not np.isfinite(current[a, i]):
+                return STATUS_BAD_INPUT
+            has_current = has_current or current[a, i] != 0.0
+            for j in range(4):
+                if not np.isfinite(pose[a, i, j]):
+                    return STATUS_BAD_INPUT
+        g[:, :] = pose[a]
+        xi0 = twist_out[a]
+        xi0[:] = twist[a]
+        for _ in range(substeps):
+            R[:, :] = g[0:3, 0:3]
+            for i in range(6):
+                k[0, i] = xi0[i]
+            body_acceleration_into(
+                R, xi0, wrench[a], current[a], inertia, inertia_inv, damping, damping_quad, work, b[0]
+            )
+            for s in range(1, 4):
+                h = half if s < 3 else dt
+                for i in range(6):
+                    u[i] = h * k[s - 1, i]
+                    xi[i] = xi0[i] + h * b[s - 1, i]
+                lk.dexp_inv_body_into(u, xi, scratch, k[s])
+                if has_current:
+                    _stage_rotation(g[0:3, 0:3], u, work33, R)
+                body_acceleration_into(
+                    R, xi, wrench[a], current[a], inertia, inertia_inv, damping, damping_quad, work, b[s]
+                )
+            for i in range(6):
+                u[i] = sixth * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
+                xi0[i] += sixth * (b[0, i] + 2.0 * b[1, i] + 2.0 * b[2, i] + b[3, i])
+            lk.se3_exp_into(u, step)
+            lk.se3_compose_into(g, step, pose_out[a])
+            lk.so3_retract_roundoff(pose_out[a, 0:3, 0:3])
+            g[:, :] = pose_out[a]
+        for i in range(6):
+            if not np.isfinite(xi0[i]):
+                return STATUS_OVERFLOW
+        for i in range(3):
+            for j in range(4):
+                if not np.isfinite(g[i, j]):
+                    return STATUS_OVERFLOW
+    return STATUS_OK
+
+
+@njit(cache=True, error_model="numpy")
+def rkmk4_kernel(
+    pose,
+    twist,
+    wrench,
+    current,
+    inertia,
+    inertia_inv,
+    damping,
+    damping_quad,
+    dt,
+    substeps,
+    pose_out,
+    twist_out,
+):
+    """Advance every vehicle ``substeps`` RKMK4 steps of ``dt``; arrays ``(n, 4, 4)``, ``(n, 6)``, ``(n, 3)``.
+
+    Returns ``STATUS_OK``, ``STATUS_BAD_INPUT`` (a non-finite input; the outputs are then garbage) or
+    ``STATUS_OVERFLOW`` (a non-finite result).
+    """
+    return _advance_range(
+        pose,
+        twist,
+        wrench,
+        current,
+        inertia,
+        inertia_inv,
+        damping,
+        damping_quad,
+        dt,
+        substeps,
+        pose_out,
+        twist_out,
+        0,
+        pose.shape[0],
+    )
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def rkmk4_kernel_parallel(
+    pose,
+    twist,
+    wrench,
+    current,
+    inertia,
+    inertia_inv,
+    damping,
+    damping_quad,
+    dt,
+    substeps,
+    pose_out,
+    twist_out,
+    chunks,
+):
+    """:func:`rkmk4_kernel` over all cores in ``chunks`` blocks of vehicles; the same numbers bit for bit."""
+    n = pose.shape[0]
+    status = np.zeros(chunks, dtype=np.int64)
+    for c in numba.prange(chunks):
+        status[c] = _advance_range(
+            pose,
+            twist,
+            wrench,
+            current,
+            inertia,
+            inertia_inv,
+            damping,
+            damping_quad,
+            dt,
+            substeps,
+            pose_out,
+            twist_out,
+            c * n // chunks,
+            (c + 1) * n // chunks,
+        )
+    return status.max()
+
+
+#: Fleets at least this large are stepped on all cores (below it, thread start-up costs more).
+PARALLEL_THRESHOLD = 512
+
+
+def _float_array(name: str, value, core: tuple[int, ...]) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape[a.ndim - len(core) :] != core or a.ndim < len(core):
+        expected = "(..., " + ", ".join(map(str, core)) + ")"
+        raise ValueError(f"{name} must have shape {expected}, got {a.shape}")
+    return a
+
+
+def rkmk4_step(
+    pose,
+    twist,
+    wrench,
+    params: VehicleParams,
+    dt: float,
+    *,
+    disturbance=None,
+    current=None,
+    substeps: int = 1,
+):
+    """Advance vehicles by ``substeps`` RKMK4 steps of ``dt`` seconds.
+
+    Args:
+        pose: ``(..., 4, 4)`` poses in SE(3).
+        twist: ``(..., 6)`` body twists ``(Omega, v)`` (rad/s, m/s).
+        wrench: ``(..., 6)`` body wrenches ``(tau, u)`` (N m, N), held constant over the steps.
+        params: the vehicle, shared by every vehicle of the batch.
+        dt: step (s), positive.
+        disturbance: optional ``(..., 6)`` body wrench added to ``wrench``.
+        current: optional ``(..., 3)`` inertial water velocity (m/s), acting through the damping.
+        substeps: number of steps to take with the same inputs.
+
+    Returns:
+        ``(pose, twist)``, new arrays of the input shapes.
+
+    Raises:
+        ValueError: wrong shapes, non-finite inputs, a non-positive ``dt`` or ``substeps``.
+        FloatingPointError: the integration overflowed (the state is no longer finite).
+    """
+    pose = _float_array("pose", pose, (4, 4))
+    batch = pose.shape[:-2]
+    twist = _float_array("twist", twist, (6,))
+    wrench = _float_array("wrench", wrench, (6,))
+    if twist.shape[:-1] != batch or wrench.shape[:-1] != batch:
+        raise ValueError(
+            f"pose, twist and wrench must share their batch shape: got {pose.shape}, {twist.shape}, "
+            f"{wrench.shape}"
+        )
+    if disturbance is not None:
+        disturbance = _float_array("disturbance", disturbance, (6,))
+        wrench = wrench + np.broadcast_to(disturbance, wrench.shape)
+    n = math.prod(batch)
+    if current is None:
+        current = np.broadcast_to(_NO_CURRENT, (n, 3))
+    else:
+        current = np.broadcast_to(_float_array("current", current, (3,)), batch + (3,)).reshape(n, 3)
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+    pose_out = np.empty((n, 4, 4))
+    twist_out = np.empty((n, 6))
+    parallel = n >= PARALLEL_THRESHOLD
+    status = (rkmk4_kernel_parallel if parallel else rkmk4_kernel)(
+        pose.reshape(n, 4, 4),
+        twist.reshape(n, 6),
+        wrench.reshape(n, 6),
+        current,
+        params.generalised_inertia,
+        params.generalised_inertia_inv,
+        params.damping,
+        params.damping_quadratic,
+        float(dt),
+        int(substeps),
+        pose_out,
+        twist_out,
+        *((4 * numba.get_num_threads(),) if parallel else ()),
+    )
+    if status == STATUS_BAD_INPUT:
+        raise ValueError("rkmk4_step: pose, twist, wrench, disturbance and current must be finite")
+    if status == STATUS_OVERFLOW:
+        raise FloatingPointError(f"rkmk4_step: the state overflowed in a step of dt={dt}")
+    return pose_out.reshape(batch + (4, 4)), twist_out.reshape(batch + (6,))
+
+
+@njit(cache=True, error_model="numpy")
+def _acceleration_batch(pose, twist, wrench, current, inertia, inertia_inv, damping, damping_quad, out):
+    work = np.empty((3, 6))
+    for a in range(twist.shape[0]):
+        body_acceleration_into(
+            pose[a, 0:3, 0:3],
+            twist[a],
+            wrench[a],
+            current[a],
+            inertia,
+            inertia_inv,
+            damping,
+            damping_quad,
+            work,
+            out[a],
+        )
+
+
+def body_acceleration(twist, wrench, params: VehicleParams, *, pose=None, current=None) -> np.ndarray:
+    """``xi_dot`` (``(..., 6)``, rad/s^2 and m/s^2) of SPEC section 3; ``pose`` is needed with a current."""
+    twist = _float_array("twist", twist, (6,))
+    wrench = np.broadcast_to(_float_array("wrench", wrench, (6,)), twist.shape)
+    batch = twist.shape[:-1]
+    if current is None:
+        current = np.zeros(batch + (3,))
+        pose = np.broadcast_to(np.eye(4), batch + (4, 4)) if pose is None else pose
+    elif pose is None:
+        raise ValueError("body_acceleration: a current needs the pose (the current is inertial)")
+    pose = np.broadcast_to(_float_array("pose", pose, (4, 4)), batch + (4, 4))
+    current = np.broadcast_to(_float_array("current", current, (3,)), batch + (3,))
+    for name, a in (("twist", twist), ("wrench", wrench), ("pose", pose), ("current", current)):
+        if not np.isfinite(a).all():
+            raise ValueError(f"body_acceleration: {name} has non-finite entries")
+    n = math.prod(batch)
+    out = np.empty((n, 6))
+    _acceleration_batch(
+        np.ascontiguousarray(pose.reshape(n, 4, 4)),
+        np.ascontiguousarray(twist.reshape(n, 6)),
+        np.ascontiguousarray(wrench.reshape(n, 6)),
+        np.ascontiguousarray(current.reshape(n, 3)),
+        params.generalised_inertia,
+        params.generalised_inertia_inv,
+        params.damping,
+        params.damping_quadratic,
+        out,
+    )
+    return out.reshape(batch + (6,))
+
+
+def kinetic_energy(twist, params: VehicleParams) -> np.ndarray:
+    """``1/2 xi^T I xi`` (J), shape ``(...)``."""
+    twist = np.asarray(twist, dtype=np.float64)
+    return 0.5 * np.einsum("...i,ij,...j->...", twist, params.generalised_inertia, twist)
+
+
+def spatial_momentum(pose, twist, params: VehicleParams) -> np.ndarray:
+    """``Ad(g^-1)^T I xi`` (``(..., 6)``): the inertial-frame momentum, conserved in free motion."""
+    mu = np.einsum("ij,...j->...i", params.generalised_inertia, np.asarray(twist, dtype=np.float64))
+    Ad_inv = lie.Ad(lie.se3_inv(pose))
+    return np.einsum("...ji,...j->...i", Ad_inv, mu)

@@ -1,0 +1,262 @@
+"""Spherical obstacles in constant-velocity motion, and the AUV-to-obstacle geometry (SPEC section 7).
+
+Frames: obstacle centres and velocities are inertial (m, m/s). The in-plane geometry is that of the
+plane through an AUV's centre spanned by its body axes ``b1, b2`` (``"horizontal"``, normal ``R e3``) or
+``b1, b3`` (``"vertical"``, normal ``R e2``). For a sphere of centre ``c`` and radius ``r`` that plane
+cuts a circle of centre ``c - h n`` and radius ``sqrt(r^2 - h^2)``, ``h = (c - x) . n``; there is no
+section when ``|h| >= r`` (a tangent plane touches a single point, which is taken as no section).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "INSIDE",
+    "NO_SECTION",
+    "ON_SURFACE",
+    "OUTSIDE",
+    "PLANES",
+    "Obstacles",
+    "PlaneSection",
+    "clearance",
+    "plane_sections",
+]
+
+#: Section status codes (``PlaneSection.status``).
+OUTSIDE = 0  #: the AUV is outside the section circle; ``d`` points to its nearest point
+NO_SECTION = 1  #: the plane misses the sphere; ``d = 0`` and the distance is ``inf``
+ON_SURFACE = 2  #: the AUV is on the circle (within ``SURFACE_TOLERANCE``); ``d = 0``, distance 0
+INSIDE = 3  #: the AUV is inside the circle; ``d`` points to the nearest circle point, distance < 0
+
+#: Body axes ``(first, second, normal)`` of each avoidance plane, as column indices of ``R``.
+PLANES = {"horizontal": (0, 1, 2), "vertical": (0, 2, 1)}
+#: Distance (m) within which an AUV counts as on a surface.
+SURFACE_TOLERANCE = 1e-12
+
+
+class PlaneSection(NamedTuple):
+    """In-plane geometry of ``N`` AUVs against ``K`` spheres, each field batched as ``(..., N, K, ...)``.
+
+    Attributes:
+        d_world: ``(..., N, K, 3)`` inertial vector from the AUV to the nearest point of the circle.
+        d_plane: ``(..., N, K, 2)`` the same vector in the plane's body coordinates ``(b1, b2)`` or
+            ``(b1, b3)``.
+        distance: ``(..., N, K)`` signed in-plane distance to the circle (m): ``|d|`` outside,
+            negative inside, 0 on it, ``inf`` with no section.
+        status: ``(..., N, K)`` int8: ``OUTSIDE``, ``NO_SECTION``, ``ON_SURFACE`` or ``INSIDE``.
+    """
+
+    d_world: np.ndarray
+    d_plane: np.ndarray
+    distance: np.ndarray
+    status: np.ndarray
+
+
+@njit(cache=True, error_model="numpy")
+def section_into(R, x, c, r, axes, d_world, d_plane):
+    """One AUV (rotation ``R``, position ``x``) against one sphere; returns ``(distance, status)``."""
+    n0 = R[0, axes[2]]
+    n1 = R[1, axes[2]]
+    n2 = R[2, axes[2]]
+    # relative position first: c - x is exact when the two are close, c - h n - x is not
+    r0 = c[0] - x[0]
+    r1 = c[1] - x[1]
+    r2 = c[2] - x[2]
+    h = r0 * n0 + r1 * n1 + r2 * n2
+    for i in range(3):
+        d_world[i] = 0.0
+    d_plane[0] = 0.0
+    d_plane[1] = 0.0
+    if abs(h) >= r:
+        return math.inf, NO_SECTION
+    rho = math.sqrt((r - h) * (r + h))
+    # vector from the AUV to the circle's centre c - h n; it lies in the plane
+    e0 = r0 - h * n0
+    e1 = r1 - h * n1
+    e2 = r2 - h * n2
+    # direction to the centre, scaled by the largest component first so tiny offsets neither
+    # underflow nor overflow
+    big = max(abs(e0), abs(e1), abs(e2))
+    if big == 0.0:  # at the circle's centre every direction is nearest; report d = 0
+        return -rho, INSIDE if rho > SURFACE_TOLERANCE else ON_SURFACE
+    e0 /= big
+    e1 /= big
+    e2 /= big
+    norm = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    signed = big * norm - rho
+    if abs(signed) <= SURFACE_TOLERANCE:
+        return 0.0, ON_SURFACE
+    scale = signed / norm
+    d_world[0] = scale * e0
+    d_world[1] = scale * e1
+    d_world[2] = scale * e2
+    for k in range(2):
+        col = axes[k]
+        d_plane[k] = R[0, col] * d_world[0] + R[1, col] * d_world[1] + R[2, col] * d_world[2]
+    return signed, OUTSIDE if signed > 0.0 else INSIDE
+
+
+_OK, _BAD_POSE, _BAD_SPHERE = 0, 1, 2
+
+
+@njit(cache=True, error_model="numpy")
+def _check_inputs(points, centers, radii):
+    """Status of the inputs: every entry finite and every radius positive."""
+    for a in range(points.shape[0]):
+        for i in range(points.shape[1]):
+            for j in range(points.shape[2]):
+                if not np.isfinite(points[a, i, j]):
+                    return _BAD_POSE
+    for k in range(centers.shape[0]):
+        if not (np.isfinite(radii[k]) and radii[k] > 0.0):
+            return _BAD_SPHERE
+        for i in range(3):
+            if not np.isfinite(centers[k, i]):
+                return _BAD_SPHERE
+    return _OK
+
+
+@njit(cache=True, error_model="numpy")
+def sections_kernel(pose, centers, radii, axes, d_world, d_plane, distance, status):
+    """All pairs: ``pose (N, 4, 4)``, ``centers (K, 3)``, ``radii (K,)``; outputs ``(N, K, ...)``."""
+    code = _check_inputs(pose, centers, radii)
+    if code != _OK:
+        return code
+    for a in range(pose.shape[0]):
+        R = pose[a, 0:3, 0:3]
+        x = pose[a, 0:3, 3]
+        for k in range(centers.shape[0]):
+            dist, code = section_into(R, x, centers[k], radii[k], axes, d_world[a, k], d_plane[a, k])
+            distance[a, k] = dist
+            status[a, k] = code
+    return _OK
+
+
+@njit(cache=True, error_model="numpy")
+def clearance_kernel(positions, centers, radii, out):
+    """3D distance from each position ``(N, 1, 3)`` to each sphere's surface: ``(N, K)``, negative inside."""
+    code = _check_inputs(positions, centers, radii)
+    if code != _OK:
+        return code
+    for a in range(positions.shape[0]):
+        for k in range(centers.shape[0]):
+            s = 0.0
+            for i in range(3):
+                dx = positions[a, 0, i] - centers[k, i]
+                s += dx * dx
+            out[a, k] = math.sqrt(s) - radii[k]
+    return _OK
+
+
+def _shaped(name: str, value, core: tuple[int, ...]) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim < len(core) or a.shape[a.ndim - len(core) :] != core:
+        expected = "(..., " + ", ".join(map(str, core)) + ")"
+        raise ValueError(f"{name} must have shape {expected}, got {a.shape}")
+    return a
+
+
+def _spheres(centers, radii) -> tuple[np.ndarray, np.ndarray]:
+    centers = np.asarray(centers, dtype=np.float64)
+    radii = np.asarray(radii, dtype=np.float64)
+    if centers.ndim != 2 or centers.shape[1] != 3 or radii.shape != (centers.shape[0],):
+        raise ValueError(f"centers must be (K, 3) and radii (K,), got {centers.shape} and {radii.shape}")
+    return centers, radii
+
+
+def _raise_for(code: int, what: str) -> None:
+    if code == _BAD_POSE:
+        raise ValueError(f"{what} has non-finite entries")
+    if code == _BAD_SPHERE:
+        raise ValueError("centers must be finite and radii finite and positive")
+
+
+def clearance(positions, centers, radii) -> np.ndarray:
+    """3D clearance (m) from AUV centres ``(..., N, 3)`` to sphere surfaces: ``(..., N, K)``.
+
+    Negative inside a sphere; a collision is a clearance below the safety radius (SPEC section 10).
+    """
+    positions = _shaped("positions", positions, (3,))
+    centers, radii = _spheres(centers, radii)
+    batch = positions.shape[:-1]
+    out = np.empty((math.prod(batch), centers.shape[0]))
+    code = clearance_kernel(np.ascontiguousarray(positions).reshape(-1, 1, 3), centers, radii, out)
+    _raise_for(code, "positions")
+    return out.reshape(batch + (centers.shape[0],))
+
+
+_PLANE_AXES = {name: np.array(axes, dtype=np.int64) for name, axes in PLANES.items()}
+
+
+def plane_sections(pose, centers, radii, plane: str = "horizontal") -> PlaneSection:
+    """In-plane vector ``d`` and distance from each AUV ``(..., N, 4, 4)`` to each sphere, SPEC section 7."""
+    axes = _PLANE_AXES.get(plane)
+    if axes is None:
+        raise ValueError(f"plane must be one of {sorted(PLANES)}, got {plane!r}")
+    pose = _shaped("pose", pose, (4, 4))
+    centers, radii = _spheres(centers, radii)
+    batch = pose.shape[:-2]
+    n, k = math.prod(batch), centers.shape[0]
+    d_world = np.empty((n, k, 3))
+    d_plane = np.empty((n, k, 2))
+    distance = np.empty((n, k))
+    status = np.empty((n, k), dtype=np.int8)
+    code = sections_kernel(
+        np.ascontiguousarray(pose).reshape(n, 4, 4), centers, radii, axes, d_world, d_plane, distance, status
+    )
+    _raise_for(code, "pose")
+    return PlaneSection(
+        d_world.reshape(batch + (k, 3)),
+        d_plane.reshape(batch + (k, 2)),
+        distance.reshape(batch + (k,)),
+        status.reshape(batch + (k,)),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Obstacles:
+    """``K`` spheres moving at constant inertial velocity: ``c_k(t) = c_k(0) + v_k t``.
+
+    Args:
+        centers: ``(K, 3)`` centres at ``t = 0`` (m, inertial).
+        radii: ``(K,)`` radii (m), positive.
+        velocities: ``(K, 3)`` velocities (m/s, inertial); zeros by default.
+    """
+
+    centers: np.ndarray
+    radii: np.ndarray
+    velocities: np.ndarray = field(default=None)
+
+    def __post_init__(self) -> None:
+        centers = np.asarray(self.centers, dtype=np.float64)
+        centers = centers.reshape(-1, 3) if centers.size else np.zeros((0, 3))
+        radii = np.asarray(self.radii, dtype=np.float64).reshape(-1)
+        velocities = np.zeros_like(centers) if self.velocities is None else np.asarray(self.velocities, float)
+        if centers.shape[0] and not (np.isfinite(centers).all()):
+            raise ValueError(f"Obstacles.centers must be finite, got {centers.tolist()}")
+        if radii.shape != (centers.shape[0],) or not (np.isfinite(radii).all() and (radii > 0).all()):
+            raise ValueError(
+                f"Obstacles.radii must be {centers.shape[0]} positive numbers, got {radii.tolist()}"
+            )
+        if velocities.shape != centers.shape or not np.isfinite(velocities).all():
+            raise ValueError(
+                f"Obstacles.velocities must be finite with shape {centers.shape}, got {velocities.tolist()}"
+            )
+        for name, a in (("centers", centers), ("radii", radii), ("velocities", velocities)):
+            a = a.copy()
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+    def __len__(self) -> int:
+        return self.radii.shape[0]
+
+    def centers_at(self, t) -> np.ndarray:
+        """Centres at time(s) ``t`` (s): ``(K, 3)`` for a scalar, ``(T, K, 3)`` for an array of times."""
+        t = np.asarray(t, dtype=np.float64)
+        return self.centers + t[..., None, None] * self.velocities

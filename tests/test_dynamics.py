@@ -1,0 +1,220 @@
+"""Kirchhoff dynamics and RKMK4: order, structure preservation, invariants, and an independent oracle."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.spatial.transform import Rotation
+
+from auv_env import lie
+from auv_env.dynamics import VehicleParams, body_acceleration, kinetic_energy, rkmk4_step, spatial_momentum
+
+PAPER = VehicleParams.paper()
+# A vehicle with full (non-diagonal) inertia, small enough that its rotation is fast and nonlinear.
+GENERIC = VehicleParams(
+    inertia=[[2.0, 0.1, -0.2], [0.1, 3.0, 0.15], [-0.2, 0.15, 4.0]],
+    mass=[[5.0, 0.2, 0.0], [0.2, 7.0, -0.1], [0.0, -0.1, 9.0]],
+    damping=[0.3, 0.2, 0.4, 0.5, 0.8, 0.6],
+)
+FREE = GENERIC.replace(damping=np.zeros(6))
+TUMBLING = np.array([0.9, -1.3, 0.7, 1.5, -0.4, 0.8])
+WRENCH = np.array([0.2, -0.1, 0.3, 1.0, 0.5, -0.2])
+
+
+def integrate(params, xi0, wrench, duration, dt, g0=None):
+    g0 = np.eye(4) if g0 is None else g0
+    return rkmk4_step(g0, xi0, wrench, params, dt, substeps=round(duration / dt))
+
+
+def state_error(a, b):
+    (ga, xa), (gb, xb) = a, b
+    return np.linalg.norm(lie.se3_log(lie.se3_inv(ga) @ gb)) + np.linalg.norm(xa - xb)
+
+
+def test_rkmk4_is_fourth_order_on_a_tumbling_translating_body():
+    ref = integrate(GENERIC, TUMBLING, WRENCH, 4.0, 0.2 / 64)
+    errors = [state_error(integrate(GENERIC, TUMBLING, WRENCH, 4.0, dt), ref) for dt in (0.2, 0.1, 0.05)]
+    ratios = [errors[0] / errors[1], errors[1] / errors[2]]
+    # 16 per halving for a 4th-order method; +-25% covers the pre-asymptotic regime at these dt
+    assert all(12 < r < 20 for r in ratios), (errors, ratios)
+
+
+def test_attitude_stays_orthonormal_over_1e5_steps_while_euler_drifts():
+    g, _ = integrate(GENERIC, TUMBLING, WRENCH, 1e5 * 0.01, 0.01)
+    R = g[:3, :3]
+    assert np.abs(R.T @ R - np.eye(3)).max() < 1e-12
+
+    # explicit Euler on the matrix entries of the same motion drifts off SO(3)
+    R_e = np.eye(3)
+    xi = TUMBLING.copy()
+    for _ in range(10_000):
+        R_e = R_e + 0.01 * R_e @ lie.hat(xi[:3])
+        xi = xi + 0.01 * body_acceleration(xi, WRENCH, GENERIC)
+    assert np.abs(R_e.T @ R_e - np.eye(3)).max() > 1e-3
+
+
+def _invariant_drift(dt, duration=10.0):
+    """Largest relative drift of kinetic energy and spatial momentum in free motion."""
+    g, xi = np.eye(4), TUMBLING.copy()
+    e0, p0 = kinetic_energy(xi, FREE), spatial_momentum(g, xi, FREE)
+    de = dp = 0.0
+    for _ in range(round(duration / dt)):
+        g, xi = rkmk4_step(g, xi, np.zeros(6), FREE, dt)
+        de = max(de, abs(kinetic_energy(xi, FREE) - e0) / e0)
+        dp = max(dp, np.abs(spatial_momentum(g, xi, FREE) - p0).max() / np.abs(p0).max())
+    return de, dp
+
+
+def test_free_motion_conserves_energy_and_spatial_momentum_to_integrator_accuracy():
+    coarse, fine = _invariant_drift(0.02), _invariant_drift(0.01)
+    # integrator accuracy: small, and shrinking like dt^4 (16x per halving; 10x leaves margin)
+    assert fine[0] < 5e-9 and fine[1] < 2e-7, fine
+    assert coarse[0] / fine[0] > 10 and coarse[1] / fine[1] > 10, (coarse, fine)
+
+
+@pytest.mark.parametrize("params", [GENERIC, PAPER], ids=["generic", "paper"])
+def test_energy_never_increases_with_damping(params):
+    g, xi = np.eye(4), TUMBLING.copy()
+    energy = [kinetic_energy(xi, params)]
+    for _ in range(2000):
+        g, xi = rkmk4_step(g, xi, np.zeros(6), params, 0.05)
+        energy.append(kinetic_energy(xi, params))
+    energy = np.array(energy)
+    assert (np.diff(energy) <= 1e-12 * energy[0]).all()
+    assert energy[-1] < energy[0]
+
+
+def _reference_solution(params, xi0, wrench, duration):
+    """solve_ivp (DOP853, tight tolerances) on the quaternion form ``q_dot = q * (0, Omega) / 2``."""
+
+    def rhs(_, y):
+        q, xi = y[:4], y[7:]
+        R = Rotation.from_quat(q, scalar_first=True).as_matrix()
+        w = xi[:3]
+        qw, qv = q[0], q[1:]
+        q_dot = 0.5 * np.concatenate([[-qv @ w], qw * w + np.cross(qv, w)])
+        return np.concatenate([q_dot, R @ xi[3:], body_acceleration(xi, wrench, params)])
+
+    y0 = np.concatenate([[1, 0, 0, 0], np.zeros(3), xi0])
+    sol = solve_ivp(rhs, (0, duration), y0, method="DOP853", rtol=1e-13, atol=1e-13)
+    q, x, xi = sol.y[:4, -1], sol.y[4:7, -1], sol.y[7:, -1]
+    g = np.eye(4)
+    g[:3, :3] = Rotation.from_quat(q / np.linalg.norm(q), scalar_first=True).as_matrix()
+    g[:3, 3] = x
+    return g, xi
+
+
+@pytest.mark.parametrize("params", [GENERIC, PAPER], ids=["generic", "paper"])
+def test_agrees_with_an_independent_high_accuracy_integration_over_10_s(params):
+    wrench = WRENCH * (1000 if params is PAPER else 1)
+    g_ref, xi_ref = _reference_solution(params, TUMBLING, wrench, 10.0)
+    g, xi = integrate(params, TUMBLING, wrench, 10.0, 0.002)
+    assert np.abs(g - g_ref).max() < 1e-8
+    assert np.abs(xi - xi_ref).max() < 1e-8
+
+
+def test_written_out_equations_match_the_compact_form():
+    # M v_dot = M v x Omega - D_v v + u ;  J Omega_dot = J Omega x Omega + M v x v - D_Omega Omega + tau
+    xi = TUMBLING
+    J, M, D = GENERIC.inertia, GENERIC.mass, GENERIC.damping
+    w, v = xi[:3], xi[3:]
+    rhs_w = np.cross(J @ w, w) + np.cross(M @ v, v) - (D @ xi)[:3] + WRENCH[:3]
+    rhs_v = np.cross(M @ v, w) - (D @ xi)[3:] + WRENCH[3:]
+    acc = body_acceleration(xi, WRENCH, GENERIC)
+    assert np.allclose(J @ acc[:3], rhs_w, atol=1e-12)
+    assert np.allclose(M @ acc[3:], rhs_v, atol=1e-12)
+
+
+def test_current_acts_through_damping_on_the_relative_velocity():
+    current = np.array([0.5, -0.2, 0.0])
+    g = lie.se3_from_rotvec([0.0, 0.0, 0.7], [0.0, 0.0, 0.0])
+    xi = np.concatenate([np.zeros(3), g[:3, :3].T @ current])
+    # moving with the water, the damping vanishes and only the inertial (Munk) terms are left
+    with_current = body_acceleration(xi, np.zeros(6), GENERIC, pose=g, current=current)
+    assert np.allclose(with_current, body_acceleration(xi, np.zeros(6), FREE), atol=1e-15)
+    assert not np.allclose(body_acceleration(xi, np.zeros(6), GENERIC), with_current)
+    # with isotropic mass there is no Munk moment, so the body drifts with the water exactly
+    round_body = GENERIC.replace(mass=[6.0, 6.0, 6.0])
+    g1, xi1 = rkmk4_step(g, xi, np.zeros(6), round_body, 0.1, current=current, substeps=50)
+    assert np.allclose(xi1, xi, atol=1e-12)
+    assert np.allclose(g1[:3, 3], 5.0 * current, atol=1e-10)
+
+
+def test_quadratic_damping_dissipates():
+    params = PAPER.replace(damping_quadratic=[100, 500, 500, 200, 800, 800])
+    xi = TUMBLING.copy()
+    energy = [kinetic_energy(xi, params)]
+    g = np.eye(4)
+    for _ in range(200):
+        g, xi = rkmk4_step(g, xi, np.zeros(6), params, 0.1)
+        energy.append(kinetic_energy(xi, params))
+    assert (np.diff(energy) < 0).all()
+
+
+def test_batched_step_matches_single_steps_and_disturbance_adds_to_wrench():
+    rng = np.random.default_rng(0)
+    g = lie.se3_exp(rng.normal(size=(2, 3, 6)))
+    xi = rng.normal(size=(2, 3, 6))
+    u = rng.normal(size=(2, 3, 6)) * 100
+    d = rng.normal(size=6) * 100
+    gb, xb = rkmk4_step(g, xi, u, PAPER, 0.1, disturbance=d)
+    g1, x1 = rkmk4_step(g[1, 2], xi[1, 2], u[1, 2] + d, PAPER, 0.1)
+    assert gb.shape == (2, 3, 4, 4) and xb.shape == (2, 3, 6)
+    assert np.array_equal(gb[1, 2], g1) and np.array_equal(xb[1, 2], x1)
+
+
+# ---- bad input ------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(inertia=[[1, 2, 0], [0, 1, 0], [0, 0, 1]]), "inertia"),
+        (dict(inertia=[1, -1, 1]), "inertia"),
+        (dict(mass=[1, 0, 1]), "mass"),
+        (dict(mass=[1, 2]), "mass"),
+        (dict(mass=[1, np.nan, 1]), "mass"),
+        (dict(damping=[0, 0, 0, -0.1, 0, 0]), "damping"),
+        (dict(damping=np.ones((5, 5))), "damping"),
+        (dict(damping_quadratic=[-1, 0, 0, 0, 0, 0]), "damping_quadratic"),
+        (dict(max_force=[1, 0, 1]), "max_force"),
+        (dict(max_torque=[1, np.inf, 1]), "max_torque"),
+        (dict(inertia="heavy"), "inertia"),
+    ],
+)
+def test_invalid_vehicle_params_name_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=rf"VehicleParams\.{field}\b"):
+        VehicleParams.paper(**kwargs)
+
+
+def test_vehicle_params_are_frozen():
+    with pytest.raises(AttributeError):
+        PAPER.mass = np.eye(3)
+    with pytest.raises(ValueError):
+        PAPER.mass[0, 0] = 1.0
+
+
+@pytest.mark.parametrize(
+    "args, error, message",
+    [
+        ((np.eye(3), np.zeros(6), np.zeros(6)), ValueError, r"pose must have shape"),
+        ((np.eye(4), np.zeros(5), np.zeros(6)), ValueError, r"twist must have shape"),
+        ((np.eye(4), np.zeros(6), np.zeros((2, 6))), ValueError, r"batch shape"),
+        ((np.eye(4), np.full(6, np.nan), np.zeros(6)), ValueError, r"finite"),
+        ((np.eye(4), np.zeros(6), np.array([0, 0, 0, np.inf, 0, 0])), ValueError, r"finite"),
+    ],
+)
+def test_rkmk4_step_rejects_bad_input_and_leaves_it_untouched(args, error, message):
+    copies = [np.array(a, copy=True) for a in args]
+    with pytest.raises(error, match=message):
+        rkmk4_step(*args, PAPER, 0.1)
+    for a, c in zip(args, copies, strict=True):
+        assert np.array_equal(a, c, equal_nan=True)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.1, np.nan, np.inf])
+def test_rkmk4_step_rejects_bad_dt(dt):
+    with pytest.raises(ValueError, match="dt"):
+        rkmk4_step(np.eye(4), np.zeros(6), np.zeros(6), PAPER, dt)
+
+
+def test_overflow_is_reported_not_returned_as_nan():
+    with pytest.raises(FloatingPointError):
+        rkmk4_step(np.eye(4), np.full(6, 1e150), np.zeros(6), FREE, 1.0)
