@@ -49,6 +49,16 @@ def _block_apply(A, x, out):
 
 
 @njit(cache=True, error_model="numpy")
+def _damping_into(rel, damping, damping_quad, out):
+    """``out = D(rel) rel = D rel + diag(D_q) |rel| rel``, the dissipative wrench's magnitude."""
+    for i in range(6):
+        s = damping_quad[i] * abs(rel[i]) * rel[i]
+        for j in range(6):
+            s += damping[i, j] * rel[j]
+        out[i] = s
+
+
+@njit(cache=True, error_model="numpy")
 def body_acceleration_into(R, xi, wrench, current, inertia, inertia_inv, damping, damping_quad, work, out):
     """``out = I^-1 (ad(xi)^T I xi - D(xi_r) xi_r + wrench)`` for one vehicle.
 
@@ -66,12 +76,27 @@ def body_acceleration_into(R, xi, wrench, current, inertia, inertia_inv, damping
         for i in range(3):
             rel[3 + i] -= R[0, i] * current[0] + R[1, i] * current[1] + R[2, i] * current[2]
     lk.coad_into(xi, mu, force)
+    _damping_into(rel, damping, damping_quad, mu)  # mu is free again
     for i in range(6):
-        s = damping_quad[i] * abs(rel[i]) * rel[i]
-        for j in range(6):
-            s += damping[i, j] * rel[j]
-        force[i] += wrench[i] - s
+        force[i] += wrench[i] - mu[i]
     _block_apply(inertia_inv, force, out)
+
+
+@njit(cache=True, error_model="numpy")
+def inverse_dynamics_into(xi, acceleration, inertia, damping, damping_quad, work, out):
+    """The wrench that gives body acceleration ``acceleration`` in still water (SPEC section 6):
+
+    ``out = I a - ad(xi)^T I xi + D(xi) xi``, the exact inverse of :func:`body_acceleration_into`
+    with no current. ``work`` is a (3, 6) scratch array.
+    """
+    mu = work[0]
+    coad = work[1]
+    _block_apply(inertia, xi, mu)
+    lk.coad_into(xi, mu, coad)
+    _damping_into(xi, damping, damping_quad, mu)
+    _block_apply(inertia, acceleration, out)
+    for i in range(6):
+        out[i] += mu[i] - coad[i]
 
 
 @njit(cache=True, error_model="numpy")

@@ -1,0 +1,86 @@
+"""The ``auv-env`` command line (SPEC section 11)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _cmd_scenarios(args) -> int:
+    from auv_env.world.scenario import builtin_scenarios
+
+    scenarios = builtin_scenarios()
+    width = max(map(len, scenarios))
+    for name, description in scenarios.items():
+        print(f"{name:<{width}}  {description}")
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from auv_env.metrics import rollout_metrics
+    from auv_env.sim import simulate
+
+    out = Path(args.out if args.out is not None else Path("runs") / Path(args.scenario).stem)
+    rollout = simulate(
+        args.scenario, policy=args.policy, duration=args.duration, progress=not args.quiet, overrides=args.set
+    )
+    rollout.save(out)
+    metrics = rollout_metrics(rollout)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    written = [out / "rollout.npz", out / "metrics.json"]
+    if not args.no_figures:
+        from auv_env.plots import write_figures
+
+        written += write_figures(rollout, out)
+    if not args.quiet:
+        d = ", ".join(f"{v:.3f}" for v in metrics["pairwise_distance_final"].values())
+        print(f"{metrics['scenario']} with {metrics['policy']}: {metrics['duration']:.1f} s simulated")
+        print(f"  final pairwise distances: {d} m; formation error {metrics['formation_error_final']:.2e}")
+        print(f"  final velocities: {metrics['velocity_final']}")
+        print(
+            f"  min clearance {metrics['min_clearance']:.3f} m (safety radius {metrics['safety_radius']}), "
+            f"collisions: {metrics['collisions']}"
+        )
+        print(f"  avoiding AUVs (0-based): {metrics['avoiding_auvs']}")
+        print("  wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="auv-env", description="Multi-AUV formation control on SE(3).")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("scenarios", help="list the built-in scenarios")
+    p.set_defaults(func=_cmd_scenarios)
+    p = sub.add_parser("simulate", help="simulate a scenario; write rollout.npz, metrics.json and figures")
+    p.add_argument("scenario", help="a built-in scenario name or a path to a .toml file")
+    p.add_argument("--policy", default="consensus_gyro", help="consensus_gyro (default) or none (free drift)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--out", default=None, help="output directory (default: runs/SCENARIO)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key, e.g. --set controller.k1=0.5 (repeatable)",
+    )
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=_cmd_simulate)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as err:  # ScenarioError and other input errors: a message, not a traceback
+        print(f"auv-env {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

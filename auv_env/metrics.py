@@ -1,0 +1,171 @@
+"""Metrics of SPEC section 10, shared by the envs, the reports and the benchmarks.
+
+Array functions take any leading time/batch axes; :func:`rollout_metrics` turns a
+:class:`~auv_env.sim.Rollout` into the dictionary written as ``metrics.json``. AUV indices are 0-based
+(the paper's AUV ``k`` is index ``k - 1``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from auv_env import lie
+from auv_env.world.obstacles import clearance as _clearance
+
+__all__ = [
+    "chattering",
+    "clearances",
+    "control_effort",
+    "formation_error",
+    "inertial_velocity",
+    "pairs",
+    "rollout_metrics",
+    "time_to_formation",
+    "velocity_consensus_error",
+]
+
+#: Formation-error tolerance (sum over pairs of the log norm) for "time to formation".
+FORMATION_TOLERANCE = 0.05
+
+
+def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index arrays ``(i, j)`` of the pairs ``i < j``."""
+    return np.triu_indices(n, k=1)
+
+
+def _pair_errors(pose: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    """``gbar_ij^-1 g_i^-1 g_j`` for every pair: ``(..., P, 4, 4)``."""
+    i, j = pairs(slots.shape[0])
+    g_ij = lie.se3_inv(pose[..., i, :, :]) @ pose[..., j, :, :]
+    gbar_ij = lie.se3_inv(slots[i]) @ slots[j]
+    return lie.se3_inv(gbar_ij) @ g_ij
+
+
+def formation_error(pose, slots) -> tuple[np.ndarray, np.ndarray]:
+    """``(sum_{i<j} |log(gbar_ij^-1 g_i^-1 g_j)|, sum_{i<j} |position part of it| in m)``, shape ``(...)``."""
+    err = _pair_errors(np.asarray(pose, dtype=np.float64), np.asarray(slots, dtype=np.float64))
+    return np.linalg.norm(lie.se3_log(err), axis=-1).sum(axis=-1), np.linalg.norm(
+        err[..., :3, 3], axis=-1
+    ).sum(-1)
+
+
+def velocity_consensus_error(pose, twist) -> np.ndarray:
+    """``sum_{i<j} |xi_j - Ad(g_ij^-1) xi_i|``, shape ``(...)``: zero when the fleet moves as one body."""
+    pose = np.asarray(pose, dtype=np.float64)
+    twist = np.asarray(twist, dtype=np.float64)
+    i, j = pairs(pose.shape[-3])
+    g_ij = lie.se3_inv(pose[..., i, :, :]) @ pose[..., j, :, :]
+    return np.linalg.norm(twist[..., j, :] - lie.Ad_inv_apply(g_ij, twist[..., i, :]), axis=-1).sum(axis=-1)
+
+
+def inertial_velocity(pose, twist) -> np.ndarray:
+    """``R v``: each AUV's translational velocity in the inertial frame, ``(..., N, 3)``."""
+    return np.einsum("...ij,...j->...i", np.asarray(pose)[..., :3, :3], np.asarray(twist)[..., 3:])
+
+
+def clearances(pose, obstacle_center, obstacle_radius) -> np.ndarray:
+    """3D clearance ``(T, N, K)`` of each AUV to each obstacle's surface over a rollout."""
+    pose = np.asarray(pose)
+    centers = np.asarray(obstacle_center)
+    if centers.shape[-2] == 0:
+        return np.full(pose.shape[:-2] + (0,), np.inf)
+    return np.stack(
+        [_clearance(pose[s, :, :3, 3], centers[s], obstacle_radius) for s in range(pose.shape[0])]
+    )
+
+
+def time_to_formation(t, error, tolerance: float = FORMATION_TOLERANCE) -> float:
+    """First time after which ``error`` stays below ``tolerance``; ``nan`` if it never settles."""
+    t = np.asarray(t)
+    above = np.flatnonzero(np.asarray(error) >= tolerance)
+    if above.size == 0:
+        return float(t[0])
+    if above[-1] == len(t) - 1:
+        return float("nan")
+    return float(t[above[-1] + 1])
+
+
+def control_effort(t, wrench, max_torque=None, max_force=None) -> dict:
+    """Integrals of ``|u|^2`` and ``|tau|^2`` (wrench held over each step), peaks, saturated fraction."""
+    t = np.asarray(t)
+    w = np.asarray(wrench)[:-1]
+    dt = np.diff(t)
+    force2 = (w[..., 3:] ** 2).sum(-1)
+    torque2 = (w[..., :3] ** 2).sum(-1)
+    out = {
+        "force_squared_integral": float((force2 * dt[:, None]).sum()),
+        "torque_squared_integral": float((torque2 * dt[:, None]).sum()),
+        "peak_force": float(np.sqrt(force2.max(initial=0.0))),
+        "peak_torque": float(np.sqrt(torque2.max(initial=0.0))),
+    }
+    saturated = np.zeros(w.shape[:-1], dtype=bool)
+    if max_torque is not None:
+        saturated |= (np.abs(w[..., :3]) >= np.asarray(max_torque) * (1 - 1e-12)).any(-1)
+    if max_force is not None:
+        saturated |= (np.abs(w[..., 3:]) >= np.asarray(max_force) * (1 - 1e-12)).any(-1)
+    out["saturated_fraction"] = float(saturated.mean()) if saturated.size else 0.0
+    return out
+
+
+def chattering(active) -> np.ndarray:
+    """On/off switches of each AUV's gyroscopic term: ``(T, N) bool -> (N,) int``."""
+    a = np.asarray(active, dtype=np.int8)
+    return np.abs(np.diff(a, axis=0)).sum(axis=0)
+
+
+def rollout_metrics(rollout) -> dict:
+    """The metrics of SPEC section 10 for a rollout, JSON-ready."""
+    scn = rollout.scenario
+    n = scn.n_auvs
+    err, err_m = formation_error(rollout.pose, scn.formation.slots)
+    vel_err = velocity_consensus_error(rollout.pose, rollout.twist)
+    clr = clearances(rollout.pose, rollout.obstacle_center, rollout.obstacle_radius)
+    v = inertial_velocity(rollout.pose, rollout.twist)
+    i, j = pairs(n)
+    x = rollout.pose[..., :3, 3]
+    dist = np.linalg.norm(x[:, i] - x[:, j], axis=-1)
+    in_episode = rollout.twin_active | rollout.avoiding
+    first = np.flatnonzero(in_episode.any(axis=1))
+    r_s = scn.controller.safety_radius
+    out = {
+        "scenario": scn.name,
+        "policy": rollout.policy,
+        "duration": float(rollout.t[-1]),
+        "n_auvs": n,
+        "formation_error_final": float(err[-1]),
+        "formation_error_final_m": float(err_m[-1]),
+        "formation_error_max_after_formation": float(err[rollout.t >= 10.0].max(initial=0.0)),
+        "time_to_formation": time_to_formation(rollout.t, err),
+        "formation_tolerance": FORMATION_TOLERANCE,
+        "velocity_consensus_error_final": float(vel_err[-1]),
+        "pairwise_distance_final": {f"{a}-{b}": float(d) for a, b, d in zip(i, j, dist[-1], strict=True)},
+        "desired_pairwise_distance": {
+            f"{a}-{b}": float(np.linalg.norm(scn.formation.slots[a, :3, 3] - scn.formation.slots[b, :3, 3]))
+            for a, b in zip(i, j, strict=True)
+        },
+        "mean_velocity_initial": v[0].mean(axis=0).tolist(),
+        "velocity_before_first_avoidance": (v[first[0] - 1] if first.size else v[-1]).tolist(),
+        "first_avoidance_time": float(rollout.t[first[0]]) if first.size else None,
+        "velocity_final": v[-1].tolist(),
+        "min_clearance": float(clr.min(initial=np.inf)),
+        "min_clearance_per_auv": clr.min(axis=(0, 2), initial=np.inf).tolist(),
+        "safety_radius": r_s,
+        "collisions": int((clr < r_s).any(axis=(0, 2)).sum()),
+        "avoiding_auvs": np.flatnonzero(rollout.avoiding.any(axis=0)).tolist(),
+        "chattering_switches": chattering(rollout.avoiding).tolist(),
+        "avoidance_episodes": {
+            str(a): _episodes(rollout.t, in_episode[:, a]) for a in range(n) if in_episode[:, a].any()
+        },
+        "control_effort": control_effort(
+            rollout.t, rollout.wrench, scn.vehicle.max_torque, scn.vehicle.max_force
+        ),
+    }
+    return out
+
+
+def _episodes(t, flag) -> list[list[float]]:
+    """``[start, end]`` times of the runs where ``flag`` is set."""
+    f = np.concatenate([[0], np.asarray(flag, dtype=np.int8), [0]])
+    starts = np.flatnonzero(np.diff(f) == 1)
+    ends = np.flatnonzero(np.diff(f) == -1) - 1
+    return [[float(t[s]), float(t[e])] for s, e in zip(starts, ends, strict=True)]

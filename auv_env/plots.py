@@ -1,0 +1,166 @@
+"""The paper's figure set from a rollout (SPEC section 9), written as PNG files.
+
+Uses ``matplotlib.figure.Figure`` directly (no pyplot): nothing global changes and no window opens.
+AUVs are labelled 1..N as in the paper.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from auv_env.metrics import inertial_velocity, pairs
+from auv_env.world.obstacles import NO_SECTION, plane_sections
+
+__all__ = ["in_plane_distances", "write_figures"]
+
+COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray")
+
+
+def _color(i: int) -> str:
+    return COLORS[i % len(COLORS)]
+
+
+def in_plane_distances(rollout) -> np.ndarray:
+    """Each AUV's in-plane distance to each obstacle's surface, ``(T, N, K)``; ``nan`` where no section."""
+    plane = rollout.scenario.controller.avoidance_plane
+    out = np.empty(rollout.pose.shape[:2] + (len(rollout.obstacle_radius),))
+    for s in range(len(rollout.t)):
+        sec = plane_sections(rollout.pose[s], rollout.obstacle_center[s], rollout.obstacle_radius, plane)
+        out[s] = np.where(sec.status == NO_SECTION, np.nan, sec.distance)
+    return out
+
+
+def _sphere(ax, center, radius, color="0.5"):
+    u, v = np.mgrid[0 : 2 * np.pi : 24j, 0 : np.pi : 12j]
+    ax.plot_wireframe(
+        center[0] + radius * np.cos(u) * np.sin(v),
+        center[1] + radius * np.sin(u) * np.sin(v),
+        center[2] + radius * np.cos(v),
+        color=color,
+        linewidth=0.4,
+        alpha=0.6,
+    )
+
+
+def _figure(rows=1, cols=1, size=(8, 5), **kw):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False, **kw)
+    return fig, axes
+
+
+def write_figures(rollout, out_dir: str | Path) -> list[Path]:
+    """Write the figure set into ``out_dir``; returns the paths written."""
+    from matplotlib.figure import Figure
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    scn = rollout.scenario
+    t = rollout.t
+    x = rollout.pose[..., :3, 3]
+    n = scn.n_auvs
+    title = f"{scn.name} ({rollout.policy})"
+    written = []
+
+    # 1. 3D trajectories with the obstacles (at their final positions, and their paths if moving)
+    fig = Figure(figsize=(8, 6), layout="constrained")
+    ax = fig.add_subplot(projection="3d")
+    for i in range(n):
+        ax.plot(x[:, i, 0], x[:, i, 1], x[:, i, 2], color=_color(i), label=f"AUV {i + 1}")
+        ax.scatter(*x[0, i], color=_color(i), marker="o", s=12)
+        ax.scatter(*x[-1, i], color=_color(i), marker="^", s=20)
+    for k in range(len(rollout.obstacle_radius)):
+        _sphere(ax, rollout.obstacle_center[-1, k], rollout.obstacle_radius[k])
+        if np.ptp(rollout.obstacle_center[:, k], axis=0).max() > 0:
+            ax.plot(*rollout.obstacle_center[:, k].T, color="0.4", linestyle=":", linewidth=1)
+    ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=f"Trajectories: {title}")
+    ax.set_aspect("equal")
+    ax.legend(loc="upper left")
+    written.append(_save(fig, out_dir / "trajectories.png"))
+
+    # 2. top view at four instants (the paper's figs. 14-17)
+    instants = [s for s in (10.0, 19.0, 34.0, 50.0) if s <= t[-1]] or [t[-1]]
+    fig, axes = _figure(1, len(instants), size=(4 * len(instants), 4.2))
+    for ax, when in zip(axes[0], instants, strict=True):
+        s = int(np.argmin(np.abs(t - when)))
+        for i in range(n):
+            ax.plot(x[: s + 1, i, 0], x[: s + 1, i, 1], color=_color(i), label=f"AUV {i + 1}")
+            ax.plot(*x[s, i, :2], "o", color=_color(i), markersize=4)
+        for k in range(len(rollout.obstacle_radius)):
+            ax.add_patch(_circle(rollout.obstacle_center[s, k, :2], rollout.obstacle_radius[k]))
+        ax.set(title=f"t = {t[s]:.0f} s", xlabel="x (m)", ylabel="y (m)", aspect="equal")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"Top view: {title}")
+    written.append(_save(fig, out_dir / "snapshots.png"))
+
+    # 3. pairwise distances
+    i_idx, j_idx = pairs(n)
+    fig, axes = _figure(size=(8, 4.5))
+    ax = axes[0, 0]
+    for p, (a, b) in enumerate(zip(i_idx, j_idx, strict=True)):
+        d = np.linalg.norm(x[:, a] - x[:, b], axis=-1)
+        want = np.linalg.norm(scn.formation.slots[a, :3, 3] - scn.formation.slots[b, :3, 3])
+        ax.plot(t, d, color=_color(p), label=f"AUV {a + 1}-{b + 1}")
+        ax.axhline(want, color=_color(p), linestyle="--", linewidth=0.8)
+    ax.set(xlabel="t (s)", ylabel="distance (m)", title=f"Pairwise distances (dashed: desired): {title}")
+    ax.legend()
+    written.append(_save(fig, out_dir / "distances.png"))
+
+    # 4. translational velocities (inertial) and 5. thrust (body force)
+    v = inertial_velocity(rollout.pose, rollout.twist)
+    for fname, data, label, what in (
+        ("velocities.png", v, "velocity (m/s)", "Translational velocity (inertial)"),
+        ("thrust.png", rollout.wrench[..., 3:], "force (N)", "Thrust (body force u)"),
+    ):
+        fig, axes = _figure(3, 1, size=(8, 7), sharex=True)
+        for c, axis_name in enumerate("xyz"):
+            for i in range(n):
+                axes[c, 0].plot(t, data[:, i, c], color=_color(i), label=f"AUV {i + 1}")
+            axes[c, 0].set_ylabel(f"{axis_name} {label}" if fname == "velocities.png" else f"u_{c + 1} (N)")
+        axes[0, 0].legend(ncol=n, fontsize=8)
+        axes[-1, 0].set_xlabel("t (s)")
+        fig.suptitle(f"{what}: {title}")
+        written.append(_save(fig, out_dir / fname))
+
+    # 6. in-plane distance of each AUV to each obstacle's surface (the paper's figs. 11-13, 21)
+    k_count = len(rollout.obstacle_radius)
+    if k_count:
+        dist = in_plane_distances(rollout)
+        fig, axes = _figure(k_count, 1, size=(8, 2.6 * k_count + 0.6), sharex=True)
+        for k in range(k_count):
+            ax = axes[k, 0]
+            for i in range(n):
+                ax.plot(t, dist[:, i, k], color=_color(i), label=f"AUV {i + 1}")
+            ax.axhline(
+                scn.controller.detection_range,
+                color="k",
+                linestyle="--",
+                linewidth=0.8,
+                label="detection range",
+            )
+            ax.axhline(
+                scn.controller.safety_radius, color="r", linestyle=":", linewidth=0.8, label="safety radius"
+            )
+            ax.set_ylim(bottom=min(0.0, np.nanmin(dist[:, :, k], initial=0.0)), top=12)
+            ax.set_ylabel(f"obstacle {k + 1} (m)")
+        axes[0, 0].legend(ncol=5, fontsize=8, loc="upper right")
+        axes[-1, 0].set_xlabel("t (s)")
+        fig.suptitle(
+            f"In-plane distance to each obstacle's surface ({scn.controller.avoidance_plane} plane): {title}"
+        )
+        written.append(_save(fig, out_dir / "obstacle_distance.png"))
+    return written
+
+
+def _circle(center, radius):
+    from matplotlib.patches import Circle
+
+    return Circle(center, radius, facecolor="0.8", edgecolor="0.4")
+
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, dpi=110)
+    return path

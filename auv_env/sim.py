@@ -1,0 +1,219 @@
+"""Closed-loop simulation: the one world step shared by ``simulate``, the envs and the batched simulator.
+
+``advance(state, wrench, scenario)`` is the physics of one control step: the wrench is saturated at
+the vehicle's limits (if it has any), held over ``control_dt`` while RKMK4 takes ``substeps`` steps of
+``physics_dt``, and the obstacles move on. ``simulate`` closes the loop with a policy and records a
+:class:`Rollout` (the arrays of ``rollout.npz``, SPEC section 11).
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from auv_env.dynamics import VehicleParams, rkmk4_step
+from auv_env.world.scenario import Scenario, load_scenario
+from auv_env.world.state import FleetState
+
+__all__ = [
+    "POLICIES",
+    "Rollout",
+    "advance",
+    "initial_state",
+    "make_policy",
+    "register_policy",
+    "saturate",
+    "simulate",
+]
+
+#: Policy names and their entry points (``module:factory``), imported only when asked for, so that the
+#: simulator never depends on a policy package.
+POLICIES: dict[str, str] = {
+    "consensus_gyro": "baselines.consensus_gyro:ConsensusGyroPolicy",
+    "none": "baselines.zero:ZeroPolicy",
+}
+
+
+def register_policy(name: str, entry_point: str) -> None:
+    """Make ``simulate(..., policy=name)`` build ``entry_point`` (``"module:factory"``) with the scenario."""
+    if ":" not in entry_point:
+        raise ValueError(f"entry_point must look like 'module:factory', got {entry_point!r}")
+    POLICIES[name] = entry_point
+
+
+def make_policy(policy, scenario: Scenario):
+    """A policy object from a registered name, or ``policy`` itself if it is already callable."""
+    if callable(policy) and not isinstance(policy, str):
+        return policy
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; registered: {sorted(POLICIES)}")
+    module, factory = POLICIES[policy].split(":")
+    return getattr(importlib.import_module(module), factory)(scenario)
+
+
+def initial_state(scenario: Scenario) -> FleetState:
+    """The scenario's state at ``t = 0``."""
+    obs = scenario.obstacles
+    return FleetState(
+        0.0,
+        scenario.initial_pose.copy(),
+        scenario.initial_twist.copy(),
+        obs.centers.copy(),
+        obs.velocities.copy(),
+        obs.radii.copy(),
+    )
+
+
+def saturate(wrench: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
+    """The wrench clipped per axis at the vehicle's limits; unchanged where a limit is absent."""
+    out = np.array(wrench, dtype=np.float64)
+    if vehicle.max_torque is not None:
+        np.clip(out[..., :3], -vehicle.max_torque, vehicle.max_torque, out=out[..., :3])
+    if vehicle.max_force is not None:
+        np.clip(out[..., 3:], -vehicle.max_force, vehicle.max_force, out=out[..., 3:])
+    return out
+
+
+def advance(
+    state: FleetState, wrench: np.ndarray, scenario: Scenario, *, disturbance=None, current=None
+) -> FleetState:
+    """The state one control step later, under ``wrench (N, 6)`` held over the step."""
+    applied = saturate(wrench, scenario.vehicle)
+    pose, twist = rkmk4_step(
+        state.pose,
+        state.twist,
+        applied,
+        scenario.vehicle,
+        scenario.physics_dt,
+        disturbance=disturbance,
+        current=current,
+        substeps=scenario.substeps,
+    )
+    dt = scenario.control_dt
+    t = (round(state.t / dt) + 1) * dt  # whole control steps, without accumulated round-off
+    return FleetState(
+        t,
+        pose,
+        twist,
+        state.obstacle_center + dt * state.obstacle_velocity,
+        state.obstacle_velocity,
+        state.obstacle_radius,
+    )
+
+
+@dataclass
+class Rollout:
+    """A recorded simulation; arrays are indexed by sample ``0 .. T-1`` at ``t = 0, dt, ..., duration``.
+
+    ``wrench[s]`` is the wrench applied after sample ``s`` (the last row repeats the one before, so all
+    arrays have length ``T``). ``twin_active``, ``avoiding`` and ``gyro_rate`` are the controller's
+    diagnostics at each sample (False / 0 for policies without them).
+    """
+
+    scenario: Scenario
+    policy: str
+    t: np.ndarray
+    pose: np.ndarray
+    twist: np.ndarray
+    wrench: np.ndarray
+    obstacle_center: np.ndarray
+    obstacle_radius: np.ndarray
+    twin_active: np.ndarray
+    avoiding: np.ndarray
+    gyro_rate: np.ndarray
+    extras: dict = field(default_factory=dict)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays of ``rollout.npz``."""
+        return {
+            "t": self.t,
+            "pose": self.pose,
+            "twist": self.twist,
+            "wrench": self.wrench,
+            "obstacle_center": self.obstacle_center,
+            "obstacle_radius": self.obstacle_radius,
+            "twin_active": self.twin_active,
+            "avoiding": self.avoiding,
+            "gyro_rate": self.gyro_rate,
+            "slots": self.scenario.formation.slots,
+            "adjacency": self.scenario.formation.adjacency,
+            **self.extras,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``rollout.npz`` (``path`` is a directory or a file name)."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path.mkdir(parents=True, exist_ok=True)
+            path = path / "rollout.npz"
+        np.savez_compressed(path, **self.arrays())
+        return path
+
+
+def simulate(
+    scenario, policy="consensus_gyro", duration: float | None = None, *, progress: bool = False, overrides=()
+) -> Rollout:
+    """Run ``policy`` in closed loop on ``scenario`` for ``duration`` seconds (the scenario's by default).
+
+    Args:
+        scenario: a :class:`Scenario`, a built-in name or a path to a TOML file.
+        policy: a registered name (``"consensus_gyro"``, ``"none"``) or a policy object:
+            ``policy(state: FleetState) -> wrench (N, 6)``, with an optional ``reset(state)``.
+        duration: simulated seconds; a whole number of control steps.
+        progress: show a progress bar.
+        overrides: ``KEY=VALUE`` scenario overrides.
+    """
+    scn = load_scenario(scenario, overrides)
+    duration = scn.duration if duration is None else float(duration)
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    steps = round(duration / scn.control_dt)
+    if steps < 1 or abs(steps * scn.control_dt - duration) > 1e-9 * max(1.0, duration):
+        raise ValueError(
+            f"duration {duration} s is not a whole number of control steps of {scn.control_dt} s"
+        )
+    pol = make_policy(policy, scn)
+    state = initial_state(scn)
+    if hasattr(pol, "reset"):
+        pol.reset(state)
+    n, k, T = scn.n_auvs, len(scn.obstacles), steps + 1
+    t = np.empty(T)
+    pose = np.empty((T, n, 4, 4))
+    twist = np.empty((T, n, 6))
+    wrench = np.empty((T, n, 6))
+    centers = np.empty((T, k, 3))
+    twin = np.zeros((T, n), dtype=bool)
+    avoiding = np.zeros((T, n), dtype=bool)
+    rate = np.zeros((T, n))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps, desc=f"simulate {scn.name}", unit="step", leave=False)
+    for s in range(T):
+        t[s], pose[s], twist[s], centers[s] = state.t, state.pose, state.twist, state.obstacle_center
+        if s == steps:
+            wrench[s] = wrench[s - 1]
+            break
+        u = np.asarray(pol(state), dtype=np.float64)
+        if u.shape != (n, 6):
+            raise ValueError(f"policy returned a wrench of shape {u.shape}; expected ({n}, 6)")
+        wrench[s] = saturate(u, scn.vehicle)
+        diag = getattr(pol, "diagnostics", None) or {}
+        if diag:
+            twin[s], avoiding[s], rate[s] = diag["twin_active"], diag["avoiding"], diag["gyro_rate"]
+        state = advance(state, u, scn)
+        if bar is not None:
+            bar.update()
+    if bar is not None:
+        bar.close()
+    # like the wrench, the last sample's diagnostics repeat the one before
+    twin[-1], avoiding[-1], rate[-1] = twin[-2], avoiding[-2], rate[-2]
+    name = policy if isinstance(policy, str) else getattr(pol, "name", type(pol).__name__)
+    return Rollout(
+        scn, name, t, pose, twist, wrench, centers, scn.obstacles.radii.copy(), twin, avoiding, rate
+    )

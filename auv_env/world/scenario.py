@@ -1,0 +1,491 @@
+"""Scenarios: the TOML schema of SPEC section 11, its validation, the built-ins and ``--set`` overrides.
+
+A scenario is plain data: the vehicle, the controller's settings, the formation, the AUVs' initial
+states and the obstacles. Built-in scenarios are TOML files shipped in ``auv_env/scenarios``; a path
+to any ``.toml`` file with the same schema works the same way. Every invalid file raises
+:class:`ScenarioError` naming the key and what was expected.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import sys
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from auv_env import lie
+from auv_env.dynamics import VehicleParams
+from auv_env.world.formation import TOPOLOGIES, Formation, adjacency_matrix
+from auv_env.world.obstacles import PLANES, Obstacles, clearance
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = [
+    "ControllerConfig",
+    "Scenario",
+    "ScenarioError",
+    "apply_overrides",
+    "builtin_scenarios",
+    "load_scenario",
+    "scenario_from_dict",
+]
+
+
+class ScenarioError(ValueError):
+    """An invalid scenario: the message names the key and says what was expected."""
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Settings of the paper's controller (``[controller]`` in a scenario file).
+
+    Attributes:
+        k1: consensus gain on the relative pose ``X_ik`` (1/s^2).
+        k2: consensus gain on the relative twist ``e_ik`` (1/s).
+        bracket_weight: ``c_b``, weight of the Lie-bracket term (the paper's is 1).
+        v_max: ``V_max`` of the gyroscopic gain ``pi V_max / |d|`` (m/s).
+        detection_range: ``r_det`` (m): avoidance and the twin start within this in-plane distance.
+        safety_radius: ``r_s`` (m): a clearance below it is a collision.
+        virtual_twin: use the paper's triggering strategy (SPEC section 8).
+        avoidance_plane: ``"horizontal"`` (body ``b1-b2``, the paper's) or ``"vertical"`` (``b1-b3``).
+        obstacle_velocity: ``"own"`` (the paper's: the AUV's own velocity) or ``"relative"`` (the
+            velocity relative to a moving obstacle) in the gyroscopic law.
+        hysteresis: band (m) above ``r_det`` within which an active avoidance stays active and keeps
+            its turning direction; 0 (the paper's) switches exactly at ``r_det``.
+        inter_agent_avoidance: the paper's section 4.2 gyroscopic avoidance between AUVs (off, as in
+            the paper's simulations).
+        twin_pose_tolerance: ``|log(g_twin^-1 g_i)|`` below which the AUV has rejoined its twin.
+        twin_twist_tolerance: ``|xi_i - xi_twin|`` below which the AUV has rejoined its twin.
+    """
+
+    k1: float = 1.5
+    k2: float = 2.0
+    bracket_weight: float = 1.0
+    v_max: float = 2.0
+    detection_range: float = 1.5
+    safety_radius: float = 0.3
+    virtual_twin: bool = True
+    avoidance_plane: str = "horizontal"
+    obstacle_velocity: str = "own"
+    hysteresis: float = 0.0
+    inter_agent_avoidance: bool = False
+    twin_pose_tolerance: float = 1e-3
+    twin_twist_tolerance: float = 1e-3
+
+    def __post_init__(self) -> None:
+        for name in (
+            "k1",
+            "k2",
+            "v_max",
+            "detection_range",
+            "safety_radius",
+            "twin_pose_tolerance",
+            "twin_twist_tolerance",
+        ):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)
+            ):
+                raise ScenarioError(f"controller.{name}: expected a positive finite number, got {value!r}")
+        for name in ("bracket_weight", "hysteresis"):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value >= 0)
+            ):
+                raise ScenarioError(f"controller.{name}: expected a finite number >= 0, got {value!r}")
+        for name in ("virtual_twin", "inter_agent_avoidance"):
+            if not isinstance(getattr(self, name), bool):
+                raise ScenarioError(f"controller.{name}: expected true or false, got {getattr(self, name)!r}")
+        if self.avoidance_plane not in PLANES:
+            raise ScenarioError(
+                f"controller.avoidance_plane: expected one of {sorted(PLANES)}, got {self.avoidance_plane!r}"
+            )
+        if self.obstacle_velocity not in ("own", "relative"):
+            raise ScenarioError(
+                f"controller.obstacle_velocity: expected 'own' or 'relative', got {self.obstacle_velocity!r}"
+            )
+        if self.safety_radius >= self.detection_range:
+            raise ScenarioError(
+                f"controller.safety_radius ({self.safety_radius}) must be below controller.detection_range "
+                f"({self.detection_range})"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """Everything a simulation needs; build it with :func:`load_scenario` or :func:`scenario_from_dict`.
+
+    Attributes:
+        name: scenario name.
+        duration: simulated time (s).
+        control_dt: one control step / env step (s).
+        physics_dt: integrator step (s); ``control_dt`` is a whole multiple of it.
+        vehicle: the vehicle, shared by every AUV.
+        controller: the reference controller's settings.
+        formation: slots and topology.
+        initial_pose: ``(N, 4, 4)``.
+        initial_twist: ``(N, 6)`` body twists ``(Omega, v)``.
+        obstacles: spheres and their constant velocities.
+        raw: the validated dictionary the scenario was built from (TOML-shaped), for provenance.
+    """
+
+    name: str
+    duration: float
+    control_dt: float
+    physics_dt: float
+    vehicle: VehicleParams
+    controller: ControllerConfig
+    formation: Formation
+    initial_pose: np.ndarray
+    initial_twist: np.ndarray
+    obstacles: Obstacles
+    description: str = ""
+    raw: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n_auvs(self) -> int:
+        return self.initial_pose.shape[0]
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control step."""
+        return round(self.control_dt / self.physics_dt)
+
+    @property
+    def n_steps(self) -> int:
+        """Control steps in ``duration``."""
+        return round(self.duration / self.control_dt)
+
+    def with_overrides(self, *assignments: str) -> Scenario:
+        """A new scenario with ``KEY=VALUE`` overrides applied (see :func:`apply_overrides`)."""
+        return scenario_from_dict(apply_overrides(self.raw, assignments))
+
+
+# ---- parsing helpers -------------------------------------------------------------------------------
+
+_TOP_KEYS = (
+    "name",
+    "description",
+    "duration",
+    "control_dt",
+    "physics_dt",
+    "vehicle",
+    "controller",
+    "formation",
+    "auv",
+    "obstacle",
+)
+_VEHICLE_KEYS = ("inertia", "mass", "damping", "damping_quadratic", "max_torque", "max_force")
+_FORMATION_KEYS = ("topology", "adjacency", "slots")
+_SLOT_KEYS = ("position", "rotvec")
+_AUV_KEYS = ("position", "rotvec", "twist")
+_OBSTACLE_KEYS = ("center", "radius", "velocity")
+
+
+def _table(value: Any, path: str, allowed: tuple[str, ...]) -> dict:
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{path}: expected a table, got {type(value).__name__}")
+    unknown = sorted(set(value) - set(allowed))
+    if unknown:
+        where = f"{path}." if path else ""
+        raise ScenarioError(
+            f"unknown key(s) {', '.join(where + k for k in unknown)}; expected one of {', '.join(allowed)}"
+        )
+    return value
+
+
+def _tables(value: Any, path: str, allowed: tuple[str, ...]) -> list[dict]:
+    if not isinstance(value, list):
+        raise ScenarioError(f"{path}: expected an array of tables ([[{path}]]), got {type(value).__name__}")
+    return [_table(v, f"{path}[{i}]", allowed) for i, v in enumerate(value)]
+
+
+def _number(value: Any, path: str, *, positive: bool = False, minimum: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{path}: expected a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ScenarioError(f"{path}: expected a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise ScenarioError(f"{path}: expected a positive number, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise ScenarioError(f"{path}: expected a number >= {minimum}, got {value!r}")
+    return value
+
+
+def _vector(value: Any, path: str, length: int) -> np.ndarray:
+    if not isinstance(value, (list, tuple)) or len(value) != length:
+        got = f"{len(value)} entries" if isinstance(value, (list, tuple)) else repr(value)
+        raise ScenarioError(f"{path}: expected a list of {length} numbers, got {got}")
+    return np.array([_number(v, f"{path}[{i}]") for i, v in enumerate(value)])
+
+
+def _matrix_or_diagonal(value: Any, path: str, n: int) -> np.ndarray:
+    if isinstance(value, list) and value and isinstance(value[0], list):
+        if len(value) != n:
+            raise ScenarioError(
+                f"{path}: expected {n} diagonal entries or an {n}x{n} matrix, got {len(value)} rows"
+            )
+        return np.array([_vector(row, f"{path}[{i}]", n) for i, row in enumerate(value)])
+    return _vector(value, path, n)
+
+
+def _limit(value: Any, path: str) -> np.ndarray:
+    if isinstance(value, list):
+        v = _vector(value, path, 3)
+    else:
+        v = np.full(3, _number(value, path))
+    if (v <= 0).any():
+        raise ScenarioError(f"{path}: expected positive limits, got {v.tolist()}")
+    return v
+
+
+def _vehicle(raw: dict) -> VehicleParams:
+    t = _table(raw, "vehicle", _VEHICLE_KEYS)
+    paper = VehicleParams.paper()
+    kwargs = {
+        "inertia": _matrix_or_diagonal(t["inertia"], "vehicle.inertia", 3)
+        if "inertia" in t
+        else paper.inertia,
+        "mass": _matrix_or_diagonal(t["mass"], "vehicle.mass", 3) if "mass" in t else paper.mass,
+        "damping": _matrix_or_diagonal(t["damping"], "vehicle.damping", 6)
+        if "damping" in t
+        else paper.damping,
+    }
+    if "damping_quadratic" in t:
+        kwargs["damping_quadratic"] = _vector(t["damping_quadratic"], "vehicle.damping_quadratic", 6)
+    for key in ("max_torque", "max_force"):
+        if key in t:
+            kwargs[key] = _limit(t[key], f"vehicle.{key}")
+    try:
+        return VehicleParams(**kwargs)
+    except ValueError as err:
+        raise ScenarioError(str(err).replace("VehicleParams.", "vehicle.")) from err
+
+
+def _controller(raw: dict) -> ControllerConfig:
+    allowed = tuple(f.name for f in fields(ControllerConfig))
+    t = _table(raw, "controller", allowed)
+    return ControllerConfig(**t)
+
+
+def _formation(raw: dict, n: int) -> Formation:
+    t = _table(raw, "formation", _FORMATION_KEYS)
+    if "topology" in t and "adjacency" in t:
+        raise ScenarioError("formation: give either formation.topology or formation.adjacency, not both")
+    if "adjacency" in t:
+        a = t["adjacency"]
+        if not isinstance(a, list) or len(a) != n:
+            raise ScenarioError(f"formation.adjacency: expected {n} rows (one per AUV), got {a!r}")
+        adjacency = np.array([_vector(row, f"formation.adjacency[{i}]", n) for i, row in enumerate(a)])
+        topology = "custom"
+    else:
+        topology = t.get("topology", "complete")
+        if topology not in TOPOLOGIES:
+            raise ScenarioError(f"formation.topology: expected one of {list(TOPOLOGIES)}, got {topology!r}")
+        adjacency = adjacency_matrix(topology, n)
+    if "slots" not in t:
+        raise ScenarioError("formation.slots: missing; expected one { position, rotvec } table per AUV")
+    slots = _tables(t["slots"], "formation.slots", _SLOT_KEYS)
+    if len(slots) != n:
+        raise ScenarioError(
+            f"formation.slots: {len(slots)} slots for {n} AUVs; expected one slot per [[auv]]"
+        )
+    positions = np.array(
+        [
+            _vector(s.get("position", [0, 0, 0]), f"formation.slots[{i}].position", 3)
+            for i, s in enumerate(slots)
+        ]
+    )
+    rotvecs = np.array(
+        [_vector(s.get("rotvec", [0, 0, 0]), f"formation.slots[{i}].rotvec", 3) for i, s in enumerate(slots)]
+    )
+    try:
+        return Formation(lie.se3_from_rotvec(rotvecs, positions), adjacency, topology)
+    except ValueError as err:
+        raise ScenarioError(f"formation: {err}") from err
+
+
+def _check_spawns(scn: Scenario) -> None:
+    r_s = scn.controller.safety_radius
+    x = scn.initial_pose[:, :3, 3]
+    if len(scn.obstacles):
+        c = clearance(x, scn.obstacles.centers, scn.obstacles.radii)
+        bad = np.argwhere(c < r_s)
+        if bad.size:
+            i, k = bad[0]
+            raise ScenarioError(
+                f"auv[{i}].position: spawns {c[i, k]:.3g} m from the surface of obstacle[{k}], inside the "
+                f"safety radius {r_s}"
+            )
+    gaps = np.linalg.norm(x[:, None] - x[None], axis=-1) + np.diag(np.full(len(x), np.inf))
+    bad = np.argwhere(gaps < r_s)
+    if bad.size:
+        i, j = bad[0]
+        raise ScenarioError(
+            f"auv[{j}].position: spawns {gaps[i, j]:.3g} m from auv[{i}], within its safety radius {r_s}"
+        )
+
+
+def scenario_from_dict(raw: dict) -> Scenario:
+    """Validate a TOML-shaped dictionary and build the :class:`Scenario`."""
+    raw = copy.deepcopy(raw)
+    top = _table(raw, "", _TOP_KEYS)
+    if "auv" not in top:
+        raise ScenarioError("auv: missing; expected one [[auv]] table per AUV")
+    auvs = _tables(top["auv"], "auv", _AUV_KEYS)
+    n = len(auvs)
+    if n < 2:
+        raise ScenarioError(f"auv: expected at least 2 [[auv]] tables, got {n}")
+    positions = np.array(
+        [_vector(a.get("position", [0, 0, 0]), f"auv[{i}].position", 3) for i, a in enumerate(auvs)]
+    )
+    rotvecs = np.array(
+        [_vector(a.get("rotvec", [0, 0, 0]), f"auv[{i}].rotvec", 3) for i, a in enumerate(auvs)]
+    )
+    twists = np.array([_vector(a.get("twist", [0] * 6), f"auv[{i}].twist", 6) for i, a in enumerate(auvs)])
+    obstacles_raw = _tables(top.get("obstacle", []), "obstacle", _OBSTACLE_KEYS)
+    for i, o in enumerate(obstacles_raw):
+        for key in ("center", "radius"):
+            if key not in o:
+                raise ScenarioError(f"obstacle[{i}].{key}: missing")
+    obstacles = Obstacles(
+        centers=np.array(
+            [_vector(o["center"], f"obstacle[{i}].center", 3) for i, o in enumerate(obstacles_raw)]
+        ).reshape(-1, 3),
+        radii=np.array(
+            [
+                _number(o["radius"], f"obstacle[{i}].radius", positive=True)
+                for i, o in enumerate(obstacles_raw)
+            ]
+        ),
+        velocities=np.array(
+            [
+                _vector(o.get("velocity", [0, 0, 0]), f"obstacle[{i}].velocity", 3)
+                for i, o in enumerate(obstacles_raw)
+            ]
+        ).reshape(-1, 3),
+    )
+    duration = _number(top.get("duration", 50.0), "duration", positive=True)
+    control_dt = _number(top.get("control_dt", 0.1), "control_dt", positive=True)
+    physics_dt = _number(top.get("physics_dt", control_dt), "physics_dt", positive=True)
+    ratio = control_dt / physics_dt
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ScenarioError(
+            f"physics_dt: control_dt ({control_dt}) must be a whole multiple of physics_dt ({physics_dt})"
+        )
+    name = top.get("name", "unnamed")
+    if not isinstance(name, str):
+        raise ScenarioError(f"name: expected a string, got {name!r}")
+    scn = Scenario(
+        name=name,
+        duration=duration,
+        control_dt=control_dt,
+        physics_dt=physics_dt,
+        vehicle=_vehicle(top.get("vehicle", {})),
+        controller=_controller(top.get("controller", {})),
+        formation=_formation(top.get("formation", {}), n),
+        initial_pose=lie.se3_from_rotvec(rotvecs, positions),
+        initial_twist=twists,
+        obstacles=obstacles,
+        description=str(top.get("description", "")),
+        raw=raw,
+    )
+    _check_spawns(scn)
+    return scn
+
+
+# ---- overrides -------------------------------------------------------------------------------------
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word is a string: --set controller.avoidance_plane=vertical
+
+
+def apply_overrides(raw: dict, assignments) -> dict:
+    """Apply ``KEY=VALUE`` assignments to a TOML-shaped dict; returns a new dict.
+
+    ``KEY`` is dotted; integers index arrays of tables: ``controller.k1=0.5``, ``duration=20``,
+    ``auv.0.twist=[0, 0, 0, 1, 0, 0]``, ``obstacle.1.radius=1.5``. ``VALUE`` is a TOML value; a bare
+    word is taken as a string.
+    """
+    raw = copy.deepcopy(raw)
+    for assignment in assignments:
+        if "=" not in assignment:
+            raise ScenarioError(f"--set {assignment!r}: expected KEY=VALUE, e.g. controller.k1=0.5")
+        key, text = assignment.split("=", 1)
+        parts = key.strip().split(".")
+        node: Any = raw
+        for depth, part in enumerate(parts[:-1]):
+            where = ".".join(parts[: depth + 1])
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise ScenarioError(f"--set {key}: {where} indexes {len(node)} entries")
+                node = node[int(part)]
+            else:
+                node = node.setdefault(part, {})
+        last = parts[-1]
+        value = _parse_value(text.strip())
+        if isinstance(node, list):
+            if not last.isdigit() or int(last) >= len(node):
+                raise ScenarioError(f"--set {key}: the index must be below {len(node)}")
+            node[int(last)] = value
+        elif isinstance(node, dict):
+            node[last] = value
+        else:
+            raise ScenarioError(f"--set {key}: {'.'.join(parts[:-1])} is not a table")
+    return raw
+
+
+# ---- loading ---------------------------------------------------------------------------------------
+
+
+def builtin_scenarios() -> dict[str, str]:
+    """Names of the built-in scenarios and their one-line descriptions."""
+    out = {}
+    for entry in sorted(resources.files("auv_env.scenarios").iterdir(), key=lambda p: p.name):
+        if entry.name.endswith(".toml"):
+            raw = tomllib.loads(entry.read_text())
+            out[entry.name[: -len(".toml")]] = raw.get("description", "")
+    return out
+
+
+def _read_raw(source: str | Path) -> dict:
+    path = Path(source)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ScenarioError(f"scenario file {str(path)!r} does not exist")
+        text = path.read_text()
+    else:
+        names = builtin_scenarios()
+        if str(source) not in names:
+            raise ScenarioError(
+                f"unknown scenario {str(source)!r}; built-ins are {sorted(names)}, or give a .toml path"
+            )
+        text = resources.files("auv_env.scenarios").joinpath(f"{source}.toml").read_text()
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{source}: not valid TOML: {err}") from err
+
+
+def load_scenario(source: str | Path | Scenario, overrides=()) -> Scenario:
+    """A built-in scenario by name, or a TOML file by path, with optional ``KEY=VALUE`` overrides."""
+    if isinstance(source, Scenario):
+        return source.with_overrides(*overrides) if overrides else source
+    return scenario_from_dict(apply_overrides(_read_raw(source), overrides))

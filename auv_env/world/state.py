@@ -1,0 +1,66 @@
+"""The fleet's physical state at one instant: what the simulator advances and the policies read."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["FleetState"]
+
+
+class FleetState(NamedTuple):
+    """State of ``N`` AUVs and ``K`` obstacles at time ``t``.
+
+    Attributes:
+        t: time (s).
+        pose: ``(N, 4, 4)`` poses in SE(3) (body to inertial).
+        twist: ``(N, 6)`` body twists ``(Omega, v)`` (rad/s, m/s).
+        obstacle_center: ``(K, 3)`` inertial centres (m) at ``t``.
+        obstacle_velocity: ``(K, 3)`` inertial velocities (m/s).
+        obstacle_radius: ``(K,)`` radii (m).
+    """
+
+    t: float
+    pose: np.ndarray
+    twist: np.ndarray
+    obstacle_center: np.ndarray
+    obstacle_velocity: np.ndarray
+    obstacle_radius: np.ndarray
+
+    @property
+    def n_auvs(self) -> int:
+        return self.pose.shape[0]
+
+    def to_vector(self) -> np.ndarray:
+        """Flat float64 ``[t, pose (16 N), twist (6 N), centers (3 K), velocities (3 K), radii (K)]``."""
+        return np.concatenate(
+            [
+                [self.t],
+                self.pose.ravel(),
+                self.twist.ravel(),
+                self.obstacle_center.ravel(),
+                self.obstacle_velocity.ravel(),
+                self.obstacle_radius.ravel(),
+            ]
+        )
+
+    @classmethod
+    def from_vector(cls, vector, n_auvs: int, n_obstacles: int) -> FleetState:
+        """Inverse of :meth:`to_vector`."""
+        v = np.asarray(vector, dtype=np.float64)
+        expected = 1 + 22 * n_auvs + 7 * n_obstacles
+        if v.shape != (expected,):
+            raise ValueError(
+                f"a state of {n_auvs} AUVs and {n_obstacles} obstacles has {expected} entries, got {v.shape}"
+            )
+        n, k = n_auvs, n_obstacles
+        cut = np.cumsum([1, 16 * n, 6 * n, 3 * k, 3 * k])
+        return cls(
+            float(v[0]),
+            v[cut[0] : cut[1]].reshape(n, 4, 4).copy(),
+            v[cut[1] : cut[2]].reshape(n, 6).copy(),
+            v[cut[2] : cut[3]].reshape(k, 3).copy(),
+            v[cut[3] : cut[4]].reshape(k, 3).copy(),
+            v[cut[4] :].copy(),
+        )

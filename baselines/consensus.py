@@ -1,0 +1,154 @@
+"""The paper's consensus formation law on SE(3) (eq. 24-34, signs restored; SPEC section 6).
+
+Transformed ("formation-frame") system: ``gt_i = g_i gbar_i^-1``, ``xit_i = Ad(gbar_i) xi_i``. For each
+neighbour ``k`` of ``i``:
+
+    gt_ik = gt_i^-1 gt_k,   X_ik = log(gt_ik),   e_ik = Ad(gt_ik) xit_k - xit_i
+    w_i   = sum_k abar_ik (k1 X_ik + k2 e_ik + c_b [xit_i, -e_ik])      transformed acceleration
+    a_i   = Ad(gbar_i^-1) w_i                                            body acceleration
+    phi_i = I a_i - ad(xi_i)^T I xi_i + D(xi_i) xi_i                      feedback-linearising wrench
+
+An agent reads only the neighbours with ``abar_ik > 0``: the law is decentralised in information.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from auv_env.dynamics.rigid_body import inverse_dynamics_into
+from auv_env.lie import kernels as lk
+
+__all__ = ["consensus_kernel", "relative_state_into"]
+
+
+@njit(cache=True, error_model="numpy")
+def transformed_into(pose, twist, slot, slot_inv, gt_out, xit_out):
+    """``gt = g gbar^-1`` and ``xit = Ad(gbar) xi`` for one agent."""
+    lk.se3_compose_into(pose, slot_inv, gt_out)
+    lk.Ad_apply_into(slot, twist, xit_out)
+
+
+@njit(cache=True, error_model="numpy")
+def relative_state_into(gt_i_inv, xit_i, gt_k, xit_k, rel_pose, X_out, e_out):
+    """``X_ik = log(gt_i^-1 gt_k)`` and ``e_ik = Ad(gt_ik) xit_k - xit_i`` (also the env's observation)."""
+    lk.se3_compose_into(gt_i_inv, gt_k, rel_pose)
+    lk.se3_log_into(rel_pose, X_out)
+    lk.Ad_apply_into(rel_pose, xit_k, e_out)
+    for j in range(6):
+        e_out[j] -= xit_i[j]
+
+
+@njit(cache=True, error_model="numpy")
+def _accumulate_pair(gt_i_inv, xit_i, gt_k, xit_k, weight, k1, k2, c_b, rel_pose, X, e, bracket, w_out):
+    relative_state_into(gt_i_inv, xit_i, gt_k, xit_k, rel_pose, X, e)
+    for j in range(6):
+        e[j] = -e[j]
+    lk.bracket_into(xit_i, e, bracket)  # [xit_i, -e_ik]
+    for j in range(6):
+        w_out[j] += weight * (k1 * X[j] - k2 * e[j] + c_b * bracket[j])
+
+
+@njit(cache=True, error_model="numpy")
+def consensus_kernel(
+    pose,
+    twist,
+    twin_active,
+    twin_pose,
+    twin_twist,
+    slots,
+    slots_inv,
+    weights,
+    k1,
+    k2,
+    c_b,
+    extra_acceleration,
+    inertia,
+    damping,
+    damping_quad,
+    wrench_out,
+    twin_wrench_out,
+):
+    """Wrenches of the real AUVs and of their virtual twins (SPEC sections 6 and 8).
+
+    Agent ``k`` is represented to its neighbours by its twin while ``twin_active[k]``. A real AUV with an
+    active twin tracks the twin alone (weight 1, same slot); every other real AUV and every twin follows
+    the consensus law over its neighbours' representatives. ``extra_acceleration (N, 6)`` (the
+    gyroscopic term) is added to the real AUVs' body accelerations only. Twins' wrenches are written
+    only where ``twin_active``.
+    """
+    n = pose.shape[0]
+    gt = np.empty((n, 4, 4))  # representatives: twin if active, else the real AUV
+    xit = np.empty((n, 6))
+    for a in range(n):
+        if twin_active[a]:
+            transformed_into(twin_pose[a], twin_twist[a], slots[a], slots_inv[a], gt[a], xit[a])
+        else:
+            transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt[a], xit[a])
+    gt_self = np.empty((4, 4))
+    gt_self_inv = np.empty((4, 4))
+    xit_self = np.empty(6)
+    rel_pose = np.empty((4, 4))
+    X = np.empty(6)
+    e = np.empty(6)
+    bracket = np.empty(6)
+    w = np.empty(6)
+    acc = np.empty(6)
+    work = np.empty((3, 6))
+    for a in range(n):
+        # the real AUV
+        w[:] = 0.0
+        if twin_active[a]:
+            transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt_self, xit_self)
+            lk.se3_inv_into(gt_self, gt_self_inv)
+            _accumulate_pair(
+                gt_self_inv, xit_self, gt[a], xit[a], 1.0, k1, k2, c_b, rel_pose, X, e, bracket, w
+            )
+        else:
+            lk.se3_inv_into(gt[a], gt_self_inv)
+            for k in range(n):
+                if weights[a, k] > 0.0:
+                    _accumulate_pair(
+                        gt_self_inv,
+                        xit[a],
+                        gt[k],
+                        xit[k],
+                        weights[a, k],
+                        k1,
+                        k2,
+                        c_b,
+                        rel_pose,
+                        X,
+                        e,
+                        bracket,
+                        w,
+                    )
+        lk.Ad_inv_apply_into(slots[a], w, acc)
+        for j in range(6):
+            acc[j] += extra_acceleration[a, j]
+        inverse_dynamics_into(twist[a], acc, inertia, damping, damping_quad, work, wrench_out[a])
+        # its twin, if any: the consensus law over the neighbours' representatives, no avoidance
+        if twin_active[a]:
+            w[:] = 0.0
+            lk.se3_inv_into(gt[a], gt_self_inv)
+            for k in range(n):
+                if weights[a, k] > 0.0:
+                    _accumulate_pair(
+                        gt_self_inv,
+                        xit[a],
+                        gt[k],
+                        xit[k],
+                        weights[a, k],
+                        k1,
+                        k2,
+                        c_b,
+                        rel_pose,
+                        X,
+                        e,
+                        bracket,
+                        w,
+                    )
+            lk.Ad_inv_apply_into(slots[a], w, acc)
+            inverse_dynamics_into(
+                twin_twist[a], acc, inertia, damping, damping_quad, work, twin_wrench_out[a]
+            )

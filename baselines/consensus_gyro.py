@@ -1,0 +1,271 @@
+"""The paper's controller as a scripted policy: consensus formation + gyroscopic avoidance + virtual twin.
+
+``ConsensusGyroPolicy(scenario)`` maps a :class:`~auv_env.world.state.FleetState` to body wrenches
+``(N, 6)`` (``(tau, u)``, N m and N). It is stateful (the virtual twins and the hysteresis memory live in
+it) and advances its twins by one control step per call, so call it once per control step, in order,
+after :meth:`reset`.
+
+Information: AUV ``i``'s command depends on its own state, the states its neighbours broadcast (their
+twins' while those exist) and the obstacles within its detection range; nothing else is read.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from auv_env import lie
+from auv_env.dynamics import VehicleParams, rkmk4_step
+from auv_env.world.obstacles import NO_SECTION, PLANES, plane_sections
+from auv_env.world.scenario import ControllerConfig, Scenario
+from auv_env.world.state import FleetState
+from baselines.consensus import consensus_kernel
+from baselines.gyroscopic import gyro_rate_scalar, inter_agent_direction
+
+__all__ = ["ConsensusGyroPolicy"]
+
+
+@njit(cache=True, error_model="numpy")
+def gyroscopic_kernel(
+    pose,
+    twist,
+    d_plane,
+    distance,
+    status,
+    obstacle_velocity,
+    axes,
+    detection_range,
+    v_max,
+    hysteresis,
+    relative,
+    was_active,
+    last_sign,
+    last_obstacle,
+    acc_out,
+    rate_out,
+    obstacle_out,
+    detected_out,
+):
+    """Gyroscopic body acceleration of each AUV from the nearest triggering obstacle (SPEC section 7).
+
+    With ``hysteresis > 0`` an AUV that was avoiding keeps a detection range widened by the band and,
+    against the same obstacle, its turning direction. ``acc_out (N, 6)`` gets the acceleration in the
+    translational part; ``rate_out`` is ``w``; ``obstacle_out`` the acting obstacle or -1;
+    ``detected_out`` whether any obstacle is within the (widened) detection range.
+    """
+    n = pose.shape[0]
+    k_count = d_plane.shape[1]
+    a0 = axes[0]
+    a1 = axes[1]
+    for i in range(n):
+        r_det = detection_range + (hysteresis if was_active[i] else 0.0)
+        for j in range(6):
+            acc_out[i, j] = 0.0
+        rate_out[i] = 0.0
+        obstacle_out[i] = -1
+        detected_out[i] = False
+        best = -1
+        best_dist = math.inf
+        best_q0 = 0.0
+        best_q1 = 0.0
+        for k in range(k_count):
+            if status[i, k] == NO_SECTION:
+                continue
+            if distance[i, k] <= r_det:
+                detected_out[i] = True
+            q0 = twist[i, 3 + a0]
+            q1 = twist[i, 3 + a1]
+            if relative:  # velocity relative to the obstacle, in body coordinates
+                for m in range(3):
+                    q0 -= pose[i, m, a0] * obstacle_velocity[k, m]
+                    q1 -= pose[i, m, a1] * obstacle_velocity[k, m]
+            d0 = d_plane[i, k, 0]
+            d1 = d_plane[i, k, 1]
+            if distance[i, k] <= r_det and d0 * q0 + d1 * q1 > 0.0 and distance[i, k] < best_dist:
+                best = k
+                best_dist = distance[i, k]
+                best_q0 = q0
+                best_q1 = q1
+        if best >= 0:
+            keep = last_sign[i] if (hysteresis > 0.0 and was_active[i] and last_obstacle[i] == best) else 0.0
+            w = gyro_rate_scalar(
+                d_plane[i, best, 0], d_plane[i, best, 1], best_q0, best_q1, r_det, v_max, keep
+            )
+            rate_out[i] = w
+            obstacle_out[i] = best
+            acc_out[i, 3 + a0] = -w * best_q1
+            acc_out[i, 3 + a1] = w * best_q0
+
+
+class ConsensusGyroPolicy:
+    """The paper's reference controller (SPEC sections 6-8) as a policy: ``wrench = policy(state)``.
+
+    Args:
+        scenario: gives the formation, the control step and the default controller settings.
+        config: controller settings; the scenario's ``[controller]`` by default.
+        model: the vehicle model the controller inverts; the scenario's vehicle by default (a different
+            one models a mismatch between the controller and the true vehicle).
+
+    After each call, :attr:`diagnostics` holds what the controller did: ``twin_active``, ``avoiding``,
+    ``gyro_rate`` (rad/s), ``obstacle`` (acting obstacle or -1), ``twin_pose``, ``twin_twist``.
+    """
+
+    name = "consensus_gyro"
+
+    def __init__(
+        self, scenario: Scenario, config: ControllerConfig | None = None, model: VehicleParams | None = None
+    ) -> None:
+        self.scenario = scenario
+        self.config = scenario.controller if config is None else config
+        self.model = scenario.vehicle if model is None else model
+        formation = scenario.formation
+        self.n = formation.n
+        self._slots = np.ascontiguousarray(formation.slots)
+        self._slots_inv = lie.se3_inv(self._slots)
+        self._weights = np.ascontiguousarray(formation.weights)
+        self._axes = np.array(PLANES[self.config.avoidance_plane], dtype=np.int64)
+        self.reset()
+
+    # ---- state ----------------------------------------------------------------------------------
+    def reset(self, state: FleetState | None = None) -> None:
+        """Forget twins and hysteresis; ``state`` is accepted for the policy protocol and unused."""
+        n = self.n
+        self._twin_active = np.zeros(n, dtype=bool)
+        self._twin_pose = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+        self._twin_twist = np.zeros((n, 6))
+        self._was_avoiding = np.zeros(n, dtype=bool)
+        self._last_sign = np.zeros(n)
+        self._last_obstacle = np.full(n, -1, dtype=np.int64)
+        self.diagnostics: dict[str, np.ndarray] = {}
+
+    def __call__(self, state: FleetState) -> np.ndarray:
+        cfg = self.config
+        pose = np.ascontiguousarray(state.pose, dtype=np.float64)
+        twist = np.ascontiguousarray(state.twist, dtype=np.float64)
+        if pose.shape != (self.n, 4, 4) or twist.shape != (self.n, 6):
+            raise ValueError(
+                f"{self.name}: expected poses ({self.n}, 4, 4) and twists ({self.n}, 6), got {pose.shape} "
+                f"and {twist.shape}"
+            )
+        n = self.n
+        extra = np.zeros((n, 6))
+        rate = np.zeros(n)
+        obstacle = np.full(n, -1, dtype=np.int64)
+        detected = np.zeros(n, dtype=bool)
+        if len(state.obstacle_radius):
+            sec = plane_sections(pose, state.obstacle_center, state.obstacle_radius, cfg.avoidance_plane)
+            gyroscopic_kernel(
+                pose,
+                twist,
+                sec.d_plane,
+                sec.distance,
+                sec.status,
+                np.ascontiguousarray(state.obstacle_velocity, dtype=np.float64),
+                self._axes,
+                cfg.detection_range,
+                cfg.v_max,
+                cfg.hysteresis,
+                cfg.obstacle_velocity == "relative",
+                self._was_avoiding,
+                self._last_sign,
+                self._last_obstacle,
+                extra,
+                rate,
+                obstacle,
+                detected,
+            )
+        if cfg.inter_agent_avoidance:
+            agent_rate = self._inter_agent_rates(pose, twist)
+            rate = rate + agent_rate
+            a0, a1 = 3 + self._axes[0], 3 + self._axes[1]
+            extra[:, a0] -= agent_rate * twist[:, a1]
+            extra[:, a1] += agent_rate * twist[:, a0]
+        avoiding = rate != 0.0
+        self._was_avoiding = avoiding
+        self._last_sign = np.sign(rate)
+        self._last_obstacle = obstacle
+        if cfg.virtual_twin:
+            self._update_twins(pose, twist, detected)
+        wrench = np.empty((n, 6))
+        twin_wrench = np.zeros((n, 6))
+        m = self.model
+        consensus_kernel(
+            pose,
+            twist,
+            self._twin_active,
+            self._twin_pose,
+            self._twin_twist,
+            self._slots,
+            self._slots_inv,
+            self._weights,
+            cfg.k1,
+            cfg.k2,
+            cfg.bracket_weight,
+            extra,
+            m.generalised_inertia,
+            m.damping,
+            m.damping_quadratic,
+            wrench,
+            twin_wrench,
+        )
+        self.diagnostics = {
+            "twin_active": self._twin_active.copy(),
+            "avoiding": avoiding,
+            "gyro_rate": rate,
+            "obstacle": obstacle,
+            "twin_pose": self._twin_pose.copy(),
+            "twin_twist": self._twin_twist.copy(),
+        }
+        if self._twin_active.any():  # the twins live in the controller: advance them on its model
+            active = self._twin_active
+            self._twin_pose[active], self._twin_twist[active] = rkmk4_step(
+                self._twin_pose[active],
+                self._twin_twist[active],
+                twin_wrench[active],
+                m,
+                self.scenario.physics_dt,
+                substeps=self.scenario.substeps,
+            )
+        return wrench
+
+    # ---- the virtual twin (SPEC section 8) ------------------------------------------------------
+    def _update_twins(self, pose: np.ndarray, twist: np.ndarray, detected: np.ndarray) -> None:
+        """Create a twin on detection; retire it once clear of obstacles and back on the twin."""
+        new = detected & ~self._twin_active
+        if new.any():
+            self._twin_pose[new] = pose[new]
+            self._twin_twist[new] = twist[new]
+            self._twin_active |= new
+        ending = self._twin_active & ~detected
+        if ending.any():
+            idx = np.flatnonzero(ending)
+            pose_err = np.linalg.norm(lie.se3_log(lie.se3_inv(self._twin_pose[idx]) @ pose[idx]), axis=-1)
+            twist_err = np.linalg.norm(twist[idx] - self._twin_twist[idx], axis=-1)
+            done = (pose_err < self.config.twin_pose_tolerance) & (
+                twist_err < self.config.twin_twist_tolerance
+            )
+            self._twin_active[idx[done]] = False
+
+    # ---- inter-agent avoidance (paper sec. 4.2, off by default) ---------------------------------
+    def _inter_agent_rates(self, pose: np.ndarray, twist: np.ndarray) -> np.ndarray:
+        """``w`` of each AUV from the mean position and velocity of the AUVs within detection range."""
+        cfg = self.config
+        a0, a1 = self._axes[0], self._axes[1]
+        x = pose[:, :3, 3]
+        v_world = np.einsum("nij,nj->ni", pose[:, :3, :3], twist[:, 3:])
+        gap = np.linalg.norm(x[:, None] - x[None], axis=-1) - 2 * cfg.safety_radius
+        np.fill_diagonal(gap, np.inf)
+        rates = np.zeros(self.n)
+        for i in range(self.n):
+            near = gap[i] <= cfg.detection_range
+            if not near.any():
+                continue
+            R_t = pose[i, :3, :3].T
+            q21 = R_t @ (x[near].mean(axis=0) - x[i])
+            v2 = R_t @ v_world[near].mean(axis=0)
+            v1 = twist[i, 3:]
+            f = inter_agent_direction(q21[a0], q21[a1], v1[a0], v1[a1], v2[a0], v2[a1])
+            rates[i] = f * math.pi * cfg.v_max / max(gap[i][near].min(), 1e-6)
+        return rates
