@@ -77,7 +77,10 @@ def write_figures(rollout, out_dir: str | Path) -> list[Path]:
         if np.ptp(rollout.obstacle_center[:, k], axis=0).max() > 0:
             ax.plot(*rollout.obstacle_center[:, k].T, color="0.4", linestyle=":", linewidth=1)
     ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=f"Trajectories: {title}")
-    ax.set_aspect("equal")
+    ax.set_aspect("equal")  # true geometry (spheres look round); few depth ticks on the flat box
+    from matplotlib.ticker import MaxNLocator
+
+    ax.zaxis.set_major_locator(MaxNLocator(2))
     ax.legend(loc="upper left")
     written.append(_save(fig, out_dir / "trajectories.png"))
 

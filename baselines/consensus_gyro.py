@@ -39,6 +39,7 @@ def gyroscopic_kernel(
     detection_range,
     v_max,
     hysteresis,
+    hysteresis_angle,
     relative,
     was_active,
     last_sign,
@@ -50,15 +51,17 @@ def gyroscopic_kernel(
 ):
     """Gyroscopic body acceleration of each AUV from the nearest triggering obstacle (SPEC section 7).
 
-    With ``hysteresis > 0`` an AUV that was avoiding keeps a detection range widened by the band and,
-    against the same obstacle, its turning direction. ``acc_out (N, 6)`` gets the acceleration in the
-    translational part; ``rate_out`` is ``w``; ``obstacle_out`` the acting obstacle or -1;
+    An AUV that was avoiding keeps a detection range widened by ``hysteresis`` (m) and, against the same
+    obstacle, its turning direction and an approach test relaxed by ``hysteresis_angle`` (rad): it turns
+    until its velocity points that far away from the obstacle instead of switching off at the first step
+    that does not close in (the paper's law chatters there). ``acc_out (N, 6)`` gets the acceleration in
+    its translational part; ``rate_out`` is ``w``; ``obstacle_out`` the acting obstacle or -1;
     ``detected_out`` whether any obstacle is within the (widened) detection range.
     """
     n = pose.shape[0]
-    k_count = d_plane.shape[1]
     a0 = axes[0]
     a1 = axes[1]
+    banded = hysteresis > 0.0 or hysteresis_angle > 0.0
     for i in range(n):
         r_det = detection_range + (hysteresis if was_active[i] else 0.0)
         for j in range(6):
@@ -70,7 +73,8 @@ def gyroscopic_kernel(
         best_dist = math.inf
         best_q0 = 0.0
         best_q1 = 0.0
-        for k in range(k_count):
+        best_margin = 0.0
+        for k in range(d_plane.shape[1]):
             if status[i, k] == NO_SECTION:
                 continue
             if distance[i, k] <= r_det:
@@ -81,17 +85,18 @@ def gyroscopic_kernel(
                 for m in range(3):
                     q0 -= pose[i, m, a0] * obstacle_velocity[k, m]
                     q1 -= pose[i, m, a1] * obstacle_velocity[k, m]
-            d0 = d_plane[i, k, 0]
-            d1 = d_plane[i, k, 1]
-            if distance[i, k] <= r_det and d0 * q0 + d1 * q1 > 0.0 and distance[i, k] < best_dist:
+            margin = math.sin(hysteresis_angle) if (was_active[i] and last_obstacle[i] == k) else 0.0
+            w = gyro_rate_scalar(d_plane[i, k, 0], d_plane[i, k, 1], q0, q1, r_det, v_max, 1.0, margin)
+            if w != 0.0 and distance[i, k] < best_dist:  # triggers, and is the nearest so far
                 best = k
                 best_dist = distance[i, k]
                 best_q0 = q0
                 best_q1 = q1
+                best_margin = margin
         if best >= 0:
-            keep = last_sign[i] if (hysteresis > 0.0 and was_active[i] and last_obstacle[i] == best) else 0.0
+            keep = last_sign[i] if (banded and was_active[i] and last_obstacle[i] == best) else 0.0
             w = gyro_rate_scalar(
-                d_plane[i, best, 0], d_plane[i, best, 1], best_q0, best_q1, r_det, v_max, keep
+                d_plane[i, best, 0], d_plane[i, best, 1], best_q0, best_q1, r_det, v_max, keep, best_margin
             )
             rate_out[i] = w
             obstacle_out[i] = best
@@ -167,6 +172,7 @@ class ConsensusGyroPolicy:
                 cfg.detection_range,
                 cfg.v_max,
                 cfg.hysteresis,
+                cfg.hysteresis_angle,
                 cfg.obstacle_velocity == "relative",
                 self._was_avoiding,
                 self._last_sign,

@@ -22,10 +22,16 @@ __all__ = ["gyroscopic_rate", "inter_agent_direction", "signed_angle_within"]
 
 
 @njit(cache=True, error_model="numpy")
-def gyro_rate_scalar(d0, d1, q0, q1, r_det, v_max, keep_sign):
-    """The rate ``w`` (rad/s) above; ``keep_sign`` (+-1) forces the turning direction, 0 leaves it free."""
+def gyro_rate_scalar(d0, d1, q0, q1, r_det, v_max, keep_sign, approach_margin):
+    """The rate ``w`` (rad/s) above.
+
+    ``keep_sign`` (+-1) forces the turning direction (0 leaves it free); ``approach_margin`` relaxes
+    the approach test to ``d . q_dot > -approach_margin |d| |q_dot|`` (0 is the paper's test). Both are
+    the hysteresis of an avoidance already under way.
+    """
     dist = math.sqrt(d0 * d0 + d1 * d1)
-    if dist > r_det or d0 * q0 + d1 * q1 <= 0.0:
+    closing = d0 * q0 + d1 * q1
+    if dist > r_det or closing <= -approach_margin * dist * math.sqrt(q0 * q0 + q1 * q1):
         return 0.0
     if keep_sign != 0.0:
         sign = keep_sign
@@ -43,7 +49,7 @@ def gyroscopic_rate(d, q_dot, detection_range: float, v_max: float) -> np.ndarra
     flat_d, flat_q, flat_out = d.reshape(-1, 2), q_dot.reshape(-1, 2), out.reshape(-1)
     for n in range(flat_out.shape[0]):
         flat_out[n] = gyro_rate_scalar(
-            flat_d[n, 0], flat_d[n, 1], flat_q[n, 0], flat_q[n, 1], detection_range, v_max, 0.0
+            flat_d[n, 0], flat_d[n, 1], flat_q[n, 0], flat_q[n, 1], detection_range, v_max, 0.0, 0.0
         )
     return out
 

@@ -60,6 +60,8 @@ class ControllerConfig:
             velocity relative to a moving obstacle) in the gyroscopic law.
         hysteresis: band (m) above ``r_det`` within which an active avoidance stays active and keeps
             its turning direction; 0 (the paper's) switches exactly at ``r_det``.
+        hysteresis_angle: angle (rad) by which an active avoidance keeps turning after the velocity
+            stops closing in on the obstacle; 0 (the paper's) stops at once, which chatters.
         inter_agent_avoidance: the paper's section 4.2 gyroscopic avoidance between AUVs (off, as in
             the paper's simulations).
         twin_pose_tolerance: ``|log(g_twin^-1 g_i)|`` below which the AUV has rejoined its twin.
@@ -76,6 +78,7 @@ class ControllerConfig:
     avoidance_plane: str = "horizontal"
     obstacle_velocity: str = "own"
     hysteresis: float = 0.0
+    hysteresis_angle: float = 0.0
     inter_agent_avoidance: bool = False
     twin_pose_tolerance: float = 1e-3
     twin_twist_tolerance: float = 1e-3
@@ -97,7 +100,7 @@ class ControllerConfig:
                 or not (math.isfinite(value) and value > 0)
             ):
                 raise ScenarioError(f"controller.{name}: expected a positive finite number, got {value!r}")
-        for name in ("bracket_weight", "hysteresis"):
+        for name in ("bracket_weight", "hysteresis", "hysteresis_angle"):
             value = getattr(self, name)
             if (
                 isinstance(value, bool)

@@ -1,0 +1,71 @@
+"""The command line: scenarios, simulate end to end (files, figures, overrides, free drift), errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from auv_env.cli import main
+
+
+def test_scenarios_lists_the_builtins(capsys):
+    assert main(["scenarios"]) == 0
+    out = capsys.readouterr().out
+    for name in ("formation", "multi_obstacle", "moving_obstacle"):
+        assert name in out
+
+
+def test_simulate_writes_rollout_metrics_and_figures(tmp_path):
+    assert main(["simulate", "multi_obstacle", "--out", str(tmp_path), "--quiet"]) == 0
+    data = np.load(tmp_path / "rollout.npz")
+    T = 501
+    assert data["t"].shape == (T,) and data["pose"].shape == (T, 3, 4, 4) and data["twist"].shape == (T, 3, 6)
+    assert data["wrench"].shape == (T, 3, 6) and np.array_equal(data["wrench"][-1], data["wrench"][-2])
+    assert data["obstacle_center"].shape == (T, 3, 3) and data["obstacle_radius"].shape == (3,)
+    assert data["twin_active"].dtype == bool and data["twin_active"].shape == (T, 3)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["collisions"] == 0 and metrics["avoiding_auvs"] == [1, 2]
+    for name in ("trajectories", "snapshots", "distances", "velocities", "thrust", "obstacle_distance"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 10_000
+
+
+def test_overrides_duration_and_free_drift(tmp_path):
+    assert (
+        main(
+            [
+                "simulate",
+                "formation",
+                "--policy",
+                "none",
+                "--duration",
+                "5",
+                "--set",
+                "controller.k1=0.5",
+                "--out",
+                str(tmp_path),
+                "--quiet",
+                "--no-figures",
+            ]
+        )
+        == 0
+    )
+    data = np.load(tmp_path / "rollout.npz")
+    assert data["t"][-1] == 5.0 and not data["wrench"].any()
+    assert not list(tmp_path.glob("*.png"))
+
+
+def test_bad_input_is_a_message_and_exit_code_2(tmp_path, capsys):
+    assert main(["simulate", "multi_obstacle", "--set", "controller.k9=1", "--out", str(tmp_path)]) == 2
+    assert "controller.k9" in capsys.readouterr().err
+    assert main(["simulate", "nowhere", "--out", str(tmp_path)]) == 2
+    assert main(["simulate", "formation", "--policy", "magic", "--out", str(tmp_path)]) == 2
+    assert main(["simulate", "formation", "--duration", "0.05", "--out", str(tmp_path)]) == 2
+    assert not (tmp_path / "rollout.npz").exists()
+
+
+def test_console_script_runs_as_a_module():
+    out = subprocess.run(
+        [sys.executable, "-m", "auv_env.cli", "scenarios"], capture_output=True, text=True, check=True
+    )
+    assert "moving_obstacle" in out.stdout

@@ -1,0 +1,166 @@
+"""The reference controller: information structure, the linear special case, options, bad input."""
+
+import numpy as np
+import pytest
+
+import auv_env
+from auv_env import lie
+from auv_env.dynamics import body_acceleration
+from auv_env.sim import initial_state
+from auv_env.world.scenario import scenario_from_dict
+from auv_env.world.state import FleetState
+from baselines import ConsensusGyroPolicy
+from baselines.gains import linearised_poles, tuned_gains
+from baselines.gyroscopic import gyroscopic_rate, inter_agent_direction
+
+
+def ring_scenario(n=6, obstacles=()):
+    rng = np.random.default_rng(0)
+    angles = 2 * np.pi * np.arange(n) / n
+    slots = [{"position": [8 * np.cos(a), 8 * np.sin(a), 0.0], "rotvec": [0.0, 0.0, a]} for a in angles]
+    auvs = [
+        {
+            "position": (np.array(s["position"]) + rng.normal(size=3)).tolist(),
+            "rotvec": (rng.normal(size=3) * 0.3).tolist(),
+            "twist": (rng.normal(size=6) * 0.2).tolist(),
+        }
+        for s in slots
+    ]
+    return scenario_from_dict(
+        {
+            "name": "ring",
+            "formation": {"topology": "ring", "slots": slots},
+            "auv": auvs,
+            "obstacle": list(obstacles),
+        }
+    )
+
+
+def test_a_command_depends_only_on_neighbours_and_nearby_obstacles():
+    far = {"center": [0.0, 0.0, 40.0], "radius": 1.0}
+    scn = ring_scenario(obstacles=[far])
+    state = initial_state(scn)
+    base = ConsensusGyroPolicy(scn)(state)
+    # AUV 0 hears 1 and 5 on the ring; change AUV 3's state completely
+    pose, twist = state.pose.copy(), state.twist.copy()
+    pose[3] = lie.se3_exp(np.array([1.0, -2.0, 0.5, 30.0, -7.0, 4.0]))
+    twist[3] = [3.0, -1.0, 2.0, 5.0, 5.0, -5.0]
+    # and move the far obstacle (still out of range)
+    centers = state.obstacle_center + [[10.0, -5.0, 3.0]]
+    moved = ConsensusGyroPolicy(scn)(state._replace(pose=pose, twist=twist, obstacle_center=centers))
+    for i in (0, 1, 5):  # not neighbours of 3: untouched to the last bit
+        assert np.array_equal(moved[i], base[i])
+    for i in (2, 3, 4):  # 3 itself and its neighbours do change
+        assert not np.array_equal(moved[i], base[i])
+
+
+def test_feedback_linearisation_gives_the_desired_acceleration_exactly():
+    scn = ring_scenario()
+    state = initial_state(scn)
+    policy = ConsensusGyroPolicy(scn)
+    wrench = policy(state)
+    acc = body_acceleration(state.twist, wrench, scn.vehicle)
+    # recompute the law of SPEC section 6 directly with the public Lie functions
+    slots = scn.formation.slots
+    gt = state.pose @ lie.se3_inv(slots)
+    xit = lie.Ad_apply(slots, state.twist)
+    cfg = scn.controller
+    for i in range(scn.n_auvs):
+        w = np.zeros(6)
+        for k in np.flatnonzero(scn.formation.weights[i]):
+            g_ik = lie.se3_inv(gt[i]) @ gt[k]
+            e = lie.Ad(g_ik) @ xit[k] - xit[i]
+            w += scn.formation.weights[i, k] * (
+                cfg.k1 * lie.se3_log(g_ik) + cfg.k2 * e + cfg.bracket_weight * lie.bracket(xit[i], -e)
+            )
+        assert np.allclose(acc[i], np.linalg.solve(lie.Ad(slots[i]), w), atol=1e-9)
+
+
+def test_identity_attitudes_reduce_to_linear_consensus_with_conserved_mean_velocity():
+    # isotropic mass and no damping: the sampled law is exactly linear consensus, the mean is conserved
+    exact = auv_env.simulate(
+        "formation",
+        duration=20.0,
+        overrides=["vehicle.mass=[5454.0, 5454.0, 5454.0]", "vehicle.damping=[0, 0, 0, 0, 0, 0]"],
+    )
+    v = np.einsum("tnij,tnj->tni", exact.pose[..., :3, :3], exact.twist[..., 3:])
+    assert np.abs(v.mean(axis=1) - [2 / 3, 0, 0]).max() < 1e-12
+    assert np.abs(exact.pose[:, :, :3, :3] - np.eye(3)).max() < 1e-15
+    # the paper's vehicle: the wrench is held over each 0.1 s step while damping and the Munk moment
+    # change, so the cancellation is exact only at the samples; the mean drifts by O(dt D / M)
+    paper = auv_env.simulate("formation", duration=20.0)
+    v = np.einsum("tnij,tnj->tni", paper.pose[..., :3, :3], paper.twist[..., 3:])
+    assert np.abs(v.mean(axis=1) - [2 / 3, 0, 0]).max() < 1e-5
+
+
+def test_default_gains_are_a_critically_damped_double_pole_on_the_papers_graph():
+    scn = auv_env.load_scenario("formation")
+    poles = linearised_poles(scn.controller.k1, scn.controller.k2, scn.formation.weights)
+    assert np.allclose(poles, -1.5)
+    assert np.allclose(
+        tuned_gains(scn.formation.weights, scn.control_dt), (scn.controller.k1, scn.controller.k2)
+    )
+
+
+def test_gyroscopic_rate_cases():
+    # heading at the obstacle, velocity leaning left of d -> turn left (w > 0), magnitude pi V / |d|
+    assert np.isclose(gyroscopic_rate([1.0, 0.0], [1.0, 0.1], 1.5, 2.0), np.pi * 2.0)
+    assert np.isclose(gyroscopic_rate([1.0, 0.0], [1.0, -0.1], 1.5, 2.0), -np.pi * 2.0)
+    assert gyroscopic_rate([1.0, 0.0], [1.0, 0.0], 1.5, 2.0) > 0  # det = 0 turns left
+    assert gyroscopic_rate([1.0, 0.0], [-1.0, 0.3], 1.5, 2.0) == 0  # moving away
+    assert gyroscopic_rate([2.0, 0.0], [1.0, 0.0], 1.5, 2.0) == 0  # beyond detection
+    assert gyroscopic_rate([0.0, 0.0], [0.0, 0.0], 1.5, 2.0) == 0  # no motion, no effect
+
+
+def test_inter_agent_direction_cases():
+    # head-on along x with agent 1 slightly left: both turn so that they pass each other
+    assert inter_agent_direction(1.0, 0.0, 1.0, 0.1, -1.0, 0.0) in (1.0, -1.0)
+    assert inter_agent_direction(1.0, 0.0, -1.0, 0.0, 1.0, 0.0) == 0.0  # moving apart
+    assert inter_agent_direction(1.0, 0.0, 1.0, 0.2, 1.0, -0.2) == 1.0
+
+
+def test_inter_agent_avoidance_keeps_two_crossing_auvs_apart():
+    raw = {
+        "name": "cross",
+        "duration": 20.0,
+        "formation": {"slots": [{"position": [0, 0, 0]}, {"position": [0, 0, 0.0001]}]},
+        "auv": [
+            {"position": [-6, 0.05, 0], "twist": [0, 0, 0, 1, 0, 0]},
+            {"position": [6, 0, 0], "rotvec": [0, 0, np.pi - 1e-3], "twist": [0, 0, 0, 1, 0, 0]},
+        ],
+        "controller": {"k1": 1e-4, "k2": 1e-4, "virtual_twin": False},
+    }
+
+    def min_gap(on):
+        scn = scenario_from_dict({**raw, "controller": {**raw["controller"], "inter_agent_avoidance": on}})
+        r = auv_env.simulate(scn)
+        return np.linalg.norm(r.pose[:, 0, :3, 3] - r.pose[:, 1, :3, 3], axis=-1).min()
+
+    assert min_gap(False) < 0.2  # nearly a head-on collision without it
+    assert min_gap(True) > 2 * 0.3  # safety spheres never touch with it
+
+
+def test_hysteresis_reduces_chattering_and_relative_velocity_runs():
+    plain = auv_env.simulate("multi_obstacle")
+    banded = auv_env.simulate(
+        "multi_obstacle", overrides=["controller.hysteresis=0.3", "controller.hysteresis_angle=0.2"]
+    )
+    switches = lambda r: np.abs(np.diff(r.avoiding.astype(int), axis=0)).sum()  # noqa: E731
+    assert switches(banded) < 0.6 * switches(plain)
+    relative = auv_env.simulate("moving_obstacle", overrides=["controller.obstacle_velocity=relative"])
+    assert relative.avoiding.any()
+
+
+def test_vertical_plane_avoids_over_or_under():
+    r = auv_env.simulate("multi_obstacle", overrides=["controller.avoidance_plane=vertical"])
+    z = r.pose[:, :, 2, 3]
+    assert np.abs(z - (-5.0)).max() > 0.1  # the avoiding AUVs leave the z = -5 plane
+
+
+def test_policy_rejects_wrong_shapes():
+    scn = auv_env.load_scenario("formation")
+    policy = ConsensusGyroPolicy(scn)
+    state = initial_state(scn)
+    with pytest.raises(ValueError, match=r"expected poses \(3, 4, 4\)"):
+        policy(state._replace(pose=state.pose[:2]))
+    assert isinstance(state, FleetState)
