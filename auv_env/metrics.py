@@ -7,9 +7,13 @@ Array functions take any leading time/batch axes; :func:`rollout_metrics` turns 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from auv_env import lie
+from auv_env.lie import kernels as lk
 from auv_env.world.obstacles import clearance as _clearance
 
 __all__ = [
@@ -33,29 +37,71 @@ def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(n, k=1)
 
 
-def _pair_errors(pose: np.ndarray, slots: np.ndarray) -> np.ndarray:
-    """``gbar_ij^-1 g_i^-1 g_j`` for every pair: ``(..., P, 4, 4)``."""
+@njit(cache=True, error_model="numpy")
+def fleet_errors_into(pose, twist, pair_i, pair_j, slot_rel_inv, out):
+    """``out = (formation error, its position part in m, velocity-consensus error)`` for one instant.
+
+    ``pose (N, 4, 4)``, ``twist (N, 6)``; ``pair_i, pair_j (P,)`` index the pairs ``i < j`` and
+    ``slot_rel_inv (P, 4, 4)`` holds ``gbar_ij^-1``. Formation: ``sum |log(gbar_ij^-1 g_i^-1 g_j)|``;
+    velocity: ``sum |xi_j - Ad(g_ij^-1) xi_i|`` (SPEC section 10).
+    """
+    g_inv = np.empty((4, 4))
+    g_ij = np.empty((4, 4))
+    err = np.empty((4, 4))
+    log = np.empty(6)
+    moved = np.empty(6)
+    out[0] = 0.0
+    out[1] = 0.0
+    out[2] = 0.0
+    for p in range(pair_i.shape[0]):
+        i = pair_i[p]
+        j = pair_j[p]
+        lk.se3_inv_into(pose[i], g_inv)
+        lk.se3_compose_into(g_inv, pose[j], g_ij)
+        lk.se3_compose_into(slot_rel_inv[p], g_ij, err)
+        lk.se3_log_into(err, log)
+        out[0] += math.sqrt(np.sum(log * log))
+        out[1] += math.sqrt(err[0, 3] ** 2 + err[1, 3] ** 2 + err[2, 3] ** 2)
+        lk.Ad_inv_apply_into(g_ij, twist[i], moved)
+        s = 0.0
+        for k in range(6):
+            s += (twist[j, k] - moved[k]) ** 2
+        out[2] += math.sqrt(s)
+
+
+def pair_slots_inverse(slots) -> np.ndarray:
+    """``gbar_ij^-1 = gbar_j^-1 gbar_i`` for the pairs ``i < j``: ``(P, 4, 4)``."""
+    slots = np.asarray(slots, dtype=np.float64)
     i, j = pairs(slots.shape[0])
-    g_ij = lie.se3_inv(pose[..., i, :, :]) @ pose[..., j, :, :]
-    gbar_ij = lie.se3_inv(slots[i]) @ slots[j]
-    return lie.se3_inv(gbar_ij) @ g_ij
+    return np.ascontiguousarray(lie.se3_inv(slots[j]) @ slots[i])
+
+
+def _fleet_errors(pose, twist, slots) -> np.ndarray:
+    """``(..., 3)``: :func:`fleet_errors_into` over any leading axes."""
+    pose = np.asarray(pose, dtype=np.float64)
+    n = pose.shape[-3]
+    twist = np.zeros(pose.shape[:-2] + (6,)) if twist is None else np.asarray(twist, dtype=np.float64)
+    i, j = pairs(n)
+    rel_inv = (
+        pair_slots_inverse(slots) if slots is not None else np.broadcast_to(np.eye(4), (len(i), 4, 4)).copy()
+    )
+    flat_pose = np.ascontiguousarray(pose.reshape(-1, n, 4, 4))
+    flat_twist = np.ascontiguousarray(twist.reshape(-1, n, 6))
+    out = np.empty((flat_pose.shape[0], 3))
+    for s in range(flat_pose.shape[0]):
+        fleet_errors_into(flat_pose[s], flat_twist[s], i, j, rel_inv, out[s])
+    return out.reshape(pose.shape[:-3] + (3,))
 
 
 def formation_error(pose, slots) -> tuple[np.ndarray, np.ndarray]:
-    """``(sum_{i<j} |log(gbar_ij^-1 g_i^-1 g_j)|, sum_{i<j} |position part of it| in m)``, shape ``(...)``."""
-    err = _pair_errors(np.asarray(pose, dtype=np.float64), np.asarray(slots, dtype=np.float64))
-    return np.linalg.norm(lie.se3_log(err), axis=-1).sum(axis=-1), np.linalg.norm(
-        err[..., :3, 3], axis=-1
-    ).sum(-1)
+    """``(sum_{i<j} |log(gbar_ij^-1 g_i^-1 g_j)|, the same for the position part in m)``, shape ``(...)``."""
+    e = _fleet_errors(pose, None, slots)
+    return e[..., 0], e[..., 1]
 
 
 def velocity_consensus_error(pose, twist) -> np.ndarray:
     """``sum_{i<j} |xi_j - Ad(g_ij^-1) xi_i|``, shape ``(...)``: zero when the fleet moves as one body."""
-    pose = np.asarray(pose, dtype=np.float64)
-    twist = np.asarray(twist, dtype=np.float64)
-    i, j = pairs(pose.shape[-3])
-    g_ij = lie.se3_inv(pose[..., i, :, :]) @ pose[..., j, :, :]
-    return np.linalg.norm(twist[..., j, :] - lie.Ad_inv_apply(g_ij, twist[..., i, :]), axis=-1).sum(axis=-1)
+    return _fleet_errors(pose, twist, None)[..., 2]
 
 
 def inertial_velocity(pose, twist) -> np.ndarray:

@@ -18,25 +18,9 @@ from numba import njit
 
 from auv_env.dynamics.rigid_body import inverse_dynamics_into
 from auv_env.lie import kernels as lk
+from auv_env.world.relative import relative_state_into, transformed_into
 
-__all__ = ["consensus_kernel", "relative_state_into"]
-
-
-@njit(cache=True, error_model="numpy")
-def transformed_into(pose, twist, slot, slot_inv, gt_out, xit_out):
-    """``gt = g gbar^-1`` and ``xit = Ad(gbar) xi`` for one agent."""
-    lk.se3_compose_into(pose, slot_inv, gt_out)
-    lk.Ad_apply_into(slot, twist, xit_out)
-
-
-@njit(cache=True, error_model="numpy")
-def relative_state_into(gt_i_inv, xit_i, gt_k, xit_k, rel_pose, X_out, e_out):
-    """``X_ik = log(gt_i^-1 gt_k)`` and ``e_ik = Ad(gt_ik) xit_k - xit_i`` (also the env's observation)."""
-    lk.se3_compose_into(gt_i_inv, gt_k, rel_pose)
-    lk.se3_log_into(rel_pose, X_out)
-    lk.Ad_apply_into(rel_pose, xit_k, e_out)
-    for j in range(6):
-        e_out[j] -= xit_i[j]
+__all__ = ["consensus_kernel"]
 
 
 @njit(cache=True, error_model="numpy")

@@ -13,6 +13,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import ablation  # noqa: E402
 import bench_core  # noqa: E402
+import bench_env  # noqa: E402
 import bench_sim  # noqa: E402
 
 README = Path(__file__).resolve().parent.parent / "README.md"
@@ -47,6 +48,7 @@ def main() -> None:
     text = replace(text, "ablation", ablation.table())
     text = replace(text, "bench_core", as_markdown(captured(bench_core.main)))
     text = replace(text, "bench_sim", as_markdown(captured(bench_sim.main)))
+    text = replace(text, "bench_env", as_markdown(captured(bench_env.main)))
     README.write_text(text)
     print(f"updated {README}")
 

@@ -36,8 +36,17 @@ __all__ = [
 STATUS_OK = 0
 STATUS_BAD_INPUT = 1
 STATUS_OVERFLOW = 2
-_NO_CURRENT = np.zeros((1, 3))
-_NO_CURRENT.setflags(write=False)
+_STILL_WATER: dict[int, np.ndarray] = {}
+
+
+def _still_water(n: int) -> np.ndarray:
+    """A read-only ``(n, 3)`` zero current, cached per fleet size (this is on every step's path)."""
+    zeros = _STILL_WATER.get(n)
+    if zeros is None:
+        zeros = np.zeros((n, 3))
+        zeros.setflags(write=False)
+        _STILL_WATER[n] = zeros
+    return zeros
 
 
 @njit(cache=True, error_model="numpy")
@@ -270,7 +279,11 @@ PARALLEL_THRESHOLD = 512
 
 
 def _float_array(name: str, value, core: tuple[int, ...]) -> np.ndarray:
-    a = np.asarray(value, dtype=np.float64)
+    a = (
+        value
+        if type(value) is np.ndarray and value.dtype == np.float64
+        else np.asarray(value, dtype=np.float64)
+    )
     if a.shape[a.ndim - len(core) :] != core or a.ndim < len(core):
         expected = "(..., " + ", ".join(map(str, core)) + ")"
         raise ValueError(f"{name} must have shape {expected}, got {a.shape}")
@@ -321,7 +334,7 @@ def rkmk4_step(
         wrench = wrench + np.broadcast_to(disturbance, wrench.shape)
     n = math.prod(batch)
     if current is None:
-        current = np.broadcast_to(_NO_CURRENT, (n, 3))
+        current = _still_water(n)
     else:
         current = np.broadcast_to(_float_array("current", current, (3,)), batch + (3,)).reshape(n, 3)
     if not (math.isfinite(dt) and dt > 0):

@@ -154,6 +154,31 @@ def clearance_kernel(positions, centers, radii, out):
     return _OK
 
 
+@njit(cache=True, error_model="numpy")
+def fleet_safety_kernel(pose, centers, radii, safety_radius, clearance_out, hit_out):
+    """Per AUV: least 3D clearance to any sphere (inf without spheres) and whether it collides, i.e.
+    its clearance or its distance to another AUV is below ``safety_radius``."""
+    n = pose.shape[0]
+    for a in range(n):
+        least = math.inf
+        for k in range(centers.shape[0]):
+            s = 0.0
+            for i in range(3):
+                dx = pose[a, i, 3] - centers[k, i]
+                s += dx * dx
+            least = min(least, math.sqrt(s) - radii[k])
+        clearance_out[a] = least
+        hit = least < safety_radius
+        for b in range(n):
+            if b != a and not hit:
+                s = 0.0
+                for i in range(3):
+                    dx = pose[a, i, 3] - pose[b, i, 3]
+                    s += dx * dx
+                hit = math.sqrt(s) < safety_radius
+        hit_out[a] = hit
+
+
 def _shaped(name: str, value, core: tuple[int, ...]) -> np.ndarray:
     a = np.asarray(value, dtype=np.float64)
     if a.ndim < len(core) or a.shape[a.ndim - len(core) :] != core:

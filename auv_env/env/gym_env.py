@@ -1,0 +1,85 @@
+"""``auv_env/AUVFormation-v0``: centralised Gymnasium control of the whole fleet.
+
+One agent commands all ``N`` AUVs over ``auv_formation_v0``'s physics, rewards and episode ends.
+
+* action: ``Box(-1, 1, (6 N,), float32)``, the per-AUV normalised wrenches concatenated in AUV order;
+* observation: ``Box(-inf, inf, (N * size,), float32)``, the per-AUV observations concatenated;
+* reward: the sum of the per-AUV rewards; ``info`` holds the fleet metrics and, under ``"agents"``,
+  each AUV's info;
+* terminated / truncated: as in the ParallelEnv.
+
+Keyword arguments are those of :class:`~auv_env.env.parallel.AUVFormationParallelEnv`.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+
+from auv_env.env.parallel import AUVFormationParallelEnv
+
+__all__ = ["AUVFormationEnv"]
+
+_FLEET_KEYS = ("t", "formation_error", "formation_error_m", "velocity_consensus_error", "min_clearance")
+
+
+class AUVFormationEnv(gymnasium.Env):
+    __doc__ = __doc__
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(self, scenario="multi_obstacle", render_mode: str | None = None, **kwargs) -> None:
+        self.fleet = AUVFormationParallelEnv(scenario=scenario, render_mode=render_mode, **kwargs)
+        self.render_mode = render_mode
+        n = len(self.fleet.possible_agents)
+        size = self.fleet.layout.size
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (n * size,), np.float32)
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (6 * n,), np.float32)
+
+    @property
+    def scenario(self):
+        return self.fleet.scenario
+
+    def _info(self, infos: dict) -> dict:
+        first = infos[self.fleet.possible_agents[0]]
+        return {
+            **{k: first[k] for k in _FLEET_KEYS},
+            "agents": infos,
+            "collision": any(i["collision"] for i in infos.values()),
+        }
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        obs, infos = self.fleet.reset(seed=seed, options=options)
+        self.np_random = self.fleet.np_random
+        return np.concatenate([obs[a] for a in self.fleet.possible_agents]), self._info(infos)
+
+    def step(self, action):
+        a = np.asarray(action)
+        if a.dtype.kind != "f":
+            raise TypeError(
+                f"action must be a float array of shape {self.action_space.shape}, got dtype {a.dtype}"
+            )
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        per_agent = a.reshape(-1, 6)
+        obs, rewards, terms, truncs, infos = self.fleet.step(
+            {agent: per_agent[i] for i, agent in enumerate(self.fleet.possible_agents)}
+        )
+        agents = self.fleet.possible_agents
+        return (
+            np.concatenate([obs[x] for x in agents]),
+            float(sum(rewards.values())),
+            bool(terms[agents[0]]),
+            bool(truncs[agents[0]]),
+            self._info(infos),
+        )
+
+    def state(self) -> np.ndarray:
+        return self.fleet.state()
+
+    def render(self):
+        return self.fleet.render()
+
+    def close(self):
+        self.fleet.close()

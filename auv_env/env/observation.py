@@ -1,0 +1,179 @@
+"""The per-agent observation of ``auv_formation_v0``: layout, compiled builder, and an unpacker.
+
+Layout of agent ``i``'s ``float32`` vector, with ``D`` neighbour slots (the largest number of neighbours
+any AUV has in the topology) and ``M`` obstacle slots; every quantity is in AUV ``i``'s body frame or its
+formation frame, SI units, twists ``(Omega, v)``:
+
+| slice | size | content |
+|---|---|---|
+| ``own_twist`` | 6 | ``xi_i``, body twist |
+| ``neighbours`` | 13 D | per neighbour ``k`` (in index order): ``X_ik`` (6), ``e_ik`` (6), present (1) |
+| ``obstacles`` | 5 M | nearest spheres in sensing range: ``d`` (2), relative velocity (2), present (1) |
+| ``slot_error`` | 6 | ``sum_k abar_ik X_ik``, the formation-frame error the consensus law acts on |
+
+``d`` is the in-plane vector to the sphere's section (the controller's avoidance plane, body
+coordinates); the relative velocity is the AUV's velocity minus the obstacle's, in that plane.
+``X_ik`` and ``e_ik`` are SPEC section 6's relative pose and twist in the transformed system (zero
+when ``i`` and ``k`` sit in their slots with equal velocities). Absent slots are zero, ``present = 0``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from auv_env.lie import kernels as lk
+from auv_env.world.obstacles import NO_SECTION, section_into
+from auv_env.world.relative import relative_state_into, transformed_into
+
+__all__ = ["ObservationLayout", "build_observations", "unpack_observation"]
+
+NEIGHBOUR_SIZE = 13
+OBSTACLE_SIZE = 5
+
+
+class ObservationLayout(NamedTuple):
+    """Sizes and offsets of the observation vector (see the module docstring)."""
+
+    n_neighbours: int
+    n_obstacles: int
+
+    @property
+    def size(self) -> int:
+        return 6 + NEIGHBOUR_SIZE * self.n_neighbours + OBSTACLE_SIZE * self.n_obstacles + 6
+
+    @property
+    def neighbours_start(self) -> int:
+        return 6
+
+    @property
+    def obstacles_start(self) -> int:
+        return 6 + NEIGHBOUR_SIZE * self.n_neighbours
+
+    @property
+    def slot_error_start(self) -> int:
+        return self.obstacles_start + OBSTACLE_SIZE * self.n_obstacles
+
+
+def unpack_observation(obs, layout: ObservationLayout) -> dict[str, np.ndarray]:
+    """Split an observation ``(..., size)`` into its named parts (views with trailing shapes)."""
+    obs = np.asarray(obs)
+    if obs.shape[-1] != layout.size:
+        raise ValueError(f"an observation of this layout has {layout.size} entries, got {obs.shape[-1]}")
+    batch = obs.shape[:-1]
+    nb = obs[..., layout.neighbours_start : layout.obstacles_start].reshape(batch + (layout.n_neighbours, 13))
+    ob = obs[..., layout.obstacles_start : layout.slot_error_start].reshape(batch + (layout.n_obstacles, 5))
+    return {
+        "own_twist": obs[..., 0:6],
+        "neighbour_X": nb[..., 0:6],
+        "neighbour_e": nb[..., 6:12],
+        "neighbour_present": nb[..., 12],
+        "obstacle_d": ob[..., 0:2],
+        "obstacle_relative_velocity": ob[..., 2:4],
+        "obstacle_present": ob[..., 4],
+        "slot_error": obs[..., layout.slot_error_start :],
+    }
+
+
+@njit(cache=True, error_model="numpy")
+def build_observations(
+    pose,
+    twist,
+    slots,
+    slots_inv,
+    weights,
+    neighbours,
+    centers,
+    velocities,
+    radii,
+    axes,
+    sensing_range,
+    n_obstacle_slots,
+    out,
+    formation_term,
+    velocity_term,
+):
+    """Fill ``out (N, size)`` (float32) and the per-agent reward inputs.
+
+    ``neighbours (N, D)`` lists each agent's neighbours (-1 pads). ``formation_term[i]`` gets
+    ``sum_k abar_ik |X_ik|`` and ``velocity_term[i]`` ``sum_k abar_ik |e_ik|``.
+    """
+    n = pose.shape[0]
+    n_slots = neighbours.shape[1]
+    k_count = centers.shape[0]
+    gt = np.empty((n, 4, 4))
+    xit = np.empty((n, 6))
+    for a in range(n):
+        transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt[a], xit[a])
+    gt_inv = np.empty((4, 4))
+    rel = np.empty((4, 4))
+    X = np.empty(6)
+    e = np.empty(6)
+    slot_err = np.empty(6)
+    d_world = np.empty(3)
+    d_plane = np.empty(2)
+    dist = np.empty(k_count)
+    d_all = np.empty((k_count, 2))
+    obs_start = 6 + 13 * n_slots
+    for i in range(n):
+        row = out[i]
+        row[:] = 0.0
+        for j in range(6):
+            row[j] = twist[i, j]
+            slot_err[j] = 0.0
+        lk.se3_inv_into(gt[i], gt_inv)
+        f_term = 0.0
+        v_term = 0.0
+        for s in range(n_slots):
+            k = neighbours[i, s]
+            if k < 0:
+                continue
+            relative_state_into(gt_inv, xit[i], gt[k], xit[k], rel, X, e)
+            base = 6 + 13 * s
+            nx = 0.0
+            ne = 0.0
+            for j in range(6):
+                row[base + j] = X[j]
+                row[base + 6 + j] = e[j]
+                slot_err[j] += weights[i, k] * X[j]
+                nx += X[j] * X[j]
+                ne += e[j] * e[j]
+            row[base + 12] = 1.0
+            f_term += weights[i, k] * math.sqrt(nx)
+            v_term += weights[i, k] * math.sqrt(ne)
+        formation_term[i] = f_term
+        velocity_term[i] = v_term
+        # obstacles: the nearest sections within sensing range
+        R = pose[i, 0:3, 0:3]
+        x = pose[i, 0:3, 3]
+        for k in range(k_count):
+            dk, status = section_into(R, x, centers[k], radii[k], axes, d_world, d_plane)
+            dist[k] = dk if (status != NO_SECTION and dk <= sensing_range) else math.inf
+            d_all[k, 0] = d_plane[0]
+            d_all[k, 1] = d_plane[1]
+        for m in range(n_obstacle_slots):
+            best = -1
+            best_d = math.inf
+            for k in range(k_count):
+                if dist[k] < best_d:
+                    best = k
+                    best_d = dist[k]
+            if best < 0:
+                break
+            dist[best] = math.inf
+            base = obs_start + 5 * m
+            row[base] = d_all[best, 0]
+            row[base + 1] = d_all[best, 1]
+            for c in range(2):
+                col = axes[c]
+                rv = twist[i, 3 + col]
+                for q in range(3):
+                    rv -= pose[i, q, col] * velocities[best, q]
+                row[base + 2 + c] = rv
+            row[base + 4] = 1.0
+        tail = obs_start + 5 * n_obstacle_slots
+        for j in range(6):
+            row[tail + j] = slot_err[j]
