@@ -81,11 +81,21 @@ def saturate(wrench: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
 
 
 def advance(
-    state: FleetState, wrench: np.ndarray, scenario: Scenario, *, disturbance=None, current=None
-) -> FleetState:
-    """The state one control step later, under ``wrench (N, 6)`` held over the step."""
+    state: FleetState,
+    wrench: np.ndarray,
+    scenario: Scenario,
+    *,
+    disturbance=None,
+    current=None,
+    report_overflow: bool = False,
+):
+    """The state one control step later, under ``wrench (..., N, 6)`` held over the step.
+
+    With ``report_overflow`` returns ``(state, finite)`` instead of raising ``FloatingPointError``,
+    ``finite`` a bool per vehicle (a batch of episodes then learns which of them blew up).
+    """
     applied = saturate(wrench, scenario.vehicle)
-    pose, twist = rkmk4_step(
+    result = rkmk4_step(
         state.pose,
         state.twist,
         applied,
@@ -94,17 +104,20 @@ def advance(
         disturbance=disturbance,
         current=current,
         substeps=scenario.substeps,
+        report_overflow=report_overflow,
     )
     dt = scenario.control_dt
-    t = (round(state.t / dt) + 1) * dt  # whole control steps, without accumulated round-off
-    return FleetState(
+    t = (np.round(state.t / dt) + 1) * dt  # whole control steps, without accumulated round-off
+    t = float(t) if np.ndim(t) == 0 else t  # a batch of episodes carries one time each
+    new = FleetState(
         t,
-        pose,
-        twist,
+        result[0],
+        result[1],
         state.obstacle_center + dt * state.obstacle_velocity,
         state.obstacle_velocity,
         state.obstacle_radius,
     )
+    return (new, result[2]) if report_overflow else new
 
 
 @dataclass

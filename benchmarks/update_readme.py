@@ -12,9 +12,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 import ablation  # noqa: E402
+import bench_batched  # noqa: E402
 import bench_core  # noqa: E402
 import bench_env  # noqa: E402
 import bench_sim  # noqa: E402
+import scaling  # noqa: E402
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
@@ -49,6 +51,11 @@ def main() -> None:
     text = replace(text, "bench_core", as_markdown(captured(bench_core.main)))
     text = replace(text, "bench_sim", as_markdown(captured(bench_sim.main)))
     text = replace(text, "bench_env", as_markdown(captured(bench_env.main)))
+    text = replace(text, "bench_batched", as_markdown(captured(bench_batched.main)))
+    scaling_text = captured(
+        lambda argv: scaling.main(["--plot", str(README.parent / "docs/figures/scaling.png")])
+    )
+    text = replace(text, "scaling", scaling_text.split("\nwrote")[0].strip())
     README.write_text(text)
     print(f"updated {README}")
 

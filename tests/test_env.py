@@ -23,8 +23,8 @@ def make(**kw):
     return auv_env.parallel_env(kw.pop("scenario", "multi_obstacle"), **kw)
 
 
-def random_actions(env, rng):
-    return {a: rng.uniform(-1, 1, 6).astype(np.float32) for a in env.agents}
+def random_actions(env, rng, size=1.0):
+    return {a: rng.uniform(-size, size, 6).astype(np.float32) for a in env.agents}
 
 
 # ---- PettingZoo's and Gymnasium's own checkers -------------------------------------------------------
@@ -117,8 +117,8 @@ def test_returns_have_the_spaces_types_and_are_fresh():
     obs, infos = env.reset(seed=0)
     rng = np.random.default_rng(0)
     previous = obs
-    for _ in range(30):
-        obs, rewards, terms, truncs, infos = env.step(random_actions(env, rng))
+    for _ in range(30):  # small actions: the episode must not end within these steps
+        obs, rewards, terms, truncs, infos = env.step(random_actions(env, rng, 0.1))
         for a in env.possible_agents:
             space = env.observation_space(a)
             assert obs[a].dtype == np.float32 and space.contains(obs[a])

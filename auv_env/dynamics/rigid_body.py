@@ -34,8 +34,8 @@ __all__ = [
 
 
 STATUS_OK = 0
-STATUS_BAD_INPUT = 1
-STATUS_OVERFLOW = 2
+STATUS_OVERFLOW = 1  # ordered by severity: a batch reports its worst vehicle
+STATUS_BAD_INPUT = 2
 _STILL_WATER: dict[int, np.ndarray] = {}
 
 
@@ -118,6 +118,32 @@ def _stage_rotation(R0, u, work33, out):
 
 
 @njit(cache=True, error_model="numpy")
+def _check_inputs(pose, twist, wrench, current, a):
+    for i in range(6):
+        if not (np.isfinite(twist[a, i]) and np.isfinite(wrench[a, i])):
+            return STATUS_BAD_INPUT
+    for i in range(3):
+        if not np.isfinite(current[a, i]):
+            return STATUS_BAD_INPUT
+        for j in range(4):
+            if not np.isfinite(pose[a, i, j]):
+                return STATUS_BAD_INPUT
+    return STATUS_OK
+
+
+@njit(cache=True, error_model="numpy")
+def _is_finite_state(g, xi):
+    for i in range(6):
+        if not np.isfinite(xi[i]):
+            return False
+    for i in range(3):
+        for j in range(4):
+            if not np.isfinite(g[i, j]):
+                return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
 def _advance_range(
     pose,
     twist,
@@ -131,10 +157,11 @@ def _advance_range(
     substeps,
     pose_out,
     twist_out,
+    status_out,
     lo,
     hi,
 ):
-    """RKMK4 for vehicles ``lo <= a < hi``; see :func:`rkmk4_kernel` for the arguments and the status."""
+    """RKMK4 for vehicles ``lo <= a < hi``, each vehicle's status in ``status_out``; returns the worst."""
     k = np.empty((4, 6))  # stage slopes of u (dexp^-1 of the stage twists)
     b = np.empty((4, 6))  # stage accelerations of xi
     u = np.empty(6)
@@ -147,18 +174,14 @@ def _advance_range(
     step = np.empty((4, 4))
     half = 0.5 * dt
     sixth = dt / 6.0
+    worst = STATUS_OK
     for a in range(lo, hi):
-        has_current = False
-        for i in range(6):
-            if not (np.isfinite(twist[a, i]) and np.isfinite(wrench[a, i])):
-                return STATUS_BAD_INPUT
-        for i in range(3):
-            if not np.isfinite(current[a, i]):
-                return STATUS_BAD_INPUT
-            has_current = has_current or current[a, i] != 0.0
-            for j in range(4):
-                if not np.isfinite(pose[a, i, j]):
-                    return STATUS_BAD_INPUT
+        code = _check_inputs(pose, twist, wrench, current, a)
+        status_out[a] = code
+        if code != STATUS_OK:
+            worst = max(worst, code)
+            continue
+        has_current = current[a, 0] != 0.0 or current[a, 1] != 0.0 or current[a, 2] != 0.0
         g[:, :] = pose[a]
         xi0 = twist_out[a]
         xi0[:] = twist[a]
@@ -187,14 +210,10 @@ def _advance_range(
             lk.se3_compose_into(g, step, pose_out[a])
             lk.so3_retract_roundoff(pose_out[a, 0:3, 0:3])
             g[:, :] = pose_out[a]
-        for i in range(6):
-            if not np.isfinite(xi0[i]):
-                return STATUS_OVERFLOW
-        for i in range(3):
-            for j in range(4):
-                if not np.isfinite(g[i, j]):
-                    return STATUS_OVERFLOW
-    return STATUS_OK
+        if not _is_finite_state(g, xi0):
+            status_out[a] = STATUS_OVERFLOW
+            worst = max(worst, STATUS_OVERFLOW)
+    return worst
 
 
 @njit(cache=True, error_model="numpy")
@@ -211,11 +230,12 @@ def rkmk4_kernel(
     substeps,
     pose_out,
     twist_out,
+    status_out,
 ):
     """Advance every vehicle ``substeps`` RKMK4 steps of ``dt``; arrays ``(n, 4, 4)``, ``(n, 6)``, ``(n, 3)``.
 
-    Returns ``STATUS_OK``, ``STATUS_BAD_INPUT`` (a non-finite input; the outputs are then garbage) or
-    ``STATUS_OVERFLOW`` (a non-finite result).
+    ``status_out (n,)`` gets each vehicle's ``STATUS_OK``, ``STATUS_BAD_INPUT`` (a non-finite input; its
+    outputs are then garbage) or ``STATUS_OVERFLOW`` (a non-finite result); the worst is returned.
     """
     return _advance_range(
         pose,
@@ -230,6 +250,7 @@ def rkmk4_kernel(
         substeps,
         pose_out,
         twist_out,
+        status_out,
         0,
         pose.shape[0],
     )
@@ -249,6 +270,7 @@ def rkmk4_kernel_parallel(
     substeps,
     pose_out,
     twist_out,
+    status_out,
     chunks,
 ):
     """:func:`rkmk4_kernel` over all cores in ``chunks`` blocks of vehicles; the same numbers bit for bit."""
@@ -268,6 +290,7 @@ def rkmk4_kernel_parallel(
             substeps,
             pose_out,
             twist_out,
+            status_out,
             c * n // chunks,
             (c + 1) * n // chunks,
         )
@@ -300,6 +323,7 @@ def rkmk4_step(
     disturbance=None,
     current=None,
     substeps: int = 1,
+    report_overflow: bool = False,
 ):
     """Advance vehicles by ``substeps`` RKMK4 steps of ``dt`` seconds.
 
@@ -312,9 +336,11 @@ def rkmk4_step(
         disturbance: optional ``(..., 6)`` body wrench added to ``wrench``.
         current: optional ``(..., 3)`` inertial water velocity (m/s), acting through the damping.
         substeps: number of steps to take with the same inputs.
+        report_overflow: instead of raising on overflow, also return ``finite``, a bool array of the
+            batch shape (the overflowed vehicles' outputs are then not finite).
 
     Returns:
-        ``(pose, twist)``, new arrays of the input shapes.
+        ``(pose, twist)``, new arrays of the input shapes (and ``finite`` with ``report_overflow``).
 
     Raises:
         ValueError: wrong shapes, non-finite inputs, a non-positive ``dt`` or ``substeps``.
@@ -343,6 +369,7 @@ def rkmk4_step(
         raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
     pose_out = np.empty((n, 4, 4))
     twist_out = np.empty((n, 6))
+    status_out = np.empty(n, dtype=np.int8)
     parallel = n >= PARALLEL_THRESHOLD
     status = (rkmk4_kernel_parallel if parallel else rkmk4_kernel)(
         pose.reshape(n, 4, 4),
@@ -357,13 +384,17 @@ def rkmk4_step(
         int(substeps),
         pose_out,
         twist_out,
+        status_out,
         *((4 * numba.get_num_threads(),) if parallel else ()),
     )
     if status == STATUS_BAD_INPUT:
         raise ValueError("rkmk4_step: pose, twist, wrench, disturbance and current must be finite")
+    pose_out, twist_out = pose_out.reshape(batch + (4, 4)), twist_out.reshape(batch + (6,))
+    if report_overflow:
+        return pose_out, twist_out, (status_out == STATUS_OK).reshape(batch)
     if status == STATUS_OVERFLOW:
         raise FloatingPointError(f"rkmk4_step: the state overflowed in a step of dt={dt}")
-    return pose_out.reshape(batch + (4, 4)), twist_out.reshape(batch + (6,))
+    return pose_out, twist_out
 
 
 @njit(cache=True, error_model="numpy")

@@ -12,8 +12,9 @@ touching spherical obstacles, some of which move. Each AUV is one agent; all age
 ``Box(-1, 1, (6,), float32)`` per agent: a normalised body wrench ``(tau_1, tau_2, tau_3, u_1, u_2, u_3)``.
 The applied wrench is ``clip(action, -1, 1) * scale``: out-of-range actions are clipped. ``scale`` is the
 vehicle's ``(max_torque, max_force)`` if the scenario gives limits; otherwise ``action_scale`` if given,
-else the default ``(30 rad/s^2 * diag J, 30 m/s^2 * diag M)`` (163.6 kN and 0.06-0.4 MN m for the paper's
-vehicle), large enough that the paper's controller is never clipped in its scenarios.
+else the default ``(2 rad/s^2 * diag J, 30 m/s^2 * diag M)`` (4-27 kN m and 163.6 kN for the paper's
+vehicle): the force scale never clips the paper's controller in its scenarios, the torque scale keeps
+random actions within what the integrator resolves at 0.1 s.
 
 ## Observation space
 
@@ -34,8 +35,9 @@ section 10 at this step: ``formation_error``, ``formation_error_m``, ``velocity_
 
 ## Episode end
 
-Terminated (all agents) when any AUV collides or the state stops being finite; truncated at the
-scenario's duration. ``agents`` is emptied at the end; ``step`` then raises until ``reset``.
+Terminated (all agents) when any AUV collides, the state stops being finite, or an AUV leaves the
+physical envelope (faster than 20 m/s or 10 rad/s; ``info["diverged"]``); truncated at the scenario's
+duration. ``agents`` is emptied at the end; ``step`` then raises until ``reset``.
 
 ## Arguments
 
@@ -62,19 +64,20 @@ import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from auv_env.env.observation import ObservationLayout, build_observations
-from auv_env.lie import se3_inv
-from auv_env.metrics import fleet_errors_into, pair_slots_inverse, pairs
+from auv_env.env.core import (
+    REWARD_TERMS,
+    ObservationContext,
+    action_scale_for,
+    observe,
+    outside_envelope,
+    reward_terms,
+)
 from auv_env.sim import advance, initial_state
-from auv_env.world.obstacles import PLANES, fleet_safety_kernel
 from auv_env.world.random_field import random_field
 from auv_env.world.scenario import Scenario, load_scenario
 from auv_env.world.state import FleetState
 
 __all__ = ["AUVFormationParallelEnv", "parallel_env"]
-
-#: Default action scale when the vehicle has no limits: this many m/s^2 (rad/s^2) times diag M (J).
-DEFAULT_ACCELERATION_SCALE = 30.0
 
 
 def _positive(name: str, value) -> float:
@@ -139,14 +142,14 @@ class AUVFormationParallelEnv(ParallelEnv):
             "collision": _positive("collision_penalty", collision_penalty),
             "control": _positive("control_weight", control_weight),
         }
+        self._n_obstacle_observations = int(n_obstacle_observations)
         self._set_scenario(scn)
-        self._scale = self._action_scale(scn, action_scale)
+        self._scale = action_scale_for(scn, action_scale)
         n = scn.n_auvs
         self.possible_agents = [f"auv_{i}" for i in range(n)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
-        degree = int((scn.formation.adjacency > 0).sum(axis=1).max())
-        self.layout = ObservationLayout(degree, int(n_obstacle_observations))
+        self.layout = self._ctx.layout
         obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.layout.size,), np.float32)
         act_space = gymnasium.spaces.Box(-1.0, 1.0, (6,), np.float32)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
@@ -166,33 +169,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def _set_scenario(self, scn: Scenario) -> None:
         self.scenario = scn
-        f = scn.formation
-        self._slots = np.ascontiguousarray(f.slots)
-        self._slots_inv = se3_inv(self._slots)
-        self._weights_abar = np.ascontiguousarray(f.weights)
-        nbrs = [np.flatnonzero(f.adjacency[i] > 0) for i in range(scn.n_auvs)]
-        width = max(len(k) for k in nbrs)
-        self._neighbours = np.full((scn.n_auvs, width), -1, dtype=np.int64)
-        for i, k in enumerate(nbrs):
-            self._neighbours[i, : len(k)] = k
-        self._pair_i, self._pair_j = pairs(scn.n_auvs)
-        self._slot_rel_inv = pair_slots_inverse(f.slots)
-        self._axes = np.array(PLANES[scn.controller.avoidance_plane], dtype=np.int64)
-
-    @staticmethod
-    def _action_scale(scn: Scenario, action_scale) -> np.ndarray:
-        limit = scn.vehicle.wrench_limit
-        if limit is not None:
-            return limit
-        if action_scale is not None:
-            scale = np.broadcast_to(np.asarray(action_scale, dtype=np.float64), (6,)).copy()
-            if not (np.isfinite(scale).all() and (scale > 0).all()):
-                raise ValueError(
-                    f"action_scale must be 6 (or 1) positive finite numbers, got {action_scale!r}"
-                )
-            return scale
-        diag = np.concatenate([np.diag(scn.vehicle.inertia), np.diag(scn.vehicle.mass)])
-        return DEFAULT_ACCELERATION_SCALE * diag
+        self._ctx = ObservationContext.from_scenario(scn, self._n_obstacle_observations, self.sensing_range)
 
     @property
     def action_scale(self) -> np.ndarray:
@@ -267,11 +244,12 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._steps += 1
         obs, info = self._observe(action)
         collided = any(info[a]["collision"] for a in self.possible_agents)
-        terminated = collided or not finite
+        diverged = not finite or bool(outside_envelope(state.twist[None])[0])
+        terminated = collided or diverged
         truncated = (not terminated) and self._steps >= self.scenario.n_steps
         rewards = {a: float(info[a]["reward"]) for a in self.possible_agents}
         for a in self.possible_agents:
-            info[a]["finite"] = finite
+            info[a]["diverged"] = diverged
         terms = {a: bool(terminated) for a in self.possible_agents}
         truncs = {a: bool(truncated) for a in self.possible_agents}
         if terminated or truncated:
@@ -282,36 +260,18 @@ class AUVFormationParallelEnv(ParallelEnv):
         return obs, rewards, terms, truncs, info
 
     def _observe(self, action: np.ndarray):
-        scn, st = self.scenario, self._state
-        n = scn.n_auvs
-        out = np.empty((n, self.layout.size), dtype=np.float32)
-        f_term = np.empty(n)
-        v_term = np.empty(n)
-        build_observations(
-            st.pose,
-            st.twist,
-            self._slots,
-            self._slots_inv,
-            self._weights_abar,
-            self._neighbours,
-            st.obstacle_center,
-            st.obstacle_velocity,
-            st.obstacle_radius,
-            self._axes,
-            self.sensing_range,
-            self.layout.n_obstacles,
-            out,
-            f_term,
-            v_term,
+        st = self._state
+        seen = observe(
+            self._ctx,
+            st.pose[None],
+            st.twist[None],
+            st.obstacle_center[None],
+            st.obstacle_velocity[None],
+            st.obstacle_radius[None],
         )
-        errors = np.empty(3)
-        fleet_errors_into(st.pose, st.twist, self._pair_i, self._pair_j, self._slot_rel_inv, errors)
-        own = np.empty(n)
-        hit = np.empty(n, dtype=np.bool_)
-        fleet_safety_kernel(
-            st.pose, st.obstacle_center, st.obstacle_radius, scn.controller.safety_radius, own, hit
-        )
-        w = self.weights
+        terms = reward_terms(seen, action[None], self.weights)[0].tolist()
+        errors = seen.errors[0]
+        own, hit = seen.clearance[0], seen.collision[0].tolist()
         common = {
             "t": float(st.t),
             "formation_error": float(errors[0]),
@@ -319,21 +279,14 @@ class AUVFormationParallelEnv(ParallelEnv):
             "velocity_consensus_error": float(errors[2]),
             "min_clearance": float(own.min()),
         }
-        effort = (action * action).sum(axis=1).tolist()
-        f_term, v_term, own, hit = f_term.tolist(), v_term.tolist(), own.tolist(), hit.tolist()
+        own = own.tolist()
         obs, info = {}, {}
         for i, agent in enumerate(self.possible_agents):
-            obs[agent] = out[i]
-            r_f = -w["formation"] * f_term[i]
-            r_v = -w["velocity"] * v_term[i]
-            r_c = -w["collision"] * hit[i]
-            r_u = -w["control"] * effort[i] / 6.0
+            obs[agent] = seen.obs[0, i]
+            t = terms[i]
             info[agent] = {
-                "reward": r_f + r_v + r_c + r_u,
-                "reward_formation": r_f,
-                "reward_velocity": r_v,
-                "reward_collision": float(r_c),
-                "reward_control": r_u,
+                "reward": t[0] + t[1] + t[2] + t[3],
+                **dict(zip(REWARD_TERMS, t, strict=True)),
                 **common,
                 "clearance": own[i],
                 "collision": hit[i],

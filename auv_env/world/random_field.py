@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from auv_env import lie
 from auv_env.world.scenario import Scenario, ScenarioError, scenario_from_dict
+from auv_env.world.state import FleetState
 
-__all__ = ["FORMATION_SHAPES", "formation_shape", "random_field"]
+__all__ = ["FORMATION_SHAPES", "formation_shape", "initial_state_of", "random_field", "random_field_raw"]
 
 FORMATION_SHAPES = ("wedge", "line", "column", "circle", "grid")
 
@@ -44,7 +46,32 @@ def formation_shape(shape: str, n: int, spacing: float) -> np.ndarray:
     return pos.astype(float)
 
 
-def random_field(
+def random_field(seed=None, **kwargs) -> Scenario:
+    """A random scenario; the same ``seed`` (or the same state of ``rng``) gives the same scenario.
+
+    Keyword arguments are those of :func:`random_field_raw`.
+    """
+    return scenario_from_dict(random_field_raw(seed, **kwargs))
+
+
+def initial_state_of(raw: dict) -> FleetState:
+    """The initial state of a :func:`random_field_raw` dictionary without building the whole scenario.
+
+    Bit for bit ``initial_state(scenario_from_dict(raw))``: the batched simulator resets episodes with it
+    (the draw is valid by construction, so the scenario's validation would only cost time).
+    """
+    positions = np.array([a["position"] for a in raw["auv"]], dtype=np.float64)
+    twists = np.array([a["twist"] for a in raw["auv"]], dtype=np.float64)
+    obstacles = raw["obstacle"]
+    centers = np.array([o["center"] for o in obstacles], dtype=np.float64).reshape(-1, 3)
+    velocities = np.array([o["velocity"] for o in obstacles], dtype=np.float64).reshape(-1, 3)
+    radii = np.array([o["radius"] for o in obstacles], dtype=np.float64)
+    return FleetState(
+        0.0, lie.se3_from_rotvec(np.zeros_like(positions), positions), twists, centers, velocities, radii
+    )
+
+
+def random_field_raw(
     seed=None,
     *,
     n_auvs: int = 3,
@@ -62,8 +89,8 @@ def random_field(
     controller: dict | None = None,
     vehicle: dict | None = None,
     rng: np.random.Generator | None = None,
-) -> Scenario:
-    """A random scenario; the same ``seed`` (or the same state of ``rng``) gives the same scenario.
+) -> dict:
+    """The TOML-shaped dictionary of a random scenario (see :func:`random_field`).
 
     Args:
         seed: seed of a fresh ``numpy`` generator (ignored when ``rng`` is given).
@@ -96,31 +123,35 @@ def random_field(
     velocity -= velocity.mean() - cruise_speed
     half_width = np.abs(slots[:, 1] - centre[1]).max() + spacing
     obstacles = []
+    placed = np.empty((n_obstacles, 4))  # centre and radius of the spheres placed so far
+    low = np.array([10.0, -half_width, -0.6])
+    high = np.array([10.0 + corridor, half_width, 0.6])
     for k in range(n_obstacles):
-        for _ in range(max_tries):
-            r = rng.uniform(lo, hi)
-            c = np.array(
-                [
-                    rng.uniform(10.0, 10.0 + corridor),
-                    rng.uniform(-half_width, half_width),
-                    -5.0 + rng.uniform(-0.6, 0.6) * r,
-                ]
-            )
-            if np.linalg.norm(start - c, axis=1).min() - r < spawn_margin:
-                continue
-            if any(np.linalg.norm(c - o["center"]) < r + o["radius"] + 1.0 for o in obstacles):
-                continue
-            break
+        # one draw of (radius, x, y, relative depth) per try, made in blocks of tries to stay fast
+        for first in range(0, max_tries, 16):
+            tries = min(16, max_tries - first)
+            r = rng.uniform(lo, hi, size=tries)
+            c = rng.uniform(low, high, size=(tries, 3))
+            c[:, 2] = -5.0 + c[:, 2] * r
+            gap_spawn = np.sqrt(((start[None] - c[:, None]) ** 2).sum(-1)).min(axis=1) - r
+            gap_other = (
+                np.sqrt(((placed[None, :k, :3] - c[:, None]) ** 2).sum(-1)) - placed[None, :k, 3] - r[:, None]
+            ).min(axis=1, initial=np.inf)
+            ok = np.flatnonzero((gap_spawn >= spawn_margin) & (gap_other >= 1.0))
+            if ok.size:
+                break
         else:
             raise ScenarioError(
                 f"random_field: could not place obstacle {k} clear of the others and of the spawns in "
                 f"{max_tries} tries; use fewer or smaller obstacles or a longer corridor"
             )
+        r, c = float(r[ok[0]]), c[ok[0]]
+        placed[k, :3], placed[k, 3] = c, r
         v = np.zeros(3)
         if rng.uniform() < moving_fraction:
             heading = rng.uniform(0, 2 * np.pi)
             v[:2] = rng.uniform(*speed_range) * np.array([np.cos(heading), np.sin(heading)])
-        obstacles.append({"center": c, "radius": float(r), "velocity": v})
+        obstacles.append({"center": c, "radius": r, "velocity": v})
     raw = {
         "name": f"random_field_{shape}_{n_auvs}",
         "description": "random formation crossing a field of spheres",
@@ -139,4 +170,4 @@ def random_field(
         raw["controller"] = dict(controller)
     if vehicle:
         raw["vehicle"] = dict(vehicle)
-    return scenario_from_dict(raw)
+    return raw

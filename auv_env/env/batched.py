@@ -1,0 +1,241 @@
+"""``E`` independent episodes of ``N`` AUVs stepped together, for training at many steps per second.
+
+The physics is :func:`auv_env.sim.advance` on arrays with a leading episode axis (one RKMK4 kernel call
+for all ``E * N`` vehicles); observations, rewards and metrics are :mod:`auv_env.env.core`'s, the same
+calls the ParallelEnv makes with ``E = 1``. Episode ``e`` seeded with ``s`` is step for step the
+``auv_formation_v0`` episode after ``reset(seed=s)`` (tested to 1e-9), including the random fields it
+draws and the resets after it ends, which continue its own generator.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from auv_env.env.core import ObservationContext, action_scale_for, observe, outside_envelope, reward_terms
+from auv_env.sim import advance, initial_state
+from auv_env.world.random_field import initial_state_of, random_field_raw
+from auv_env.world.state import FleetState
+
+__all__ = ["BatchedFleet", "StepResult"]
+
+
+class StepResult:
+    """One batched step: arrays with leading axes ``(E, N)`` (``(E,)`` for episode flags)."""
+
+    __slots__ = (
+        "obs",
+        "reward",
+        "terms",
+        "terminated",
+        "truncated",
+        "errors",
+        "clearance",
+        "collision",
+        "final_obs",
+    )
+
+    def __init__(self, obs, reward, terms, terminated, truncated, errors, clearance, collision, final_obs):
+        self.obs, self.reward, self.terms = obs, reward, terms
+        self.terminated, self.truncated = terminated, truncated
+        self.errors, self.clearance, self.collision = errors, clearance, collision
+        self.final_obs = final_obs
+
+
+class BatchedFleet:
+    """``n_episodes`` episodes of one scenario (or of ``random_field``), stepped as one batch.
+
+    Args:
+        scenario: a built-in name, a TOML path, a ``Scenario``, or ``"random_field"``.
+        n_episodes: ``E`` (>= 1).
+        random_field: keyword arguments of :func:`~auv_env.world.random_field.random_field`.
+        n_obstacle_observations, sensing_range, action_scale, formation_weight, velocity_weight,
+        collision_penalty, control_weight: as in :class:`~auv_env.env.parallel.AUVFormationParallelEnv`.
+
+    ``step(actions (E, N, 6))`` auto-resets the episodes that end and reports their last observation in
+    ``StepResult.final_obs``; ``reset(episodes, seeds)`` resets any subset.
+    """
+
+    def __init__(
+        self,
+        scenario="random_field",
+        n_episodes: int = 64,
+        *,
+        random_field: dict | None = None,
+        n_obstacle_observations: int = 3,
+        sensing_range: float = 10.0,
+        action_scale=None,
+        formation_weight: float = 1.0,
+        velocity_weight: float = 0.5,
+        collision_penalty: float = 100.0,
+        control_weight: float = 0.01,
+    ) -> None:
+        if isinstance(n_episodes, bool) or not isinstance(n_episodes, numbers.Integral) or n_episodes < 1:
+            raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
+        from auv_env.env.parallel import AUVFormationParallelEnv  # one validation of the shared arguments
+
+        self._template = AUVFormationParallelEnv(
+            scenario,
+            n_obstacle_observations=n_obstacle_observations,
+            sensing_range=sensing_range,
+            action_scale=action_scale,
+            formation_weight=formation_weight,
+            velocity_weight=velocity_weight,
+            collision_penalty=collision_penalty,
+            control_weight=control_weight,
+            **({"random_field": random_field} if scenario == "random_field" else {}),
+        )
+        self.n_episodes = int(n_episodes)
+        self.weights = self._template.weights
+        self.layout = self._template.layout
+        self._random_field = self._template._random_field
+        base = self._template.scenario
+        self.scenario = base
+        self.n_auvs = base.n_auvs
+        self.n_obstacles = len(base.obstacles)
+        self._ctx = ObservationContext.from_scenario(
+            base, n_obstacle_observations, self._template.sensing_range
+        )
+        self._scale = action_scale_for(base, action_scale)
+        e, n, k = self.n_episodes, self.n_auvs, self.n_obstacles
+        self.t = np.zeros(e)
+        self.pose = np.broadcast_to(np.eye(4), (e, n, 4, 4)).copy()
+        self.twist = np.zeros((e, n, 6))
+        self.obstacle_center = np.zeros((e, k, 3))
+        self.obstacle_velocity = np.zeros((e, k, 3))
+        self.obstacle_radius = np.ones((e, k))
+        self.steps = np.zeros(e, dtype=np.int64)
+        self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
+        self._started = False
+
+    @property
+    def action_scale(self) -> np.ndarray:
+        return self._scale.copy()
+
+    # ---- resets ------------------------------------------------------------------------------------
+    def _check_episodes(self, episodes) -> np.ndarray:
+        idx = np.arange(self.n_episodes) if episodes is None else np.asarray(episodes)
+        if idx.dtype.kind not in "iu" or idx.ndim != 1:
+            raise TypeError(f"episodes must be a 1-D array of episode indices, got {episodes!r}")
+        bad = idx[(idx < 0) | (idx >= self.n_episodes)]
+        if bad.size:
+            raise IndexError(f"episode(s) {bad.tolist()} do not exist; there are {self.n_episodes}")
+        return idx
+
+    def reset(self, episodes=None, seeds=None) -> np.ndarray:
+        """Reset ``episodes`` (all by default), reseeding episode ``episodes[j]`` with ``seeds[j]`` if given.
+
+        Returns the observations of all episodes, ``(E, N, size)``.
+        """
+        idx = self._check_episodes(episodes)
+        if seeds is not None:
+            seeds = (
+                list(seeds)
+                if not isinstance(seeds, numbers.Integral)
+                else [int(seeds) + j for j in range(len(idx))]
+            )
+            if len(seeds) != len(idx):
+                raise ValueError(f"{len(seeds)} seeds for {len(idx)} episodes")
+            for s in seeds:
+                if isinstance(s, bool) or not isinstance(s, numbers.Integral) or s < 0:
+                    raise ValueError(f"seeds must be non-negative ints, got {s!r}")
+        for j, e in enumerate(idx):
+            if seeds is not None:
+                self._rngs[e] = seeding.np_random(int(seeds[j]))[0]
+            self._reset_one(int(e))
+        self._started = True
+        return self._observe(np.zeros((self.n_episodes, self.n_auvs, 6)))[0].obs
+
+    def _reset_one(self, e: int) -> None:
+        if self._random_field is None:
+            st = initial_state(self.scenario)
+        else:  # the same draw as the ParallelEnv's reset, without re-validating a valid-by-construction field
+            st = initial_state_of(random_field_raw(rng=self._rngs[e], **self._random_field))
+        self.t[e] = 0.0
+        self.pose[e], self.twist[e] = st.pose, st.twist
+        self.obstacle_center[e], self.obstacle_velocity[e] = st.obstacle_center, st.obstacle_velocity
+        self.obstacle_radius[e] = st.obstacle_radius
+        self.steps[e] = 0
+
+    def state(self, e: int) -> FleetState:
+        """Episode ``e``'s exact state (copies)."""
+        return FleetState(
+            float(self.t[e]),
+            self.pose[e].copy(),
+            self.twist[e].copy(),
+            self.obstacle_center[e].copy(),
+            self.obstacle_velocity[e].copy(),
+            self.obstacle_radius[e].copy(),
+        )
+
+    # ---- stepping ----------------------------------------------------------------------------------
+    def _observe(self, action):
+        seen = observe(
+            self._ctx,
+            self.pose,
+            self.twist,
+            self.obstacle_center,
+            self.obstacle_velocity,
+            self.obstacle_radius,
+        )
+        return seen, reward_terms(seen, action, self.weights)
+
+    def _validated(self, actions) -> np.ndarray:
+        a = np.asarray(actions)
+        if a.dtype.kind != "f":
+            raise TypeError(
+                f"actions must be a float array of shape {(self.n_episodes, self.n_auvs, 6)}, "
+                f"got dtype {a.dtype}"
+            )
+        if a.shape != (self.n_episodes, self.n_auvs, 6):
+            raise ValueError(f"actions must have shape {(self.n_episodes, self.n_auvs, 6)}, got {a.shape}")
+        if not np.isfinite(a).all():
+            bad = np.flatnonzero(~np.isfinite(a).all(axis=(1, 2)))
+            raise ValueError(f"actions of episode(s) {bad.tolist()} have non-finite entries")
+        return np.clip(a, -1.0, 1.0).astype(np.float64)
+
+    def step(self, actions) -> StepResult:
+        """Advance every episode by one control step under ``actions (E, N, 6)`` (normalised, clipped)."""
+        if not self._started:
+            raise RuntimeError("step() before reset(): call reset() first")
+        action = self._validated(actions)
+        state = FleetState(
+            self.t, self.pose, self.twist, self.obstacle_center, self.obstacle_velocity, self.obstacle_radius
+        )
+        new, finite = advance(state, action * self._scale, self.scenario, report_overflow=True)
+        finite = finite.all(axis=1)
+        if not finite.all():  # as in the ParallelEnv, an episode that blew up keeps its last finite state
+            new.pose[~finite], new.twist[~finite] = self.pose[~finite], self.twist[~finite]
+        self.t, self.pose, self.twist, self.obstacle_center = new.t, new.pose, new.twist, new.obstacle_center
+        self.steps += 1
+        seen, terms = self._observe(action)
+        terminated = seen.collision.any(axis=1) | ~finite | outside_envelope(self.twist)
+        truncated = ~terminated & (self.steps >= self.scenario.n_steps)
+        done = np.flatnonzero(terminated | truncated)
+        obs = seen.obs
+        final = {}
+        for e in done:
+            final[int(e)] = obs[e].copy()
+            self._reset_one(int(e))
+        if done.size:  # the first observations of the episodes that restart
+            obs[done] = observe(
+                self._ctx,
+                self.pose[done],
+                self.twist[done],
+                self.obstacle_center[done],
+                self.obstacle_velocity[done],
+                self.obstacle_radius[done],
+            ).obs
+        return StepResult(
+            obs,
+            terms.sum(axis=-1),
+            terms,
+            terminated,
+            truncated,
+            seen.errors,
+            seen.clearance,
+            seen.collision,
+            final,
+        )

@@ -1,0 +1,242 @@
+"""The pure functions behind both envs: observations, fleet metrics, safety, rewards, action scaling.
+
+Everything works on a leading axis of episodes ``E``; the ParallelEnv is the case ``E = 1`` and the
+batched simulator steps many episodes through the very same calls, so there is one copy of the
+observation, the reward and the metrics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numba import njit
+
+from auv_env.env.observation import ObservationLayout, build_observations
+from auv_env.lie import se3_inv
+from auv_env.metrics import fleet_errors_into, pair_slots_inverse, pairs
+from auv_env.world.obstacles import PLANES, fleet_safety_kernel
+from auv_env.world.scenario import Scenario
+
+__all__ = [
+    "DEFAULT_ACCELERATION_SCALE",
+    "REWARD_TERMS",
+    "FleetObservation",
+    "ObservationContext",
+    "action_scale_for",
+    "observe",
+    "outside_envelope",
+    "reward_terms",
+]
+
+#: Default action scale when the vehicle has no limits: this many m/s^2 times diag M for the force
+#: (the paper's controller peaks near 23 m/s^2 at t = 0, so it is never clipped) ...
+DEFAULT_ACCELERATION_SCALE = 30.0
+#: ... and this many rad/s^2 times diag J for the torque (random torques then stay within what RKMK4
+#: at 0.1 s resolves; the paper's controller needs below 1e-3 rad/s^2 in its scenarios).
+DEFAULT_ANGULAR_ACCELERATION_SCALE = 2.0
+#: An episode whose AUV exceeds this speed (m/s) or angular rate (rad/s) has left any physical envelope
+#: of a 5 t vehicle and ends as terminated, before the integration loses accuracy or overflows.
+MAX_SPEED = 20.0
+MAX_ANGULAR_RATE = 10.0
+#: Names of the reward terms, in the order of :func:`reward_terms`' last axis.
+REWARD_TERMS = ("reward_formation", "reward_velocity", "reward_collision", "reward_control")
+
+
+@dataclass(frozen=True, eq=False)
+class ObservationContext:
+    """What the observation needs from a scenario besides the state (formation, topology, plane)."""
+
+    slots: np.ndarray
+    slots_inv: np.ndarray
+    weights: np.ndarray
+    neighbours: np.ndarray
+    pair_i: np.ndarray
+    pair_j: np.ndarray
+    slot_rel_inv: np.ndarray
+    axes: np.ndarray
+    safety_radius: float
+    layout: ObservationLayout
+    sensing_range: float
+
+    @classmethod
+    def from_scenario(cls, scn: Scenario, n_obstacle_observations: int, sensing_range: float):
+        f = scn.formation
+        nbrs = [np.flatnonzero(f.adjacency[i] > 0) for i in range(scn.n_auvs)]
+        width = max(len(k) for k in nbrs)
+        neighbours = np.full((scn.n_auvs, width), -1, dtype=np.int64)
+        for i, k in enumerate(nbrs):
+            neighbours[i, : len(k)] = k
+        pair_i, pair_j = pairs(scn.n_auvs)
+        slots = np.ascontiguousarray(f.slots)
+        return cls(
+            slots,
+            se3_inv(slots),
+            np.ascontiguousarray(f.weights),
+            neighbours,
+            pair_i,
+            pair_j,
+            pair_slots_inverse(slots),
+            np.array(PLANES[scn.controller.avoidance_plane], dtype=np.int64),
+            scn.controller.safety_radius,
+            ObservationLayout(width, int(n_obstacle_observations)),
+            float(sensing_range),
+        )
+
+
+@dataclass
+class FleetObservation:
+    """Outputs of :func:`observe` for ``E`` episodes of ``N`` AUVs."""
+
+    obs: np.ndarray  # (E, N, size) float32
+    formation_term: np.ndarray  # (E, N): sum_k abar_ik |X_ik|
+    velocity_term: np.ndarray  # (E, N): sum_k abar_ik |e_ik|
+    errors: np.ndarray  # (E, 3): formation error, its position part (m), velocity-consensus error
+    clearance: np.ndarray  # (E, N): least 3D clearance to any obstacle (inf without obstacles)
+    collision: np.ndarray  # (E, N) bool
+
+
+@njit(cache=True, error_model="numpy")
+def _observe_one(
+    e,
+    pose,
+    twist,
+    centers,
+    velocities,
+    radii,
+    slots,
+    slots_inv,
+    weights,
+    neighbours,
+    pair_i,
+    pair_j,
+    slot_rel_inv,
+    axes,
+    sensing_range,
+    n_obstacle_slots,
+    safety_radius,
+    obs,
+    f_term,
+    v_term,
+    errors,
+    clearance,
+    collision,
+):
+    build_observations(
+        pose[e],
+        twist[e],
+        slots,
+        slots_inv,
+        weights,
+        neighbours,
+        centers[e],
+        velocities[e],
+        radii[e],
+        axes,
+        sensing_range,
+        n_obstacle_slots,
+        obs[e],
+        f_term[e],
+        v_term[e],
+    )
+    fleet_errors_into(pose[e], twist[e], pair_i, pair_j, slot_rel_inv, errors[e])
+    fleet_safety_kernel(pose[e], centers[e], radii[e], safety_radius, clearance[e], collision[e])
+
+
+@njit(cache=True, error_model="numpy")
+def _observe_serial(*args):
+    for e in range(args[0].shape[0]):
+        _observe_one(e, *args)
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def _observe_parallel(*args):
+    for e in numba.prange(args[0].shape[0]):
+        _observe_one(e, *args)
+
+
+#: Batches of at least this many episodes are observed on all cores.
+PARALLEL_EPISODES = 16
+
+
+def observe(ctx: ObservationContext, pose, twist, centers, velocities, radii) -> FleetObservation:
+    """Observations, reward inputs, metrics and collisions of ``E`` episodes: arrays ``(E, N, ...)``,
+    obstacle arrays ``(E, K, ...)``."""
+    e, n = pose.shape[:2]
+    out = FleetObservation(
+        np.empty((e, n, ctx.layout.size), dtype=np.float32),
+        np.empty((e, n)),
+        np.empty((e, n)),
+        np.empty((e, 3)),
+        np.empty((e, n)),
+        np.empty((e, n), dtype=np.bool_),
+    )
+    kernel = _observe_parallel if e >= PARALLEL_EPISODES else _observe_serial
+    kernel(
+        pose,
+        twist,
+        centers,
+        velocities,
+        radii,
+        ctx.slots,
+        ctx.slots_inv,
+        ctx.weights,
+        ctx.neighbours,
+        ctx.pair_i,
+        ctx.pair_j,
+        ctx.slot_rel_inv,
+        ctx.axes,
+        ctx.sensing_range,
+        ctx.layout.n_obstacles,
+        ctx.safety_radius,
+        out.obs,
+        out.formation_term,
+        out.velocity_term,
+        out.errors,
+        out.clearance,
+        out.collision,
+    )
+    return out
+
+
+def outside_envelope(twist) -> np.ndarray:
+    """``(E,)``: any AUV of the episode faster than ``MAX_SPEED`` or spinning faster than
+    ``MAX_ANGULAR_RATE`` (or with a non-finite twist)."""
+    twist = np.asarray(twist)
+    rate = np.sqrt((twist[..., :3] ** 2).sum(-1))
+    speed = np.sqrt((twist[..., 3:] ** 2).sum(-1))
+    return ~((rate <= MAX_ANGULAR_RATE) & (speed <= MAX_SPEED)).all(axis=-1)
+
+
+def reward_terms(observation: FleetObservation, action: np.ndarray, weights: dict) -> np.ndarray:
+    """``(E, N, 4)`` reward terms in the order of :data:`REWARD_TERMS`; the reward is their sum.
+
+    formation ``-w_f sum_k abar_ik |X_ik|``; velocity ``-w_v sum_k abar_ik |e_ik|``; collision ``-w_c``
+    if the AUV collides; control ``-w_u |action|^2 / 6`` with the clipped, normalised action.
+    """
+    terms = np.empty(observation.formation_term.shape + (4,))
+    terms[..., 0] = -weights["formation"] * observation.formation_term
+    terms[..., 1] = -weights["velocity"] * observation.velocity_term
+    terms[..., 2] = -weights["collision"] * observation.collision
+    terms[..., 3] = -weights["control"] * (action * action).sum(axis=-1) / 6.0
+    return terms
+
+
+def action_scale_for(scn: Scenario, action_scale=None) -> np.ndarray:
+    """Wrench (N m, N) of a unit action per axis: the vehicle's limits, else ``action_scale``, else
+    ``DEFAULT_ANGULAR_ACCELERATION_SCALE diag(J)`` and ``DEFAULT_ACCELERATION_SCALE diag(M)``."""
+    limit = scn.vehicle.wrench_limit
+    if limit is not None:
+        return limit
+    if action_scale is not None:
+        scale = np.broadcast_to(np.asarray(action_scale, dtype=np.float64), (6,)).copy()
+        if not (np.isfinite(scale).all() and (scale > 0).all()):
+            raise ValueError(f"action_scale must be 6 (or 1) positive finite numbers, got {action_scale!r}")
+        return scale
+    return np.concatenate(
+        [
+            DEFAULT_ANGULAR_ACCELERATION_SCALE * np.diag(scn.vehicle.inertia),
+            DEFAULT_ACCELERATION_SCALE * np.diag(scn.vehicle.mass),
+        ]
+    )

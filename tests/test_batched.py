@@ -1,0 +1,130 @@
+"""The batched simulator and its SB3 VecEnv: equivalence with auv_formation_v0, VecEnv contract, bad input."""
+
+import pickle
+import warnings
+
+import numpy as np
+import pytest
+
+import auv_env
+from auv_env.env.batched import BatchedFleet
+from training.vec_env import AUVFormationVecEnv
+
+FIELD = {"n_auvs": 3, "n_obstacles": 4, "duration": 3.0}  # 30 steps: the runs below cross resets
+
+
+@pytest.mark.parametrize("n_episodes", [3, 20])  # serial and parallel observation kernels
+def test_episode_e_reproduces_a_single_env_step_for_step(n_episodes):
+    seeds = [100 + e for e in range(n_episodes)]
+    fleet = BatchedFleet("random_field", n_episodes, random_field=FIELD)
+    obs = fleet.reset(seeds=seeds)
+    envs = [auv_env.parallel_env("random_field", random_field=FIELD) for _ in range(n_episodes)]
+    singles = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
+    rng = np.random.default_rng(0)
+    for e in range(n_episodes):
+        assert np.array_equal(obs[e], np.stack(list(singles[e].values())))
+    ended = 0
+    for _ in range(75):
+        actions = rng.uniform(-0.3, 0.3, (n_episodes, 3, 6)).astype(np.float32)
+        result = fleet.step(actions)
+        for e, env in enumerate(envs):
+            o, r, terms, truncs, _ = env.step({a: actions[e, i] for i, a in enumerate(env.possible_agents)})
+            assert np.array_equal(result.reward[e], [r[a] for a in env.possible_agents])
+            assert result.terminated[e] == terms["auv_0"] and result.truncated[e] == truncs["auv_0"]
+            if not env.agents:  # both restart; the batch reports the last observation apart
+                ended += 1
+                assert np.array_equal(result.final_obs[e], np.stack(list(o.values())))
+                o, _ = env.reset()
+            assert np.abs(fleet.pose[e] - env.fleet_state().pose).max() < 1e-9
+            assert np.array_equal(result.obs[e], np.stack(list(o.values())))
+    assert ended >= 2 * n_episodes
+
+
+def test_reset_of_a_subset_leaves_the_others():
+    fleet = BatchedFleet("multi_obstacle", 4)
+    fleet.reset(seeds=0)
+    for _ in range(5):
+        fleet.step(np.zeros((4, 3, 6), np.float32))
+    before = fleet.pose.copy()
+    fleet.reset(episodes=[1, 3])
+    assert np.array_equal(fleet.pose[[0, 2]], before[[0, 2]])
+    assert np.array_equal(fleet.pose[1], auv_env.load_scenario("multi_obstacle").initial_pose)
+    assert fleet.steps.tolist() == [5, 0, 5, 0]
+
+
+def test_bad_input_is_typed_and_leaves_the_state_untouched():
+    fleet = BatchedFleet("multi_obstacle", 2)
+    with pytest.raises(RuntimeError, match="reset"):
+        fleet.step(np.zeros((2, 3, 6)))
+    fleet.reset(seeds=1)
+    snapshot = pickle.dumps((fleet.pose, fleet.twist, fleet.t, fleet.steps))
+    for bad, error in (
+        (np.zeros((2, 3, 5)), ValueError),
+        (np.zeros((3, 3, 6)), ValueError),
+        (np.full((2, 3, 6), np.nan), ValueError),
+        (np.zeros((2, 3, 6), dtype=np.int32), TypeError),
+    ):
+        with pytest.raises(error):
+            fleet.step(bad)
+    with pytest.raises(IndexError, match="do not exist"):
+        fleet.reset(episodes=[0, 2])
+    with pytest.raises(ValueError, match="seeds"):
+        fleet.reset(episodes=[0], seeds=[-3])
+    assert pickle.dumps((fleet.pose, fleet.twist, fleet.t, fleet.steps)) == snapshot
+    for n in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="n_episodes"):
+            BatchedFleet("multi_obstacle", n)
+
+
+# ---- the SB3 VecEnv ----------------------------------------------------------------------------------
+def test_vecenv_shapes_truncation_and_terminal_observation():
+    venv = AUVFormationVecEnv("random_field", 4, random_field=FIELD)
+    assert venv.num_envs == 12 and venv.observation_space.shape == (venv.fleet.layout.size,)
+    venv.seed(5)
+    obs = venv.reset()
+    assert obs.shape == (12, venv.observation_space.shape[0]) and obs.dtype == np.float32
+    for _ in range(30):
+        obs, rewards, dones, infos = venv.step(np.zeros((12, 6), np.float32))
+        assert rewards.shape == (12,) and dones.dtype == bool and len(infos) == 12
+    # the 3 s episodes end at step 30 together: truncated, with the terminal observation reported
+    assert dones.all()
+    assert all(i["TimeLimit.truncated"] for i in infos)
+    assert all(i["terminal_observation"].shape == obs.shape[1:] for i in infos)
+    assert not np.array_equal(infos[0]["terminal_observation"], obs[0])  # obs is the new episode's
+
+
+def test_vecenv_seeding_is_reproducible():
+    def first_obs(seed):
+        venv = AUVFormationVecEnv("random_field", 3, random_field=FIELD)
+        venv.seed(seed)
+        return venv.reset()
+
+    assert np.array_equal(first_obs(3), first_obs(3))
+    assert not np.array_equal(first_obs(3), first_obs(4))
+    with pytest.raises(ValueError, match="seed"):
+        AUVFormationVecEnv("random_field", 2).seed(-1)
+
+
+def test_vecenv_rejects_bad_actions():
+    venv = AUVFormationVecEnv("multi_obstacle", 2)
+    venv.reset()
+    with pytest.raises(ValueError, match="shape"):
+        venv.step_async(np.zeros((5, 6)))
+    with pytest.raises(ValueError, match="non-finite"):
+        venv.step_async(np.full((6, 6), np.inf))
+    with pytest.raises(RuntimeError, match="step_async"):
+        venv.step_wait()
+
+
+def test_short_ppo_run_on_the_vecenv():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    venv = VecMonitor(AUVFormationVecEnv("random_field", 8, random_field=FIELD))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        model = PPO("MlpPolicy", venv, n_steps=32, batch_size=128, n_epochs=2, seed=0, verbose=0)
+        model.learn(2 * 32 * venv.num_envs)
+    assert model.num_timesteps >= 2 * 32 * venv.num_envs
+    action, _ = model.predict(venv.reset(), deterministic=True)
+    assert action.shape == (venv.num_envs, 6)
