@@ -25,6 +25,7 @@ __all__ = [
     "advance",
     "initial_state",
     "make_policy",
+    "perceive",
     "register_policy",
     "saturate",
     "simulate",
@@ -65,7 +66,25 @@ def initial_state(scenario: Scenario) -> FleetState:
         obs.centers.copy(),
         obs.velocities.copy(),
         obs.radii.copy(),
+        scenario.disturbance.current.copy(),
     )
+
+
+def perceive(
+    state: FleetState, scenario: Scenario, rng: np.random.Generator | None, normals: np.ndarray | None = None
+) -> FleetState:
+    """The state as the policies perceive it: with the scenario's sensing noise, drawn from ``rng``
+    (``N x 9`` standard normals, after the step's current) or given as ``normals (..., N, 9)``; the true
+    state when the scenario has no noise."""
+    dist = scenario.disturbance
+    if not dist.noisy:
+        return state
+    if normals is None:
+        if rng is None:
+            raise ValueError("a scenario with sensing noise needs a random generator (seed)")
+        normals = rng.standard_normal(state.twist.shape[:-1] + (9,))
+    pose, twist = dist.perceive(state.pose, state.twist, normals)
+    return state._replace(pose=pose, twist=twist)
 
 
 def saturate(wrench: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
@@ -85,16 +104,25 @@ def advance(
     wrench: np.ndarray,
     scenario: Scenario,
     *,
+    rng: np.random.Generator | None = None,
+    current_normals: np.ndarray | None = None,
     disturbance=None,
-    current=None,
     report_overflow: bool = False,
 ):
     """The state one control step later, under ``wrench (..., N, 6)`` held over the step.
 
-    With ``report_overflow`` returns ``(state, finite)`` instead of raising ``FloatingPointError``,
-    ``finite`` a bool per vehicle (a batch of episodes then learns which of them blew up).
+    The current (``state.current``, inertial) is held over the step too; a Gauss-Markov current then
+    takes one step, drawing 3 standard normals from ``rng`` (or taking ``current_normals``, shaped like
+    ``state.current``). ``disturbance`` is an optional body wrench
+    ``(..., N, 6)``. With ``report_overflow`` returns ``(state, finite)`` instead of raising
+    ``FloatingPointError``, ``finite`` a bool per vehicle (a batch of episodes then learns which of them
+    blew up).
     """
+    dist = scenario.disturbance
     applied = saturate(wrench, scenario.vehicle)
+    current = None
+    if dist.has_current:
+        current = np.broadcast_to(np.asarray(state.current)[..., None, :], state.twist.shape[:-1] + (3,))
     result = rkmk4_step(
         state.pose,
         state.twist,
@@ -109,6 +137,13 @@ def advance(
     dt = scenario.control_dt
     t = (np.round(state.t / dt) + 1) * dt  # whole control steps, without accumulated round-off
     t = float(t) if np.ndim(t) == 0 else t  # a batch of episodes carries one time each
+    next_current = state.current
+    if dist.current_sigma:
+        if current_normals is None:
+            if rng is None:
+                raise ValueError("a Gauss-Markov current needs a random generator (seed)")
+            current_normals = rng.standard_normal(np.shape(state.current))
+        next_current = dist.next_current(state.current, dt, current_normals)
     new = FleetState(
         t,
         result[0],
@@ -116,6 +151,7 @@ def advance(
         state.obstacle_center + dt * state.obstacle_velocity,
         state.obstacle_velocity,
         state.obstacle_radius,
+        next_current,
     )
     return (new, result[2]) if report_overflow else new
 
@@ -170,7 +206,13 @@ class Rollout:
 
 
 def simulate(
-    scenario, policy="consensus_gyro", duration: float | None = None, *, progress: bool = False, overrides=()
+    scenario,
+    policy="consensus_gyro",
+    duration: float | None = None,
+    *,
+    progress: bool = False,
+    overrides=(),
+    seed: int = 0,
 ) -> Rollout:
     """Run ``policy`` in closed loop on ``scenario`` for ``duration`` seconds (the scenario's by default).
 
@@ -181,6 +223,7 @@ def simulate(
         duration: simulated seconds; a whole number of control steps.
         progress: show a progress bar.
         overrides: ``KEY=VALUE`` scenario overrides.
+        seed: seeds the disturbances (Gauss-Markov current, sensing noise); unused without them.
     """
     scn = load_scenario(scenario, overrides)
     duration = scn.duration if duration is None else float(duration)
@@ -192,6 +235,7 @@ def simulate(
             f"duration {duration} s is not a whole number of control steps of {scn.control_dt} s"
         )
     pol = make_policy(policy, scn)
+    rng = np.random.default_rng(seed)
     state = initial_state(scn)
     if hasattr(pol, "reset"):
         pol.reset(state)
@@ -214,14 +258,14 @@ def simulate(
         if s == steps:
             wrench[s] = wrench[s - 1]
             break
-        u = np.asarray(pol(state), dtype=np.float64)
+        u = np.asarray(pol(perceive(state, scn, rng)), dtype=np.float64)
         if u.shape != (n, 6):
             raise ValueError(f"policy returned a wrench of shape {u.shape}; expected ({n}, 6)")
         wrench[s] = saturate(u, scn.vehicle)
         diag = getattr(pol, "diagnostics", None) or {}
         if diag:
             twin[s], avoiding[s], rate[s] = diag["twin_active"], diag["avoiding"], diag["gyro_rate"]
-        state = advance(state, u, scn)
+        state = advance(state, u, scn, rng=rng)
         if bar is not None:
             bar.update()
     if bar is not None:

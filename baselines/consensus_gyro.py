@@ -110,8 +110,9 @@ class ConsensusGyroPolicy:
     Args:
         scenario: gives the formation, the control step and the default controller settings.
         config: controller settings; the scenario's ``[controller]`` by default.
-        model: the vehicle model the controller inverts; the scenario's vehicle by default (a different
-            one models a mismatch between the controller and the true vehicle).
+        model: the vehicle model the controller inverts; by default the scenario's
+            ``controller_model`` (the paper's linear model of its vehicle, with any ``[disturbance]``
+            model errors).
 
     After each call, :attr:`diagnostics` holds what the controller did: ``twin_active``, ``avoiding``,
     ``gyro_rate`` (rad/s), ``obstacle`` (acting obstacle or -1), ``twin_pose``, ``twin_twist``.
@@ -124,7 +125,7 @@ class ConsensusGyroPolicy:
     ) -> None:
         self.scenario = scenario
         self.config = scenario.controller if config is None else config
-        self.model = scenario.vehicle if model is None else model
+        self.model = scenario.controller_model if model is None else model
         formation = scenario.formation
         self.n = formation.n
         self._slots = np.ascontiguousarray(formation.slots)

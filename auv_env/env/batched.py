@@ -107,6 +107,11 @@ class BatchedFleet:
         self.obstacle_velocity = np.zeros((e, k, 3))
         self.obstacle_radius = np.ones((e, k))
         self.steps = np.zeros(e, dtype=np.int64)
+        self.current = np.zeros((e, 3))
+        self.perceived_pose = self.pose.copy()
+        self.perceived_twist = self.twist.copy()
+        self._all = np.arange(e)
+        self._last_obs: np.ndarray | None = None
         self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
         self._started = False
 
@@ -127,7 +132,7 @@ class BatchedFleet:
     def reset(self, episodes=None, seeds=None) -> np.ndarray:
         """Reset ``episodes`` (all by default), reseeding episode ``episodes[j]`` with ``seeds[j]`` if given.
 
-        Returns the observations of all episodes, ``(E, N, size)``.
+        Returns the observations of all episodes, ``(E, N, size)`` (the others' last ones).
         """
         idx = self._check_episodes(episodes)
         if seeds is not None:
@@ -145,8 +150,11 @@ class BatchedFleet:
             if seeds is not None:
                 self._rngs[e] = seeding.np_random(int(seeds[j]))[0]
             self._reset_one(int(e))
+        if self._last_obs is None:
+            self._last_obs = np.zeros((self.n_episodes, self.n_auvs, self.layout.size), dtype=np.float32)
+        self._last_obs[idx] = self._observe(idx).obs
         self._started = True
-        return self._observe(np.zeros((self.n_episodes, self.n_auvs, 6)))[0].obs
+        return self._last_obs.copy()
 
     def _reset_one(self, e: int) -> None:
         if self._random_field is None:
@@ -157,6 +165,7 @@ class BatchedFleet:
         self.pose[e], self.twist[e] = st.pose, st.twist
         self.obstacle_center[e], self.obstacle_velocity[e] = st.obstacle_center, st.obstacle_velocity
         self.obstacle_radius[e] = st.obstacle_radius
+        self.current[e] = self.scenario.disturbance.current
         self.steps[e] = 0
 
     def state(self, e: int) -> FleetState:
@@ -168,19 +177,31 @@ class BatchedFleet:
             self.obstacle_center[e].copy(),
             self.obstacle_velocity[e].copy(),
             self.obstacle_radius[e].copy(),
+            self.current[e].copy(),
+        )
+
+    def perceived_state(self, e: int) -> FleetState:
+        """Episode ``e``'s state as its last observation perceived it (with the sensing noise)."""
+        return self.state(e)._replace(
+            pose=self.perceived_pose[e].copy(), twist=self.perceived_twist[e].copy()
         )
 
     # ---- stepping ----------------------------------------------------------------------------------
-    def _observe(self, action):
-        seen = observe(
+    def _observe(self, idx: np.ndarray):
+        """Observe episodes ``idx`` as they perceive themselves (per-episode noise, in the env's order)."""
+        pose, twist = self.pose[idx], self.twist[idx]
+        if self.scenario.disturbance.noisy:
+            normals = np.stack([self._rngs[e].standard_normal((self.n_auvs, 9)) for e in idx])
+            pose, twist = self.scenario.disturbance.perceive(pose, twist, normals)
+        self.perceived_pose[idx], self.perceived_twist[idx] = pose, twist
+        return observe(
             self._ctx,
-            self.pose,
-            self.twist,
-            self.obstacle_center,
-            self.obstacle_velocity,
-            self.obstacle_radius,
+            pose,
+            twist,
+            self.obstacle_center[idx],
+            self.obstacle_velocity[idx],
+            self.obstacle_radius[idx],
         )
-        return seen, reward_terms(seen, action, self.weights)
 
     def _validated(self, actions) -> np.ndarray:
         a = np.asarray(actions)
@@ -201,16 +222,28 @@ class BatchedFleet:
         if not self._started:
             raise RuntimeError("step() before reset(): call reset() first")
         action = self._validated(actions)
+        dist = self.scenario.disturbance
         state = FleetState(
-            self.t, self.pose, self.twist, self.obstacle_center, self.obstacle_velocity, self.obstacle_radius
+            self.t,
+            self.pose,
+            self.twist,
+            self.obstacle_center,
+            self.obstacle_velocity,
+            self.obstacle_radius,
+            self.current,
         )
-        new, finite = advance(state, action * self._scale, self.scenario, report_overflow=True)
+        normals = np.stack([rng.standard_normal(3) for rng in self._rngs]) if dist.current_sigma else None
+        new, finite = advance(
+            state, action * self._scale, self.scenario, current_normals=normals, report_overflow=True
+        )
         finite = finite.all(axis=1)
         if not finite.all():  # as in the ParallelEnv, an episode that blew up keeps its last finite state
             new.pose[~finite], new.twist[~finite] = self.pose[~finite], self.twist[~finite]
         self.t, self.pose, self.twist, self.obstacle_center = new.t, new.pose, new.twist, new.obstacle_center
+        self.current = np.array(np.broadcast_to(new.current, self.current.shape))
         self.steps += 1
-        seen, terms = self._observe(action)
+        seen = self._observe(self._all)
+        terms = reward_terms(seen, action, self.weights)
         terminated = seen.collision.any(axis=1) | ~finite | outside_envelope(self.twist)
         truncated = ~terminated & (self.steps >= self.scenario.n_steps)
         done = np.flatnonzero(terminated | truncated)
@@ -220,14 +253,8 @@ class BatchedFleet:
             final[int(e)] = obs[e].copy()
             self._reset_one(int(e))
         if done.size:  # the first observations of the episodes that restart
-            obs[done] = observe(
-                self._ctx,
-                self.pose[done],
-                self.twist[done],
-                self.obstacle_center[done],
-                self.obstacle_velocity[done],
-                self.obstacle_radius[done],
-            ).obs
+            obs[done] = self._observe(done).obs
+        self._last_obs = obs
         return StepResult(
             obs,
             terms.sum(axis=-1),

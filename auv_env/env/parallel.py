@@ -72,10 +72,10 @@ from auv_env.env.core import (
     outside_envelope,
     reward_terms,
 )
-from auv_env.sim import advance, initial_state
+from auv_env.sim import advance, initial_state, perceive
 from auv_env.world.random_field import random_field
 from auv_env.world.scenario import Scenario, load_scenario
-from auv_env.world.state import FleetState
+from auv_env.world.state import FleetState, state_size
 
 __all__ = ["AUVFormationParallelEnv", "parallel_env"]
 
@@ -155,13 +155,14 @@ class AUVFormationParallelEnv(ParallelEnv):
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
         self.state_space = gymnasium.spaces.Box(
-            -np.inf, np.inf, (1 + 22 * n + 7 * len(scn.obstacles),), np.float32
+            -np.inf, np.inf, (state_size(n, len(scn.obstacles)),), np.float32
         )
         self.np_random, self._seed = seeding.np_random(None)
         self._state: FleetState | None = None
         self._steps = 0
         self._done = True
         self._figure = None
+        self._perceived: FleetState | None = None
 
     # ---- configuration ---------------------------------------------------------------------------
     def _draw_field(self, rng) -> Scenario:
@@ -235,11 +236,12 @@ class AUVFormationParallelEnv(ParallelEnv):
         if self._done:
             raise RuntimeError("the episode has ended (agents is empty): call reset() first")
         action = self._validated_actions(actions)
-        try:
-            state = advance(self._state, action * self._scale, self.scenario)
-            finite = True
-        except FloatingPointError:
-            state, finite = self._state, False
+        state, finite = advance(
+            self._state, action * self._scale, self.scenario, rng=self.np_random, report_overflow=True
+        )
+        finite = bool(finite.all())
+        if not finite:  # keep the last finite state, and end the episode
+            state = state._replace(pose=self._state.pose, twist=self._state.twist)
         self._state = state
         self._steps += 1
         obs, info = self._observe(action)
@@ -260,7 +262,8 @@ class AUVFormationParallelEnv(ParallelEnv):
         return obs, rewards, terms, truncs, info
 
     def _observe(self, action: np.ndarray):
-        st = self._state
+        self._perceived = perceive(self._state, self.scenario, self.np_random)
+        st = self._perceived
         seen = observe(
             self._ctx,
             st.pose[None],
@@ -299,6 +302,13 @@ class AUVFormationParallelEnv(ParallelEnv):
             raise RuntimeError("state() before reset(): call reset() first")
         return self._state.to_vector().astype(np.float32)
 
+    def perceived_state(self) -> FleetState:
+        """The state the last observation was computed from: the true state plus the scenario's sensing
+        noise (the true state when it has none). What a scripted policy should act on."""
+        if self._state is None:
+            raise RuntimeError("perceived_state() before reset(): call reset() first")
+        return self._perceived
+
     def fleet_state(self) -> FleetState:
         """The exact (float64) state; copies, so the env's own state cannot be changed through it."""
         if self._state is None:
@@ -311,6 +321,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             s.obstacle_center.copy(),
             s.obstacle_velocity.copy(),
             s.obstacle_radius.copy(),
+            np.array(s.current, dtype=np.float64),
         )
 
     # ---- rendering -------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ import numpy as np
 
 from auv_env import lie
 from auv_env.dynamics import VehicleParams
+from auv_env.world.disturbance import Disturbance
 from auv_env.world.formation import TOPOLOGIES, Formation, adjacency_matrix
 from auv_env.world.obstacles import PLANES, Obstacles, clearance
 
@@ -155,11 +156,17 @@ class Scenario:
     initial_twist: np.ndarray
     obstacles: Obstacles
     description: str = ""
+    disturbance: Disturbance = field(default_factory=Disturbance)
     raw: dict = field(default_factory=dict, repr=False)
 
     @property
     def n_auvs(self) -> int:
         return self.initial_pose.shape[0]
+
+    @property
+    def controller_model(self) -> VehicleParams:
+        """The vehicle model the paper's controller inverts (see :mod:`auv_env.world.disturbance`)."""
+        return self.disturbance.controller_model(self.vehicle)
 
     @property
     def substeps(self) -> int:
@@ -189,6 +196,7 @@ _TOP_KEYS = (
     "formation",
     "auv",
     "obstacle",
+    "disturbance",
 )
 _VEHICLE_KEYS = ("inertia", "mass", "damping", "damping_quadratic", "max_torque", "max_force")
 _FORMATION_KEYS = ("topology", "adjacency", "slots")
@@ -321,6 +329,15 @@ def _formation(raw: dict, n: int) -> Formation:
         raise ScenarioError(f"formation: {err}") from err
 
 
+def _disturbance(raw) -> Disturbance:
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"disturbance: expected a table, got {type(raw).__name__}")
+    try:
+        return Disturbance.from_table(raw)
+    except ValueError as err:
+        raise ScenarioError(str(err)) from err
+
+
 def _check_spawns(scn: Scenario) -> None:
     r_s = scn.controller.safety_radius
     x = scn.initial_pose[:, :3, 3]
@@ -404,6 +421,7 @@ def scenario_from_dict(raw: dict) -> Scenario:
         initial_twist=twists,
         obstacles=obstacles,
         description=str(top.get("description", "")),
+        disturbance=_disturbance(top.get("disturbance", {})),
         raw=raw,
     )
     _check_spawns(scn)

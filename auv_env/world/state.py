@@ -6,7 +6,15 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["FleetState"]
+__all__ = ["FleetState", "state_size"]
+
+_STILL_WATER = np.zeros(3)
+_STILL_WATER.setflags(write=False)
+
+
+def state_size(n_auvs: int, n_obstacles: int) -> int:
+    """Length of :meth:`FleetState.to_vector` for ``n_auvs`` AUVs and ``n_obstacles`` spheres."""
+    return 1 + 22 * n_auvs + 7 * n_obstacles + 3
 
 
 class FleetState(NamedTuple):
@@ -19,6 +27,7 @@ class FleetState(NamedTuple):
         obstacle_center: ``(K, 3)`` inertial centres (m) at ``t``.
         obstacle_velocity: ``(K, 3)`` inertial velocities (m/s).
         obstacle_radius: ``(K,)`` radii (m).
+        current: ``(3,)`` inertial water velocity (m/s) now; zeros in still water.
     """
 
     t: float
@@ -27,13 +36,14 @@ class FleetState(NamedTuple):
     obstacle_center: np.ndarray
     obstacle_velocity: np.ndarray
     obstacle_radius: np.ndarray
+    current: np.ndarray = _STILL_WATER
 
     @property
     def n_auvs(self) -> int:
         return self.pose.shape[0]
 
     def to_vector(self) -> np.ndarray:
-        """Flat float64 ``[t, pose (16 N), twist (6 N), centers (3 K), velocities (3 K), radii (K)]``."""
+        """Flat float64 ``[t, pose, twist, centers, velocities, radii, current]`` (row-major parts)."""
         return np.concatenate(
             [
                 [self.t],
@@ -42,6 +52,7 @@ class FleetState(NamedTuple):
                 self.obstacle_center.ravel(),
                 self.obstacle_velocity.ravel(),
                 self.obstacle_radius.ravel(),
+                np.broadcast_to(self.current, (3,)),
             ]
         )
 
@@ -49,18 +60,19 @@ class FleetState(NamedTuple):
     def from_vector(cls, vector, n_auvs: int, n_obstacles: int) -> FleetState:
         """Inverse of :meth:`to_vector`."""
         v = np.asarray(vector, dtype=np.float64)
-        expected = 1 + 22 * n_auvs + 7 * n_obstacles
+        expected = state_size(n_auvs, n_obstacles)
         if v.shape != (expected,):
             raise ValueError(
                 f"a state of {n_auvs} AUVs and {n_obstacles} obstacles has {expected} entries, got {v.shape}"
             )
         n, k = n_auvs, n_obstacles
-        cut = np.cumsum([1, 16 * n, 6 * n, 3 * k, 3 * k])
+        cut = np.cumsum([1, 16 * n, 6 * n, 3 * k, 3 * k, k])
         return cls(
             float(v[0]),
             v[cut[0] : cut[1]].reshape(n, 4, 4).copy(),
             v[cut[1] : cut[2]].reshape(n, 6).copy(),
             v[cut[2] : cut[3]].reshape(k, 3).copy(),
             v[cut[3] : cut[4]].reshape(k, 3).copy(),
-            v[cut[4] :].copy(),
+            v[cut[4] : cut[5]].copy(),
+            v[cut[5] :].copy(),
         )

@@ -1,0 +1,143 @@
+"""Where the paper's assumptions break: ocean current, sensing noise, and the controller's model error.
+
+``[disturbance]`` in a scenario file (every key optional, all off by default):
+
+| key | unit | meaning |
+|---|---|---|
+| ``current`` | m/s | constant inertial water velocity, acting through the damping on the relative velocity |
+| ``current_sigma`` | m/s | stationary standard deviation of a Gauss-Markov part of the current, per axis |
+| ``current_tau`` | s | its correlation time |
+| ``position_noise`` | m | standard deviation of the Gaussian noise on every position a policy perceives |
+| ``velocity_noise`` | m/s | ... on every linear velocity (body frame) |
+| ``angular_rate_noise`` | rad/s | ... on every angular velocity |
+| ``model_mass_error`` | fraction | the controller's ``J`` and ``M`` are ``(1 + e)`` times the true ones |
+| ``model_damping_error`` | fraction | the controller's ``D`` is ``(1 + e)`` times the true linear damping |
+
+Quadratic damping and thrust limits are properties of the true vehicle (``[vehicle]``
+``damping_quadratic``, ``max_force``, ``max_torque``). The controller's model is always the paper's
+linear one: it never knows the quadratic damping nor the current. The paper's ``M`` is not split into
+rigid and added mass, so the mass error applies to the whole inertia.
+
+The Gauss-Markov current follows ``c_{k+1} = c0 + a (c_k - c0) + sigma sqrt(1 - a^2) w_k`` with
+``a = exp(-dt / tau)`` and ``w_k`` standard normal, sampled once per control step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Disturbance"]
+
+
+def _vector3(path: str, value) -> np.ndarray:
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        raise ValueError(f"{path}: expected a list of 3 numbers, got {value!r}")
+    out = np.array([float(v) for v in value])
+    if not np.isfinite(out).all():
+        raise ValueError(f"{path}: expected finite numbers, got {value!r}")
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Disturbance:
+    """The ``[disturbance]`` table; see the module docstring. ``Disturbance()`` disturbs nothing."""
+
+    current: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    current_sigma: float = 0.0
+    current_tau: float = 60.0
+    position_noise: float = 0.0
+    velocity_noise: float = 0.0
+    angular_rate_noise: float = 0.0
+    model_mass_error: float = 0.0
+    model_damping_error: float = 0.0
+
+    KEYS = (
+        "current",
+        "current_sigma",
+        "current_tau",
+        "position_noise",
+        "velocity_noise",
+        "angular_rate_noise",
+        "model_mass_error",
+        "model_damping_error",
+    )
+
+    @classmethod
+    def from_table(cls, table: dict) -> Disturbance:
+        """Validate a ``[disturbance]`` table (``ValueError`` naming the key)."""
+        unknown = sorted(set(table) - set(cls.KEYS))
+        if unknown:
+            raise ValueError(
+                f"unknown key(s) {', '.join('disturbance.' + k for k in unknown)}; "
+                f"expected one of {', '.join(cls.KEYS)}"
+            )
+        kwargs = {}
+        if "current" in table:
+            kwargs["current"] = _vector3("disturbance.current", table["current"])
+        for key in cls.KEYS[1:]:
+            if key not in table:
+                continue
+            value = table[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"disturbance.{key}: expected a finite number, got {value!r}")
+            minimum = -0.9 if key.startswith("model_") else 0.0
+            if key == "current_tau" and value <= 0 or value < minimum:
+                raise ValueError(
+                    f"disturbance.{key}: expected a number >= {minimum} (tau > 0), got {value!r}"
+                )
+            kwargs[key] = float(value)
+        return cls(**kwargs)
+
+    @property
+    def active(self) -> bool:
+        return bool(
+            np.any(self.current)
+            or self.current_sigma
+            or self.noisy
+            or self.model_mass_error
+            or self.model_damping_error
+        )
+
+    @property
+    def has_current(self) -> bool:
+        return bool(np.any(self.current) or self.current_sigma)
+
+    @property
+    def noisy(self) -> bool:
+        return bool(self.position_noise or self.velocity_noise or self.angular_rate_noise)
+
+    def next_current(self, current: np.ndarray, dt: float, normals: np.ndarray | None) -> np.ndarray:
+        """The current one control step later; ``normals (..., 3)`` are standard normal draws."""
+        if not self.current_sigma:
+            return np.broadcast_to(self.current, np.shape(current)).copy()
+        a = math.exp(-dt / self.current_tau)
+        return (
+            self.current + a * (current - self.current) + self.current_sigma * math.sqrt(1 - a * a) * normals
+        )
+
+    def perceive(self, pose: np.ndarray, twist: np.ndarray, normals: np.ndarray | None):
+        """What a policy perceives of ``pose (..., 4, 4)`` and ``twist (..., 6)``: the true values plus
+        noise scaled from ``normals (..., 9)`` (position, angular rate, linear velocity)."""
+        if not self.noisy:
+            return pose, twist
+        pose = pose.copy()
+        twist = twist.copy()
+        pose[..., :3, 3] += self.position_noise * normals[..., 0:3]
+        twist[..., :3] += self.angular_rate_noise * normals[..., 3:6]
+        twist[..., 3:] += self.velocity_noise * normals[..., 6:9]
+        return pose, twist
+
+    def controller_model(self, vehicle):
+        """The vehicle model the paper's controller inverts: linear damping only, with the model errors."""
+        m, d = 1.0 + self.model_mass_error, 1.0 + self.model_damping_error
+        return vehicle.replace(
+            inertia=vehicle.inertia * m,
+            mass=vehicle.mass * m,
+            damping=vehicle.damping * d,
+            damping_quadratic=np.zeros(6),
+            max_torque=None,
+            max_force=None,
+        )
