@@ -50,6 +50,33 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    from auv_env.world.scenario import parse_value
+    from training.train import load_config, train
+
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        if not _:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
+        overrides[key] = parse_value(value)
+    config = load_config(args.config, overrides)
+    path = train(config, progress=not args.quiet)
+    print(f"wrote {path} (TensorBoard logs in {config['out']}/tensorboard)")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    from training.evaluate import evaluate, write_table
+
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    rows = evaluate(args.policies, args.scenarios, seeds, progress=not args.quiet)
+    written = write_table(rows, args.out)
+    print((Path(args.out) / "evaluation.md").read_text())
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="auv-env", description="Multi-AUV formation control on SE(3).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -70,6 +97,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_cmd_simulate)
+    p = sub.add_parser("train", help="train a residual on the reference policy (or plain PPO) with SB3 PPO")
+    p.add_argument("--config", default=None, help="a TOML training config (see training/configs/)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a top-level config key, e.g. --set total_timesteps=20000",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_train)
+    p = sub.add_parser("evaluate", help="policies x scenarios x held-out seeds -> metrics table and plot")
+    p.add_argument(
+        "--policies",
+        nargs="+",
+        default=["reference", "zero"],
+        help="reference, zero, residual:PATH, ppo:PATH",
+    )
+    p.add_argument("--scenarios", nargs="+", default=["multi_obstacle", "multi_obstacle_disturbed"])
+    p.add_argument("--seeds", type=int, default=20, help="number of held-out seeds")
+    p.add_argument("--first-seed", type=int, default=1000, help="first held-out seed (training uses 0..)")
+    p.add_argument("--out", default="runs/evaluate", help="output directory")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_evaluate)
     return parser
 
 

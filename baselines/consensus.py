@@ -34,6 +34,17 @@ def _accumulate_pair(gt_i_inv, xit_i, gt_k, xit_k, weight, k1, k2, c_b, rel_pose
 
 
 @njit(cache=True, error_model="numpy")
+def _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, e, bracket, w):
+    """``w += sum_k abar_ak (k1 X_ak + k2 e_ak + c_b [xit_a, -e_ak])`` over the representatives."""
+    lk.se3_inv_into(gt[a], gt_self_inv)
+    for k in range(gt.shape[0]):
+        if weights[a, k] > 0.0:
+            _accumulate_pair(
+                gt_self_inv, xit[a], gt[k], xit[k], weights[a, k], k1, k2, c_b, rel_pose, X, e, bracket, w
+            )
+
+
+@njit(cache=True, error_model="numpy")
 def consensus_kernel(
     pose,
     twist,
@@ -89,24 +100,7 @@ def consensus_kernel(
                 gt_self_inv, xit_self, gt[a], xit[a], 1.0, k1, k2, c_b, rel_pose, X, e, bracket, w
             )
         else:
-            lk.se3_inv_into(gt[a], gt_self_inv)
-            for k in range(n):
-                if weights[a, k] > 0.0:
-                    _accumulate_pair(
-                        gt_self_inv,
-                        xit[a],
-                        gt[k],
-                        xit[k],
-                        weights[a, k],
-                        k1,
-                        k2,
-                        c_b,
-                        rel_pose,
-                        X,
-                        e,
-                        bracket,
-                        w,
-                    )
+            _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, e, bracket, w)
         lk.Ad_inv_apply_into(slots[a], w, acc)
         for j in range(6):
             acc[j] += extra_acceleration[a, j]
@@ -114,24 +108,7 @@ def consensus_kernel(
         # its twin, if any: the consensus law over the neighbours' representatives, no avoidance
         if twin_active[a]:
             w[:] = 0.0
-            lk.se3_inv_into(gt[a], gt_self_inv)
-            for k in range(n):
-                if weights[a, k] > 0.0:
-                    _accumulate_pair(
-                        gt_self_inv,
-                        xit[a],
-                        gt[k],
-                        xit[k],
-                        weights[a, k],
-                        k1,
-                        k2,
-                        c_b,
-                        rel_pose,
-                        X,
-                        e,
-                        bracket,
-                        w,
-                    )
+            _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, e, bracket, w)
             lk.Ad_inv_apply_into(slots[a], w, acc)
             inverse_dynamics_into(
                 twin_twist[a], acc, inertia, damping, damping_quad, work, twin_wrench_out[a]

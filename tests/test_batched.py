@@ -11,10 +11,17 @@ from auv_env.env.batched import BatchedFleet
 from training.vec_env import AUVFormationVecEnv
 
 FIELD = {"n_auvs": 3, "n_obstacles": 4, "duration": 3.0}  # 30 steps: the runs below cross resets
+_DISTURBED = auv_env.load_scenario("multi_obstacle_disturbed").raw
+DISTURBED_FIELD = {**FIELD, "vehicle": _DISTURBED["vehicle"], "disturbance": _DISTURBED["disturbance"]}
 
 
-@pytest.mark.parametrize("n_episodes", [3, 20])  # serial and parallel observation kernels
-def test_episode_e_reproduces_a_single_env_step_for_step(n_episodes):
+@pytest.mark.parametrize(
+    "n_episodes, field",
+    [(3, FIELD), (20, FIELD), (4, DISTURBED_FIELD)],
+    ids=["serial", "parallel", "disturbed"],
+)  # kernels; noise and current draws
+def test_episode_e_reproduces_a_single_env_step_for_step(n_episodes, field):
+    FIELD = field  # noqa: N806
     seeds = [100 + e for e in range(n_episodes)]
     fleet = BatchedFleet("random_field", n_episodes, random_field=FIELD)
     obs = fleet.reset(seeds=seeds)

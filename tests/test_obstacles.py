@@ -86,7 +86,9 @@ def test_section_point_lies_on_the_sphere_and_in_the_plane(x, rv, c, r):
     assert not np.isnan(sec.distance).any() and not np.isnan(sec.d_world).any()
     if status in (OUTSIDE, INSIDE) and np.any(sec.d_world[0, 0]):
         p = np.asarray(x) + sec.d_world[0, 0]
-        assert abs(np.linalg.norm(p - c) - r) < 1e-9 * (1 + r)  # on the sphere
+        # on the sphere; near a tangent plane the circle's radius sqrt(r^2 - h^2) amplifies round-off
+        # to sqrt(eps) r, the conditioning of the problem itself
+        assert abs(np.linalg.norm(p - c) - r) < 1e-7 * (1 + r)
         assert abs(sec.d_world[0, 0] @ g[:3, 2]) < 1e-9  # in the b1-b2 plane
         assert np.isclose(abs(sec.distance[0, 0]), np.linalg.norm(sec.d_world[0, 0]))
         # outside, the in-plane distance is never below the 3D clearance

@@ -27,6 +27,7 @@ class AUVFormationVecEnv(VecEnv):
         self.fleet = BatchedFleet(scenario, n_episodes, **kwargs)
         template = self.fleet._template
         agent = template.possible_agents[0]
+        self.render_mode = None
         super().__init__(
             n_episodes * self.fleet.n_auvs, template.observation_space(agent), template.action_space(agent)
         )

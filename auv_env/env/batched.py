@@ -190,10 +190,12 @@ class BatchedFleet:
     def _observe(self, idx: np.ndarray):
         """Observe episodes ``idx`` as they perceive themselves (per-episode noise, in the env's order)."""
         pose, twist = self.pose[idx], self.twist[idx]
+        seen_pose = seen_twist = None
         if self.scenario.disturbance.noisy:
             normals = np.stack([self._rngs[e].standard_normal((self.n_auvs, 9)) for e in idx])
-            pose, twist = self.scenario.disturbance.perceive(pose, twist, normals)
-        self.perceived_pose[idx], self.perceived_twist[idx] = pose, twist
+            seen_pose, seen_twist = self.scenario.disturbance.perceive(pose, twist, normals)
+        self.perceived_pose[idx] = pose if seen_pose is None else seen_pose
+        self.perceived_twist[idx] = twist if seen_twist is None else seen_twist
         return observe(
             self._ctx,
             pose,
@@ -201,6 +203,8 @@ class BatchedFleet:
             self.obstacle_center[idx],
             self.obstacle_velocity[idx],
             self.obstacle_radius[idx],
+            seen_pose,
+            seen_twist,
         )
 
     def _validated(self, actions) -> np.ndarray:

@@ -160,9 +160,28 @@ def _observe_parallel(*args):
 PARALLEL_EPISODES = 16
 
 
-def observe(ctx: ObservationContext, pose, twist, centers, velocities, radii) -> FleetObservation:
+def observe(
+    ctx: ObservationContext,
+    pose,
+    twist,
+    centers,
+    velocities,
+    radii,
+    perceived_pose=None,
+    perceived_twist=None,
+) -> FleetObservation:
     """Observations, reward inputs, metrics and collisions of ``E`` episodes: arrays ``(E, N, ...)``,
-    obstacle arrays ``(E, K, ...)``."""
+    obstacle arrays ``(E, K, ...)``.
+
+    With sensing noise, ``perceived_pose`` / ``perceived_twist`` are what the AUVs perceive: the
+    observations come from them, while the rewards, the metrics and the collisions stay those of the
+    true state.
+    """
+    if perceived_pose is not None:
+        seen = observe(ctx, perceived_pose, perceived_twist, centers, velocities, radii)
+        true = observe(ctx, pose, twist, centers, velocities, radii)
+        true.obs = seen.obs
+        return true
     e, n = pose.shape[:2]
     out = FleetObservation(
         np.empty((e, n, ctx.layout.size), dtype=np.float32),

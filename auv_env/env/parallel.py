@@ -262,8 +262,9 @@ class AUVFormationParallelEnv(ParallelEnv):
         return obs, rewards, terms, truncs, info
 
     def _observe(self, action: np.ndarray):
-        self._perceived = perceive(self._state, self.scenario, self.np_random)
-        st = self._perceived
+        st = self._state
+        self._perceived = perceive(st, self.scenario, self.np_random)
+        noisy = self._perceived is not st
         seen = observe(
             self._ctx,
             st.pose[None],
@@ -271,6 +272,8 @@ class AUVFormationParallelEnv(ParallelEnv):
             st.obstacle_center[None],
             st.obstacle_velocity[None],
             st.obstacle_radius[None],
+            self._perceived.pose[None] if noisy else None,
+            self._perceived.twist[None] if noisy else None,
         )
         terms = reward_terms(seen, action[None], self.weights)[0].tolist()
         errors = seen.errors[0]

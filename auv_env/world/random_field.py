@@ -66,9 +66,9 @@ def initial_state_of(raw: dict) -> FleetState:
     centers = np.array([o["center"] for o in obstacles], dtype=np.float64).reshape(-1, 3)
     velocities = np.array([o["velocity"] for o in obstacles], dtype=np.float64).reshape(-1, 3)
     radii = np.array([o["radius"] for o in obstacles], dtype=np.float64)
-    return FleetState(
-        0.0, lie.se3_from_rotvec(np.zeros_like(positions), positions), twists, centers, velocities, radii
-    )
+    current = np.array(raw.get("disturbance", {}).get("current", [0.0, 0.0, 0.0]), dtype=np.float64)
+    pose = lie.se3_from_rotvec(np.zeros_like(positions), positions)
+    return FleetState(0.0, pose, twists, centers, velocities, radii, current)
 
 
 def random_field_raw(
@@ -88,6 +88,7 @@ def random_field_raw(
     max_tries: int = 200,
     controller: dict | None = None,
     vehicle: dict | None = None,
+    disturbance: dict | None = None,
     rng: np.random.Generator | None = None,
 ) -> dict:
     """The TOML-shaped dictionary of a random scenario (see :func:`random_field`).
@@ -100,7 +101,8 @@ def random_field_raw(
         cruise_speed: the fleet's mean initial speed along +x (m/s). corridor: length (m) of the field.
         duration: episode length (s). spawn_margin: least start clearance (m) to any surface.
         max_tries: draws per obstacle before giving up with :class:`ScenarioError`.
-        controller, vehicle: ``[controller]`` / ``[vehicle]`` tables of the scenario schema.
+        controller, vehicle, disturbance: ``[controller]``, ``[vehicle]``, ``[disturbance]`` tables of
+            the scenario schema.
     """
     if isinstance(n_auvs, bool) or not isinstance(n_auvs, (int, np.integer)) or n_auvs < 2:
         raise ScenarioError(f"random_field: n_auvs must be an integer >= 2, got {n_auvs!r}")
@@ -170,4 +172,6 @@ def random_field_raw(
         raw["controller"] = dict(controller)
     if vehicle:
         raw["vehicle"] = dict(vehicle)
+    if disturbance:
+        raw["disturbance"] = dict(disturbance)
     return raw

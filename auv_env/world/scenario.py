@@ -431,7 +431,8 @@ def scenario_from_dict(raw: dict) -> Scenario:
 # ---- overrides -------------------------------------------------------------------------------------
 
 
-def _parse_value(text: str) -> Any:
+def parse_value(text: str) -> Any:
+    """A TOML value from the command line (``0.5``, ``[1, 2]``, ``true``); a bare word is a string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
@@ -461,7 +462,7 @@ def apply_overrides(raw: dict, assignments) -> dict:
             else:
                 node = node.setdefault(part, {})
         last = parts[-1]
-        value = _parse_value(text.strip())
+        value = parse_value(text.strip())
         if isinstance(node, list):
             if not last.isdigit() or int(last) >= len(node):
                 raise ScenarioError(f"--set {key}: the index must be below {len(node)}")

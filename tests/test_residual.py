@@ -1,0 +1,188 @@
+"""Disturbances, the residual wrapper, training end to end, and the evaluation's determinism."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+import auv_env
+from auv_env.world.disturbance import Disturbance
+from auv_env.world.scenario import ScenarioError, load_scenario
+
+warnings.filterwarnings("ignore", category=UserWarning)
+
+
+# ---- disturbances ------------------------------------------------------------------------------------
+def test_disturbed_variants_exist_and_the_paper_scenarios_stay_undisturbed():
+    for name in ("formation", "multi_obstacle", "moving_obstacle"):
+        assert not load_scenario(name).disturbance.active
+        d = load_scenario(name + "_disturbed")
+        assert d.disturbance.active and d.vehicle.max_force is not None and d.vehicle.damping_quadratic.any()
+
+
+def test_constant_current_carries_a_drifting_fleet():
+    # heavy damping (time constant M / D = 11 s) so that the water's pull shows within 60 s
+    heavy = ["vehicle.damping=[500.0, 500.0, 500.0, 500.0, 500.0, 500.0]"]
+    scn = load_scenario("formation", [*heavy, "disturbance.current=[0.0, 0.3, 0.0]"])
+    drift = auv_env.simulate(scn, policy="none", duration=60.0)
+    v = np.einsum("nij,nj->ni", drift.pose[-1, :, :3, :3], drift.twist[-1, :, 3:])
+    assert np.allclose(v, [0.0, 0.3, 0.0], atol=0.01)  # drifting AUVs end up moving with the water
+    still = auv_env.simulate(load_scenario("formation", heavy), policy="none", duration=60.0)
+    assert np.abs(np.einsum("nij,nj->ni", still.pose[-1, :, :3, :3], still.twist[-1, :, 3:])).max() < 0.01
+
+
+def test_gauss_markov_current_has_its_stationary_spread_and_is_seeded():
+    d = Disturbance(current=np.array([0.1, 0.0, 0.0]), current_sigma=0.05, current_tau=5.0)
+    rng = np.random.default_rng(0)
+    c = np.tile(d.current, (4000, 1))
+    samples = []
+    for _ in range(400):
+        c = d.next_current(c, 0.1, rng.standard_normal(c.shape))
+        samples.append(c[:, 0])
+    samples = np.array(samples)
+    assert abs(samples[-1].std() - 0.05) < 0.005 and abs(samples[-1].mean() - 0.1) < 0.005
+    lag = np.corrcoef(samples[-1], samples[-11])[0, 1]  # 1 s apart: exp(-1/5)
+    assert abs(lag - np.exp(-0.2)) < 0.05
+    scn = load_scenario("multi_obstacle_disturbed")
+    a, b = auv_env.simulate(scn, seed=3, duration=5.0), auv_env.simulate(scn, seed=3, duration=5.0)
+    assert np.array_equal(a.pose, b.pose)
+    assert not np.array_equal(a.pose, auv_env.simulate(scn, seed=4, duration=5.0).pose)
+
+
+def test_sensing_noise_reaches_the_observation_not_the_truth():
+    env = auv_env.parallel_env("formation_disturbed")
+    env.reset(seed=0)
+    true, seen = env.fleet_state(), env.perceived_state()
+    assert not np.array_equal(true.pose, seen.pose)
+    assert np.abs(true.pose[:, :3, 3] - seen.pose[:, :3, 3]).max() < 6 * 0.05
+    assert np.array_equal(true.pose[:, :3, :3], seen.pose[:, :3, :3])
+
+
+def test_model_error_and_no_quadratic_damping_in_the_controllers_model():
+    scn = load_scenario("multi_obstacle_disturbed")
+    model = scn.controller_model
+    assert np.allclose(model.mass, 1.15 * scn.vehicle.mass) and np.allclose(
+        model.damping, 0.5 * scn.vehicle.damping
+    )
+    assert not model.damping_quadratic.any() and scn.vehicle.damping_quadratic.any()
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("disturbance.wind=1.0", "disturbance.wind"),
+        ("disturbance.current=[1.0, 2.0]", "disturbance.current"),
+        ("disturbance.current_tau=0.0", "disturbance.current_tau"),
+        ("disturbance.position_noise=-1.0", "disturbance.position_noise"),
+        ("disturbance.model_mass_error=-2.0", "disturbance.model_mass_error"),
+    ],
+)
+def test_invalid_disturbances_name_the_key(override, key):
+    with pytest.raises(ScenarioError, match=key):
+        load_scenario("multi_obstacle", [override])
+
+
+# ---- the residual wrapper ------------------------------------------------------------------------------
+@pytest.mark.parametrize("scenario", ["multi_obstacle", "multi_obstacle_disturbed"])
+def test_zero_residual_flies_the_reference_policy_exactly(scenario):
+    from training.residual import ResidualVecEnv
+
+    venv = ResidualVecEnv(scenario, 2)
+    venv.seed(7)
+    obs = venv.reset()
+    assert obs.shape == (6, venv.fleet.layout.size + 6)
+    poses = [venv.fleet.state(0).pose]
+    while len(poses) < 501:
+        obs, _, dones, _ = venv.step(np.zeros((6, 6), np.float32))
+        if dones[0]:
+            break
+        poses.append(venv.fleet.state(0).pose)
+    reference = auv_env.simulate(scenario, seed=7)
+    assert len(poses) == 500  # the last step truncates and restarts the episode
+    assert np.abs(np.array(poses) - reference.pose[:500]).max() < 1e-9
+
+
+def test_applied_action_is_the_clipped_sum_and_plain_has_no_base():
+    from auv_env.env.batched import BatchedFleet
+    from training.residual import ResidualVecEnv
+
+    venv = ResidualVecEnv("multi_obstacle", 1, beta=0.5)
+    venv.seed(2)
+    venv.reset()
+    base = venv._base.copy()
+    residual = np.linspace(-1, 1, 18).reshape(3, 6).astype(np.float32)
+    venv.step(residual)
+    manual = BatchedFleet("multi_obstacle", 1)
+    manual.reset(seeds=2)
+    manual.step(np.clip(base + 0.5 * residual, -1, 1))
+    assert np.array_equal(venv.fleet.pose, manual.pose)
+    plain = ResidualVecEnv("multi_obstacle", 1, plain=True)
+    assert plain.observation_space.shape[0] == plain.fleet.layout.size
+    with pytest.raises(ValueError, match="beta"):
+        ResidualVecEnv("multi_obstacle", 1, beta=0.0)
+    with pytest.raises(ValueError, match="shape"):
+        venv.step_async(np.zeros((2, 6)))
+
+
+# ---- training and evaluation end to end --------------------------------------------------------------
+def test_tiny_training_run_saves_a_model_that_loads_and_starts_at_the_reference(tmp_path):
+    from stable_baselines3 import PPO
+
+    from training.train import load_config, make_model, make_venv, train
+
+    config = load_config(
+        overrides={
+            "scenario": "multi_obstacle_disturbed",
+            "n_episodes": 2,
+            "total_timesteps": 2048,
+            "out": str(tmp_path),
+            "checkpoint_every": 1024,
+            "ppo": {"n_steps": 64, "batch_size": 128},
+        }
+    )
+    fresh = make_model(config, make_venv(config))
+    obs = fresh.get_env().reset()
+    assert np.array_equal(fresh.predict(obs, deterministic=True)[0], np.zeros((6, 6)))  # starts at the base
+    path = train(config, progress=False)
+    assert path.exists() and path.stat().st_size < 1_000_000
+    assert list((tmp_path / "checkpoints").glob("*.zip"))
+    assert list((tmp_path / "tensorboard").rglob("events.out.tfevents.*"))
+    model = PPO.load(path, device="cpu")
+    again = PPO.load(path, device="cpu")
+    assert np.array_equal(
+        model.predict(obs, deterministic=True)[0], again.predict(obs, deterministic=True)[0]
+    )
+    with pytest.raises(ValueError, match="unknown training key"):
+        load_config(overrides={"epochs": 3})
+
+
+def test_evaluation_is_deterministic_and_writes_its_table(tmp_path):
+    from training.evaluate import evaluate, write_table
+
+    a = evaluate(["reference", "zero"], ["formation_disturbed"], [0, 1], progress=False)
+    b = evaluate(["reference", "zero"], ["formation_disturbed"], [0, 1], progress=False)
+    for ra, rb in zip(a, b, strict=True):  # equal, NaN included (no obstacles: no clearance)
+        assert ra.keys() == rb.keys()
+        assert all(ra[k] == rb[k] or (ra[k] != ra[k] and rb[k] != rb[k]) for k in ra)
+    ref, zero = a
+    assert ref["success"] == 1.0 and ref["rms_formation_error"] < zero["rms_formation_error"]
+    written = write_table(a, tmp_path)
+    assert all(p.exists() for p in written)
+    assert "formation_disturbed" in (tmp_path / "evaluation.md").read_text()
+    with pytest.raises(ValueError, match="unknown policy"):
+        evaluate(["magic"], ["formation"], [0], progress=False)
+
+
+def test_the_shipped_models_load_are_small_and_evaluate_deterministically():
+    from pathlib import Path
+
+    from training.evaluate import load_policy, run_episode
+
+    models = Path(__file__).resolve().parent.parent / "training" / "models"
+    for name in ("residual", "plain"):
+        assert (models / f"{name}.zip").stat().st_size < 1_000_000
+    residual = load_policy(f"residual:{models / 'residual'}")
+    assert residual.beta == 0.3 and residual.kind == "residual"
+    a = run_episode(residual, "moving_obstacle_disturbed", 1000)
+    b = run_episode(load_policy(f"residual:{models / 'residual.zip'}"), "moving_obstacle_disturbed", 1000)
+    assert a == b and a["collisions"] == 0.0

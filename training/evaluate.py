@@ -1,0 +1,215 @@
+"""Evaluation: policies x scenarios x held-out seeds -> a table with 95% confidence intervals.
+
+Policies: ``reference`` (the paper's controller), ``residual:PATH`` (reference + a trained residual),
+``ppo:PATH`` (plain PPO), ``zero`` (no action). Every episode runs through ``auv_formation_v0`` from
+``reset(seed=s)``; a policy acts on what the env's observation shows (the reference on the perceived
+state). Per episode:
+
+* ``success``: reached the duration with no collision and a final formation error below 0.5;
+* ``rms_formation_error``: RMS of the formation error (SPEC section 10) from t = 10 s on;
+* ``time_to_formation``: first time after which the formation error stays below 0.5 (s; NaN if never);
+* ``min_clearance``: smallest 3D clearance to any obstacle (m);
+* ``collisions``: 1 if the episode ended in a collision;
+* ``effort``: mean of ``|u|^2`` over the episode, in kN^2 (the applied force).
+
+The table gives the mean over seeds and the half-width of its 95% t-interval.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import auv_env
+from auv_env.metrics import time_to_formation
+from baselines import ConsensusGyroPolicy
+
+__all__ = ["EvalPolicy", "evaluate", "load_policy", "run_episode", "write_table"]
+
+SUCCESS_TOLERANCE = 0.5
+METRICS = ("success", "rms_formation_error", "time_to_formation", "min_clearance", "collisions", "effort")
+
+
+@dataclass
+class EvalPolicy:
+    """A policy for evaluation: ``kind`` in reference / residual / ppo / zero, and a loaded SB3 model."""
+
+    name: str
+    kind: str
+    model: object = None
+    beta: float = 0.5
+
+
+def load_policy(spec: str) -> EvalPolicy:
+    """``reference``, ``zero``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``."""
+    if spec in ("reference", "zero"):
+        return EvalPolicy(spec, spec)
+    kind, _, path = spec.partition(":")
+    if kind not in ("residual", "ppo") or not path:
+        raise ValueError(f"unknown policy {spec!r}; expected reference, zero, residual:PATH or ppo:PATH")
+    from stable_baselines3 import PPO
+
+    path = Path(path)
+    if not path.exists() and path.with_suffix(".zip").exists():
+        path = path.with_suffix(".zip")
+    if not path.exists():
+        raise ValueError(f"no model at {str(path)!r}")
+    beta = 0.5
+    meta = path.with_suffix(".toml")
+    if meta.exists():
+        from auv_env.world.scenario import tomllib
+
+        beta = float(tomllib.loads(meta.read_text()).get("beta", beta))
+    return EvalPolicy(f"{kind}:{path.stem}", kind, PPO.load(path, device="cpu"), beta)
+
+
+def field_arguments(scenario: str) -> tuple[str, dict]:
+    """``random_field`` and ``random_field_disturbed`` (random fields with ``multi_obstacle_disturbed``'s
+    vehicle and disturbances) as env arguments; other names pass through."""
+    if scenario == "random_field":
+        return "random_field", {"random_field": {"n_auvs": 3}}
+    if scenario == "random_field_disturbed":
+        raw = auv_env.load_scenario("multi_obstacle_disturbed").raw
+        return "random_field", {
+            "random_field": {"n_auvs": 3, "vehicle": raw["vehicle"], "disturbance": raw["disturbance"]}
+        }
+    return scenario, {}
+
+
+def run_episode(policy: EvalPolicy, scenario: str, seed: int) -> dict:
+    """One episode from ``reset(seed=seed)``; returns the per-episode metrics above."""
+    name, kwargs = field_arguments(scenario)
+    env = auv_env.parallel_env(name, **kwargs)
+    obs, infos = env.reset(seed=seed)
+    agents = env.possible_agents
+    scale = env.action_scale
+    reference = ConsensusGyroPolicy(env.scenario) if policy.kind in ("reference", "residual") else None
+    t, error, clearance, force2 = [], [], [], []
+    collided = False
+    while env.agents:
+        if policy.kind == "zero":
+            action = np.zeros((len(agents), 6))
+        else:
+            base = np.zeros((len(agents), 6))
+            if reference is not None:
+                base = np.clip(reference(env.perceived_state()) / scale, -1, 1)
+            if policy.kind == "reference":
+                action = base
+            else:
+                o = np.stack([obs[a] for a in agents])
+                if policy.kind == "residual":
+                    o = np.concatenate([o, base.astype(np.float32)], axis=1)
+                residual, _ = policy.model.predict(o, deterministic=True)
+                action = (
+                    np.clip(base + policy.beta * residual, -1, 1) if policy.kind == "residual" else residual
+                )
+        obs, _, terms, truncs, infos = env.step(
+            {a: np.asarray(action[i], dtype=np.float64) for i, a in enumerate(agents)}
+        )
+        info = infos[agents[0]]
+        applied = np.clip(action, -1, 1) * scale
+        t.append(info["t"])
+        error.append(info["formation_error"])
+        clearance.append(info["min_clearance"])
+        force2.append(float((applied[:, 3:] ** 2).sum(axis=1).mean()))
+        collided |= any(infos[a]["collision"] for a in agents)
+    t, error = np.array(t), np.array(error)
+    late = t >= 10.0
+    finished = not any(terms.values())
+    return {
+        "success": float(finished and not collided and error[-1] < SUCCESS_TOLERANCE),
+        "rms_formation_error": float(np.sqrt(np.mean(error[late] ** 2))) if late.any() else float("nan"),
+        "time_to_formation": time_to_formation(t, error, SUCCESS_TOLERANCE),
+        "min_clearance": float(np.min(clearance)),
+        "collisions": float(collided),
+        "effort": float(np.mean(force2) / 1e6),
+    }
+
+
+def _interval(values: np.ndarray) -> tuple[float, float]:
+    """Mean and the half-width of its 95% t-interval (NaNs dropped)."""
+    from scipy import stats
+
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return float("nan"), float("nan")
+    if v.size == 1 or np.all(v == v[0]):
+        return float(v.mean()), 0.0
+    half = stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size)
+    return float(v.mean()), float(half)
+
+
+def evaluate(
+    policies: list[str], scenarios: list[str], seeds: list[int], progress: bool = True
+) -> list[dict]:
+    """One row per (scenario, policy): mean and 95% half-width of each metric over the seeds."""
+    loaded = [load_policy(p) for p in policies]
+    rows = []
+    total = len(loaded) * len(scenarios) * len(seeds)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="episode", desc="evaluate")
+    for scenario in scenarios:
+        for pol in loaded:
+            per_seed = []
+            for seed in seeds:
+                per_seed.append(run_episode(pol, scenario, seed))
+                if bar is not None:
+                    bar.update()
+            row = {"scenario": scenario, "policy": pol.name, "episodes": len(seeds)}
+            for m in METRICS:
+                mean, half = _interval(np.array([r[m] for r in per_seed]))
+                row[m], row[m + "_ci95"] = mean, half
+            rows.append(row)
+    if bar is not None:
+        bar.close()
+    return rows
+
+
+def write_table(rows: list[dict], out: str | Path) -> list[Path]:
+    """``evaluation.csv``, ``evaluation.md`` and ``evaluation.png`` in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "evaluation.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    header = (
+        "| scenario | policy | success | RMS formation error | time to formation (s) | min clearance (m) | "
+        "collisions | effort (kN^2) |"
+    )
+    lines = [header, "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        cells = [f"{r[m]:.3g} ± {r[m + '_ci95']:.2g}" for m in METRICS]
+        lines.append(f"| {r['scenario']} | {r['policy']} | " + " | ".join(cells) + " |")
+    (out / "evaluation.md").write_text("\n".join(lines) + "\n")
+
+    from matplotlib.figure import Figure
+
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    fig = Figure(figsize=(max(6, 1.6 * len(scenarios) * len(policies) / 2), 4), layout="constrained")
+    ax = fig.add_subplot()
+    width = 0.8 / len(policies)
+    for j, p in enumerate(policies):
+        sel = [next(r for r in rows if r["scenario"] == s and r["policy"] == p) for s in scenarios]
+        x = np.arange(len(scenarios)) + j * width
+        ax.bar(
+            x,
+            [r["rms_formation_error"] for r in sel],
+            width,
+            yerr=[r["rms_formation_error_ci95"] for r in sel],
+            label=p,
+            capsize=3,
+        )
+    ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, scenarios, rotation=20, ha="right")
+    ax.set(ylabel="RMS formation error (t >= 10 s)", yscale="log", title="Formation error, mean and 95% CI")
+    ax.legend()
+    fig.savefig(out / "evaluation.png", dpi=110)
+    return [out / "evaluation.csv", out / "evaluation.md", out / "evaluation.png"]
