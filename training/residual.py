@@ -15,15 +15,14 @@ from __future__ import annotations
 
 import gymnasium
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from baselines import ConsensusGyroPolicy
-from training.vec_env import AUVFormationVecEnv
+from training.vec_env import AUVFormationVecEnv, InProcessVecEnv
 
 __all__ = ["ResidualVecEnv"]
 
 
-class ResidualVecEnv(VecEnv):
+class ResidualVecEnv(InProcessVecEnv):
     """``n_episodes * N`` AUV environments acting ``clip(base + beta * residual)``.
 
     Args:
@@ -118,18 +117,3 @@ class ResidualVecEnv(VecEnv):
                     )
             self._base_actions(range(self.fleet.n_episodes))
         return self._with_base(obs), rewards, dones, infos
-
-    def close(self) -> None:
-        self.inner.close()
-
-    def get_attr(self, attr_name, indices=None):
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name, value, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False for _ in self._get_indices(indices)]

@@ -17,10 +17,29 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from auv_env.env.batched import BatchedFleet, StepResult
 
-__all__ = ["AUVFormationVecEnv"]
+__all__ = ["AUVFormationVecEnv", "InProcessVecEnv"]
 
 
-class AUVFormationVecEnv(VecEnv):
+class InProcessVecEnv(VecEnv):
+    """The ``VecEnv`` plumbing of an in-process batch: attributes and methods live on the batch itself."""
+
+    def close(self) -> None:
+        return None
+
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name, value, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False for _ in self._get_indices(indices)]
+
+
+class AUVFormationVecEnv(InProcessVecEnv):
     """``VecEnv`` of ``n_episodes * N`` AUV environments; keyword arguments go to :class:`BatchedFleet`."""
 
     def __init__(self, scenario="random_field", n_episodes: int = 16, **kwargs) -> None:
@@ -93,18 +112,3 @@ class AUVFormationVecEnv(VecEnv):
             dones,
             infos,
         )
-
-    def close(self) -> None:
-        return None
-
-    def get_attr(self, attr_name, indices=None):
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name, value, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False for _ in self._get_indices(indices)]
