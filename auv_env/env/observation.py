@@ -150,6 +150,12 @@ def build_observations(
         R = pose[i, 0:3, 0:3]
         x = pose[i, 0:3, 3]
         for k in range(k_count):
+            gap = math.sqrt(
+                (centers[k, 0] - x[0]) ** 2 + (centers[k, 1] - x[1]) ** 2 + (centers[k, 2] - x[2]) ** 2
+            )
+            if gap - radii[k] > sensing_range:  # the in-plane distance is never below the 3D clearance
+                dist[k] = math.inf
+                continue
             dk, status = section_into(R, x, centers[k], radii[k], axes, d_world, d_plane)
             dist[k] = dk if (status != NO_SECTION and dk <= sensing_range) else math.inf
             d_all[k, 0] = d_plane[0]
