@@ -247,7 +247,7 @@ class BatchedFleet:
         self.current = np.array(np.broadcast_to(new.current, self.current.shape))
         self.steps += 1
         seen = self._observe(self._all)
-        terms = reward_terms(seen, action, self.weights)
+        terms = reward_terms(seen, action, self._template._reward_weights)
         terminated = seen.collision.any(axis=1) | ~finite | outside_envelope(self.twist)
         truncated = ~terminated & (self.steps >= self.scenario.n_steps)
         done = np.flatnonzero(terminated | truncated)

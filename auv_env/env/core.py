@@ -7,6 +7,7 @@ observation, the reward and the metrics.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -28,6 +29,7 @@ __all__ = [
     "observe",
     "outside_envelope",
     "reward_terms",
+    "reward_weights",
 ]
 
 #: Default action scale when the vehicle has no limits: this many m/s^2 times diag M for the force
@@ -219,27 +221,55 @@ def observe(
     return out
 
 
+@njit(cache=True, error_model="numpy")
+def _envelope_kernel(twist, max_rate, max_speed, out):
+    for e in range(twist.shape[0]):
+        out[e] = False
+        for i in range(twist.shape[1]):
+            rate = math.sqrt(twist[e, i, 0] ** 2 + twist[e, i, 1] ** 2 + twist[e, i, 2] ** 2)
+            speed = math.sqrt(twist[e, i, 3] ** 2 + twist[e, i, 4] ** 2 + twist[e, i, 5] ** 2)
+            if not (rate <= max_rate and speed <= max_speed):  # also catches NaN
+                out[e] = True
+
+
 def outside_envelope(twist) -> np.ndarray:
-    """``(E,)``: any AUV of the episode faster than ``MAX_SPEED`` or spinning faster than
-    ``MAX_ANGULAR_RATE`` (or with a non-finite twist)."""
-    twist = np.asarray(twist)
-    rate = np.sqrt((twist[..., :3] ** 2).sum(-1))
-    speed = np.sqrt((twist[..., 3:] ** 2).sum(-1))
-    return ~((rate <= MAX_ANGULAR_RATE) & (speed <= MAX_SPEED)).all(axis=-1)
+    """``(E,)`` for twists ``(E, N, 6)``: any AUV of the episode faster than ``MAX_SPEED`` or spinning
+    faster than ``MAX_ANGULAR_RATE`` (or with a non-finite twist)."""
+    out = np.empty(twist.shape[0], dtype=np.bool_)
+    _envelope_kernel(twist, MAX_ANGULAR_RATE, MAX_SPEED, out)
+    return out
 
 
-def reward_terms(observation: FleetObservation, action: np.ndarray, weights: dict) -> np.ndarray:
+@njit(cache=True, error_model="numpy")
+def _reward_kernel(formation_term, velocity_term, collision, action, w, out):
+    for e in range(formation_term.shape[0]):
+        for i in range(formation_term.shape[1]):
+            effort = 0.0
+            for j in range(6):
+                effort += action[e, i, j] * action[e, i, j]
+            out[e, i, 0] = -w[0] * formation_term[e, i]
+            out[e, i, 1] = -w[1] * velocity_term[e, i]
+            out[e, i, 2] = -w[2] if collision[e, i] else 0.0
+            out[e, i, 3] = -w[3] * effort / 6.0
+
+
+def reward_weights(weights: dict) -> np.ndarray:
+    """The weights of :func:`reward_terms` as the array it takes, in :data:`REWARD_TERMS` order."""
+    return np.array([weights["formation"], weights["velocity"], weights["collision"], weights["control"]])
+
+
+def reward_terms(observation: FleetObservation, action: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """``(E, N, 4)`` reward terms in the order of :data:`REWARD_TERMS`; the reward is their sum.
 
     formation ``-w_f sum_k abar_ik |X_ik|``; velocity ``-w_v sum_k abar_ik |e_ik|``; collision ``-w_c``
-    if the AUV collides; control ``-w_u |action|^2 / 6`` with the clipped, normalised action.
+    if the AUV collides; control ``-w_u |action|^2 / 6`` with the clipped, normalised action ``(E, N, 6)``.
+    ``weights`` comes from :func:`reward_weights`.
     """
-    terms = np.empty(observation.formation_term.shape + (4,))
-    terms[..., 0] = -weights["formation"] * observation.formation_term
-    terms[..., 1] = -weights["velocity"] * observation.velocity_term
-    terms[..., 2] = -weights["collision"] * observation.collision
-    terms[..., 3] = -weights["control"] * (action * action).sum(axis=-1) / 6.0
-    return terms
+    out = np.empty(observation.formation_term.shape + (4,))
+    _reward_kernel(
+        observation.formation_term, observation.velocity_term, observation.collision, action, weights, out
+    )
+    return out
 
 
 def action_scale_for(scn: Scenario, action_scale=None) -> np.ndarray:

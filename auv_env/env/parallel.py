@@ -71,6 +71,7 @@ from auv_env.env.core import (
     observe,
     outside_envelope,
     reward_terms,
+    reward_weights,
 )
 from auv_env.sim import advance, initial_state, perceive
 from auv_env.world.random_field import random_field
@@ -142,6 +143,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             "collision": _positive("collision_penalty", collision_penalty),
             "control": _positive("control_weight", control_weight),
         }
+        self._reward_weights = reward_weights(self.weights)
         self._n_obstacle_observations = int(n_obstacle_observations)
         self._set_scenario(scn)
         self._scale = action_scale_for(scn, action_scale)
@@ -275,7 +277,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             self._perceived.pose[None] if noisy else None,
             self._perceived.twist[None] if noisy else None,
         )
-        terms = reward_terms(seen, action[None], self.weights)[0].tolist()
+        terms = reward_terms(seen, action[None], self._reward_weights)[0].tolist()
         errors = seen.errors[0]
         own, hit = seen.clearance[0], seen.collision[0].tolist()
         common = {
