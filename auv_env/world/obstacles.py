@@ -80,10 +80,16 @@ def section_into(R, x, c, r, axes, d_world, d_plane):
     e0 = r0 - h * n0
     e1 = r1 - h * n1
     e2 = r2 - h * n2
+    # remove the round-off left along the normal: near the circle's centre it would tilt d out of plane
+    en = e0 * n0 + e1 * n1 + e2 * n2
+    e0 -= en * n0
+    e1 -= en * n1
+    e2 -= en * n2
     # direction to the centre, scaled by the largest component first so tiny offsets neither
-    # underflow nor overflow
+    # underflow nor overflow; within round-off of the centre every direction is nearest: d = 0
     big = max(abs(e0), abs(e1), abs(e2))
-    if big == 0.0:  # at the circle's centre every direction is nearest; report d = 0
+    scale = abs(r0) + abs(r1) + abs(r2) + r
+    if big <= 1e-13 * scale:
         return -rho, INSIDE if rho > SURFACE_TOLERANCE else ON_SURFACE
     e0 /= big
     e1 /= big
