@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -69,3 +70,54 @@ def test_console_script_runs_as_a_module():
         [sys.executable, "-m", "auv_env.cli", "scenarios"], capture_output=True, text=True, check=True
     )
     assert "moving_obstacle" in out.stdout
+
+
+def test_train_and_evaluate_commands_end_to_end(tmp_path, capsys):
+    out = tmp_path / "train"
+    config = Path(__file__).resolve().parent.parent / "training" / "configs" / "residual.toml"
+    assert (
+        main(
+            [
+                "train",
+                "--config",
+                str(config),
+                "--set",
+                "total_timesteps=1024",
+                "--set",
+                "n_episodes=2",
+                "--set",
+                f'out="{out}"',
+                "--set",
+                "checkpoint_every=0",
+                "--set",
+                "ppo={n_steps = 64, batch_size = 128}",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    model = out / "residual.zip"
+    assert model.exists() and (out / "residual.toml").exists()
+    assert (
+        main(
+            [
+                "evaluate",
+                "--policies",
+                "reference",
+                f"residual:{model}",
+                "--scenarios",
+                "formation_disturbed",
+                "--seeds",
+                "2",
+                "--out",
+                str(tmp_path / "eval"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    table = (tmp_path / "eval" / "evaluation.md").read_text()
+    assert "| formation_disturbed | reference |" in table and "residual:residual" in table
+    assert main(["train", "--set", "mode=sideways", "--quiet"]) == 2
+    assert "mode" in capsys.readouterr().err
+    assert main(["evaluate", "--policies", "ppo:/no/such/model", "--quiet"]) == 2
