@@ -111,6 +111,7 @@ class BatchedFleet:
         self.perceived_pose = self.pose.copy()
         self.perceived_twist = self.twist.copy()
         self._all = np.arange(e)
+        self._initial = initial_state(base)
         self._last_obs: np.ndarray | None = None
         self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
         self._started = False
@@ -146,27 +147,32 @@ class BatchedFleet:
             for s in seeds:
                 if isinstance(s, bool) or not isinstance(s, numbers.Integral) or s < 0:
                     raise ValueError(f"seeds must be non-negative ints, got {s!r}")
-        for j, e in enumerate(idx):
-            if seeds is not None:
+        if seeds is not None:
+            for j, e in enumerate(idx):
                 self._rngs[e] = seeding.np_random(int(seeds[j]))[0]
-            self._reset_one(int(e))
+        self._reset_episodes(idx)
         if self._last_obs is None:
             self._last_obs = np.zeros((self.n_episodes, self.n_auvs, self.layout.size), dtype=np.float32)
         self._last_obs[idx] = self._observe(idx).obs
         self._started = True
         return self._last_obs.copy()
 
-    def _reset_one(self, e: int) -> None:
-        if self._random_field is None:
-            st = initial_state(self.scenario)
+    def _reset_episodes(self, idx: np.ndarray) -> None:
+        """Put episodes ``idx`` at their initial states (drawing new fields, in order, when random)."""
+        if self._random_field is None:  # one scenario: one initial state, copied into every slot at once
+            st = self._initial
+            self.pose[idx], self.twist[idx] = st.pose, st.twist
+            self.obstacle_center[idx], self.obstacle_velocity[idx] = st.obstacle_center, st.obstacle_velocity
+            self.obstacle_radius[idx] = st.obstacle_radius
         else:  # the same draw as the ParallelEnv's reset, without re-validating a valid-by-construction field
-            st = initial_state_of(random_field_raw(rng=self._rngs[e], **self._random_field))
-        self.t[e] = 0.0
-        self.pose[e], self.twist[e] = st.pose, st.twist
-        self.obstacle_center[e], self.obstacle_velocity[e] = st.obstacle_center, st.obstacle_velocity
-        self.obstacle_radius[e] = st.obstacle_radius
-        self.current[e] = self.scenario.disturbance.current
-        self.steps[e] = 0
+            for e in idx:
+                st = initial_state_of(random_field_raw(rng=self._rngs[e], **self._random_field))
+                self.pose[e], self.twist[e] = st.pose, st.twist
+                self.obstacle_center[e], self.obstacle_velocity[e] = st.obstacle_center, st.obstacle_velocity
+                self.obstacle_radius[e] = st.obstacle_radius
+        self.t[idx] = 0.0
+        self.current[idx] = self.scenario.disturbance.current
+        self.steps[idx] = 0
 
     def state(self, e: int) -> FleetState:
         """Episode ``e``'s exact state (copies)."""
@@ -255,8 +261,8 @@ class BatchedFleet:
         final = {}
         for e in done:
             final[int(e)] = obs[e].copy()
-            self._reset_one(int(e))
-        if done.size:  # the first observations of the episodes that restart
+        if done.size:  # restart them, and observe their first states
+            self._reset_episodes(done)
             obs[done] = self._observe(done).obs
         self._last_obs = obs
         return StepResult(
