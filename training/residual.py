@@ -52,7 +52,7 @@ class ResidualVecEnv(InProcessVecEnv):
         super().__init__(self.inner.num_envs, obs_space, self.inner.action_space)
         fleet = self.inner.fleet
         self._policies = (
-            [] if plain else [ConsensusGyroPolicy(fleet._template.scenario) for _ in range(fleet.n_episodes)]
+            [] if plain else [ConsensusGyroPolicy(fleet.scenario) for _ in range(fleet.n_episodes)]
         )
         self._scale = fleet.action_scale
         self._base = np.zeros((fleet.n_episodes, fleet.n_auvs, 6))

@@ -123,25 +123,23 @@ def make_model(config: dict, venv, tensorboard_log: str | None = None):
     return model
 
 
-class _ProgressBar:
+def _progress_bar(total: int):
     """A tqdm bar over timesteps as an SB3 callback (SB3's own needs ``rich``)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
 
-    def __new__(cls, total: int):
-        from stable_baselines3.common.callbacks import BaseCallback
-        from tqdm import tqdm
+    class ProgressBar(BaseCallback):
+        def _on_training_start(self):
+            self.bar = tqdm(total=total, unit="step", desc="train", mininterval=1.0)
 
-        class Bar(BaseCallback):
-            def _on_training_start(self):
-                self.bar = tqdm(total=total, unit="step", desc="train", mininterval=1.0)
+        def _on_step(self):
+            self.bar.update(self.num_timesteps - self.bar.n)
+            return True
 
-            def _on_step(self):
-                self.bar.update(self.num_timesteps - self.bar.n)
-                return True
+        def _on_training_end(self):
+            self.bar.close()
 
-            def _on_training_end(self):
-                self.bar.close()
-
-        return Bar()
+    return ProgressBar()
 
 
 def train(config: dict, progress: bool = True) -> Path:
@@ -154,7 +152,7 @@ def train(config: dict, progress: bool = True) -> Path:
     model = make_model(config, venv, tensorboard_log=str(out / "tensorboard"))
     callbacks = []
     if progress:
-        callbacks.append(_ProgressBar(int(config["total_timesteps"])))
+        callbacks.append(_progress_bar(int(config["total_timesteps"])))
     if config["checkpoint_every"]:
         every = max(1, int(config["checkpoint_every"]) // venv.num_envs)
         callbacks.append(CheckpointCallback(every, str(out / "checkpoints"), name_prefix=config["name"]))

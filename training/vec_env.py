@@ -44,11 +44,9 @@ class AUVFormationVecEnv(InProcessVecEnv):
 
     def __init__(self, scenario="random_field", n_episodes: int = 16, **kwargs) -> None:
         self.fleet = BatchedFleet(scenario, n_episodes, **kwargs)
-        template = self.fleet._template
-        agent = template.possible_agents[0]
         self.render_mode = None
         super().__init__(
-            n_episodes * self.fleet.n_auvs, template.observation_space(agent), template.action_space(agent)
+            n_episodes * self.fleet.n_auvs, self.fleet.observation_space, self.fleet.action_space
         )
         self._seed: int | None = None
         self._actions: np.ndarray | None = None

@@ -14,7 +14,14 @@ import numbers
 import numpy as np
 from gymnasium.utils import seeding
 
-from auv_env.env.core import ObservationContext, action_scale_for, observe, outside_envelope, reward_terms
+from auv_env.env.core import (
+    ObservationContext,
+    action_scale_for,
+    observe,
+    outside_envelope,
+    reward_terms,
+    reward_weights,
+)
 from auv_env.sim import advance, initial_state
 from auv_env.world.random_field import initial_state_of, random_field_raw
 from auv_env.world.state import FleetState
@@ -89,6 +96,11 @@ class BatchedFleet:
         )
         self.n_episodes = int(n_episodes)
         self.weights = self._template.weights
+        self._reward_weights = reward_weights(self.weights)
+        agent = self._template.possible_agents[0]
+        #: The per-AUV spaces of ``auv_formation_v0`` (the same for every AUV).
+        self.observation_space = self._template.observation_space(agent)
+        self.action_space = self._template.action_space(agent)
         self.layout = self._template.layout
         self._random_field = self._template._random_field
         base = self._template.scenario
@@ -188,27 +200,32 @@ class BatchedFleet:
 
     def perceived_state(self, e: int) -> FleetState:
         """Episode ``e``'s state as its last observation perceived it (with the sensing noise)."""
+        if not self.scenario.disturbance.noisy:
+            return self.state(e)
         return self.state(e)._replace(
             pose=self.perceived_pose[e].copy(), twist=self.perceived_twist[e].copy()
         )
 
     # ---- stepping ----------------------------------------------------------------------------------
-    def _observe(self, idx: np.ndarray):
-        """Observe episodes ``idx`` as they perceive themselves (per-episode noise, in the env's order)."""
-        pose, twist = self.pose[idx], self.twist[idx]
+    def _observe(self, idx: np.ndarray | None = None):
+        """Observe episodes ``idx`` (all by default) as they perceive themselves (per-episode noise, drawn
+        in the env's order)."""
+        pick = (lambda a: a) if idx is None else (lambda a: a[idx])  # all: no copies on the hot path
+        pose, twist = pick(self.pose), pick(self.twist)
         seen_pose = seen_twist = None
         if self.scenario.disturbance.noisy:
-            normals = np.stack([self._rngs[e].standard_normal((self.n_auvs, 9)) for e in idx])
+            episodes = self._all if idx is None else idx
+            normals = np.stack([self._rngs[e].standard_normal((self.n_auvs, 9)) for e in episodes])
             seen_pose, seen_twist = self.scenario.disturbance.perceive(pose, twist, normals)
-        self.perceived_pose[idx] = pose if seen_pose is None else seen_pose
-        self.perceived_twist[idx] = twist if seen_twist is None else seen_twist
+            target = slice(None) if idx is None else idx
+            self.perceived_pose[target], self.perceived_twist[target] = seen_pose, seen_twist
         return observe(
             self._ctx,
             pose,
             twist,
-            self.obstacle_center[idx],
-            self.obstacle_velocity[idx],
-            self.obstacle_radius[idx],
+            pick(self.obstacle_center),
+            pick(self.obstacle_velocity),
+            pick(self.obstacle_radius),
             seen_pose,
             seen_twist,
         )
@@ -252,8 +269,8 @@ class BatchedFleet:
         self.t, self.pose, self.twist, self.obstacle_center = new.t, new.pose, new.twist, new.obstacle_center
         self.current = np.array(np.broadcast_to(new.current, self.current.shape))
         self.steps += 1
-        seen = self._observe(self._all)
-        terms = reward_terms(seen, action, self._template._reward_weights)
+        seen = self._observe()
+        terms = reward_terms(seen, action, self._reward_weights)
         terminated = seen.collision.any(axis=1) | ~finite | outside_envelope(self.twist)
         truncated = ~terminated & (self.steps >= self.scenario.n_steps)
         done = np.flatnonzero(terminated | truncated)
