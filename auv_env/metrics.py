@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from auv_env import lie
+from auv_env.jit import element_kernel, kernel
 from auv_env.lie import kernels as lk
 from auv_env.world.obstacles import clearance as _clearance
 
@@ -37,19 +37,21 @@ def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(n, k=1)
 
 
-@njit(cache=True, error_model="numpy")
-def fleet_errors_into(pose, twist, pair_i, pair_j, slot_rel_inv, out):
+@element_kernel
+def fleet_errors_into(pose, twist, pair_i, pair_j, slot_rel_inv, out, work):
     """``out = (formation error, its position part in m, velocity-consensus error)`` for one instant.
 
     ``pose (N, 4, 4)``, ``twist (N, 6)``; ``pair_i, pair_j (P,)`` index the pairs ``i < j`` and
     ``slot_rel_inv (P, 4, 4)`` holds ``gbar_ij^-1``. Formation: ``sum |log(gbar_ij^-1 g_i^-1 g_j)|``;
-    velocity: ``sum |xi_j - Ad(g_ij^-1) xi_i|`` (SPEC section 10).
+    velocity: ``sum |xi_j - Ad(g_ij^-1) xi_i|`` (SPEC section 10). ``work`` is scratch from
+    :func:`fleet_errors_work`.
     """
-    g_inv = np.empty((4, 4))
-    g_ij = np.empty((4, 4))
-    err = np.empty((4, 4))
-    log = np.empty(6)
-    moved = np.empty(6)
+    mats, vecs = work
+    g_inv = mats[0]
+    g_ij = mats[1]
+    err = mats[2]
+    log = vecs[0]
+    moved = vecs[1]
     out[0] = 0.0
     out[1] = 0.0
     out[2] = 0.0
@@ -60,13 +62,29 @@ def fleet_errors_into(pose, twist, pair_i, pair_j, slot_rel_inv, out):
         lk.se3_compose_into(g_inv, pose[j], g_ij)
         lk.se3_compose_into(slot_rel_inv[p], g_ij, err)
         lk.se3_log_into(err, log)
-        out[0] += math.sqrt(np.sum(log * log))
+        s = 0.0
+        for k in range(6):
+            s += log[k] * log[k]
+        out[0] += math.sqrt(s)
         out[1] += math.sqrt(err[0, 3] ** 2 + err[1, 3] ** 2 + err[2, 3] ** 2)
         lk.Ad_inv_apply_into(g_ij, twist[i], moved)
         s = 0.0
         for k in range(6):
             s += (twist[j, k] - moved[k]) ** 2
         out[2] += math.sqrt(s)
+
+
+@kernel
+def fleet_errors_work():
+    """Scratch arrays of :func:`fleet_errors_into` (allocated once per batch, not per instant)."""
+    return np.empty((3, 4, 4)), np.empty((2, 6))
+
+
+@kernel
+def _fleet_errors_loop(pose, twist, pair_i, pair_j, slot_rel_inv, out):
+    work = fleet_errors_work()
+    for s in range(pose.shape[0]):
+        fleet_errors_into(pose[s], twist[s], pair_i, pair_j, slot_rel_inv, out[s], work)
 
 
 def pair_slots_inverse(slots) -> np.ndarray:
@@ -88,8 +106,7 @@ def _fleet_errors(pose, twist, slots) -> np.ndarray:
     flat_pose = np.ascontiguousarray(pose.reshape(-1, n, 4, 4))
     flat_twist = np.ascontiguousarray(twist.reshape(-1, n, 6))
     out = np.empty((flat_pose.shape[0], 3))
-    for s in range(flat_pose.shape[0]):
-        fleet_errors_into(flat_pose[s], flat_twist[s], i, j, rel_inv, out[s])
+    _fleet_errors_loop(flat_pose, flat_twist, i, j, rel_inv, out)
     return out.reshape(pose.shape[:-3] + (3,))
 
 

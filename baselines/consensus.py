@@ -14,16 +14,16 @@ An agent reads only the neighbours with ``abar_ik > 0``: the law is decentralise
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from auv_env.dynamics.rigid_body import inverse_dynamics_into
+from auv_env.jit import element_kernel, kernel
 from auv_env.lie import kernels as lk
 from auv_env.world.relative import relative_state_into, transformed_into
 
 __all__ = ["consensus_kernel"]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _accumulate_pair(gt_i_inv, xit_i, gt_k, xit_k, weight, k1, k2, c_b, rel_pose, X, e, bracket, w_out):
     relative_state_into(gt_i_inv, xit_i, gt_k, xit_k, rel_pose, X, e)
     for j in range(6):
@@ -33,7 +33,7 @@ def _accumulate_pair(gt_i_inv, xit_i, gt_k, xit_k, weight, k1, k2, c_b, rel_pose
         w_out[j] += weight * (k1 * X[j] - k2 * e[j] + c_b * bracket[j])
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, e, bracket, w):
     """``w += sum_k abar_ak (k1 X_ak + k2 e_ak + c_b [xit_a, -e_ak])`` over the representatives."""
     lk.se3_inv_into(gt[a], gt_self_inv)
@@ -44,7 +44,7 @@ def _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, e
             )
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def consensus_kernel(
     pose,
     twist,

@@ -14,10 +14,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from auv_env import lie
 from auv_env.dynamics import VehicleParams, rkmk4_step
+from auv_env.jit import kernel
 from auv_env.world.obstacles import NO_SECTION, PLANES, plane_sections
 from auv_env.world.scenario import ControllerConfig, Scenario
 from auv_env.world.state import FleetState
@@ -27,7 +27,7 @@ from baselines.gyroscopic import gyro_rate_scalar, inter_agent_direction
 __all__ = ["ConsensusGyroPolicy"]
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def gyroscopic_kernel(
     pose,
     twist,

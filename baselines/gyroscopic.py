@@ -16,12 +16,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from auv_env.jit import element_kernel
 
 __all__ = ["gyroscopic_rate", "inter_agent_direction", "signed_angle_within"]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def gyro_rate_scalar(d0, d1, q0, q1, r_det, v_max, keep_sign, approach_margin):
     """The rate ``w`` (rad/s) above.
 
@@ -54,7 +55,7 @@ def gyroscopic_rate(d, q_dot, detection_range: float, v_max: float) -> np.ndarra
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def signed_angle_within(v0, v1, w0, w1):
     """The paper's ``varpi(v, w)``: signed angle from ``v`` to ``w`` if ``v . w >= 0``, else 0."""
     if v0 * w0 + v1 * w1 < 0.0:
@@ -62,7 +63,7 @@ def signed_angle_within(v0, v1, w0, w1):
     return math.atan2(v0 * w1 - v1 * w0, v0 * w0 + v1 * w1)
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def inter_agent_direction(q21_0, q21_1, v1_0, v1_1, v2_0, v2_1):
     """The paper's mapping ``f`` (sec. 4.2, cases 1-4) for agent 1 near agent 2, in the plane.
 

@@ -19,10 +19,10 @@ import math
 
 import numba
 import numpy as np
-from numba import njit
 
 from auv_env import lie
 from auv_env.dynamics.params import VehicleParams
+from auv_env.jit import element_kernel, kernel, parallel_kernel
 from auv_env.lie import kernels as lk
 
 __all__ = [
@@ -49,7 +49,7 @@ def _still_water(n: int) -> np.ndarray:
     return zeros
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _block_apply(A, x, out):
     """``out = blockdiag(A[:3, :3], A[3:, 3:]) x`` for the block-diagonal generalised inertia."""
     for i in range(3):
@@ -57,7 +57,7 @@ def _block_apply(A, x, out):
         out[i + 3] = A[i + 3, 3] * x[3] + A[i + 3, 4] * x[4] + A[i + 3, 5] * x[5]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _damping_into(rel, damping, damping_quad, out):
     """``out = D(rel) rel = D rel + diag(D_q) |rel| rel``, the dissipative wrench's magnitude."""
     for i in range(6):
@@ -67,7 +67,7 @@ def _damping_into(rel, damping, damping_quad, out):
         out[i] = s
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def body_acceleration_into(R, xi, wrench, current, inertia, inertia_inv, damping, damping_quad, work, out):
     """``out = I^-1 (ad(xi)^T I xi - D(xi_r) xi_r + wrench)`` for one vehicle.
 
@@ -91,7 +91,7 @@ def body_acceleration_into(R, xi, wrench, current, inertia, inertia_inv, damping
     _block_apply(inertia_inv, force, out)
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def inverse_dynamics_into(xi, acceleration, inertia, damping, damping_quad, work, out):
     """The wrench that gives body acceleration ``acceleration`` in still water (SPEC section 6):
 
@@ -108,7 +108,7 @@ def inverse_dynamics_into(xi, acceleration, inertia, damping, damping_quad, work
         out[i] += mu[i] - coad[i]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _stage_rotation(R0, u, work33, out):
     """``out = R0 exp(hat u_Omega)``: the stage attitude, needed only for the current."""
     lk.so3_exp_into(u[0:3], work33)
@@ -117,7 +117,7 @@ def _stage_rotation(R0, u, work33, out):
             out[i, j] = R0[i, 0] * work33[0, j] + R0[i, 1] * work33[1, j] + R0[i, 2] * work33[2, j]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _check_inputs(pose, twist, wrench, current, a):
     for i in range(6):
         if not (np.isfinite(twist[a, i]) and np.isfinite(wrench[a, i])):
@@ -131,7 +131,7 @@ def _check_inputs(pose, twist, wrench, current, a):
     return STATUS_OK
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _is_finite_state(g, xi):
     for i in range(6):
         if not np.isfinite(xi[i]):
@@ -143,7 +143,7 @@ def _is_finite_state(g, xi):
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _advance_range(
     pose,
     twist,
@@ -216,7 +216,7 @@ def _advance_range(
     return worst
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def rkmk4_kernel(
     pose,
     twist,
@@ -256,7 +256,7 @@ def rkmk4_kernel(
     )
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@parallel_kernel
 def rkmk4_kernel_parallel(
     pose,
     twist,
@@ -397,7 +397,7 @@ def rkmk4_step(
     return pose_out, twist_out
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _acceleration_batch(pose, twist, wrench, current, inertia, inertia_inv, damping, damping_quad, out):
     work = np.empty((3, 6))
     for a in range(twist.shape[0]):

@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from numba import njit
 
-from auv_env.env.observation import ObservationLayout, build_observations
+from auv_env.env.observation import ObservationLayout, build_observations, observation_work
+from auv_env.jit import kernel, parallel_kernel
 from auv_env.lie import se3_inv
-from auv_env.metrics import fleet_errors_into, pair_slots_inverse, pairs
+from auv_env.metrics import fleet_errors_into, fleet_errors_work, pair_slots_inverse, pairs
 from auv_env.world.obstacles import PLANES, fleet_safety_kernel
 from auv_env.world.scenario import Scenario
 
@@ -99,9 +99,10 @@ class FleetObservation:
     collision: np.ndarray  # (E, N) bool
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _observe_one(
     e,
+    work,
     pose,
     twist,
     centers,
@@ -141,21 +142,31 @@ def _observe_one(
         obs[e],
         f_term[e],
         v_term[e],
+        work[0],
     )
-    fleet_errors_into(pose[e], twist[e], pair_i, pair_j, slot_rel_inv, errors[e])
+    fleet_errors_into(pose[e], twist[e], pair_i, pair_j, slot_rel_inv, errors[e], work[1])
     fleet_safety_kernel(pose[e], centers[e], radii[e], safety_radius, clearance[e], collision[e])
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
+def _work(pose, centers):
+    return observation_work(pose.shape[1], centers.shape[1]), fleet_errors_work()
+
+
+@kernel
 def _observe_serial(*args):
+    work = _work(args[0], args[2])
     for e in range(args[0].shape[0]):
-        _observe_one(e, *args)
+        _observe_one(e, work, *args)
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def _observe_parallel(*args):
-    for e in numba.prange(args[0].shape[0]):
-        _observe_one(e, *args)
+@parallel_kernel
+def _observe_parallel(chunks, *args):
+    n = args[0].shape[0]
+    for c in numba.prange(chunks):  # one scratch per chunk of episodes
+        work = _work(args[0], args[2])
+        for e in range(c * n // chunks, (c + 1) * n // chunks):
+            _observe_one(e, work, *args)
 
 
 #: Batches of at least this many episodes are observed on all cores.
@@ -193,8 +204,9 @@ def observe(
         np.empty((e, n)),
         np.empty((e, n), dtype=np.bool_),
     )
-    kernel = _observe_parallel if e >= PARALLEL_EPISODES else _observe_serial
-    kernel(
+    parallel = e >= PARALLEL_EPISODES
+    (_observe_parallel if parallel else _observe_serial)(
+        *((4 * numba.get_num_threads(),) if parallel else ()),
         pose,
         twist,
         centers,
@@ -221,7 +233,7 @@ def observe(
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _envelope_kernel(twist, max_rate, max_speed, out):
     for e in range(twist.shape[0]):
         out[e] = False
@@ -240,7 +252,7 @@ def outside_envelope(twist) -> np.ndarray:
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _reward_kernel(formation_term, velocity_term, collision, action, w, out):
     for e in range(formation_term.shape[0]):
         for i in range(formation_term.shape[1]):

@@ -23,13 +23,13 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from auv_env.jit import element_kernel, kernel
 from auv_env.lie import kernels as lk
 from auv_env.world.obstacles import NO_SECTION, section_into
 from auv_env.world.relative import relative_state_into, transformed_into
 
-__all__ = ["ObservationLayout", "build_observations", "unpack_observation"]
+__all__ = ["ObservationLayout", "build_observations", "observation_work", "unpack_observation"]
 
 NEIGHBOUR_SIZE = 13
 OBSTACLE_SIZE = 5
@@ -78,7 +78,25 @@ def unpack_observation(obs, layout: ObservationLayout) -> dict[str, np.ndarray]:
     }
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
+def observation_work(n_auvs, n_obstacles):
+    """Scratch arrays for :func:`build_observations` with ``n_auvs`` AUVs and ``n_obstacles`` spheres.
+
+    Allocated once per batch (per thread) rather than per call: the allocations cost as much as the
+    arithmetic of a 3-AUV observation.
+    """
+    return (
+        np.empty((n_auvs, 4, 4)),  # gt: transformed poses
+        np.empty((n_auvs, 6)),  # xit: transformed twists
+        np.empty((3, 4, 4)),  # gt_i^-1, relative pose
+        np.empty((3, 6)),  # X_ik, e_ik, slot error
+        np.empty((2, 3)),  # d in world coordinates, d in the plane
+        np.empty(n_obstacles),  # in-plane distances
+        np.empty((n_obstacles, 2)),  # in-plane vectors
+    )
+
+
+@element_kernel
 def build_observations(
     pose,
     twist,
@@ -95,28 +113,27 @@ def build_observations(
     out,
     formation_term,
     velocity_term,
+    work,
 ):
     """Fill ``out (N, size)`` (float32) and the per-agent reward inputs.
 
     ``neighbours (N, D)`` lists each agent's neighbours (-1 pads). ``formation_term[i]`` gets
-    ``sum_k abar_ik |X_ik|`` and ``velocity_term[i]`` ``sum_k abar_ik |e_ik|``.
+    ``sum_k abar_ik |X_ik|`` and ``velocity_term[i]`` ``sum_k abar_ik |e_ik|``. ``work`` comes from
+    :func:`observation_work` ``(N, K)``.
     """
     n = pose.shape[0]
     n_slots = neighbours.shape[1]
     k_count = centers.shape[0]
-    gt = np.empty((n, 4, 4))
-    xit = np.empty((n, 6))
+    gt, xit, mats, vecs, points, dist, d_all = work
     for a in range(n):
         transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt[a], xit[a])
-    gt_inv = np.empty((4, 4))
-    rel = np.empty((4, 4))
-    X = np.empty(6)
-    e = np.empty(6)
-    slot_err = np.empty(6)
-    d_world = np.empty(3)
-    d_plane = np.empty(2)
-    dist = np.empty(k_count)
-    d_all = np.empty((k_count, 2))
+    gt_inv = mats[0]
+    rel = mats[1]
+    X = vecs[0]
+    e = vecs[1]
+    slot_err = vecs[2]
+    d_world = points[0]
+    d_plane = points[1, 0:2]
     obs_start = 6 + 13 * n_slots
     for i in range(n):
         row = out[i]

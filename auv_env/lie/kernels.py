@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from auv_env.jit import element_kernel
 
 #: Below this rotation angle (rad) the Taylor series replace the closed forms; the series are
 #: truncated where their next term is below 1e-21 at this angle.
@@ -30,7 +30,7 @@ SMALL_ANGLE = 1e-3
 SMALL_HALF_SINE = 1e-8
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def hat_into(w, out):
     """``out = hat(w)``, the 3x3 skew matrix with ``hat(w) @ y = w x y``."""
     out[0, 0] = 0.0
@@ -44,7 +44,7 @@ def hat_into(w, out):
     out[2, 2] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def vee_into(W, out):
     """Inverse of :func:`hat_into`: reads the three entries below the diagonal's skew pattern."""
     out[0] = W[2, 1]
@@ -52,7 +52,7 @@ def vee_into(W, out):
     out[2] = W[1, 0]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def hat6_into(xi, out):
     """``out = [[hat(Omega), v], [0, 0]]`` (4x4) for ``xi = (Omega, v)``."""
     hat_into(xi[0:3], out[0:3, 0:3])
@@ -65,7 +65,7 @@ def hat6_into(xi, out):
     out[3, 3] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def vee6_into(X, out):
     """Inverse of :func:`hat6_into`."""
     vee_into(X[0:3, 0:3], out[0:3])
@@ -74,7 +74,7 @@ def vee6_into(X, out):
     out[5] = X[2, 3]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _exp_coefficients(t):
     """``(cos t, sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3)``, accurate for every ``t >= 0``.
 
@@ -96,7 +96,7 @@ def _exp_coefficients(t):
     return 1.0 - 2.0 * s * s, sin_t / t, 2.0 * s * s / (t * t), (t - sin_t) / (t * t * t)
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _rotation_from_coefficients(w, c, a, b, out):
     """``out = c I + a hat(w) + b w w^T`` (Rodrigues, with ``W^2 = w w^T - t^2 I`` folded in)."""
     for i in range(3):
@@ -111,7 +111,7 @@ def _rotation_from_coefficients(w, c, a, b, out):
     out[2, 1] += a * w[0]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def so3_exp_into(w, out):
     """Rodrigues: ``exp(hat w) = cos t I + (sin t / t) hat(w) + ((1 - cos t) / t^2) w w^T``."""
     t = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
@@ -119,7 +119,7 @@ def so3_exp_into(w, out):
     _rotation_from_coefficients(w, c, a, b, out)
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def so3_log_into(R, out):
     """Rotation vector of ``R`` with angle in ``[0, pi]``, accurate at every angle.
 
@@ -165,7 +165,7 @@ def so3_log_into(R, out):
     out[2] = factor * qz
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _cross_into(a, b, out):
     """``out = a x b``; ``out`` must not alias ``a`` or ``b``."""
     out[0] = a[1] * b[2] - a[2] * b[1]
@@ -173,7 +173,7 @@ def _cross_into(a, b, out):
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def _v_matrix_apply(w, v, coef_b, coef_c, out):
     """``out = v + coef_b (w x v) + coef_c (w x (w x v))``, the shape of both ``V`` and ``V^-1``."""
     wv0 = w[1] * v[2] - w[2] * v[1]
@@ -184,7 +184,7 @@ def _v_matrix_apply(w, v, coef_b, coef_c, out):
     out[2] = v[2] + coef_b * wv2 + coef_c * (w[0] * wv1 - w[1] * wv0)
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def se3_exp_into(xi, out):
     """``exp(hat6 xi) = [[exp(hat Omega), V(Omega) v], [0, 1]]``, ``V = I + B W + C W^2``.
 
@@ -201,7 +201,7 @@ def se3_exp_into(xi, out):
     out[3, 3] = 1.0
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def se3_log_into(g, out):
     """Inverse of :func:`se3_exp_into`: ``Omega = log(R)``, ``v = V^-1(Omega) x``.
 
@@ -228,7 +228,7 @@ def se3_log_into(g, out):
     out[5] = x2 - 0.5 * wx2 + d * (w[0] * wx1 - w[1] * wx0)
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def se3_inv_into(g, out):
     """``g^-1 = [[R^T, -R^T x], [0, 1]]``; ``out`` must not alias ``g``."""
     for i in range(3):
@@ -239,7 +239,7 @@ def se3_inv_into(g, out):
     out[3, 3] = 1.0
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def se3_compose_into(a, b, out):
     """``out = a @ b`` for poses; ``out`` must not alias ``a`` or ``b``."""
     for i in range(3):
@@ -250,7 +250,7 @@ def se3_compose_into(a, b, out):
     out[3, 3] = 1.0
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def so3_retract_roundoff(R):
     """One Newton-Schulz step ``R <- R (3 I - R^T R) / 2`` in place.
 
@@ -273,7 +273,7 @@ def so3_retract_roundoff(R):
         R[i, 2] = r2 + r0 * e02 + r1 * e12 + r2 * e22
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def Ad_into(g, out):
     """``Ad(g) = [[R, 0], [hat(x) R, R]]`` (6x6, angular-first order)."""
     x0 = g[0, 3]
@@ -292,7 +292,7 @@ def Ad_into(g, out):
         out[5, j] = x0 * r1 - x1 * r0
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def Ad_apply_into(g, xi, out):
     """``out = Ad(g) xi = (R Omega, x x (R Omega) + R v)`` without forming the 6x6 matrix."""
     for i in range(3):
@@ -305,7 +305,7 @@ def Ad_apply_into(g, xi, out):
     out[5] = g[0, 3] * out[1] - g[1, 3] * out[0] + rv2
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def Ad_inv_apply_into(g, xi, out):
     """``out = Ad(g^-1) xi = (R^T Omega, R^T (v - x x Omega))``."""
     u0 = xi[3] - (g[1, 3] * xi[2] - g[2, 3] * xi[1])
@@ -316,7 +316,7 @@ def Ad_inv_apply_into(g, xi, out):
         out[i + 3] = g[0, i] * u0 + g[1, i] * u1 + g[2, i] * u2
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def ad_into(xi, out):
     """``ad(xi) = [[hat(Omega), 0], [hat(v), hat(Omega)]]`` (6x6)."""
     for i in range(3):
@@ -327,7 +327,7 @@ def ad_into(xi, out):
     hat_into(xi[3:6], out[3:6, 0:3])
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def bracket_into(a, b, out):
     """Lie bracket ``[a, b] = ad(a) b = (a_w x b_w, a_v x b_w + a_w x b_v)``; no aliasing."""
     _cross_into(a[0:3], b[0:3], out[0:3])
@@ -336,7 +336,7 @@ def bracket_into(a, b, out):
     out[5] = a[3] * b[1] - a[4] * b[0] + a[0] * b[4] - a[1] * b[3]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def coad_into(xi, mu, out):
     """Co-adjoint ``ad(xi)^T mu = (mu_w x Omega + mu_v x v, mu_v x Omega)``; no aliasing."""
     out[0] = mu[1] * xi[2] - mu[2] * xi[1] + mu[4] * xi[5] - mu[5] * xi[4]
@@ -347,7 +347,7 @@ def coad_into(xi, mu, out):
     out[5] = mu[3] * xi[1] - mu[4] * xi[0]
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def dexp_inv_into(u, a, scratch, out):
     """``dexp^-1_u(a) = a - [u, a] / 2 + [u, [u, a]] / 12``, the truncation RKMK4 needs.
 
@@ -362,7 +362,7 @@ def dexp_inv_into(u, a, scratch, out):
         out[i] = a[i] - 0.5 * scratch[i] + out[i] / 12.0
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def dexp_inv_body_into(u, a, scratch, out):
     """``u_dot`` for ``g = g0 exp(u)``, ``g_dot = g hat(a)``: ``a + [u, a] / 2 + [u, [u, a]] / 12``.
 

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+
+from auv_env.jit import element_kernel, kernel
 
 __all__ = [
     "INSIDE",
@@ -58,7 +59,7 @@ class PlaneSection(NamedTuple):
     status: np.ndarray
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def section_into(R, x, c, r, axes, d_world, d_plane):
     """One AUV (rotation ``R``, position ``x``) against one sphere; returns ``(distance, status)``."""
     n0 = R[0, axes[2]]
@@ -111,7 +112,7 @@ def section_into(R, x, c, r, axes, d_world, d_plane):
 _OK, _BAD_POSE, _BAD_SPHERE = 0, 1, 2
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _check_inputs(points, centers, radii):
     """Status of the inputs: every entry finite and every radius positive."""
     for a in range(points.shape[0]):
@@ -128,7 +129,7 @@ def _check_inputs(points, centers, radii):
     return _OK
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def sections_kernel(pose, centers, radii, axes, d_world, d_plane, distance, status):
     """All pairs: ``pose (N, 4, 4)``, ``centers (K, 3)``, ``radii (K,)``; outputs ``(N, K, ...)``."""
     code = _check_inputs(pose, centers, radii)
@@ -144,7 +145,7 @@ def sections_kernel(pose, centers, radii, axes, d_world, d_plane, distance, stat
     return _OK
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def clearance_kernel(positions, centers, radii, out):
     """3D distance from each position ``(N, 1, 3)`` to each sphere's surface: ``(N, K)``, negative inside."""
     code = _check_inputs(positions, centers, radii)
@@ -160,7 +161,7 @@ def clearance_kernel(positions, centers, radii, out):
     return _OK
 
 
-@njit(cache=True, error_model="numpy")
+@element_kernel
 def fleet_safety_kernel(pose, centers, radii, safety_radius, clearance_out, hit_out):
     """Per AUV: least 3D clearance to any sphere (inf without spheres) and whether it collides, i.e.
     its clearance or its distance to another AUV is below ``safety_radius``."""
