@@ -23,7 +23,7 @@ from auv_env.env.core import (
     reward_weights,
 )
 from auv_env.sim import advance, initial_state
-from auv_env.world.random_field import initial_state_of, random_field_raw
+from auv_env.world.random_field import FieldSampler, initial_state_of
 from auv_env.world.state import FleetState
 
 __all__ = ["BatchedFleet", "StepResult"]
@@ -103,6 +103,7 @@ class BatchedFleet:
         self.action_space = self._template.action_space(agent)
         self.layout = self._template.layout
         self._random_field = self._template._random_field
+        self._sampler = None if self._random_field is None else FieldSampler.of(self._random_field)
         base = self._template.scenario
         self.scenario = base
         self.n_auvs = base.n_auvs
@@ -176,9 +177,9 @@ class BatchedFleet:
             self.pose[idx], self.twist[idx] = st.pose, st.twist
             self.obstacle_center[idx], self.obstacle_velocity[idx] = st.obstacle_center, st.obstacle_velocity
             self.obstacle_radius[idx] = st.obstacle_radius
-        else:  # the same draw as the ParallelEnv's reset, without re-validating a valid-by-construction field
+        else:  # the same draw as the ParallelEnv's reset, without building a valid-by-construction scenario
             for e in idx:
-                st = initial_state_of(random_field_raw(rng=self._rngs[e], **self._random_field))
+                st = initial_state_of(self._sampler(self._rngs[e]))
                 self.pose[e], self.twist[e] = st.pose, st.twist
                 self.obstacle_center[e], self.obstacle_velocity[e] = st.obstacle_center, st.obstacle_velocity
                 self.obstacle_radius[e] = st.obstacle_radius

@@ -8,13 +8,24 @@ starts within ``spawn_margin`` of a surface; AUVs never start within each other'
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import numpy as np
 
-from auv_env import lie
+from auv_env.jit import kernel
 from auv_env.world.scenario import Scenario, ScenarioError, scenario_from_dict
 from auv_env.world.state import FleetState
 
-__all__ = ["FORMATION_SHAPES", "formation_shape", "initial_state_of", "random_field", "random_field_raw"]
+__all__ = [
+    "FORMATION_SHAPES",
+    "FieldDraw",
+    "FieldSampler",
+    "formation_shape",
+    "initial_state_of",
+    "random_field",
+    "random_field_raw",
+]
 
 FORMATION_SHAPES = ("wedge", "line", "column", "circle", "grid")
 
@@ -54,21 +65,199 @@ def random_field(seed=None, **kwargs) -> Scenario:
     return scenario_from_dict(random_field_raw(seed, **kwargs))
 
 
-def initial_state_of(raw: dict) -> FleetState:
-    """The initial state of a :func:`random_field_raw` dictionary without building the whole scenario.
+class FieldDraw(NamedTuple):
+    """One random field as arrays (inertial frame, m, m/s)."""
 
-    Bit for bit ``initial_state(scenario_from_dict(raw))``: the batched simulator resets episodes with it
-    (the draw is valid by construction, so the scenario's validation would only cost time).
+    start: np.ndarray  # (N, 3) AUV start positions
+    surge: np.ndarray  # (N,) initial surge speeds
+    centers: np.ndarray  # (K, 3) sphere centres
+    radii: np.ndarray  # (K,)
+    velocities: np.ndarray  # (K, 3) sphere velocities (horizontal)
+
+
+@kernel
+def _draw_field(
+    rng,
+    slots,
+    centre,
+    spacing,
+    cruise_speed,
+    n_obstacles,
+    radius_low,
+    radius_high,
+    low,
+    high,
+    spawn_margin,
+    max_tries,
+    moving_fraction,
+    speed_low,
+    speed_high,
+):
+    """The draws of one field from ``rng``, in the order the vectorised NumPy version made them (the
+    same numbers bit for bit). Returns ``(placed, start, surge_noise, centers, radii, heading, speed)``;
+    ``placed < n_obstacles`` means obstacle ``placed`` found no room in ``max_tries`` tries."""
+    n = slots.shape[0]
+    start = np.empty((n, 3))
+    for i in range(n):
+        for j in range(3):
+            start[i, j] = (slots[i, j] - centre[j]) + rng.normal(0.0, 0.15 * spacing) * (
+                0.1 if j == 2 else 1.0
+            )
+    for i in range(n):
+        start[i, 2] += -5.0
+    for i in range(1, n):  # keep the starts apart (the safety radius is well below 1 m)
+        while True:
+            least = math.inf
+            for a in range(i):
+                d0 = start[a, 0] - start[i, 0]
+                d1 = start[a, 1] - start[i, 1]
+                d2 = start[a, 2] - start[i, 2]
+                least = min(least, math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+            if least >= 1.0:
+                break
+            for j in range(3):
+                start[i, j] += rng.normal(0.0, 1.0) * (0.0 if j == 2 else 1.0)
+    surge = np.empty(n)
+    for i in range(n):
+        surge[i] = cruise_speed + rng.normal(0.0, 0.3)
+    centers = np.empty((n_obstacles, 3))
+    radii = np.empty(n_obstacles)
+    heading = np.zeros(n_obstacles)
+    speed = np.zeros(n_obstacles)
+    r = np.empty(16)
+    c = np.empty((16, 3))
+    for k in range(n_obstacles):
+        found = -1
+        for first in range(0, max_tries, 16):  # the NumPy version drew in blocks of 16 tries
+            tries = min(16, max_tries - first)
+            for t in range(tries):
+                r[t] = rng.uniform(radius_low, radius_high)
+            for t in range(tries):
+                for j in range(3):
+                    c[t, j] = rng.uniform(low[j], high[j])
+            for t in range(tries):
+                c[t, 2] = -5.0 + c[t, 2] * r[t]
+            for t in range(tries):
+                gap_spawn = math.inf
+                for a in range(n):
+                    d0 = start[a, 0] - c[t, 0]
+                    d1 = start[a, 1] - c[t, 1]
+                    d2 = start[a, 2] - c[t, 2]
+                    gap_spawn = min(gap_spawn, math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+                gap_spawn -= r[t]
+                gap_other = math.inf
+                for q in range(k):
+                    d0 = centers[q, 0] - c[t, 0]
+                    d1 = centers[q, 1] - c[t, 1]
+                    d2 = centers[q, 2] - c[t, 2]
+                    gap_other = min(gap_other, math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radii[q] - r[t])
+                if gap_spawn >= spawn_margin and gap_other >= 1.0:
+                    found = t
+                    break
+            if found >= 0:
+                break
+        if found < 0:
+            return k, start, surge, centers, radii, heading, speed
+        radii[k] = r[found]
+        for j in range(3):
+            centers[k, j] = c[found, j]
+        if rng.uniform() < moving_fraction:
+            heading[k] = rng.uniform(0.0, 2.0 * np.pi)
+            speed[k] = rng.uniform(speed_low, speed_high)
+        else:
+            heading[k] = math.nan  # not moving
+    return n_obstacles, start, surge, centers, radii, heading, speed
+
+
+class FieldSampler:
+    """Draws random fields with fixed parameters (validated once); ``sampler(rng)`` is one field.
+
+    The parameters are those of :func:`random_field_raw` that shape the draw. The batched simulator
+    keeps one sampler and calls it at every reset: one compiled call per field instead of about 0.3 ms
+    of small NumPy operations.
     """
-    positions = np.array([a["position"] for a in raw["auv"]], dtype=np.float64)
-    twists = np.array([a["twist"] for a in raw["auv"]], dtype=np.float64)
-    obstacles = raw["obstacle"]
-    centers = np.array([o["center"] for o in obstacles], dtype=np.float64).reshape(-1, 3)
-    velocities = np.array([o["velocity"] for o in obstacles], dtype=np.float64).reshape(-1, 3)
-    radii = np.array([o["radius"] for o in obstacles], dtype=np.float64)
-    current = np.array(raw.get("disturbance", {}).get("current", [0.0, 0.0, 0.0]), dtype=np.float64)
-    pose = lie.se3_from_rotvec(np.zeros_like(positions), positions)
-    return FleetState(0.0, pose, twists, centers, velocities, radii, current)
+
+    def __init__(
+        self,
+        *,
+        n_auvs: int = 3,
+        shape: str = "wedge",
+        spacing: float = 10.0,
+        n_obstacles: int = 5,
+        radius_range: tuple[float, float] = (1.0, 2.5),
+        speed_range: tuple[float, float] = (0.0, 0.3),
+        moving_fraction: float = 0.3,
+        cruise_speed: float = 2.0 / 3.0,
+        corridor: float = 40.0,
+        spawn_margin: float = 1.5,
+        max_tries: int = 200,
+    ) -> None:
+        if isinstance(n_auvs, bool) or not isinstance(n_auvs, (int, np.integer)) or n_auvs < 2:
+            raise ScenarioError(f"random_field: n_auvs must be an integer >= 2, got {n_auvs!r}")
+        if isinstance(n_obstacles, bool) or not isinstance(n_obstacles, (int, np.integer)) or n_obstacles < 0:
+            raise ScenarioError(f"random_field: n_obstacles must be an integer >= 0, got {n_obstacles!r}")
+        lo, hi = radius_range
+        if not (0 < lo <= hi):
+            raise ScenarioError(f"random_field: radius_range must be 0 < low <= high, got {radius_range!r}")
+        if not (0 <= speed_range[0] <= speed_range[1]):
+            raise ScenarioError(f"random_field: speed_range must be 0 <= low <= high, got {speed_range!r}")
+        if isinstance(max_tries, bool) or not isinstance(max_tries, (int, np.integer)) or max_tries < 1:
+            raise ScenarioError(f"random_field: max_tries must be an integer >= 1, got {max_tries!r}")
+        self.shape = shape
+        self.n_auvs = int(n_auvs)
+        self.slots = formation_shape(shape, self.n_auvs, spacing)
+        centre = self.slots.mean(axis=0)
+        half_width = np.abs(self.slots[:, 1] - centre[1]).max() + spacing
+        self._args = (
+            self.slots,
+            centre,
+            float(spacing),
+            float(cruise_speed),
+            int(n_obstacles),
+            float(lo),
+            float(hi),
+            np.array([10.0, -half_width, -0.6]),
+            np.array([10.0 + corridor, half_width, 0.6]),
+            float(spawn_margin),
+            int(max_tries),
+            float(moving_fraction),
+            float(speed_range[0]),
+            float(speed_range[1]),
+        )
+
+    @classmethod
+    def of(cls, random_field_arguments: dict) -> FieldSampler:
+        """The sampler of :func:`random_field_raw`'s keyword arguments (ignoring those of the scenario)."""
+        scenario_only = ("duration", "controller", "vehicle", "disturbance", "seed", "rng")
+        return cls(**{k: v for k, v in random_field_arguments.items() if k not in scenario_only})
+
+    def __call__(self, rng: np.random.Generator) -> FieldDraw:
+        placed, start, surge, centers, radii, heading, speed = _draw_field(rng, *self._args)
+        n_obstacles, max_tries = self._args[4], self._args[10]
+        if placed < n_obstacles:
+            raise ScenarioError(
+                f"random_field: could not place obstacle {placed} clear of the others and of the spawns in "
+                f"{max_tries} tries; use fewer or smaller obstacles or a longer corridor"
+            )
+        surge -= surge.mean() - self._args[3]
+        velocities = np.zeros((n_obstacles, 3))
+        for k in np.flatnonzero(~np.isnan(heading)):  # NumPy's trigonometry, as the field always had
+            velocities[k, :2] = speed[k] * np.array([np.cos(heading[k]), np.sin(heading[k])])
+        return FieldDraw(start, surge, centers, radii, velocities)
+
+
+def initial_state_of(draw: FieldDraw, current=None) -> FleetState:
+    """The initial state of a drawn field in water moving at ``current`` (inertial, m/s; still by
+    default): bit for bit ``initial_state(scenario_from_dict(raw))`` of its :func:`random_field_raw`
+    dictionary. The batched simulator resets episodes with it; the draw is valid by construction, so
+    building and validating a scenario would only cost time."""
+    n = draw.start.shape[0]
+    pose = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()  # the attitude exp(0) = I exactly
+    pose[:, :3, 3] = draw.start
+    twist = np.zeros((n, 6))
+    twist[:, 3] = draw.surge
+    current = np.zeros(3) if current is None else np.array(current, dtype=np.float64)
+    return FleetState(0.0, pose, twist, draw.centers, draw.velocities, draw.radii, current)
 
 
 def random_field_raw(
@@ -104,56 +293,21 @@ def random_field_raw(
         controller, vehicle, disturbance: ``[controller]``, ``[vehicle]``, ``[disturbance]`` tables of
             the scenario schema.
     """
-    if isinstance(n_auvs, bool) or not isinstance(n_auvs, (int, np.integer)) or n_auvs < 2:
-        raise ScenarioError(f"random_field: n_auvs must be an integer >= 2, got {n_auvs!r}")
-    if isinstance(n_obstacles, bool) or not isinstance(n_obstacles, (int, np.integer)) or n_obstacles < 0:
-        raise ScenarioError(f"random_field: n_obstacles must be an integer >= 0, got {n_obstacles!r}")
-    lo, hi = radius_range
-    if not (0 < lo <= hi):
-        raise ScenarioError(f"random_field: radius_range must be 0 < low <= high, got {radius_range!r}")
-    if not (0 <= speed_range[0] <= speed_range[1]):
-        raise ScenarioError(f"random_field: speed_range must be 0 <= low <= high, got {speed_range!r}")
-    rng = np.random.default_rng(seed) if rng is None else rng
-    slots = formation_shape(shape, int(n_auvs), spacing)
-    centre = slots.mean(axis=0)
-    start = slots - centre + rng.normal(scale=0.15 * spacing, size=slots.shape) * [1, 1, 0.1]
-    start[:, 2] += -5.0
-    for i in range(1, n_auvs):  # keep the starts apart (the safety radius is well below 1 m)
-        while np.linalg.norm(start[:i] - start[i], axis=1).min() < 1.0:
-            start[i] += rng.normal(size=3) * [1, 1, 0]
-    velocity = cruise_speed + rng.normal(scale=0.3, size=n_auvs)
-    velocity -= velocity.mean() - cruise_speed
-    half_width = np.abs(slots[:, 1] - centre[1]).max() + spacing
-    obstacles = []
-    placed = np.empty((n_obstacles, 4))  # centre and radius of the spheres placed so far
-    low = np.array([10.0, -half_width, -0.6])
-    high = np.array([10.0 + corridor, half_width, 0.6])
-    for k in range(n_obstacles):
-        # one draw of (radius, x, y, relative depth) per try, made in blocks of tries to stay fast
-        for first in range(0, max_tries, 16):
-            tries = min(16, max_tries - first)
-            r = rng.uniform(lo, hi, size=tries)
-            c = rng.uniform(low, high, size=(tries, 3))
-            c[:, 2] = -5.0 + c[:, 2] * r
-            gap_spawn = np.sqrt(((start[None] - c[:, None]) ** 2).sum(-1)).min(axis=1) - r
-            gap_other = (
-                np.sqrt(((placed[None, :k, :3] - c[:, None]) ** 2).sum(-1)) - placed[None, :k, 3] - r[:, None]
-            ).min(axis=1, initial=np.inf)
-            ok = np.flatnonzero((gap_spawn >= spawn_margin) & (gap_other >= 1.0))
-            if ok.size:
-                break
-        else:
-            raise ScenarioError(
-                f"random_field: could not place obstacle {k} clear of the others and of the spawns in "
-                f"{max_tries} tries; use fewer or smaller obstacles or a longer corridor"
-            )
-        r, c = float(r[ok[0]]), c[ok[0]]
-        placed[k, :3], placed[k, 3] = c, r
-        v = np.zeros(3)
-        if rng.uniform() < moving_fraction:
-            heading = rng.uniform(0, 2 * np.pi)
-            v[:2] = rng.uniform(*speed_range) * np.array([np.cos(heading), np.sin(heading)])
-        obstacles.append({"center": c, "radius": r, "velocity": v})
+    sampler = FieldSampler(
+        n_auvs=n_auvs,
+        shape=shape,
+        spacing=spacing,
+        n_obstacles=n_obstacles,
+        radius_range=radius_range,
+        speed_range=speed_range,
+        moving_fraction=moving_fraction,
+        cruise_speed=cruise_speed,
+        corridor=corridor,
+        spawn_margin=spawn_margin,
+        max_tries=max_tries,
+    )
+    draw = sampler(np.random.default_rng(seed) if rng is None else rng)
+    slots = sampler.slots
     raw = {
         "name": f"random_field_{shape}_{n_auvs}",
         "description": "random formation crossing a field of spheres",
@@ -161,11 +315,11 @@ def random_field_raw(
         "formation": {"topology": "complete", "slots": [{"position": p.tolist()} for p in slots]},
         "auv": [
             {"position": p.tolist(), "twist": [0.0, 0.0, 0.0, float(u), 0.0, 0.0]}
-            for p, u in zip(start, velocity, strict=True)
+            for p, u in zip(draw.start, draw.surge, strict=True)
         ],
         "obstacle": [
-            {"center": o["center"].tolist(), "radius": o["radius"], "velocity": o["velocity"].tolist()}
-            for o in obstacles
+            {"center": c.tolist(), "radius": float(r), "velocity": v.tolist()}
+            for c, r, v in zip(draw.centers, draw.radii, draw.velocities, strict=True)
         ],
     }
     if controller:
