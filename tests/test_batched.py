@@ -135,3 +135,19 @@ def test_short_ppo_run_on_the_vecenv():
     assert model.num_timesteps >= 2 * 32 * venv.num_envs
     action, _ = model.predict(venv.reset(), deterministic=True)
     assert action.shape == (venv.num_envs, 6)
+
+
+def test_a_pickled_batch_of_random_fields_continues_identically():
+    fleet = BatchedFleet("random_field", 4, random_field=FIELD)
+    fleet.reset(seeds=1)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        fleet.step(rng.uniform(-1, 1, (4, 3, 6)))
+    copy = pickle.loads(pickle.dumps(fleet))
+    resets = 0
+    for _ in range(40):  # past several resets, which draw from the copied generators
+        a = rng.uniform(-1, 1, (4, 3, 6))
+        mine, theirs = fleet.step(a), copy.step(a)
+        assert np.array_equal(mine.obs, theirs.obs) and np.array_equal(mine.reward, theirs.reward)
+        resets += len(mine.final_obs)
+    assert resets >= 4

@@ -274,3 +274,20 @@ def test_random_fields_are_seeded_and_spawn_validly():
         random_field(0, n_obstacles=200, corridor=5.0, max_tries=20)
     with pytest.raises(ScenarioError, match="shape"):
         random_field(0, shape="blob")
+
+
+def test_episode_endings_name_collisions_and_divergence_per_episode():
+    from auv_env.env.core import MAX_ANGULAR_RATE, MAX_SPEED, episode_endings
+
+    twist = np.zeros((6, 3, 6))
+    collision = np.zeros((6, 3), dtype=bool)
+    finite = np.ones((6, 3), dtype=bool)
+    collision[1, 2] = True
+    finite[2, 0] = False  # the step overflowed
+    twist[3, 1, 3:] = [MAX_SPEED, 1e-3, 0.0]  # just over the speed limit
+    twist[4, 0, :3] = [0.0, 0.0, -1.01 * MAX_ANGULAR_RATE]
+    twist[5, 2, 4] = np.nan
+    twist[0, :, 3] = MAX_SPEED  # exactly at the limit is inside
+    collided, diverged = episode_endings(collision, finite, twist)
+    assert collided.tolist() == [False, True, False, False, False, False]
+    assert diverged.tolist() == [False, False, True, True, True, True]

@@ -1,6 +1,7 @@
 """The compiled random-field draw: the same fields, bit for bit, as the vectorised NumPy draw it replaced
 (kept here as the oracle), the same generator state afterwards, and the batched reset's initial state."""
 
+import numba
 import numpy as np
 import pytest
 
@@ -97,3 +98,18 @@ def test_sampler_of_ignores_the_scenario_tables_and_validates_once():
             FieldSampler(**bad)
     with pytest.raises(TypeError):
         FieldSampler.of({"colour": "blue"})
+
+
+def test_draw_many_equals_one_draw_per_generator_in_turn():
+    sampler = FieldSampler(n_auvs=4, shape="wedge", n_obstacles=6, moving_fraction=0.5)
+    rngs = [np.random.default_rng(s) for s in range(10)]
+    twins = [np.random.default_rng(s) for s in range(10)]
+    episodes = np.array([3, 7, 0, 3])  # one generator twice: its second field continues its stream
+    many = sampler.draw_many(numba.typed.List(rngs), episodes)
+    for j, e in enumerate(episodes):
+        one = sampler(twins[e])
+        for got, want in zip(many, one, strict=True):
+            assert np.array_equal(got[j], want)
+    assert [r.random() for r in rngs] == [r.random() for r in twins]
+    with pytest.raises(ScenarioError, match="could not place obstacle"):
+        FieldSampler(n_obstacles=200, corridor=5.0, max_tries=20).draw_many(numba.typed.List(rngs), episodes)

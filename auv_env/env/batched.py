@@ -11,22 +11,37 @@ from __future__ import annotations
 
 import numbers
 
+import numba
 import numpy as np
 from gymnasium.utils import seeding
 
 from auv_env.env.core import (
     ObservationContext,
     action_scale_for,
+    episode_endings,
     observe,
-    outside_envelope,
-    reward_terms,
     reward_weights,
+    rewards,
 )
+from auv_env.jit import kernel
 from auv_env.sim import advance, initial_state
 from auv_env.world.random_field import FieldSampler, initial_state_of
 from auv_env.world.state import FleetState
 
 __all__ = ["BatchedFleet", "StepResult"]
+
+
+@kernel
+def _clip_finite(actions, out):
+    """``out = clip(actions, -1, 1)`` in float64 for ``(E, N, 6)``; False if any entry is not finite."""
+    finite = True
+    for e in range(actions.shape[0]):
+        for i in range(actions.shape[1]):
+            for j in range(actions.shape[2]):
+                x = np.float64(actions[e, i, j])
+                finite &= np.isfinite(x)
+                out[e, i, j] = min(max(x, -1.0), 1.0)
+    return finite
 
 
 class StepResult:
@@ -127,6 +142,7 @@ class BatchedFleet:
         self._initial = initial_state(base)
         self._last_obs: np.ndarray | None = None
         self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
+        self._typed_rngs = None  # the same generators as a numba typed list, built when first needed
         self._started = False
 
     @property
@@ -163,6 +179,7 @@ class BatchedFleet:
         if seeds is not None:
             for j, e in enumerate(idx):
                 self._rngs[e] = seeding.np_random(int(seeds[j]))[0]
+            self._typed_rngs = None
         self._reset_episodes(idx)
         if self._last_obs is None:
             self._last_obs = np.zeros((self.n_episodes, self.n_auvs, self.layout.size), dtype=np.float32)
@@ -172,20 +189,25 @@ class BatchedFleet:
 
     def _reset_episodes(self, idx: np.ndarray) -> None:
         """Put episodes ``idx`` at their initial states (drawing new fields, in order, when random)."""
-        if self._random_field is None:  # one scenario: one initial state, copied into every slot at once
+        if self._random_field is None:  # one scenario: one initial state, copied into every slot
             st = self._initial
-            self.pose[idx], self.twist[idx] = st.pose, st.twist
-            self.obstacle_center[idx], self.obstacle_velocity[idx] = st.obstacle_center, st.obstacle_velocity
-            self.obstacle_radius[idx] = st.obstacle_radius
-        else:  # the same draw as the ParallelEnv's reset, without building a valid-by-construction scenario
-            for e in idx:
-                st = initial_state_of(self._sampler(self._rngs[e]))
-                self.pose[e], self.twist[e] = st.pose, st.twist
-                self.obstacle_center[e], self.obstacle_velocity[e] = st.obstacle_center, st.obstacle_velocity
-                self.obstacle_radius[e] = st.obstacle_radius
+        else:  # the ParallelEnv's draws, each from its episode's generator, in one compiled call
+            st = initial_state_of(self._sampler.draw_many(self._generators(), idx))
+        self.pose[idx], self.twist[idx] = st.pose, st.twist
+        self.obstacle_center[idx], self.obstacle_velocity[idx] = st.obstacle_center, st.obstacle_velocity
+        self.obstacle_radius[idx] = st.obstacle_radius
         self.t[idx] = 0.0
         self.current[idx] = self.scenario.disturbance.current
         self.steps[idx] = 0
+
+    def _generators(self) -> numba.typed.List:
+        """The episodes' generators (the same objects) as a list compiled code takes in one call."""
+        if self._typed_rngs is None:
+            self._typed_rngs = numba.typed.List(self._rngs)
+        return self._typed_rngs
+
+    def __getstate__(self):
+        return {**self.__dict__, "_typed_rngs": None}  # rebuilt from _rngs when needed
 
     def state(self, e: int) -> FleetState:
         """Episode ``e``'s exact state (copies)."""
@@ -240,10 +262,11 @@ class BatchedFleet:
             )
         if a.shape != (self.n_episodes, self.n_auvs, 6):
             raise ValueError(f"actions must have shape {(self.n_episodes, self.n_auvs, 6)}, got {a.shape}")
-        if not np.isfinite(a).all():
+        clipped = np.empty(a.shape)
+        if not _clip_finite(a, clipped):
             bad = np.flatnonzero(~np.isfinite(a).all(axis=(1, 2)))
             raise ValueError(f"actions of episode(s) {bad.tolist()} have non-finite entries")
-        return np.clip(a, -1.0, 1.0).astype(np.float64)
+        return clipped
 
     def step(self, actions) -> StepResult:
         """Advance every episode by one control step under ``actions (E, N, 6)`` (normalised, clipped)."""
@@ -264,15 +287,16 @@ class BatchedFleet:
         new, finite = advance(
             state, action * self._scale, self.scenario, current_normals=normals, report_overflow=True
         )
-        finite = finite.all(axis=1)
         if not finite.all():  # as in the ParallelEnv, an episode that blew up keeps its last finite state
-            new.pose[~finite], new.twist[~finite] = self.pose[~finite], self.twist[~finite]
+            blew_up = ~finite.all(axis=1)
+            new.pose[blew_up], new.twist[blew_up] = self.pose[blew_up], self.twist[blew_up]
         self.t, self.pose, self.twist, self.obstacle_center = new.t, new.pose, new.twist, new.obstacle_center
         self.current = np.array(np.broadcast_to(new.current, self.current.shape))
         self.steps += 1
         seen = self._observe()
-        terms = reward_terms(seen, action, self._reward_weights)
-        terminated = seen.collision.any(axis=1) | ~finite | outside_envelope(self.twist)
+        reward, terms = rewards(seen, action, self._reward_weights)
+        collided, diverged = episode_endings(seen.collision, finite, self.twist)
+        terminated = collided | diverged
         truncated = ~terminated & (self.steps >= self.scenario.n_steps)
         done = np.flatnonzero(terminated | truncated)
         obs = seen.obs
@@ -285,7 +309,7 @@ class BatchedFleet:
         self._last_obs = obs
         return StepResult(
             obs,
-            terms.sum(axis=-1),
+            reward,
             terms,
             terminated,
             truncated,

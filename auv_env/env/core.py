@@ -26,10 +26,10 @@ __all__ = [
     "FleetObservation",
     "ObservationContext",
     "action_scale_for",
+    "episode_endings",
     "observe",
-    "outside_envelope",
-    "reward_terms",
     "reward_weights",
+    "rewards",
 ]
 
 #: Default action scale when the vehicle has no limits: this many m/s^2 times diag M for the force
@@ -42,7 +42,7 @@ DEFAULT_ANGULAR_ACCELERATION_SCALE = 2.0
 #: of a 5 t vehicle and ends as terminated, before the integration loses accuracy or overflows.
 MAX_SPEED = 20.0
 MAX_ANGULAR_RATE = 10.0
-#: Names of the reward terms, in the order of :func:`reward_terms`' last axis.
+#: Names of the reward terms, in the order of :func:`rewards`' last axis.
 REWARD_TERMS = ("reward_formation", "reward_velocity", "reward_collision", "reward_control")
 
 
@@ -234,54 +234,69 @@ def observe(
 
 
 @kernel
-def _envelope_kernel(twist, max_rate, max_speed, out):
+def _endings_kernel(collision, finite, twist, max_rate, max_speed, collided, diverged):
     for e in range(twist.shape[0]):
-        out[e] = False
+        collided[e] = False
+        diverged[e] = False
         for i in range(twist.shape[1]):
             rate = math.sqrt(twist[e, i, 0] ** 2 + twist[e, i, 1] ** 2 + twist[e, i, 2] ** 2)
             speed = math.sqrt(twist[e, i, 3] ** 2 + twist[e, i, 4] ** 2 + twist[e, i, 5] ** 2)
-            if not (rate <= max_rate and speed <= max_speed):  # also catches NaN
-                out[e] = True
+            if not (finite[e, i] and rate <= max_rate and speed <= max_speed):  # also catches NaN
+                diverged[e] = True
+            if collision[e, i]:
+                collided[e] = True
 
 
-def outside_envelope(twist) -> np.ndarray:
-    """``(E,)`` for twists ``(E, N, 6)``: any AUV of the episode faster than ``MAX_SPEED`` or spinning
-    faster than ``MAX_ANGULAR_RATE`` (or with a non-finite twist)."""
-    out = np.empty(twist.shape[0], dtype=np.bool_)
-    _envelope_kernel(twist, MAX_ANGULAR_RATE, MAX_SPEED, out)
-    return out
+def episode_endings(collision, finite, twist) -> tuple[np.ndarray, np.ndarray]:
+    """Why episodes end: ``(collided, diverged)``, each ``(E,)``, for ``collision (E, N)`` (from
+    :func:`observe`), ``finite (E, N)`` (the step stayed finite, from ``advance``) and the twists
+    ``(E, N, 6)`` after the step. ``diverged``: a step overflowed, or an AUV is faster than ``MAX_SPEED``
+    or spins faster than ``MAX_ANGULAR_RATE``. An episode terminates when either holds."""
+    collided = np.empty(twist.shape[0], dtype=np.bool_)
+    diverged = np.empty(twist.shape[0], dtype=np.bool_)
+    _endings_kernel(collision, finite, twist, MAX_ANGULAR_RATE, MAX_SPEED, collided, diverged)
+    return collided, diverged
 
 
 @kernel
-def _reward_kernel(formation_term, velocity_term, collision, action, w, out):
+def _reward_kernel(formation_term, velocity_term, collision, action, w, terms, reward):
     for e in range(formation_term.shape[0]):
         for i in range(formation_term.shape[1]):
             effort = 0.0
             for j in range(6):
                 effort += action[e, i, j] * action[e, i, j]
-            out[e, i, 0] = -w[0] * formation_term[e, i]
-            out[e, i, 1] = -w[1] * velocity_term[e, i]
-            out[e, i, 2] = -w[2] if collision[e, i] else 0.0
-            out[e, i, 3] = -w[3] * effort / 6.0
+            terms[e, i, 0] = -w[0] * formation_term[e, i]
+            terms[e, i, 1] = -w[1] * velocity_term[e, i]
+            terms[e, i, 2] = -w[2] if collision[e, i] else 0.0
+            terms[e, i, 3] = -w[3] * effort / 6.0
+            reward[e, i] = terms[e, i, 0] + terms[e, i, 1] + terms[e, i, 2] + terms[e, i, 3]
 
 
 def reward_weights(weights: dict) -> np.ndarray:
-    """The weights of :func:`reward_terms` as the array it takes, in :data:`REWARD_TERMS` order."""
+    """The weights of :func:`rewards` as the array it takes, in :data:`REWARD_TERMS` order."""
     return np.array([weights["formation"], weights["velocity"], weights["collision"], weights["control"]])
 
 
-def reward_terms(observation: FleetObservation, action: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """``(E, N, 4)`` reward terms in the order of :data:`REWARD_TERMS`; the reward is their sum.
+def rewards(observation: FleetObservation, action: np.ndarray, weights: np.ndarray):
+    """``(reward (E, N), terms (E, N, 4))``: the reward terms in the order of :data:`REWARD_TERMS` and
+    their sum, the reward.
 
     formation ``-w_f sum_k abar_ik |X_ik|``; velocity ``-w_v sum_k abar_ik |e_ik|``; collision ``-w_c``
     if the AUV collides; control ``-w_u |action|^2 / 6`` with the clipped, normalised action ``(E, N, 6)``.
     ``weights`` comes from :func:`reward_weights`.
     """
-    out = np.empty(observation.formation_term.shape + (4,))
+    terms = np.empty(observation.formation_term.shape + (4,))
+    reward = np.empty(observation.formation_term.shape)
     _reward_kernel(
-        observation.formation_term, observation.velocity_term, observation.collision, action, weights, out
+        observation.formation_term,
+        observation.velocity_term,
+        observation.collision,
+        action,
+        weights,
+        terms,
+        reward,
     )
-    return out
+    return reward, terms
 
 
 def action_scale_for(scn: Scenario, action_scale=None) -> np.ndarray:

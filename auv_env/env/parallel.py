@@ -68,10 +68,10 @@ from auv_env.env.core import (
     REWARD_TERMS,
     ObservationContext,
     action_scale_for,
+    episode_endings,
     observe,
-    outside_envelope,
-    reward_terms,
     reward_weights,
+    rewards,
 )
 from auv_env.sim import advance, initial_state, perceive
 from auv_env.world.random_field import random_field
@@ -205,7 +205,7 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._steps = 0
         self._done = False
         self.agents = list(self.possible_agents)
-        obs, info = self._observe(np.zeros((self.scenario.n_auvs, 6)))
+        obs, info, _ = self._observe(np.zeros((self.scenario.n_auvs, 6)))
         return obs, {a: dict(info[a]) for a in self.agents}
 
     def _validated_actions(self, actions) -> np.ndarray:
@@ -241,14 +241,14 @@ class AUVFormationParallelEnv(ParallelEnv):
         state, finite = advance(
             self._state, action * self._scale, self.scenario, rng=self.np_random, report_overflow=True
         )
-        finite = bool(finite.all())
-        if not finite:  # keep the last finite state, and end the episode
+        if not finite.all():  # keep the last finite state, and end the episode
             state = state._replace(pose=self._state.pose, twist=self._state.twist)
         self._state = state
         self._steps += 1
-        obs, info = self._observe(action)
-        collided = any(info[a]["collision"] for a in self.possible_agents)
-        diverged = not finite or bool(outside_envelope(state.twist[None])[0])
+        obs, info, collision = self._observe(action)
+        collided, diverged = (
+            bool(flag[0]) for flag in episode_endings(collision, finite[None], state.twist[None])
+        )
         terminated = collided or diverged
         truncated = (not terminated) and self._steps >= self.scenario.n_steps
         rewards = {a: float(info[a]["reward"]) for a in self.possible_agents}
@@ -277,7 +277,8 @@ class AUVFormationParallelEnv(ParallelEnv):
             self._perceived.pose[None] if noisy else None,
             self._perceived.twist[None] if noisy else None,
         )
-        terms = reward_terms(seen, action[None], self._reward_weights)[0].tolist()
+        reward, terms = rewards(seen, action[None], self._reward_weights)
+        reward, terms = reward[0].tolist(), terms[0].tolist()
         errors = seen.errors[0]
         own, hit = seen.clearance[0], seen.collision[0].tolist()
         common = {
@@ -291,15 +292,14 @@ class AUVFormationParallelEnv(ParallelEnv):
         obs, info = {}, {}
         for i, agent in enumerate(self.possible_agents):
             obs[agent] = seen.obs[0, i]
-            t = terms[i]
             info[agent] = {
-                "reward": t[0] + t[1] + t[2] + t[3],
-                **dict(zip(REWARD_TERMS, t, strict=True)),
+                "reward": reward[i],
+                **dict(zip(REWARD_TERMS, terms[i], strict=True)),
                 **common,
                 "clearance": own[i],
                 "collision": hit[i],
             }
-        return obs, info
+        return obs, info, seen.collision
 
     # ---- state for centralised critics and scripted policies ----------------------------------
     def state(self) -> np.ndarray:

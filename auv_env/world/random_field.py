@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from auv_env.jit import kernel
+from auv_env.jit import element_kernel, kernel
 from auv_env.world.scenario import Scenario, ScenarioError, scenario_from_dict
 from auv_env.world.state import FleetState
 
@@ -66,38 +66,39 @@ def random_field(seed=None, **kwargs) -> Scenario:
 
 
 class FieldDraw(NamedTuple):
-    """One random field as arrays (inertial frame, m, m/s)."""
+    """Random fields as arrays (inertial frame, m, m/s), with any leading axes (one per field drawn)."""
 
-    start: np.ndarray  # (N, 3) AUV start positions
-    surge: np.ndarray  # (N,) initial surge speeds
-    centers: np.ndarray  # (K, 3) sphere centres
-    radii: np.ndarray  # (K,)
-    velocities: np.ndarray  # (K, 3) sphere velocities (horizontal)
+    start: np.ndarray  # (..., N, 3) AUV start positions
+    surge: np.ndarray  # (..., N) initial surge speeds
+    centers: np.ndarray  # (..., K, 3) sphere centres
+    radii: np.ndarray  # (..., K)
+    velocities: np.ndarray  # (..., K, 3) sphere velocities (horizontal)
 
 
-@kernel
-def _draw_field(
-    rng,
-    slots,
-    centre,
-    spacing,
-    cruise_speed,
-    n_obstacles,
-    radius_low,
-    radius_high,
-    low,
-    high,
-    spawn_margin,
-    max_tries,
-    moving_fraction,
-    speed_low,
-    speed_high,
-):
-    """The draws of one field from ``rng``, in the order the vectorised NumPy version made them (the
-    same numbers bit for bit). Returns ``(placed, start, surge_noise, centers, radii, heading, speed)``;
-    ``placed < n_obstacles`` means obstacle ``placed`` found no room in ``max_tries`` tries."""
+@element_kernel
+def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
+    """Draw one field from ``rng`` into ``start (N, 3)``, ``surge (N,)`` (before removing its mean),
+    ``centers (K, 3)``, ``radii``, ``heading`` (nan for a fixed sphere) and ``speed (K,)``, in the order
+    the vectorised NumPy version drew (the same numbers bit for bit). Returns the number of spheres
+    placed: fewer than ``K`` when one found no room in ``max_tries`` tries. ``args`` is
+    :class:`FieldSampler`'s parameter tuple."""
+    (
+        slots,
+        centre,
+        spacing,
+        cruise_speed,
+        n_obstacles,
+        radius_low,
+        radius_high,
+        low,
+        high,
+        spawn_margin,
+        max_tries,
+        moving_fraction,
+        speed_low,
+        speed_high,
+    ) = args
     n = slots.shape[0]
-    start = np.empty((n, 3))
     for i in range(n):
         for j in range(3):
             start[i, j] = (slots[i, j] - centre[j]) + rng.normal(0.0, 0.15 * spacing) * (
@@ -117,13 +118,8 @@ def _draw_field(
                 break
             for j in range(3):
                 start[i, j] += rng.normal(0.0, 1.0) * (0.0 if j == 2 else 1.0)
-    surge = np.empty(n)
     for i in range(n):
         surge[i] = cruise_speed + rng.normal(0.0, 0.3)
-    centers = np.empty((n_obstacles, 3))
-    radii = np.empty(n_obstacles)
-    heading = np.zeros(n_obstacles)
-    speed = np.zeros(n_obstacles)
     r = np.empty(16)
     c = np.empty((16, 3))
     for k in range(n_obstacles):
@@ -157,24 +153,43 @@ def _draw_field(
             if found >= 0:
                 break
         if found < 0:
-            return k, start, surge, centers, radii, heading, speed
+            return k
         radii[k] = r[found]
         for j in range(3):
             centers[k, j] = c[found, j]
+        heading[k] = math.nan  # not moving
+        speed[k] = 0.0
         if rng.uniform() < moving_fraction:
             heading[k] = rng.uniform(0.0, 2.0 * np.pi)
             speed[k] = rng.uniform(speed_low, speed_high)
-        else:
-            heading[k] = math.nan  # not moving
-    return n_obstacles, start, surge, centers, radii, heading, speed
+    return n_obstacles
+
+
+@kernel
+def _draw_fields(rngs, episodes, args, start, surge, centers, radii, heading, speed):
+    """Field ``j`` from ``rngs[episodes[j]]`` (a ``numba.typed.List`` of generators: one call for many
+    fields, without converting a generator per call). Returns the spheres placed in the first field
+    that failed, else ``K``."""
+    for j in range(episodes.shape[0]):
+        placed = _draw_field(
+            rngs[episodes[j]], args, start[j], surge[j], centers[j], radii[j], heading[j], speed[j]
+        )
+        if placed < centers.shape[1]:
+            return placed
+    return centers.shape[1]
+
+
+@kernel
+def _draw_one(rng, args, start, surge, centers, radii, heading, speed):
+    return _draw_field(rng, args, start[0], surge[0], centers[0], radii[0], heading[0], speed[0])
 
 
 class FieldSampler:
     """Draws random fields with fixed parameters (validated once); ``sampler(rng)`` is one field.
 
     The parameters are those of :func:`random_field_raw` that shape the draw. The batched simulator
-    keeps one sampler and calls it at every reset: one compiled call per field instead of about 0.3 ms
-    of small NumPy operations.
+    keeps one sampler and draws all the fields of a step's resets with :meth:`draw_many`, one compiled
+    call (the NumPy draw cost about 0.3 ms of small operations per field).
     """
 
     def __init__(
@@ -205,6 +220,9 @@ class FieldSampler:
             raise ScenarioError(f"random_field: max_tries must be an integer >= 1, got {max_tries!r}")
         self.shape = shape
         self.n_auvs = int(n_auvs)
+        self.n_obstacles = int(n_obstacles)
+        self.max_tries = int(max_tries)
+        self.cruise_speed = float(cruise_speed)
         self.slots = formation_shape(shape, self.n_auvs, spacing)
         centre = self.slots.mean(axis=0)
         half_width = np.abs(self.slots[:, 1] - centre[1]).max() + spacing
@@ -232,30 +250,58 @@ class FieldSampler:
         return cls(**{k: v for k, v in random_field_arguments.items() if k not in scenario_only})
 
     def __call__(self, rng: np.random.Generator) -> FieldDraw:
-        placed, start, surge, centers, radii, heading, speed = _draw_field(rng, *self._args)
-        n_obstacles, max_tries = self._args[4], self._args[10]
-        if placed < n_obstacles:
+        """One field from ``rng`` (arrays without a leading axis)."""
+        out = self._outputs(1)
+        self._check(_draw_one(rng, self._args, *out))
+        return FieldDraw(*(a[0] for a in self._finish(out)))
+
+    def draw_many(self, rngs, episodes: np.ndarray) -> FieldDraw:
+        """Field ``j`` from ``rngs[episodes[j]]``, for all ``j`` in one compiled call: arrays with a
+        leading axis ``len(episodes)``. ``rngs`` is a ``numba.typed.List`` of ``numpy`` generators."""
+        out = self._outputs(len(episodes))
+        self._check(_draw_fields(rngs, episodes, self._args, *out))
+        return FieldDraw(*self._finish(out))
+
+    def _outputs(self, m: int):
+        n, k = self.n_auvs, self.n_obstacles
+        return (
+            np.empty((m, n, 3)),
+            np.empty((m, n)),
+            np.empty((m, k, 3)),
+            np.empty((m, k)),
+            np.empty((m, k)),
+            np.empty((m, k)),
+        )
+
+    def _check(self, placed: int) -> None:
+        if placed < self.n_obstacles:
             raise ScenarioError(
                 f"random_field: could not place obstacle {placed} clear of the others and of the spawns in "
-                f"{max_tries} tries; use fewer or smaller obstacles or a longer corridor"
+                f"{self.max_tries} tries; use fewer or smaller obstacles or a longer corridor"
             )
-        surge -= surge.mean() - self._args[3]
-        velocities = np.zeros((n_obstacles, 3))
-        for k in np.flatnonzero(~np.isnan(heading)):  # NumPy's trigonometry, as the field always had
-            velocities[k, :2] = speed[k] * np.array([np.cos(heading[k]), np.sin(heading[k])])
-        return FieldDraw(start, surge, centers, radii, velocities)
+
+    def _finish(self, out):
+        """Remove each fleet's mean surge noise and turn headings into velocities, with NumPy's
+        reduction and trigonometry (vectorised they give the scalar results bit for bit)."""
+        start, surge, centers, radii, heading, speed = out
+        surge -= surge.mean(axis=1, keepdims=True) - self.cruise_speed
+        velocities = np.zeros(centers.shape)
+        moving = ~np.isnan(heading)
+        velocities[..., 0][moving] = speed[moving] * np.cos(heading[moving])
+        velocities[..., 1][moving] = speed[moving] * np.sin(heading[moving])
+        return start, surge, centers, radii, velocities
 
 
 def initial_state_of(draw: FieldDraw, current=None) -> FleetState:
-    """The initial state of a drawn field in water moving at ``current`` (inertial, m/s; still by
-    default): bit for bit ``initial_state(scenario_from_dict(raw))`` of its :func:`random_field_raw`
-    dictionary. The batched simulator resets episodes with it; the draw is valid by construction, so
-    building and validating a scenario would only cost time."""
-    n = draw.start.shape[0]
-    pose = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()  # the attitude exp(0) = I exactly
-    pose[:, :3, 3] = draw.start
-    twist = np.zeros((n, 6))
-    twist[:, 3] = draw.surge
+    """The initial state of drawn fields (any leading axes) in water moving at ``current`` (inertial,
+    m/s; still by default): bit for bit ``initial_state(scenario_from_dict(raw))`` of a field's
+    :func:`random_field_raw` dictionary. The batched simulator resets episodes with it; the draw is valid
+    by construction, so building and validating a scenario would only cost time."""
+    batch = draw.surge.shape
+    pose = np.broadcast_to(np.eye(4), batch + (4, 4)).copy()  # the attitude exp(0) = I exactly
+    pose[..., :3, 3] = draw.start
+    twist = np.zeros(batch + (6,))
+    twist[..., 3] = draw.surge
     current = np.zeros(3) if current is None else np.array(current, dtype=np.float64)
     return FleetState(0.0, pose, twist, draw.centers, draw.velocities, draw.radii, current)
 
