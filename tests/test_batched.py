@@ -151,3 +151,21 @@ def test_a_pickled_batch_of_random_fields_continues_identically():
         assert np.array_equal(mine.obs, theirs.obs) and np.array_equal(mine.reward, theirs.reward)
         resets += len(mine.final_obs)
     assert resets >= 4
+
+
+def test_actions_of_any_float_dtype_or_layout_step_alike():
+    rng = np.random.default_rng(3)
+    base = rng.uniform(-1.5, 1.5, (2, 3, 6)).astype(np.float16)  # some beyond the clip
+    strided = np.zeros((2, 3, 12))
+    strided[:, :, ::2] = base
+    results = []
+    for actions in (base, base.astype(np.float32), base.astype(np.longdouble), strided[:, :, ::2]):
+        fleet = BatchedFleet("multi_obstacle", 2)
+        fleet.reset(seeds=0)
+        results.append(fleet.step(actions))
+    for r in results[1:]:
+        assert np.array_equal(r.obs, results[0].obs) and np.array_equal(r.reward, results[0].reward)
+    with pytest.raises(ValueError, match=r"episode\(s\) \[1\]"):
+        bad = base.astype(np.float64)
+        bad[1, 2, 0] = np.inf
+        fleet.step(bad)

@@ -262,6 +262,8 @@ class BatchedFleet:
             )
         if a.shape != (self.n_episodes, self.n_auvs, 6):
             raise ValueError(f"actions must have shape {(self.n_episodes, self.n_auvs, 6)}, got {a.shape}")
+        if a.dtype not in (np.float32, np.float64):  # float16, longdouble: what the kernel is compiled for
+            a = a.astype(np.float64)
         clipped = np.empty(a.shape)
         if not _clip_finite(a, clipped):
             bad = np.flatnonzero(~np.isfinite(a).all(axis=(1, 2)))
