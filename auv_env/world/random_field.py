@@ -187,9 +187,16 @@ def _draw_one(rng, args, start, surge, centers, radii, heading, speed):
 class FieldSampler:
     """Draws random fields with fixed parameters (validated once); ``sampler(rng)`` is one field.
 
-    The parameters are those of :func:`random_field_raw` that shape the draw. The batched simulator
-    keeps one sampler and draws all the fields of a step's resets with :meth:`draw_many`, one compiled
-    call (the NumPy draw cost about 0.3 ms of small operations per field).
+    Args:
+        n_auvs: fleet size (>= 2). shape: one of :data:`FORMATION_SHAPES`. spacing: slot spacing (m).
+        n_obstacles: spheres in the corridor. radius_range: radii (m). speed_range: speeds (m/s) of the
+            moving ones, a ``moving_fraction`` of all, in random horizontal directions.
+        cruise_speed: the fleet's mean initial speed along +x (m/s). corridor: length (m) of the field.
+        spawn_margin: least start clearance (m) to any surface.
+        max_tries: draws per obstacle before giving up with :class:`ScenarioError`.
+
+    The batched simulator keeps one sampler and draws all the fields of a step's resets with
+    :meth:`draw_many`, one compiled call (the NumPy draw cost about 0.3 ms of small operations per field).
     """
 
     def __init__(
@@ -245,7 +252,7 @@ class FieldSampler:
 
     @classmethod
     def of(cls, random_field_arguments: dict) -> FieldSampler:
-        """The sampler of :func:`random_field_raw`'s keyword arguments (ignoring those of the scenario)."""
+        """The sampler of :func:`random_field_raw`'s keyword arguments (ignoring the scenario's own)."""
         scenario_only = ("duration", "controller", "vehicle", "disturbance", "seed", "rng")
         return cls(**{k: v for k, v in random_field_arguments.items() if k not in scenario_only})
 
@@ -309,63 +316,37 @@ def initial_state_of(draw: FieldDraw, current=None) -> FleetState:
 def random_field_raw(
     seed=None,
     *,
-    n_auvs: int = 3,
-    shape: str = "wedge",
-    spacing: float = 10.0,
-    n_obstacles: int = 5,
-    radius_range: tuple[float, float] = (1.0, 2.5),
-    speed_range: tuple[float, float] = (0.0, 0.3),
-    moving_fraction: float = 0.3,
-    cruise_speed: float = 2.0 / 3.0,
-    corridor: float = 40.0,
     duration: float = 50.0,
-    spawn_margin: float = 1.5,
-    max_tries: int = 200,
     controller: dict | None = None,
     vehicle: dict | None = None,
     disturbance: dict | None = None,
     rng: np.random.Generator | None = None,
+    **draw,
 ) -> dict:
     """The TOML-shaped dictionary of a random scenario (see :func:`random_field`).
 
     Args:
         seed: seed of a fresh ``numpy`` generator (ignored when ``rng`` is given).
-        n_auvs: fleet size (>= 2). shape: one of :data:`FORMATION_SHAPES`. spacing: slot spacing (m).
-        n_obstacles: spheres in the corridor. radius_range: radii (m). speed_range: speeds (m/s) of the
-            moving ones, a ``moving_fraction`` of all, in random horizontal directions.
-        cruise_speed: the fleet's mean initial speed along +x (m/s). corridor: length (m) of the field.
-        duration: episode length (s). spawn_margin: least start clearance (m) to any surface.
-        max_tries: draws per obstacle before giving up with :class:`ScenarioError`.
+        duration: episode length (s).
         controller, vehicle, disturbance: ``[controller]``, ``[vehicle]``, ``[disturbance]`` tables of
             the scenario schema.
+        draw: the field's parameters, those of :class:`FieldSampler` (``n_auvs``, ``shape``,
+            ``n_obstacles``, ...).
     """
-    sampler = FieldSampler(
-        n_auvs=n_auvs,
-        shape=shape,
-        spacing=spacing,
-        n_obstacles=n_obstacles,
-        radius_range=radius_range,
-        speed_range=speed_range,
-        moving_fraction=moving_fraction,
-        cruise_speed=cruise_speed,
-        corridor=corridor,
-        spawn_margin=spawn_margin,
-        max_tries=max_tries,
-    )
-    draw = sampler(np.random.default_rng(seed) if rng is None else rng)
-    slots = sampler.slots
+    sampler = FieldSampler(**draw)
+    field = sampler(np.random.default_rng(seed) if rng is None else rng)
     raw = {
-        "name": f"random_field_{shape}_{n_auvs}",
+        "name": f"random_field_{sampler.shape}_{sampler.n_auvs}",
         "description": "random formation crossing a field of spheres",
         "duration": float(duration),
-        "formation": {"topology": "complete", "slots": [{"position": p.tolist()} for p in slots]},
+        "formation": {"topology": "complete", "slots": [{"position": p.tolist()} for p in sampler.slots]},
         "auv": [
             {"position": p.tolist(), "twist": [0.0, 0.0, 0.0, float(u), 0.0, 0.0]}
-            for p, u in zip(draw.start, draw.surge, strict=True)
+            for p, u in zip(field.start, field.surge, strict=True)
         ],
         "obstacle": [
             {"center": c.tolist(), "radius": float(r), "velocity": v.tolist()}
-            for c, r, v in zip(draw.centers, draw.radii, draw.velocities, strict=True)
+            for c, r, v in zip(field.centers, field.radii, field.velocities, strict=True)
         ],
     }
     if controller:
