@@ -76,6 +76,15 @@ class FieldDraw(NamedTuple):
 
 
 @element_kernel
+def _distance(p, q):
+    """``|p - q|`` of two 3-vectors, summed in NumPy's order (the draw's comparisons depend on it)."""
+    d0 = p[0] - q[0]
+    d1 = p[1] - q[1]
+    d2 = p[2] - q[2]
+    return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@element_kernel
 def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
     """Draw one field from ``rng`` into ``start (N, 3)``, ``surge (N,)`` (before removing its mean),
     ``centers (K, 3)``, ``radii``, ``heading`` (nan for a fixed sphere) and ``speed (K,)``, in the order
@@ -110,10 +119,7 @@ def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
         while True:
             least = math.inf
             for a in range(i):
-                d0 = start[a, 0] - start[i, 0]
-                d1 = start[a, 1] - start[i, 1]
-                d2 = start[a, 2] - start[i, 2]
-                least = min(least, math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+                least = min(least, _distance(start[a], start[i]))
             if least >= 1.0:
                 break
             for j in range(3):
@@ -136,17 +142,11 @@ def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
             for t in range(tries):
                 gap_spawn = math.inf
                 for a in range(n):
-                    d0 = start[a, 0] - c[t, 0]
-                    d1 = start[a, 1] - c[t, 1]
-                    d2 = start[a, 2] - c[t, 2]
-                    gap_spawn = min(gap_spawn, math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+                    gap_spawn = min(gap_spawn, _distance(start[a], c[t]))
                 gap_spawn -= r[t]
                 gap_other = math.inf
                 for q in range(k):
-                    d0 = centers[q, 0] - c[t, 0]
-                    d1 = centers[q, 1] - c[t, 1]
-                    d2 = centers[q, 2] - c[t, 2]
-                    gap_other = min(gap_other, math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radii[q] - r[t])
+                    gap_other = min(gap_other, _distance(centers[q], c[t]) - radii[q] - r[t])
                 if gap_spawn >= spawn_margin and gap_other >= 1.0:
                     found = t
                     break
