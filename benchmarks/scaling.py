@@ -73,7 +73,7 @@ def main(argv=None) -> None:
         ns = (3, 10, 30, 100)
         for t in ("complete", "ring"):
             ax2.loglog(ns, [cost[(n, t)] for n in ns], "o-", label=t)
-        ax2.loglog(ns, [cost[(3, "complete")] * (n / 3) ** 2 for n in ns], "k:", label="~N^2")
+        ax2.loglog(ns, [cost[(100, "complete")] * (n / 100) ** 2 for n in ns], "k:", label="~N^2")
         ax2.set(xlabel="AUVs N", ylabel="ms per call", title="reference controller cost")
         ax2.legend()
         args.plot.parent.mkdir(parents=True, exist_ok=True)
