@@ -179,7 +179,8 @@ class BatchedFleet:
         if seeds is not None:
             for j, e in enumerate(idx):
                 self._rngs[e] = seeding.np_random(int(seeds[j]))[0]
-            self._typed_rngs = None
+                if self._typed_rngs is not None:
+                    self._typed_rngs[e] = self._rngs[e]
         self._reset_episodes(idx)
         if self._last_obs is None:
             self._last_obs = np.zeros((self.n_episodes, self.n_auvs, self.layout.size), dtype=np.float32)
