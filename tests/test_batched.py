@@ -169,3 +169,18 @@ def test_actions_of_any_float_dtype_or_layout_step_alike():
         bad = base.astype(np.float64)
         bad[1, 2, 0] = np.inf
         fleet.step(bad)
+
+
+def test_reseeding_some_episodes_later_draws_their_fields_from_the_new_seeds():
+    fleet = BatchedFleet("random_field", 3, random_field=FIELD)
+    fleet.reset(seeds=0)  # draws through the typed generator list, which now exists
+    fleet.step(np.zeros((3, 3, 6)))
+    before = fleet.pose[[0, 2]].copy()
+    fleet.reset(episodes=[1], seeds=[42])
+    env = auv_env.parallel_env("random_field", random_field=FIELD)
+    env.reset(seed=42)
+    assert np.array_equal(fleet.pose[1], env.fleet_state().pose)
+    assert np.array_equal(fleet.pose[[0, 2]], before)
+    env.reset()  # and its next field continues the new seed's stream
+    fleet.reset(episodes=[1])
+    assert np.array_equal(fleet.pose[1], env.fleet_state().pose)
