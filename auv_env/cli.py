@@ -77,6 +77,11 @@ def _cmd_evaluate(args) -> int:
     return 0
 
 
+def _add_overrides(parser: argparse.ArgumentParser, help: str) -> None:
+    """The repeatable ``--set KEY=VALUE`` option."""
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=help)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="auv-env", description="Multi-AUV formation control on SE(3).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -87,25 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default="consensus_gyro", help="consensus_gyro (default) or none (free drift)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     p.add_argument("--out", default=None, help="output directory (default: runs/SCENARIO)")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key, e.g. --set controller.k1=0.5 (repeatable)",
-    )
+    _add_overrides(p, "override a scenario key, e.g. --set controller.k1=0.5 (repeatable)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser("train", help="train a residual on the reference policy (or plain PPO) with SB3 PPO")
     p.add_argument("--config", default=None, help="a TOML training config (see training/configs/)")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a top-level config key, e.g. --set total_timesteps=20000",
-    )
+    _add_overrides(p, "override a top-level config key, e.g. --set total_timesteps=20000")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)
     p = sub.add_parser("evaluate", help="policies x scenarios x held-out seeds -> metrics table and plot")

@@ -9,8 +9,8 @@ Two decorators, so that every compiled function says which kind it is:
   Called as a separate function, every array view passed to it (``pose[a]``, ``out[0:3, 3]``) costs an
   atomic reference-count increment and decrement; inlined, numba's reference-count pruning removes
   those pairs. The atomics were about half of the integrator's time, and on shared arrays they also
-  stopped the threads of a parallel loop from scaling (measured in ``benchmarks/bench_batched.py``:
-  RKMK4 for 3,072 vehicles went from 1.15 to 0.48 ms on 2 cores). They stay callable from Python.
+  stopped the threads of a parallel loop from scaling (measured on 2 cores: RKMK4 for 3,072 vehicles
+  went from 1.15 to 0.48 ms). They stay callable from Python.
 """
 
 from __future__ import annotations

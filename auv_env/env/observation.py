@@ -88,7 +88,7 @@ def observation_work(n_auvs, n_obstacles):
     return (
         np.empty((n_auvs, 4, 4)),  # gt: transformed poses
         np.empty((n_auvs, 6)),  # xit: transformed twists
-        np.empty((3, 4, 4)),  # gt_i^-1, relative pose
+        np.empty((2, 4, 4)),  # gt_i^-1, relative pose
         np.empty((3, 6)),  # X_ik, e_ik, slot error
         np.empty((2, 3)),  # d in world coordinates, d in the plane
         np.empty(n_obstacles),  # in-plane distances
