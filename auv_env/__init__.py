@@ -4,20 +4,23 @@ Public surface (SPEC section 11)::
 
     import auv_env
     scn = auv_env.load_scenario("multi_obstacle")           # or a path to a .toml file
-    env = auv_env.parallel_env(scenario=scn, render_mode=None)   # PettingZoo ParallelEnv
+    env = auv_env.parallel_env(scenario=scn, render_mode=None)   # PettingZoo ParallelEnv auv_formation_v1
     rollout = auv_env.simulate(scn, policy="consensus_gyro", duration=50.0)
-    gymnasium.make("auv_env/AUVFormation-v0", scenario="multi_obstacle")   # centralised Gymnasium env
+    gymnasium.make("auv_env/AUVFormation-v1", scenario="multi_obstacle")   # centralised Gymnasium env
+
+``auv_env.envs.auv_formation_v1`` is the PettingZoo-style module (``env``, ``parallel_env``, ``raw_env``).
 """
 
 from auv_env.sim import Rollout, simulate
-from auv_env.world.scenario import ControllerConfig, Scenario, ScenarioError, builtin_scenarios, load_scenario
+from auv_env.world.registry import builtin_scenarios, load_scenario
+from auv_env.world.scenario import ControllerConfig, Scenario, ScenarioError
 from auv_env.world.state import FleetState
 
 __version__ = "0.1.0"
 
 
 def parallel_env(scenario="multi_obstacle", **kwargs):
-    """The PettingZoo ParallelEnv ``auv_formation_v0``; see :class:`auv_env.env.AUVFormationParallelEnv`."""
+    """The PettingZoo ParallelEnv ``auv_formation_v1``; see :class:`auv_env.env.AUVFormationParallelEnv`."""
     from auv_env.env.parallel import parallel_env as make
 
     return make(scenario=scenario, **kwargs)
@@ -26,8 +29,10 @@ def parallel_env(scenario="multi_obstacle", **kwargs):
 def _register_gymnasium() -> None:
     import gymnasium
 
-    if "auv_env/AUVFormation-v0" not in gymnasium.registry:
-        gymnasium.register(id="auv_env/AUVFormation-v0", entry_point="auv_env.env.gym_env:AUVFormationEnv")
+    # only v1 is registered: gymnasium.make("auv_env/AUVFormation-v1") then raises gymnasium's
+    # DeprecatedEnv naming v1 (v0's reward paid for ending episodes)
+    if "auv_env/AUVFormation-v1" not in gymnasium.registry:
+        gymnasium.register(id="auv_env/AUVFormation-v1", entry_point="auv_env.env.gym_env:AUVFormationEnv")
 
 
 _register_gymnasium()

@@ -14,6 +14,7 @@ import numpy as np
 from auv_env import lie
 from auv_env.jit import element_kernel, kernel
 from auv_env.lie import kernels as lk
+from auv_env.world.obstacles import auv_gaps
 from auv_env.world.obstacles import clearance as _clearance
 
 __all__ = [
@@ -190,6 +191,10 @@ def rollout_metrics(rollout) -> dict:
     in_episode = rollout.twin_active | rollout.avoiding
     first = np.flatnonzero(in_episode.any(axis=1))
     r_s = scn.controller.safety_radius
+    gap = auv_gaps(x, r_s)  # (T, N, N) between safety spheres; see auv_env.world.obstacles
+    hit_obstacle = (clr < r_s).any(axis=(0, 2))  # per AUV, at any sample
+    hit_auv = (gap < 0).any(axis=(0, 2))
+    collided = hit_obstacle | hit_auv
     out = {
         "scenario": scn.name,
         "policy": rollout.policy,
@@ -213,7 +218,10 @@ def rollout_metrics(rollout) -> dict:
         "min_clearance": float(clr.min(initial=np.inf)),
         "min_clearance_per_auv": clr.min(axis=(0, 2), initial=np.inf).tolist(),
         "safety_radius": r_s,
-        "collisions": int((clr < r_s).any(axis=(0, 2)).sum()),
+        "min_auv_gap": float(gap.min(initial=np.inf)),
+        "collisions": int(collided.sum()),
+        "obstacle_collisions": int(hit_obstacle.sum()),
+        "auv_collisions": int(hit_auv.sum()),
         "avoiding_auvs": np.flatnonzero(rollout.avoiding.any(axis=0)).tolist(),
         "chattering_switches": chattering(rollout.avoiding).tolist(),
         "avoidance_episodes": {

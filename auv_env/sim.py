@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from auv_env.dynamics import VehicleParams, rkmk4_step
-from auv_env.world.scenario import Scenario, load_scenario
+from auv_env.world.registry import load_scenario
+from auv_env.world.scenario import Scenario
 from auv_env.world.state import FleetState
 
 __all__ = [
@@ -223,9 +224,12 @@ def simulate(
         duration: simulated seconds; a whole number of control steps.
         progress: show a progress bar.
         overrides: ``KEY=VALUE`` scenario overrides.
-        seed: seeds the disturbances (Gauss-Markov current, sensing noise); unused without them.
+        seed: seeds the draw of a generated scenario (``random_field``), then the disturbances
+            (Gauss-Markov current, sensing noise), from one generator in that order, as the env after
+            ``reset(seed=seed)``.
     """
-    scn = load_scenario(scenario, overrides)
+    rng = np.random.default_rng(seed)
+    scn = load_scenario(scenario, overrides, rng=rng)
     duration = scn.duration if duration is None else float(duration)
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
@@ -235,7 +239,6 @@ def simulate(
             f"duration {duration} s is not a whole number of control steps of {scn.control_dt} s"
         )
     pol = make_policy(policy, scn)
-    rng = np.random.default_rng(seed)
     state = initial_state(scn)
     if hasattr(pol, "reset"):
         pol.reset(state)

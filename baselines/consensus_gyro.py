@@ -18,7 +18,7 @@ import numpy as np
 from auv_env import lie
 from auv_env.dynamics import VehicleParams, rkmk4_step
 from auv_env.jit import kernel
-from auv_env.world.obstacles import NO_SECTION, PLANES, plane_sections
+from auv_env.world.obstacles import NO_SECTION, PLANES, auv_gaps, plane_sections
 from auv_env.world.scenario import ControllerConfig, Scenario
 from auv_env.world.state import FleetState
 from baselines.consensus import consensus_kernel
@@ -262,8 +262,7 @@ class ConsensusGyroPolicy:
         a0, a1 = self._axes[0], self._axes[1]
         x = pose[:, :3, 3]
         v_world = np.einsum("nij,nj->ni", pose[:, :3, :3], twist[:, 3:])
-        gap = np.linalg.norm(x[:, None] - x[None], axis=-1) - 2 * cfg.safety_radius
-        np.fill_diagonal(gap, np.inf)
+        gap = auv_gaps(x, cfg.safety_radius)  # between safety spheres, the env's collision test
         rates = np.zeros(self.n)
         for i in range(self.n):
             near = gap[i] <= cfg.detection_range

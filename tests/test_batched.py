@@ -1,4 +1,4 @@
-"""The batched simulator and its SB3 VecEnv: equivalence with auv_formation_v0, VecEnv contract, bad input."""
+"""The batched simulator and its SB3 VecEnv: equivalence with auv_formation_v1, VecEnv contract, bad input."""
 
 import pickle
 import warnings

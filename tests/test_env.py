@@ -1,4 +1,4 @@
-"""auv_formation_v0 and AUVFormation-v0: the ecosystems' checkers, determinism, contracts, bad input."""
+"""auv_formation_v1 and AUVFormation-v1: the ecosystems' checkers, determinism, contracts, bad input."""
 
 import pickle
 import subprocess
@@ -14,6 +14,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 import auv_env
 from auv_env.env import unpack_observation
+from auv_env.env.core import REWARD_TERMS
 from auv_env.world.random_field import random_field
 from auv_env.world.scenario import ScenarioError
 from baselines import ConsensusGyroPolicy
@@ -59,7 +60,7 @@ def test_gymnasium_and_sb3_checkers():
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    env = gymnasium.make("auv_env/AUVFormation-v0", scenario="multi_obstacle")
+    env = gymnasium.make("auv_env/AUVFormation-v1", scenario="multi_obstacle")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # unbounded Box observations are intended
         check_env(env.unwrapped)
@@ -118,17 +119,14 @@ def test_returns_have_the_spaces_types_and_are_fresh():
     rng = np.random.default_rng(0)
     previous = obs
     for _ in range(30):  # small actions: the episode must not end within these steps
-        obs, rewards, terms, truncs, infos = env.step(random_actions(env, rng, 0.1))
+        obs, rewards, terms, truncs, infos = env.step(random_actions(env, rng, 0.02))
         for a in env.possible_agents:
             space = env.observation_space(a)
             assert obs[a].dtype == np.float32 and space.contains(obs[a])
             assert not np.shares_memory(obs[a], previous[a])
             assert type(rewards[a]) is float and type(terms[a]) is bool and type(truncs[a]) is bool
             assert type(infos[a]["collision"]) is bool and type(infos[a]["formation_error"]) is float
-            terms_sum = sum(
-                infos[a][k]
-                for k in ("reward_formation", "reward_velocity", "reward_collision", "reward_control")
-            )
+            terms_sum = sum(infos[a][k] for k in REWARD_TERMS)
             assert np.isclose(terms_sum, rewards[a])
         previous = obs
     assert env.observation_space("auv_0") is env.observation_space("auv_0")
@@ -244,9 +242,9 @@ def test_calls_out_of_order_and_bad_seeds():
         (dict(n_obstacle_observations=-1), "n_obstacle_observations"),
         (dict(sensing_range=float("nan")), "sensing_range"),
         (dict(control_weight=-1.0), "control_weight"),
-        (dict(action_scale=[1, 2, 3]), None),
+        (dict(action_scale=[1, 2, 3]), "action_scale must be 6"),
         (dict(action_scale=[1, 1, 1, 0, 1, 1], scenario="formation"), "action_scale"),
-        (dict(scenario="no_such_scenario"), "built-ins"),
+        (dict(scenario="no_such_scenario"), "registered"),
         (dict(random_field={"n_auvs": 3}), "random_field"),
     ],
 )

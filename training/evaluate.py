@@ -1,7 +1,7 @@
 """Evaluation: policies x scenarios x held-out seeds -> a table with 95% confidence intervals.
 
 Policies: ``reference`` (the paper's controller), ``residual:PATH`` (reference + a trained residual),
-``ppo:PATH`` (plain PPO), ``zero`` (no action). Every episode runs through ``auv_formation_v0`` from
+``ppo:PATH`` (plain PPO), ``zero`` (no action). Every episode runs through ``auv_formation_v1`` from
 ``reset(seed=s)``; a policy acts on what the env's observation shows (the reference on the perceived
 state). Per episode:
 

@@ -3,7 +3,7 @@
 The physics is :func:`auv_env.sim.advance` on arrays with a leading episode axis (one RKMK4 kernel call
 for all ``E * N`` vehicles); observations, rewards and metrics are :mod:`auv_env.env.core`'s, the same
 calls the ParallelEnv makes with ``E = 1``. Episode ``e`` seeded with ``s`` is step for step the
-``auv_formation_v0`` episode after ``reset(seed=s)`` (tested to 1e-9), including the random fields it
+``auv_formation_v1`` episode after ``reset(seed=s)`` (tested to 1e-9), including the random fields it
 draws and the resets after it ends, which continue its own generator.
 """
 
@@ -16,6 +16,8 @@ import numpy as np
 from gymnasium.utils import seeding
 
 from auv_env.env.core import (
+    FORMATION_CAP,
+    VELOCITY_CAP,
     ObservationContext,
     action_scale_for,
     episode_endings,
@@ -57,24 +59,43 @@ class StepResult:
         "clearance",
         "collision",
         "final_obs",
+        "final_perceived",
     )
 
-    def __init__(self, obs, reward, terms, terminated, truncated, errors, clearance, collision, final_obs):
+    def __init__(
+        self,
+        obs,
+        reward,
+        terms,
+        terminated,
+        truncated,
+        errors,
+        clearance,
+        collision,
+        final_obs,
+        final_perceived,
+    ):
         self.obs, self.reward, self.terms = obs, reward, terms
         self.terminated, self.truncated = terminated, truncated
         self.errors, self.clearance, self.collision = errors, clearance, collision
+        #: ``{episode: (N, size) observation}`` of the episodes that ended at this step, before restarting
         self.final_obs = final_obs
+        #: ``{episode: FleetState}``: what those episodes' AUVs perceived in their final state (the state
+        #: their final observation came from), for policies that must act on it (residual bootstrapping)
+        self.final_perceived = final_perceived
 
 
 class BatchedFleet:
     """``n_episodes`` episodes of one scenario (or of ``random_field``), stepped as one batch.
 
     Args:
-        scenario: a built-in name, a TOML path, a ``Scenario``, or ``"random_field"``.
+        scenario: a registered name (a file or a generated family such as ``"random_field"``), a TOML
+            path, or a ``Scenario``.
         n_episodes: ``E`` (>= 1).
-        random_field: keyword arguments of :func:`~auv_env.world.random_field.random_field`.
-        n_obstacle_observations, sensing_range, action_scale, formation_weight, velocity_weight,
-        collision_penalty, control_weight: as in :class:`~auv_env.env.parallel.AUVFormationParallelEnv`.
+        random_field: keyword arguments of a generated family's generator.
+        max_cycles, duration, n_obstacle_observations, sensing_range, action_scale, formation_weight,
+        velocity_weight, collision_penalty, control_weight, formation_cap, velocity_cap: as in
+        :class:`~auv_env.env.parallel.AUVFormationParallelEnv`.
 
     ``step(actions (E, N, 6))`` auto-resets the episodes that end and reports their last observation in
     ``StepResult.final_obs``; ``reset(episodes, seeds)`` resets any subset.
@@ -86,6 +107,8 @@ class BatchedFleet:
         n_episodes: int = 64,
         *,
         random_field: dict | None = None,
+        max_cycles: int | None = None,
+        duration: float | None = None,
         n_obstacle_observations: int = 3,
         sensing_range: float = 10.0,
         action_scale=None,
@@ -93,6 +116,8 @@ class BatchedFleet:
         velocity_weight: float = 0.5,
         collision_penalty: float = 100.0,
         control_weight: float = 0.01,
+        formation_cap: float = FORMATION_CAP,
+        velocity_cap: float = VELOCITY_CAP,
     ) -> None:
         if isinstance(n_episodes, bool) or not isinstance(n_episodes, numbers.Integral) or n_episodes < 1:
             raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
@@ -100,6 +125,8 @@ class BatchedFleet:
 
         self._template = AUVFormationParallelEnv(
             scenario,
+            max_cycles=max_cycles,
+            duration=duration,
             n_obstacle_observations=n_obstacle_observations,
             sensing_range=sensing_range,
             action_scale=action_scale,
@@ -107,13 +134,16 @@ class BatchedFleet:
             velocity_weight=velocity_weight,
             collision_penalty=collision_penalty,
             control_weight=control_weight,
-            **({"random_field": random_field} if scenario == "random_field" else {}),
+            formation_cap=formation_cap,
+            velocity_cap=velocity_cap,
+            random_field=random_field,
         )
+        self.max_cycles = self._template.max_cycles
         self.n_episodes = int(n_episodes)
         self.weights = self._template.weights
         self._reward_weights = reward_weights(self.weights)
         agent = self._template.possible_agents[0]
-        #: The per-AUV spaces of ``auv_formation_v0`` (the same for every AUV).
+        #: The per-AUV spaces of ``auv_formation_v1`` (the same for every AUV).
         self.observation_space = self._template.observation_space(agent)
         self.action_space = self._template.action_space(agent)
         self.layout = self._template.layout
@@ -297,15 +327,16 @@ class BatchedFleet:
         self.current = np.array(np.broadcast_to(new.current, self.current.shape))
         self.steps += 1
         seen = self._observe()
-        reward, terms = rewards(seen, action, self._reward_weights)
         collided, diverged = episode_endings(seen.collision, finite, self.twist)
         terminated = collided | diverged
-        truncated = ~terminated & (self.steps >= self.scenario.n_steps)
+        truncated = ~terminated & (self.steps >= self.max_cycles)
+        reward, terms = rewards(
+            seen, action, self._reward_weights, terminated, (self.max_cycles - self.steps).astype(np.float64)
+        )
         done = np.flatnonzero(terminated | truncated)
         obs = seen.obs
-        final = {}
-        for e in done:
-            final[int(e)] = obs[e].copy()
+        final = {int(e): obs[e].copy() for e in done}
+        final_perceived = {int(e): self.perceived_state(int(e)) for e in done}
         if done.size:  # restart them, and observe their first states
             self._reset_episodes(done)
             obs[done] = self._observe(done).obs
@@ -320,4 +351,5 @@ class BatchedFleet:
             seen.clearance,
             seen.collision,
             final,
+            final_perceived,
         )

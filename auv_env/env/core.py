@@ -22,7 +22,9 @@ from auv_env.world.scenario import Scenario
 
 __all__ = [
     "DEFAULT_ACCELERATION_SCALE",
+    "FORMATION_CAP",
     "REWARD_TERMS",
+    "VELOCITY_CAP",
     "FleetObservation",
     "ObservationContext",
     "action_scale_for",
@@ -43,7 +45,18 @@ DEFAULT_ANGULAR_ACCELERATION_SCALE = 2.0
 MAX_SPEED = 20.0
 MAX_ANGULAR_RATE = 10.0
 #: Names of the reward terms, in the order of :func:`rewards`' last axis.
-REWARD_TERMS = ("reward_formation", "reward_velocity", "reward_collision", "reward_control")
+REWARD_TERMS = (
+    "reward_formation",
+    "reward_velocity",
+    "reward_collision",
+    "reward_control",
+    "reward_termination",
+)
+#: Default caps of the per-step formation and velocity terms (per agent, before the weights). The
+#: paper's controller stays below 17 and 10 in every built-in scenario, so the caps never bind on it;
+#: they bound what one step can cost, which prices a terminated episode's remaining steps.
+FORMATION_CAP = 50.0
+VELOCITY_CAP = 20.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -259,39 +272,60 @@ def episode_endings(collision, finite, twist) -> tuple[np.ndarray, np.ndarray]:
 
 
 @kernel
-def _reward_kernel(formation_term, velocity_term, collision, action, w, terms, reward):
+def _reward_kernel(
+    formation_term, velocity_term, collision, action, terminated, steps_left, w, terms, reward
+):
     for e in range(formation_term.shape[0]):
+        step_bound = w[0] * w[4] + w[1] * w[5] + w[3]  # the most one surviving step can cost
         for i in range(formation_term.shape[1]):
             effort = 0.0
             for j in range(6):
                 effort += action[e, i, j] * action[e, i, j]
-            terms[e, i, 0] = -w[0] * formation_term[e, i]
-            terms[e, i, 1] = -w[1] * velocity_term[e, i]
+            terms[e, i, 0] = -w[0] * min(formation_term[e, i], w[4])
+            terms[e, i, 1] = -w[1] * min(velocity_term[e, i], w[5])
             terms[e, i, 2] = -w[2] if collision[e, i] else 0.0
             terms[e, i, 3] = -w[3] * effort / 6.0
-            reward[e, i] = terms[e, i, 0] + terms[e, i, 1] + terms[e, i, 2] + terms[e, i, 3]
+            terms[e, i, 4] = -step_bound * steps_left[e] if terminated[e] else 0.0
+            reward[e, i] = terms[e, i, 0] + terms[e, i, 1] + terms[e, i, 2] + terms[e, i, 3] + terms[e, i, 4]
 
 
 def reward_weights(weights: dict) -> np.ndarray:
-    """The weights of :func:`rewards` as the array it takes, in :data:`REWARD_TERMS` order."""
-    return np.array([weights["formation"], weights["velocity"], weights["collision"], weights["control"]])
+    """The weights of :func:`rewards` as the array it takes: :data:`REWARD_TERMS`' weights
+    (formation, velocity, collision, control), then the formation and velocity caps."""
+    return np.array(
+        [
+            weights["formation"],
+            weights["velocity"],
+            weights["collision"],
+            weights["control"],
+            weights["formation_cap"],
+            weights["velocity_cap"],
+        ]
+    )
 
 
-def rewards(observation: FleetObservation, action: np.ndarray, weights: np.ndarray):
-    """``(reward (E, N), terms (E, N, 4))``: the reward terms in the order of :data:`REWARD_TERMS` and
+def rewards(observation: FleetObservation, action: np.ndarray, weights: np.ndarray, terminated, steps_left):
+    """``(reward (E, N), terms (E, N, 5))``: the reward terms in the order of :data:`REWARD_TERMS` and
     their sum, the reward.
 
-    formation ``-w_f sum_k abar_ik |X_ik|``; velocity ``-w_v sum_k abar_ik |e_ik|``; collision ``-w_c``
-    if the AUV collides; control ``-w_u |action|^2 / 6`` with the clipped, normalised action ``(E, N, 6)``.
+    formation ``-w_f min(sum_k abar_ik |X_ik|, cap_f)``; velocity ``-w_v min(sum_k abar_ik |e_ik|,
+    cap_v)``; collision ``-w_c`` if the AUV collides; control ``-w_u |action|^2 / 6`` with the clipped,
+    normalised action ``(E, N, 6)``; termination, on the step an episode terminates (``terminated
+    (E,)``), ``-(w_f cap_f + w_v cap_v + w_u)`` for each of its ``steps_left (E,)`` steps to the time
+    limit. Every surviving step costs at most ``w_f cap_f + w_v cap_v + w_u``, so ending an episode
+    early always costs at least what its remaining steps could have: no policy gains by ending it.
     ``weights`` comes from :func:`reward_weights`.
     """
-    terms = np.empty(observation.formation_term.shape + (4,))
-    reward = np.empty(observation.formation_term.shape)
+    shape = observation.formation_term.shape
+    terms = np.empty(shape + (len(REWARD_TERMS),))
+    reward = np.empty(shape)
     _reward_kernel(
         observation.formation_term,
         observation.velocity_term,
         observation.collision,
         action,
+        np.ascontiguousarray(terminated, dtype=np.bool_),
+        np.ascontiguousarray(steps_left, dtype=np.float64),
         weights,
         terms,
         reward,
@@ -300,19 +334,41 @@ def rewards(observation: FleetObservation, action: np.ndarray, weights: np.ndarr
 
 
 def action_scale_for(scn: Scenario, action_scale=None) -> np.ndarray:
-    """Wrench (N m, N) of a unit action per axis: the vehicle's limits, else ``action_scale``, else
-    ``DEFAULT_ANGULAR_ACCELERATION_SCALE diag(J)`` and ``DEFAULT_ACCELERATION_SCALE diag(M)``."""
-    limit = scn.vehicle.wrench_limit
-    if limit is not None:
-        return limit
-    if action_scale is not None:
-        scale = np.broadcast_to(np.asarray(action_scale, dtype=np.float64), (6,)).copy()
-        if not (np.isfinite(scale).all() and (scale > 0).all()):
-            raise ValueError(f"action_scale must be 6 (or 1) positive finite numbers, got {action_scale!r}")
-        return scale
-    return np.concatenate(
-        [
-            DEFAULT_ANGULAR_ACCELERATION_SCALE * np.diag(scn.vehicle.inertia),
-            DEFAULT_ACCELERATION_SCALE * np.diag(scn.vehicle.mass),
-        ]
+    """Wrench (N m, N) of a unit action on each axis ``(tau, u)``.
+
+    Per axis: the vehicle's limit (``max_torque``, ``max_force``) where it has one; elsewhere
+    ``action_scale`` if given, else ``DEFAULT_ANGULAR_ACCELERATION_SCALE diag(J)`` for the torques and
+    ``DEFAULT_ACCELERATION_SCALE diag(M)`` for the forces. An ``action_scale`` that differs from a limit
+    on a limited axis is an error: the limit is what the vehicle can do.
+    """
+    v = scn.vehicle
+    nan3 = np.full(3, np.nan)
+    limit = np.concatenate(
+        [nan3 if v.max_torque is None else v.max_torque, nan3 if v.max_force is None else v.max_force]
     )
+    limited = np.isfinite(limit)
+    if action_scale is None:
+        base = np.concatenate(
+            [
+                DEFAULT_ANGULAR_ACCELERATION_SCALE * np.diag(v.inertia),
+                DEFAULT_ACCELERATION_SCALE * np.diag(v.mass),
+            ]
+        )
+    else:
+        base = np.asarray(action_scale, dtype=np.float64) if not isinstance(action_scale, str) else None
+        if base is None or base.ndim > 1 or base.size not in (1, 6):
+            raise ValueError(
+                f"action_scale must be 6 (or 1) positive finite numbers, (tau, u) order, got {action_scale!r}"
+            )
+        base = np.broadcast_to(base.reshape(-1), (6,)).copy()
+        if not (np.isfinite(base).all() and (base > 0).all()):
+            raise ValueError(f"action_scale must be 6 (or 1) positive finite numbers, got {action_scale!r}")
+        clash = limited & (base != limit)
+        if clash.any():
+            names = [f"{'max_torque' if j < 3 else 'max_force'}[{j % 3}]" for j in np.flatnonzero(clash)]
+            raise ValueError(
+                f"action_scale={base.tolist()} conflicts with the scenario's [vehicle] limits on "
+                f"{', '.join(names)} ({limit[clash].tolist()}): a limited axis is scaled by its limit; drop "
+                "action_scale, or give those axes their limits"
+            )
+    return np.where(limited, limit, base)

@@ -1,6 +1,6 @@
-"""``auv_env/AUVFormation-v0``: centralised Gymnasium control of the whole fleet.
+"""``auv_env/AUVFormation-v1``: centralised Gymnasium control of the whole fleet.
 
-One agent commands all ``N`` AUVs over ``auv_formation_v0``'s physics, rewards and episode ends.
+One agent commands all ``N`` AUVs over ``auv_formation_v1``'s physics, rewards and episode ends.
 
 * action: ``Box(-1, 1, (6 N,), float32)``, the per-AUV normalised wrenches concatenated in AUV order;
 * observation: ``Box(-inf, inf, (N * size,), float32)``, the per-AUV observations concatenated;
@@ -20,7 +20,15 @@ from auv_env.env.parallel import AUVFormationParallelEnv
 
 __all__ = ["AUVFormationEnv"]
 
-_FLEET_KEYS = ("t", "formation_error", "formation_error_m", "velocity_consensus_error", "min_clearance")
+_FLEET_KEYS = (
+    "t",
+    "formation_error",
+    "formation_error_m",
+    "velocity_consensus_error",
+    "min_clearance",
+    "diverged",
+    "TimeLimit.truncated",
+)
 
 
 class AUVFormationEnv(gymnasium.Env):

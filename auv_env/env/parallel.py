@@ -1,4 +1,4 @@
-"""``auv_formation_v0``: a PettingZoo ``ParallelEnv`` of AUVs flying in formation among spheres.
+"""``auv_formation_v1``: a PettingZoo ``ParallelEnv`` of AUVs flying in formation among spheres.
 
 ## Description
 
@@ -10,11 +10,12 @@ touching spherical obstacles, some of which move. Each AUV is one agent; all age
 ## Action space
 
 ``Box(-1, 1, (6,), float32)`` per agent: a normalised body wrench ``(tau_1, tau_2, tau_3, u_1, u_2, u_3)``.
-The applied wrench is ``clip(action, -1, 1) * scale``: out-of-range actions are clipped. ``scale`` is the
-vehicle's ``(max_torque, max_force)`` if the scenario gives limits; otherwise ``action_scale`` if given,
-else the default ``(2 rad/s^2 * diag J, 30 m/s^2 * diag M)`` (4-27 kN m and 163.6 kN for the paper's
-vehicle): the force scale never clips the paper's controller in its scenarios, the torque scale keeps
-random actions within what the integrator resolves at 0.1 s.
+The applied wrench is ``clip(action, -1, 1) * scale``: out-of-range actions are clipped. ``scale`` is,
+per axis, the vehicle's limit (``max_torque``, ``max_force``) where the scenario gives one; elsewhere
+``action_scale`` if given, else the default ``(2 rad/s^2 * diag J, 30 m/s^2 * diag M)`` (4-27 kN m and
+163.6 kN for the paper's vehicle): the force scale never clips the paper's controller in its scenarios,
+the torque scale keeps random actions within what the integrator resolves at 0.1 s. An ``action_scale``
+that contradicts a limit is an error naming both.
 
 ## Observation space
 
@@ -26,31 +27,56 @@ critics; ``fleet_state()`` returns it exactly (float64) for scripted policies.
 
 ## Rewards
 
-Per agent, each term in ``info``: ``reward_formation = -formation_weight * sum_k abar_ik |X_ik|``,
-``reward_velocity = -velocity_weight * sum_k abar_ik |e_ik|``, ``reward_collision = -collision_penalty``
-if the agent collides (3D clearance below the safety radius, or closer than the safety radius to another
-AUV), ``reward_control = -control_weight * |action|^2 / 6``. ``info`` also has the metrics of SPEC
-section 10 at this step: ``formation_error``, ``formation_error_m``, ``velocity_consensus_error``,
-``min_clearance`` (fleet), ``clearance`` (own), ``collision``, ``t``.
+Per agent, each term in ``info`` (:func:`auv_env.env.core.rewards`):
+
+* ``reward_formation = -formation_weight * min(sum_k abar_ik |X_ik|, formation_cap)``;
+* ``reward_velocity = -velocity_weight * min(sum_k abar_ik |e_ik|, velocity_cap)``;
+* ``reward_collision = -collision_penalty`` if the agent collides;
+* ``reward_control = -control_weight * |action|^2 / 6``;
+* ``reward_termination``: on the step the episode terminates (collision, divergence, leaving the
+  envelope), ``-(formation_weight * formation_cap + velocity_weight * velocity_cap + control_weight)``
+  for each step left to the time limit, for every agent.
+
+Every surviving step costs at most ``formation_weight * formation_cap + velocity_weight * velocity_cap +
+control_weight``, so an episode that terminates early is charged at least what its remaining steps could
+have cost: no policy scores better by ending the episode (the caps, 50 and 20 by default, are 3x and 2x
+above what the paper's controller ever reaches). ``info`` also has the metrics at this step:
+``formation_error``, ``formation_error_m``, ``velocity_consensus_error``, ``min_clearance`` (fleet),
+``clearance`` (own), ``collision``, ``diverged``, ``TimeLimit.truncated``, ``t``. Reset infos carry the
+same keys.
+
+## Safety
+
+Every AUV carries a safety sphere of radius ``controller.safety_radius`` (``r_s``): an agent collides
+when its 3D clearance to an obstacle's surface is below ``r_s`` or its centre is closer than ``2 r_s``
+to another AUV's (the two spheres touch). The controller's inter-agent avoidance and ``metrics.json``
+use the same definition (:mod:`auv_env.world.obstacles`).
 
 ## Episode end
 
 Terminated (all agents) when any AUV collides, the state stops being finite, or an AUV leaves the
-physical envelope (faster than 20 m/s or 10 rad/s; ``info["diverged"]``); truncated at the scenario's
-duration. ``agents`` is emptied at the end; ``step`` then raises until ``reset``.
+physical envelope (faster than 20 m/s or 10 rad/s; ``info["diverged"]``); truncated after
+``max_cycles`` steps (the scenario's duration by default), with ``info["TimeLimit.truncated"]`` set.
+``agents`` is emptied at the end; ``step`` then raises until ``reset``.
 
 ## Arguments
 
-``scenario`` (a built-in name, a TOML path, a ``Scenario``, or ``"random_field"``), ``render_mode``
-(``None``, ``"rgb_array"``, ``"human"``), ``n_obstacle_observations`` (3), ``sensing_range`` (10 m),
-``action_scale`` (``None``), ``formation_weight`` (1.0), ``velocity_weight`` (0.5), ``collision_penalty``
-(100.0), ``control_weight`` (0.01), ``random_field`` (keyword arguments of
-:func:`auv_env.world.random_field.random_field`, with ``scenario="random_field"``; a new field is drawn
+``scenario`` (a built-in or generated scenario name, a TOML path, or a ``Scenario``), ``render_mode``
+(``None``, ``"rgb_array"``, ``"human"``), ``max_cycles`` (steps per episode; overrides the scenario's
+duration), ``duration`` (seconds, the same in time; both together must agree),
+``n_obstacle_observations`` (3), ``sensing_range`` (10 m), ``action_scale`` (``None``),
+``formation_weight`` (1.0), ``velocity_weight`` (0.5), ``collision_penalty`` (100.0),
+``control_weight`` (0.01), ``formation_cap`` (50), ``velocity_cap`` (20), ``random_field`` (keyword
+arguments of the generator of a generated scenario such as ``"random_field"``; a new scenario is drawn
 from the env's generator at every reset).
 
 ## Version history
 
-* v0: first release.
+* v1: termination is charged for the steps it skips and the per-step terms are capped (v0 paid for
+  ending episodes: full thrust out of the envelope scored better than the paper's controller); one
+  safety definition (two AUVs collide within ``2 r_s``, not ``r_s``); the action scale per axis with
+  partial limits; reset infos with every step key; ``max_cycles``; ``TimeLimit.truncated``.
+* v0: first release (removed; making it raises an error that names v1).
 """
 
 from __future__ import annotations
@@ -65,7 +91,9 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from auv_env.env.core import (
+    FORMATION_CAP,
     REWARD_TERMS,
+    VELOCITY_CAP,
     ObservationContext,
     action_scale_for,
     episode_endings,
@@ -74,11 +102,27 @@ from auv_env.env.core import (
     rewards,
 )
 from auv_env.sim import advance, initial_state, perceive
-from auv_env.world.random_field import random_field
-from auv_env.world.scenario import Scenario, load_scenario
+from auv_env.world.registry import GENERATED, is_generated, load_scenario
+from auv_env.world.scenario import Scenario
 from auv_env.world.state import FleetState, state_size
 
-__all__ = ["AUVFormationParallelEnv", "parallel_env"]
+__all__ = ["AUVFormationParallelEnv", "episode_steps", "parallel_env"]
+
+#: Every info dict (reset and step) has exactly these keys, so clients that build their specs from the
+#: reset infos (TorchRL, BenchMARL) see what every step returns.
+INFO_KEYS = (
+    "reward",
+    *REWARD_TERMS,
+    "t",
+    "formation_error",
+    "formation_error_m",
+    "velocity_consensus_error",
+    "min_clearance",
+    "clearance",
+    "collision",
+    "diverged",
+    "TimeLimit.truncated",
+)
 
 
 def _positive(name: str, value) -> float:
@@ -91,11 +135,43 @@ def _positive(name: str, value) -> float:
     return float(value)
 
 
+def episode_steps(scenario: Scenario, max_cycles=None, duration=None) -> int:
+    """Steps in an episode: ``max_cycles``, else ``duration / control_dt``, else the scenario's.
+
+    Both given must agree; ``max_cycles`` is an integer >= 1, ``duration`` a positive whole number of
+    control steps (s).
+    """
+    steps = None
+    if max_cycles is not None:
+        if isinstance(max_cycles, bool) or not isinstance(max_cycles, numbers.Integral) or max_cycles < 1:
+            raise ValueError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
+        steps = int(max_cycles)
+    if duration is not None:
+        if (
+            isinstance(duration, bool)
+            or not isinstance(duration, numbers.Real)
+            or not (math.isfinite(duration) and duration > 0)
+        ):
+            raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+        n = round(duration / scenario.control_dt)
+        if n < 1 or abs(n * scenario.control_dt - duration) > 1e-9 * max(1.0, duration):
+            raise ValueError(
+                f"duration {duration} s is not a whole number of control steps of {scenario.control_dt} s"
+            )
+        if steps is not None and steps != n:
+            raise ValueError(
+                f"max_cycles={steps} and duration={duration} s ({n} steps of {scenario.control_dt} s) "
+                "conflict; give one of them"
+            )
+        steps = n
+    return scenario.n_steps if steps is None else steps
+
+
 class AUVFormationParallelEnv(ParallelEnv):
     __doc__ = __doc__
 
     metadata = {
-        "name": "auv_formation_v0",
+        "name": "auv_formation_v1",
         "render_modes": ["rgb_array", "human"],
         "render_fps": 10,
         "is_parallelizable": True,
@@ -106,6 +182,8 @@ class AUVFormationParallelEnv(ParallelEnv):
         scenario: str | Scenario = "multi_obstacle",
         render_mode: str | None = None,
         *,
+        max_cycles: int | None = None,
+        duration: float | None = None,
         n_obstacle_observations: int = 3,
         sensing_range: float = 10.0,
         action_scale=None,
@@ -113,6 +191,8 @@ class AUVFormationParallelEnv(ParallelEnv):
         velocity_weight: float = 0.5,
         collision_penalty: float = 100.0,
         control_weight: float = 0.01,
+        formation_cap: float = FORMATION_CAP,
+        velocity_cap: float = VELOCITY_CAP,
         random_field: dict | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -128,20 +208,26 @@ class AUVFormationParallelEnv(ParallelEnv):
                 f"n_obstacle_observations must be an integer >= 0, got {n_obstacle_observations!r}"
             )
         self.render_mode = render_mode
+        self._family = GENERATED[scenario] if is_generated(scenario) else None
         self._random_field = None
-        if isinstance(scenario, str) and scenario == "random_field":
-            self._random_field = dict(random_field or {})
+        if self._family is not None:
+            self._random_field = self._family.arguments(random_field)
             scn = self._draw_field(np.random.default_rng(0))
         else:
             if random_field is not None:
-                raise ValueError("random_field=... is only used with scenario='random_field'")
+                raise ValueError(
+                    f"random_field=... is only used with a generated scenario ({sorted(GENERATED)})"
+                )
             scn = load_scenario(scenario)
+        self.max_cycles = episode_steps(scn, max_cycles, duration)
         self.sensing_range = _positive("sensing_range", sensing_range)
         self.weights = {
             "formation": _positive("formation_weight", formation_weight),
             "velocity": _positive("velocity_weight", velocity_weight),
             "collision": _positive("collision_penalty", collision_penalty),
             "control": _positive("control_weight", control_weight),
+            "formation_cap": _positive("formation_cap", formation_cap),
+            "velocity_cap": _positive("velocity_cap", velocity_cap),
         }
         self._reward_weights = reward_weights(self.weights)
         self._n_obstacle_observations = int(n_obstacle_observations)
@@ -168,7 +254,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     # ---- configuration ---------------------------------------------------------------------------
     def _draw_field(self, rng) -> Scenario:
-        return random_field(rng=rng, **self._random_field)
+        return self._family.draw(rng, self._random_field)
 
     def _set_scenario(self, scn: Scenario) -> None:
         self.scenario = scn
@@ -205,8 +291,10 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._steps = 0
         self._done = False
         self.agents = list(self.possible_agents)
-        obs, info, _ = self._observe(np.zeros((self.scenario.n_auvs, 6)))
-        return obs, {a: dict(info[a]) for a in self.agents}
+        seen = self._observe()
+        no = np.zeros(1, dtype=np.bool_)
+        obs, _, info = self._outputs(seen, np.zeros((self.scenario.n_auvs, 6)), no, no, no)
+        return obs, info
 
     def _validated_actions(self, actions) -> np.ndarray:
         """``(N, 6)`` float64 actions clipped to [-1, 1], or a typed error naming what was expected."""
@@ -245,29 +333,26 @@ class AUVFormationParallelEnv(ParallelEnv):
             state = state._replace(pose=self._state.pose, twist=self._state.twist)
         self._state = state
         self._steps += 1
-        obs, info, collision = self._observe(action)
-        collided, diverged = (
-            bool(flag[0]) for flag in episode_endings(collision, finite[None], state.twist[None])
-        )
-        terminated = collided or diverged
-        truncated = (not terminated) and self._steps >= self.scenario.n_steps
-        rewards = {a: float(info[a]["reward"]) for a in self.possible_agents}
-        for a in self.possible_agents:
-            info[a]["diverged"] = diverged
-        terms = {a: bool(terminated) for a in self.possible_agents}
-        truncs = {a: bool(truncated) for a in self.possible_agents}
-        if terminated or truncated:
+        seen = self._observe()
+        collided, diverged = episode_endings(seen.collision, finite[None], state.twist[None])
+        terminated = collided | diverged
+        truncated = ~terminated & (self._steps >= self.max_cycles)
+        obs, rewards, info = self._outputs(seen, action, terminated, truncated, diverged)
+        terms = {a: bool(terminated[0]) for a in self.possible_agents}
+        truncs = {a: bool(truncated[0]) for a in self.possible_agents}
+        if terminated[0] or truncated[0]:
             self._done = True
             self.agents = []
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terms, truncs, info
 
-    def _observe(self, action: np.ndarray):
+    def _observe(self):
+        """Perceive the current state (drawing the sensing noise) and observe it."""
         st = self._state
         self._perceived = perceive(st, self.scenario, self.np_random)
         noisy = self._perceived is not st
-        seen = observe(
+        return observe(
             self._ctx,
             st.pose[None],
             st.twist[None],
@@ -277,29 +362,36 @@ class AUVFormationParallelEnv(ParallelEnv):
             self._perceived.pose[None] if noisy else None,
             self._perceived.twist[None] if noisy else None,
         )
-        reward, terms = rewards(seen, action[None], self._reward_weights)
+
+    def _outputs(self, seen, action: np.ndarray, terminated, truncated, diverged):
+        """Per-agent observations, rewards and infos (the keys of :data:`INFO_KEYS`) of one step."""
+        steps_left = np.array([self.max_cycles - self._steps], dtype=np.float64)
+        reward, terms = rewards(seen, action[None], self._reward_weights, terminated, steps_left)
         reward, terms = reward[0].tolist(), terms[0].tolist()
         errors = seen.errors[0]
         own, hit = seen.clearance[0], seen.collision[0].tolist()
         common = {
-            "t": float(st.t),
+            "t": float(self._state.t),
             "formation_error": float(errors[0]),
             "formation_error_m": float(errors[1]),
             "velocity_consensus_error": float(errors[2]),
             "min_clearance": float(own.min()),
         }
         own = own.tolist()
-        obs, info = {}, {}
+        ends = {"diverged": bool(diverged[0]), "TimeLimit.truncated": bool(truncated[0])}
+        obs, rewards_out, info = {}, {}, {}
         for i, agent in enumerate(self.possible_agents):
             obs[agent] = seen.obs[0, i]
+            rewards_out[agent] = float(reward[i])
             info[agent] = {
                 "reward": reward[i],
                 **dict(zip(REWARD_TERMS, terms[i], strict=True)),
                 **common,
                 "clearance": own[i],
                 "collision": hit[i],
+                **ends,
             }
-        return obs, info, seen.collision
+        return obs, rewards_out, info
 
     # ---- state for centralised critics and scripted policies ----------------------------------
     def state(self) -> np.ndarray:
@@ -330,7 +422,14 @@ class AUVFormationParallelEnv(ParallelEnv):
         )
 
     # ---- rendering -------------------------------------------------------------------------------
-    def render(self):
+    def render(self, mode: str | None = None):
+        """Render in the env's ``render_mode``. ``mode`` is accepted for callers of the old API (RLlib's
+        ``ParallelPettingZooEnv`` passes one); a mode other than the env's is ignored with a warning."""
+        if mode is not None and mode != self.render_mode:
+            gymnasium.logger.warn(
+                f"render({mode!r}): this env renders in its render_mode {self.render_mode!r}, fixed at "
+                "construction; the argument is ignored"
+            )
         if self.render_mode is None:
             gymnasium.logger.warn(
                 "render() called without a render_mode; pass render_mode='rgb_array' or 'human'"
@@ -359,5 +458,5 @@ class AUVFormationParallelEnv(ParallelEnv):
 
 
 def parallel_env(scenario: str | Scenario = "multi_obstacle", **kwargs) -> AUVFormationParallelEnv:
-    """Make ``auv_formation_v0`` (see :class:`AUVFormationParallelEnv` for the arguments)."""
+    """Make ``auv_formation_v1`` (see :class:`AUVFormationParallelEnv` for the arguments)."""
     return AUVFormationParallelEnv(scenario=scenario, **kwargs)

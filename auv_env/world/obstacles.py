@@ -5,6 +5,11 @@ plane through an AUV's centre spanned by its body axes ``b1, b2`` (``"horizontal
 ``b1, b3`` (``"vertical"``, normal ``R e2``). For a sphere of centre ``c`` and radius ``r`` that plane
 cuts a circle of centre ``c - h n`` and radius ``sqrt(r^2 - h^2)``, ``h = (c - x) . n``; there is no
 section when ``|h| >= r`` (a tangent plane touches a single point, which is taken as no section).
+
+Safety, one definition for the envs, the controller and the metrics: every AUV carries a *safety
+sphere* of radius ``r_s`` (``controller.safety_radius``) about its centre, and a collision is a safety
+sphere touching an obstacle (the 3D clearance from the AUV's centre to the surface is below ``r_s``) or
+another AUV's safety sphere (the *gap* ``|x_a - x_b| - 2 r_s`` between the two spheres is below 0).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ __all__ = [
     "PLANES",
     "Obstacles",
     "PlaneSection",
+    "auv_gaps",
     "clearance",
     "plane_sections",
 ]
@@ -162,9 +168,20 @@ def clearance_kernel(positions, centers, radii, out):
 
 
 @element_kernel
+def safety_gap(p, q, safety_radius):
+    """Gap (m) between the safety spheres of two AUVs at positions ``p`` and ``q`` (3-vectors):
+    ``|p - q| - 2 r_s``; below 0 they collide."""
+    s = 0.0
+    for i in range(3):
+        dx = p[i] - q[i]
+        s += dx * dx
+    return math.sqrt(s) - 2.0 * safety_radius
+
+
+@element_kernel
 def fleet_safety_kernel(pose, centers, radii, safety_radius, clearance_out, hit_out):
-    """Per AUV: least 3D clearance to any sphere (inf without spheres) and whether it collides, i.e.
-    its clearance or its distance to another AUV is below ``safety_radius``."""
+    """Per AUV: least 3D clearance to any sphere (inf without spheres) and whether it collides: its
+    safety sphere touches an obstacle (clearance below ``safety_radius``) or another AUV's."""
     n = pose.shape[0]
     for a in range(n):
         least = math.inf
@@ -178,12 +195,31 @@ def fleet_safety_kernel(pose, centers, radii, safety_radius, clearance_out, hit_
         hit = least < safety_radius
         for b in range(n):
             if b != a and not hit:
-                s = 0.0
-                for i in range(3):
-                    dx = pose[a, i, 3] - pose[b, i, 3]
-                    s += dx * dx
-                hit = math.sqrt(s) < safety_radius
+                hit = safety_gap(pose[a, :3, 3], pose[b, :3, 3], safety_radius) < 0.0
         hit_out[a] = hit
+
+
+@kernel
+def _gaps_kernel(x, safety_radius, out):
+    for m in range(x.shape[0]):
+        for a in range(x.shape[1]):
+            out[m, a, a] = math.inf
+            for b in range(a + 1, x.shape[1]):
+                g = safety_gap(x[m, a], x[m, b], safety_radius)
+                out[m, a, b] = g
+                out[m, b, a] = g
+
+
+def auv_gaps(positions, safety_radius: float) -> np.ndarray:
+    """Gaps ``(..., N, N)`` (m) between the AUVs' safety spheres, ``|x_a - x_b| - 2 r_s``, for positions
+    ``(..., N, 3)`` (inertial); ``inf`` on the diagonal. A negative gap is a collision."""
+    x = _shaped("positions", positions, (3,))
+    if x.ndim < 2:
+        raise ValueError(f"positions must have shape (..., N, 3), got {x.shape}")
+    flat = np.ascontiguousarray(x.reshape((-1,) + x.shape[-2:]))
+    out = np.empty(flat.shape[:2] + (flat.shape[1],))
+    _gaps_kernel(flat, float(safety_radius), out)
+    return out.reshape(x.shape[:-1] + (x.shape[-2],))
 
 
 def _shaped(name: str, value, core: tuple[int, ...]) -> np.ndarray:

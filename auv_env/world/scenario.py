@@ -22,7 +22,7 @@ from auv_env import lie
 from auv_env.dynamics import VehicleParams
 from auv_env.world.disturbance import Disturbance
 from auv_env.world.formation import TOPOLOGIES, Formation, adjacency_matrix
-from auv_env.world.obstacles import PLANES, Obstacles, clearance
+from auv_env.world.obstacles import PLANES, Obstacles, auv_gaps, clearance
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -54,7 +54,8 @@ class ControllerConfig:
         bracket_weight: ``c_b``, weight of the Lie-bracket term (the paper's is 1).
         v_max: ``V_max`` of the gyroscopic gain ``pi V_max / |d|`` (m/s).
         detection_range: ``r_det`` (m): avoidance and the twin start within this in-plane distance.
-        safety_radius: ``r_s`` (m): a clearance below it is a collision.
+        safety_radius: ``r_s`` (m), the radius of each AUV's safety sphere: a clearance to an obstacle
+            below it, or two AUVs closer than ``2 r_s``, is a collision.
         virtual_twin: use the paper's triggering strategy (SPEC section 8).
         avoidance_plane: ``"horizontal"`` (body ``b1-b2``, the paper's) or ``"vertical"`` (``b1-b3``).
         obstacle_velocity: ``"own"`` (the paper's: the AUV's own velocity) or ``"relative"`` (the
@@ -346,16 +347,17 @@ def _check_spawns(scn: Scenario) -> None:
         bad = np.argwhere(c < r_s)
         if bad.size:
             i, k = bad[0]
+            where = "inside" if c[i, k] < 0 else f"{c[i, k]:.3g} m from the surface of"
             raise ScenarioError(
-                f"auv[{i}].position: spawns {c[i, k]:.3g} m from the surface of obstacle[{k}], inside the "
-                f"safety radius {r_s}"
+                f"auv[{i}].position: spawns {where} obstacle[{k}], within the safety radius {r_s}"
             )
-    gaps = np.linalg.norm(x[:, None] - x[None], axis=-1) + np.diag(np.full(len(x), np.inf))
-    bad = np.argwhere(gaps < r_s)
+    gaps = auv_gaps(x, r_s)
+    bad = np.argwhere(gaps < 0.0)
     if bad.size:
         i, j = bad[0]
         raise ScenarioError(
-            f"auv[{j}].position: spawns {gaps[i, j]:.3g} m from auv[{i}], within its safety radius {r_s}"
+            f"auv[{j}].position: spawns {gaps[i, j] + 2 * r_s:.3g} m from auv[{i}]: their safety spheres "
+            f"(radius {r_s}) overlap; keep AUVs at least {2 * r_s:g} m apart"
         )
 
 

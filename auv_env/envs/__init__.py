@@ -1,0 +1,11 @@
+"""PettingZoo-style environment modules: ``from auv_env.envs import auv_formation_v1``.
+
+An older version (``auv_formation_v1``) resolves through PettingZoo's own deprecation handler, whose
+``env()``, ``parallel_env()`` and ``raw_env()`` raise ``DeprecatedEnv`` naming the current version.
+"""
+
+from pettingzoo.utils.deprecated_module import deprecated_handler
+
+
+def __getattr__(env_name):
+    return deprecated_handler(env_name, __path__, __name__)
