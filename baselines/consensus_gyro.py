@@ -1,9 +1,12 @@
 """The paper's controller as a scripted policy: consensus formation + gyroscopic avoidance + virtual twin.
 
 ``ConsensusGyroPolicy(scenario)`` maps a :class:`~auv_env.world.state.FleetState` to body wrenches
-``(N, 6)`` (``(tau, u)``, N m and N). It is stateful (the virtual twins and the hysteresis memory live in
-it) and advances its twins by one control step per call, so call it once per control step, in order,
-after :meth:`reset`.
+``(N, 6)`` (``(tau, u)``, N m and N). The law itself is the pure function
+:meth:`ConsensusGyroPolicy.act`, ``act(state, memory) -> (wrench, memory)``: the virtual twins and the
+hysteresis live in a :class:`ControllerMemory`, which ``act`` never changes (it returns the next one).
+Calling the policy is the stateful wrapper for the policy protocol: it acts on its own memory and keeps
+the next one, so call it once per control step, in order, after :meth:`reset`; :meth:`peek` gives the
+action for a state without advancing anything.
 
 Information: AUV ``i``'s command depends on its own state, the states its neighbours broadcast (their
 twins' while those exist) and the obstacles within its detection range; nothing else is read.
@@ -12,19 +15,21 @@ twins' while those exist) and the obstacles within its detection range; nothing 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from auv_env import lie
 from auv_env.dynamics import VehicleParams, rkmk4_step
 from auv_env.jit import kernel
+from auv_env.sim import saturate
 from auv_env.world.obstacles import NO_SECTION, PLANES, auv_gaps, plane_sections
 from auv_env.world.scenario import ControllerConfig, Scenario
 from auv_env.world.state import FleetState
 from baselines.consensus import consensus_kernel
 from baselines.gyroscopic import gyro_rate_scalar, inter_agent_direction
 
-__all__ = ["ConsensusGyroPolicy"]
+__all__ = ["ConsensusGyroPolicy", "ControllerMemory"]
 
 
 @kernel
@@ -104,18 +109,63 @@ def gyroscopic_kernel(
             acc_out[i, 3 + a1] = w * best_q0
 
 
+class ControllerMemory(NamedTuple):
+    """What the controller carries from one control step to the next (arrays over the ``N`` AUVs).
+
+    Attributes:
+        twin_active: ``(N,)`` whether AUV ``i`` has a virtual twin.
+        twin_pose: ``(N, 4, 4)`` the twins' poses (inertial), meaningful where active.
+        twin_twist: ``(N, 6)`` the twins' body twists ``(Omega, v)``.
+        twin_clear_time: ``(N,)`` seconds since the AUV with a twin was last within detection range of
+            an obstacle (0 while it is).
+        gyro_rate: ``(N,)`` the gyroscopic rate ``w`` (rad/s) of the last step; its sign and whether it
+            was non-zero drive the hysteresis.
+        obstacle: ``(N,)`` the obstacle that acted on each AUV at the last step, or -1.
+    """
+
+    twin_active: np.ndarray
+    twin_pose: np.ndarray
+    twin_twist: np.ndarray
+    twin_clear_time: np.ndarray
+    gyro_rate: np.ndarray
+    obstacle: np.ndarray
+
+    @classmethod
+    def initial(cls, n: int) -> ControllerMemory:
+        """No twins, no avoidance."""
+        return cls(
+            np.zeros(n, dtype=bool),
+            np.broadcast_to(np.eye(4), (n, 4, 4)).copy(),
+            np.zeros((n, 6)),
+            np.zeros(n),
+            np.zeros(n),
+            np.full(n, -1, dtype=np.int64),
+        )
+
+
 class ConsensusGyroPolicy:
-    """The paper's reference controller (SPEC sections 6-8) as a policy: ``wrench = policy(state)``.
+    """The paper's reference controller as a policy: ``wrench = policy(state)``.
 
     Args:
-        scenario: gives the formation, the control step and the default controller settings.
+        scenario: gives the formation, the control step, the vehicle's wrench limits, the sensing noise
+            levels (a sensor specification the controller may know) and the default controller settings.
         config: controller settings; the scenario's ``[controller]`` by default.
         model: the vehicle model the controller inverts; by default the scenario's
             ``controller_model`` (the paper's linear model of its vehicle, with any ``[disturbance]``
             model errors).
 
+    The virtual twin (paper sec. 4.3): created with the AUV's perceived pose and twist when the AUV comes
+    within detection range of an obstacle; flown by the consensus law on the controller's model, under
+    the vehicle's wrench limits (the twin is what the AUV could do); retired once the AUV is out of
+    detection range of every obstacle and back on its twin: ``|log(g_twin^-1 g_i)|`` and ``|xi_i -
+    xi_twin|`` below ``twin_pose_tolerance`` and ``twin_twist_tolerance`` plus ``twin_noise_margin``
+    times the RMS norm that the scenario's sensing noise gives those errors (the tolerances alone
+    without noise), after at least ``twin_dwell`` seconds out of range (noise makes the range test
+    flicker at its edge), or, whatever the errors, ``twin_timeout`` seconds after it left the range.
+
     After each call, :attr:`diagnostics` holds what the controller did: ``twin_active``, ``avoiding``,
-    ``gyro_rate`` (rad/s), ``obstacle`` (acting obstacle or -1), ``twin_pose``, ``twin_twist``.
+    ``gyro_rate`` (rad/s), ``obstacle`` (acting obstacle or -1), ``twin_pose``, ``twin_twist`` (the twins
+    the wrench was computed against, before they advance).
     """
 
     name = "consensus_gyro"
@@ -132,21 +182,46 @@ class ConsensusGyroPolicy:
         self._slots_inv = lie.se3_inv(self._slots)
         self._weights = np.ascontiguousarray(formation.weights)
         self._axes = np.array(PLANES[self.config.avoidance_plane], dtype=np.int64)
+        noise = scenario.disturbance
+        margin = self.config.twin_noise_margin
+        #: the twin-retirement tolerances in force (pose: m and rad, twist: rad/s and m/s)
+        self.twin_tolerances = (
+            self.config.twin_pose_tolerance + margin * math.sqrt(3.0) * noise.position_noise,
+            self.config.twin_twist_tolerance
+            + margin * math.sqrt(3.0 * (noise.velocity_noise**2 + noise.angular_rate_noise**2)),
+        )
         self.reset()
 
-    # ---- state ----------------------------------------------------------------------------------
+    # ---- the stateful wrapper -------------------------------------------------------------------
     def reset(self, state: FleetState | None = None) -> None:
         """Forget twins and hysteresis; ``state`` is accepted for the policy protocol and unused."""
-        n = self.n
-        self._twin_active = np.zeros(n, dtype=bool)
-        self._twin_pose = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
-        self._twin_twist = np.zeros((n, 6))
-        self._was_avoiding = np.zeros(n, dtype=bool)
-        self._last_sign = np.zeros(n)
-        self._last_obstacle = np.full(n, -1, dtype=np.int64)
+        self.memory = ControllerMemory.initial(self.n)
         self.diagnostics: dict[str, np.ndarray] = {}
 
     def __call__(self, state: FleetState) -> np.ndarray:
+        """The wrench for ``state``; advances the policy's memory by one control step."""
+        wrench, self.memory, twins = self._act(state, self.memory)
+        self.diagnostics = {
+            "twin_active": self.memory.twin_active.copy(),
+            "avoiding": self.memory.gyro_rate != 0.0,
+            "gyro_rate": self.memory.gyro_rate.copy(),
+            "obstacle": self.memory.obstacle.copy(),
+            "twin_pose": twins[0],
+            "twin_twist": twins[1],
+        }
+        return wrench
+
+    def peek(self, state: FleetState) -> np.ndarray:
+        """The wrench the policy would command for ``state`` now, without advancing its memory."""
+        return self.act(state, self.memory)[0]
+
+    # ---- the law --------------------------------------------------------------------------------
+    def act(self, state: FleetState, memory: ControllerMemory) -> tuple[np.ndarray, ControllerMemory]:
+        """``(wrench (N, 6), next memory)`` for ``state`` (what the AUVs perceive) and ``memory``; pure."""
+        wrench, memory, _ = self._act(state, memory)
+        return wrench, memory
+
+    def _act(self, state: FleetState, memory: ControllerMemory):
         cfg = self.config
         pose = np.ascontiguousarray(state.pose, dtype=np.float64)
         twist = np.ascontiguousarray(state.twist, dtype=np.float64)
@@ -175,9 +250,9 @@ class ConsensusGyroPolicy:
                 cfg.hysteresis,
                 cfg.hysteresis_angle,
                 cfg.obstacle_velocity == "relative",
-                self._was_avoiding,
-                self._last_sign,
-                self._last_obstacle,
+                memory.gyro_rate != 0.0,
+                np.sign(memory.gyro_rate),
+                memory.obstacle,
                 extra,
                 rate,
                 obstacle,
@@ -189,21 +264,21 @@ class ConsensusGyroPolicy:
             a0, a1 = 3 + self._axes[0], 3 + self._axes[1]
             extra[:, a0] -= agent_rate * twist[:, a1]
             extra[:, a1] += agent_rate * twist[:, a0]
-        avoiding = rate != 0.0
-        self._was_avoiding = avoiding
-        self._last_sign = np.sign(rate)
-        self._last_obstacle = obstacle
+        twin_active = memory.twin_active.copy()
+        twin_pose = memory.twin_pose.copy()
+        twin_twist = memory.twin_twist.copy()
+        clear_time = memory.twin_clear_time.copy()
         if cfg.virtual_twin:
-            self._update_twins(pose, twist, detected)
+            self._update_twins(pose, twist, detected, twin_active, twin_pose, twin_twist, clear_time)
         wrench = np.empty((n, 6))
         twin_wrench = np.zeros((n, 6))
         m = self.model
         consensus_kernel(
             pose,
             twist,
-            self._twin_active,
-            self._twin_pose,
-            self._twin_twist,
+            twin_active,
+            twin_pose,
+            twin_twist,
             self._slots,
             self._slots_inv,
             self._weights,
@@ -217,43 +292,41 @@ class ConsensusGyroPolicy:
             wrench,
             twin_wrench,
         )
-        self.diagnostics = {
-            "twin_active": self._twin_active.copy(),
-            "avoiding": avoiding,
-            "gyro_rate": rate,
-            "obstacle": obstacle,
-            "twin_pose": self._twin_pose.copy(),
-            "twin_twist": self._twin_twist.copy(),
-        }
-        if self._twin_active.any():  # the twins live in the controller: advance them on its model
-            active = self._twin_active
-            self._twin_pose[active], self._twin_twist[active] = rkmk4_step(
-                self._twin_pose[active],
-                self._twin_twist[active],
-                twin_wrench[active],
+        twins = (twin_pose.copy(), twin_twist.copy())
+        if twin_active.any():  # the twins live in the controller: advance them on its model
+            scn = self.scenario
+            applied = saturate(twin_wrench[twin_active], scn.vehicle)  # the vehicle's limits
+            twin_pose[twin_active], twin_twist[twin_active] = rkmk4_step(
+                twin_pose[twin_active],
+                twin_twist[twin_active],
+                applied,
                 m,
-                self.scenario.physics_dt,
-                substeps=self.scenario.substeps,
+                scn.physics_dt,
+                substeps=scn.substeps,
             )
-        return wrench
+        return wrench, ControllerMemory(twin_active, twin_pose, twin_twist, clear_time, rate, obstacle), twins
 
-    # ---- the virtual twin (SPEC section 8) ------------------------------------------------------
-    def _update_twins(self, pose: np.ndarray, twist: np.ndarray, detected: np.ndarray) -> None:
-        """Create a twin on detection; retire it once clear of obstacles and back on the twin."""
-        new = detected & ~self._twin_active
-        if new.any():
-            self._twin_pose[new] = pose[new]
-            self._twin_twist[new] = twist[new]
-            self._twin_active |= new
-        ending = self._twin_active & ~detected
+    # ---- the virtual twin (paper sec. 4.3) ------------------------------------------------------
+    def _update_twins(self, pose, twist, detected, active, twin_pose, twin_twist, clear_time) -> None:
+        """Create a twin on detection; retire it once clear of obstacles and back on the twin (within
+        the noise-aware tolerances), or ``twin_timeout`` s after clearing. Updates the arrays in place."""
+        new = detected & ~active
+        twin_pose[new] = pose[new]
+        twin_twist[new] = twist[new]
+        active |= new
+        clear_time[detected | ~active] = 0.0
+        ending = active & ~detected
         if ending.any():
             idx = np.flatnonzero(ending)
-            pose_err = np.linalg.norm(lie.se3_log(lie.se3_inv(self._twin_pose[idx]) @ pose[idx]), axis=-1)
-            twist_err = np.linalg.norm(twist[idx] - self._twin_twist[idx], axis=-1)
-            done = (pose_err < self.config.twin_pose_tolerance) & (
-                twist_err < self.config.twin_twist_tolerance
-            )
-            self._twin_active[idx[done]] = False
+            clear_time[idx] += self.scenario.control_dt
+            pose_err = np.linalg.norm(lie.se3_log(lie.se3_inv(twin_pose[idx]) @ pose[idx]), axis=-1)
+            twist_err = np.linalg.norm(twist[idx] - twin_twist[idx], axis=-1)
+            pose_tol, twist_tol = self.twin_tolerances
+            clear = clear_time[idx]
+            back = (pose_err < pose_tol) & (twist_err < twist_tol) & (clear >= self.config.twin_dwell - 1e-9)
+            done = back | (clear > self.config.twin_timeout)
+            active[idx[done]] = False
+            clear_time[idx[done]] = 0.0
 
     # ---- inter-agent avoidance (paper sec. 4.2, off by default) ---------------------------------
     def _inter_agent_rates(self, pose: np.ndarray, twist: np.ndarray) -> np.ndarray:

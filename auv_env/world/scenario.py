@@ -68,6 +68,12 @@ class ControllerConfig:
             the paper's simulations).
         twin_pose_tolerance: ``|log(g_twin^-1 g_i)|`` below which the AUV has rejoined its twin.
         twin_twist_tolerance: ``|xi_i - xi_twin|`` below which the AUV has rejoined its twin.
+        twin_noise_margin: with sensing noise, both tolerances grow by this many times the RMS norm
+            the noise gives the perceived errors (``sqrt(3)`` times the noise levels), so that a twin
+            retires when the AUV is back on it as far as the AUV can tell.
+        twin_dwell: seconds an AUV must have been out of detection range before its twin may retire
+            (sensing noise makes the range test flicker at its edge).
+        twin_timeout: seconds out of detection range after which a twin retires whatever the errors.
     """
 
     k1: float = 1.5
@@ -84,6 +90,9 @@ class ControllerConfig:
     inter_agent_avoidance: bool = False
     twin_pose_tolerance: float = 1e-3
     twin_twist_tolerance: float = 1e-3
+    twin_noise_margin: float = 3.0
+    twin_dwell: float = 1.0
+    twin_timeout: float = 20.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -94,6 +103,7 @@ class ControllerConfig:
             "safety_radius",
             "twin_pose_tolerance",
             "twin_twist_tolerance",
+            "twin_timeout",
         ):
             value = getattr(self, name)
             if (
@@ -102,7 +112,7 @@ class ControllerConfig:
                 or not (math.isfinite(value) and value > 0)
             ):
                 raise ScenarioError(f"controller.{name}: expected a positive finite number, got {value!r}")
-        for name in ("bracket_weight", "hysteresis", "hysteresis_angle"):
+        for name in ("bracket_weight", "hysteresis", "hysteresis_angle", "twin_noise_margin", "twin_dwell"):
             value = getattr(self, name)
             if (
                 isinstance(value, bool)
