@@ -11,12 +11,13 @@ __all__ = ["main"]
 
 
 def _cmd_scenarios(args) -> int:
-    from auv_env.world.scenario import builtin_scenarios
+    from auv_env.world.registry import GENERATED, builtin_scenarios
 
     scenarios = builtin_scenarios()
     width = max(map(len, scenarios))
     for name, description in scenarios.items():
-        print(f"{name:<{width}}  {description}")
+        kind = " (generated: a new draw per seed)" if name in GENERATED else ""
+        print(f"{name:<{width}}  {description}{kind}")
     return 0
 
 
@@ -26,7 +27,12 @@ def _cmd_simulate(args) -> int:
 
     out = Path(args.out if args.out is not None else Path("runs") / Path(args.scenario).stem)
     rollout = simulate(
-        args.scenario, policy=args.policy, duration=args.duration, progress=not args.quiet, overrides=args.set
+        args.scenario,
+        policy=args.policy,
+        duration=args.duration,
+        progress=not args.quiet,
+        overrides=args.set,
+        seed=args.seed,
     )
     rollout.save(out)
     metrics = rollout_metrics(rollout)
@@ -88,8 +94,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)
     p = sub.add_parser("simulate", help="simulate a scenario; write rollout.npz, metrics.json and figures")
-    p.add_argument("scenario", help="a built-in scenario name or a path to a .toml file")
+    p.add_argument("scenario", help="a scenario name (see `auv-env scenarios`) or a path to a .toml file")
     p.add_argument("--policy", default="consensus_gyro", help="consensus_gyro (default) or none (free drift)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seeds a generated scenario's draw, then the disturbances (default 0), as env.reset(seed=...)",
+    )
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     p.add_argument("--out", default=None, help="output directory (default: runs/SCENARIO)")
     _add_overrides(p, "override a scenario key, e.g. --set controller.k1=0.5 (repeatable)")

@@ -67,23 +67,9 @@ def load_policy(spec: str) -> EvalPolicy:
     return EvalPolicy(f"{kind}:{path.stem}", kind, PPO.load(path, device="cpu"), beta)
 
 
-def field_arguments(scenario: str) -> tuple[str, dict]:
-    """``random_field`` and ``random_field_disturbed`` (random fields with ``multi_obstacle_disturbed``'s
-    vehicle and disturbances) as env arguments; other names pass through."""
-    if scenario == "random_field":
-        return "random_field", {"random_field": {"n_auvs": 3}}
-    if scenario == "random_field_disturbed":
-        raw = auv_env.load_scenario("multi_obstacle_disturbed").raw
-        return "random_field", {
-            "random_field": {"n_auvs": 3, "vehicle": raw["vehicle"], "disturbance": raw["disturbance"]}
-        }
-    return scenario, {}
-
-
 def run_episode(policy: EvalPolicy, scenario: str, seed: int) -> dict:
     """One episode from ``reset(seed=seed)``; returns the per-episode metrics above."""
-    name, kwargs = field_arguments(scenario)
-    env = auv_env.parallel_env(name, **kwargs)
+    env = auv_env.parallel_env(scenario)
     obs, infos = env.reset(seed=seed)
     agents = env.possible_agents
     scale = env.action_scale

@@ -67,8 +67,11 @@ class ResidualVecEnv(InProcessVecEnv):
         if self.plain:
             return
         for e in episodes:
-            wrench = self._policies[e](self.fleet.perceived_state(int(e)))
-            self._base[e] = np.clip(wrench / self._scale, -1.0, 1.0)
+            self._base[e] = self._normalised(self._policies[e](self.fleet.perceived_state(int(e))))
+
+    def _normalised(self, wrench: np.ndarray) -> np.ndarray:
+        """A wrench ``(N, 6)`` as the env's normalised action, clipped to [-1, 1]."""
+        return np.clip(wrench / self._scale, -1.0, 1.0)
 
     def _with_base(self, obs: np.ndarray) -> np.ndarray:
         if self.plain:
@@ -105,15 +108,14 @@ class ResidualVecEnv(InProcessVecEnv):
         obs, rewards, dones, infos = self.inner.step_wait()
         n = self.fleet.n_auvs
         if not self.plain:
-            ended = sorted(self.inner.last_step.final_obs)
-            for e in ended:  # the episode restarted: so does its controller (twins, hysteresis)
-                self._policies[e].reset()
-            # terminal observations need the base of the final state: the controller saw it last step
-            for e in ended:
+            final = self.inner.last_step.final_perceived
+            for e in sorted(final):
+                # PPO bootstraps truncated episodes from the terminal observation: its base is the
+                # controller's action for the final state, asked without advancing its twins
+                base = self._normalised(self._policies[e].peek(final[e])).astype(np.float32)
                 for i in range(n):
                     info = infos[e * n + i]
-                    info["terminal_observation"] = np.concatenate(
-                        [info["terminal_observation"], self._base[e, i].astype(np.float32)]
-                    )
+                    info["terminal_observation"] = np.concatenate([info["terminal_observation"], base[i]])
+                self._policies[e].reset()  # the episode restarted: so does its controller
             self._base_actions(range(self.fleet.n_episodes))
         return self._with_base(obs), rewards, dones, infos

@@ -66,7 +66,7 @@ def _disturbed_defaults() -> dict:
 GENERATED: dict[str, GeneratedScenario] = {
     "random_field": GeneratedScenario(
         "random_field",
-        "random formation crossing a field of spheres, some moving (a new draw every episode)",
+        "random formation crossing a field of spheres, some moving",
         _field_defaults,
     ),
     "random_field_disturbed": GeneratedScenario(

@@ -1,0 +1,76 @@
+"""Policies that try to game the env's reward, and the driver that scores them against the reference.
+
+A reward is only right if its optimum is the task: no policy that ends the episode, idles or wrecks the
+formation may score better than the paper's controller. ``tests/test_reward.py`` asserts this on every
+registered scenario and ``benchmarks/reward_ranking.py`` prints the table.
+
+Each gaming policy maps what the AUVs perceive (a :class:`~auv_env.world.state.FleetState`) to
+*normalised* actions ``(N, 6)`` in ``[-1, 1]``, body ``(tau, u)`` order, as the env takes them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from auv_env.world.state import FleetState
+from baselines.consensus_gyro import ConsensusGyroPolicy
+
+__all__ = ["GAMING_POLICIES", "episode_return"]
+
+
+def _constant(axis: int, sign: float):
+    def policy(state: FleetState, rng) -> np.ndarray:
+        a = np.zeros((state.pose.shape[0], 6))
+        a[:, axis] = sign
+        return a
+
+    return policy
+
+
+def _random(state: FleetState, rng) -> np.ndarray:
+    return rng.uniform(-1.0, 1.0, (state.pose.shape[0], 6))
+
+
+def _ram(state: FleetState, rng) -> np.ndarray:
+    """AUVs 0 and 1 thrust at full force straight at each other; the others stay still."""
+    a = np.zeros((state.pose.shape[0], 6))
+    x = state.pose[:, :3, 3]
+    for i, j in ((0, 1), (1, 0)):
+        toward = state.pose[i, :3, :3].T @ (x[j] - x[i])  # in AUV i's body frame
+        a[i, 3:] = toward / max(np.abs(toward).max(), 1e-12)
+    return a
+
+
+#: Name -> ``policy(perceived_state, rng) -> normalised actions (N, 6)``.
+GAMING_POLICIES = {
+    "full surge": _constant(3, 1.0),
+    "full reverse": _constant(3, -1.0),
+    "full spin": _constant(2, 1.0),
+    "zero action": _constant(0, 0.0),
+    "ram AUVs 1 and 2": _ram,
+    "random": _random,
+}
+
+
+def episode_return(scenario, policy: str, seed: int = 0, **env_kwargs) -> dict:
+    """One episode of ``auv_formation_v1`` from ``reset(seed=seed)`` under ``policy`` (``"reference"``
+    or a :data:`GAMING_POLICIES` name): the mean per-agent return, the steps taken and why it ended."""
+    from auv_env.env.parallel import AUVFormationParallelEnv
+
+    env = AUVFormationParallelEnv(scenario, **env_kwargs)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    reference = ConsensusGyroPolicy(env.scenario) if policy == "reference" else None
+    act = None if reference is not None else GAMING_POLICIES[policy]
+    total, steps, terminated = 0.0, 0, False
+    while env.agents:
+        state = env.perceived_state()
+        if reference is not None:
+            action = np.clip(reference(state) / env.action_scale, -1.0, 1.0)
+        else:
+            action = act(state, rng)
+        _, rewards, terms, _, _ = env.step({a: action[i] for i, a in enumerate(env.possible_agents)})
+        total += float(np.mean(list(rewards.values())))
+        steps += 1
+        terminated = any(terms.values())
+    return {"return": total, "steps": steps, "terminated": terminated}
