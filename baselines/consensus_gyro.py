@@ -322,9 +322,9 @@ class ConsensusGyroPolicy:
             pose_err = np.linalg.norm(lie.se3_log(lie.se3_inv(twin_pose[idx]) @ pose[idx]), axis=-1)
             twist_err = np.linalg.norm(twist[idx] - twin_twist[idx], axis=-1)
             pose_tol, twist_tol = self.twin_tolerances
-            clear = clear_time[idx]
-            back = (pose_err < pose_tol) & (twist_err < twist_tol) & (clear >= self.config.twin_dwell - 1e-9)
-            done = back | (clear > self.config.twin_timeout)
+            clear = clear_time[idx] + 1e-9  # whole control steps, summed with round-off
+            back = (pose_err < pose_tol) & (twist_err < twist_tol) & (clear >= self.config.twin_dwell)
+            done = back | (clear >= self.config.twin_timeout)
             active[idx[done]] = False
             clear_time[idx[done]] = 0.0
 

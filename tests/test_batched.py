@@ -41,10 +41,14 @@ def test_episode_e_reproduces_a_single_env_step_for_step(n_episodes, field):
             if not env.agents:  # both restart; the batch reports the last observation apart
                 ended += 1
                 assert np.array_equal(result.final_obs[e], np.stack(list(o.values())))
+                seen, final = env.perceived_state(), result.final_perceived[e]  # before the restart
+                assert final.t == seen.t > 0
+                assert np.array_equal(final.pose, seen.pose) and np.array_equal(final.twist, seen.twist)
                 o, _ = env.reset()
             assert np.abs(fleet.pose[e] - env.fleet_state().pose).max() < 1e-9
             assert np.array_equal(result.obs[e], np.stack(list(o.values())))
     assert ended >= 2 * n_episodes
+    assert set(result.final_perceived) == set(result.final_obs)
 
 
 def test_reset_of_a_subset_leaves_the_others():

@@ -102,6 +102,38 @@ def test_zero_residual_flies_the_reference_policy_exactly(scenario):
     assert np.abs(np.array(poses) - reference.pose[:500]).max() < 1e-9
 
 
+def test_the_terminal_observation_carries_the_base_action_of_the_final_state():
+    from baselines import ConsensusGyroPolicy
+    from training.residual import ResidualVecEnv
+
+    venv = ResidualVecEnv("multi_obstacle_disturbed", 1, max_cycles=5)
+    venv.seed(3)
+    obs = venv.reset()
+    mirror = ConsensusGyroPolicy(venv.fleet.scenario)  # the reference, fed what the wrapper's is fed
+    scale = venv.fleet.action_scale
+    base = np.clip(mirror(venv.fleet.perceived_state(0)) / scale, -1, 1)
+    np.testing.assert_array_equal(obs[:, -6:], base.astype(np.float32))
+    for _ in range(5):
+        previous = base
+        obs, _, dones, infos = venv.step(np.zeros((3, 6), np.float32))
+        if dones[0]:
+            break
+        base = np.clip(mirror(venv.fleet.perceived_state(0)) / scale, -1, 1)
+        np.testing.assert_array_equal(obs[:, -6:], base.astype(np.float32))
+    assert dones.all() and all(i["TimeLimit.truncated"] for i in infos)
+    final = venv.inner.last_step.final_perceived[0]
+    assert final.t == pytest.approx(0.5)  # the final state, not the restarted one
+    expected = np.clip(mirror.peek(final) / scale, -1, 1).astype(np.float32)
+    for i, info in enumerate(infos):
+        np.testing.assert_array_equal(info["terminal_observation"][-6:], expected[i])
+    assert not np.array_equal(expected, previous.astype(np.float32))  # v0 carried the previous step's
+    # the restarted episode's base comes from a reset controller on the new first state
+    fresh = ConsensusGyroPolicy(venv.fleet.scenario)
+    np.testing.assert_array_equal(
+        obs[:, -6:], np.clip(fresh(venv.fleet.perceived_state(0)) / scale, -1, 1).astype(np.float32)
+    )
+
+
 def test_applied_action_is_the_clipped_sum_and_plain_has_no_base():
     from auv_env.env.batched import BatchedFleet
     from training.residual import ResidualVecEnv

@@ -12,7 +12,9 @@ SCENARIOS = sorted(auv_env.builtin_scenarios())
 
 def test_every_registered_scenario_is_ranked():
     # the paper's three, their disturbed variants, and the generated families
-    assert {"formation", "multi_obstacle_disturbed", "random_field", "random_field_disturbed"} <= set(SCENARIOS)
+    assert {"formation", "multi_obstacle_disturbed", "random_field", "random_field_disturbed"} <= set(
+        SCENARIOS
+    )
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -1,0 +1,130 @@
+"""The ecosystems' conventions: PettingZoo's module and max_cycles, info keys, deprecations, TorchRL."""
+
+import warnings
+
+import gymnasium
+import numpy as np
+import pytest
+from pettingzoo.test import max_cycles_test
+from pettingzoo.utils.deprecated_module import DeprecatedEnv
+
+import auv_env
+from auv_env.env.batched import BatchedFleet
+from auv_env.env.parallel import INFO_KEYS
+from auv_env.envs import auv_formation_v1
+
+
+def zero(env):
+    return {a: np.zeros(6, dtype=np.float32) for a in env.agents}
+
+
+def test_pettingzoo_max_cycles_test():
+    max_cycles_test(auv_formation_v1)
+
+
+def test_the_module_has_env_parallel_env_and_raw_env():
+    from pettingzoo import AECEnv, ParallelEnv
+
+    assert isinstance(auv_formation_v1.parallel_env(), ParallelEnv)
+    assert isinstance(auv_formation_v1.raw_env(), AECEnv)
+    wrapped = auv_formation_v1.env(scenario="formation", max_cycles=2)
+    wrapped.reset(seed=0)
+    assert wrapped.unwrapped.metadata["name"] == "auv_formation_v1"
+
+
+def test_v0_is_removed_with_an_error_naming_v1():
+    from auv_env.envs import auv_formation_v0
+
+    for make in (auv_formation_v0.env, auv_formation_v0.parallel_env, auv_formation_v0.raw_env):
+        with pytest.raises(DeprecatedEnv, match="auv_formation_v1"):
+            make()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        with pytest.raises(gymnasium.error.DeprecatedEnv, match="AUVFormation-v1"):
+            gymnasium.make("auv_env/AUVFormation-v0")
+
+
+@pytest.mark.parametrize("scenario", ["multi_obstacle", "formation_disturbed", "random_field"])
+def test_reset_and_step_infos_have_the_same_keys(scenario):
+    env = auv_env.parallel_env(scenario, max_cycles=2)
+    _, infos = env.reset(seed=0)
+    for a in env.possible_agents:
+        assert tuple(infos[a]) == INFO_KEYS
+    while env.agents:
+        _, _, _, _, infos = env.step(zero(env))
+        for a in env.possible_agents:
+            assert tuple(infos[a]) == INFO_KEYS
+    genv = gymnasium.make("auv_env/AUVFormation-v1", scenario=scenario, max_cycles=1)
+    _, info = genv.reset(seed=0)
+    _, _, _, _, step_info = genv.step(np.zeros(genv.action_space.shape, dtype=np.float32))
+    assert set(info) == set(step_info)
+
+
+def test_time_limit_truncated_is_set_on_the_truncating_step_only():
+    env = auv_env.parallel_env("multi_obstacle", max_cycles=3)
+    env.reset(seed=0)
+    flags = []
+    while env.agents:
+        _, _, terms, truncs, infos = env.step(zero(env))
+        flags.append([infos[a]["TimeLimit.truncated"] for a in env.possible_agents])
+        assert not any(terms.values())
+    assert flags == [[False] * 3, [False] * 3, [True] * 3] and all(truncs.values())
+    # a terminated episode is not truncated
+    env = auv_env.parallel_env("formation")
+    env.reset(seed=0)
+    surge = {a: np.array([0, 0, 0, 1, 0, 0], dtype=np.float32) for a in env.possible_agents}
+    while env.agents:
+        _, _, terms, truncs, infos = env.step(surge)
+    assert all(terms.values()) and not any(truncs.values()) and not infos["auv_0"]["TimeLimit.truncated"]
+
+
+def test_max_cycles_and_duration_set_the_episode_length():
+    assert auv_env.parallel_env("multi_obstacle").max_cycles == 500
+    assert auv_env.parallel_env("multi_obstacle", max_cycles=25).max_cycles == 25
+    assert auv_env.parallel_env("multi_obstacle", duration=2.5).max_cycles == 25
+    assert auv_env.parallel_env("multi_obstacle", duration=2.5, max_cycles=25).max_cycles == 25
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(max_cycles=0), "max_cycles must be an integer >= 1"),
+        (dict(max_cycles=-3), "max_cycles must be an integer >= 1"),
+        (dict(max_cycles=2.5), "max_cycles must be an integer >= 1"),
+        (dict(max_cycles=True), "max_cycles must be an integer >= 1"),
+        (dict(max_cycles="25"), "max_cycles must be an integer >= 1"),
+        (dict(duration=0.25), "not a whole number of control steps"),
+        (dict(duration=float("nan")), "duration must be a positive number"),
+        (dict(duration=2.0, max_cycles=25), "conflict"),
+    ],
+)
+def test_bad_episode_lengths_are_named(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        auv_env.parallel_env("multi_obstacle", **kwargs)
+    with pytest.raises(ValueError, match=message):
+        BatchedFleet("multi_obstacle", 2, **kwargs)
+
+
+def test_render_takes_a_positional_mode():
+    env = auv_env.parallel_env("multi_obstacle", render_mode="rgb_array", max_cycles=2)
+    env.reset(seed=0)
+    frame = env.render("rgb_array")  # RLlib's ParallelPettingZooEnv passes the mode
+    assert frame.ndim == 3 and frame.dtype == np.uint8
+    with pytest.warns(UserWarning, match="ignored"):
+        other = env.render("human")
+    assert other.shape == frame.shape
+
+
+def test_torchrl_pettingzoo_wrapper_checks_specs_and_rolls_out():
+    torchrl = pytest.importorskip("torchrl")
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+    from torchrl.envs.utils import check_env_specs
+
+    del torchrl
+    env = PettingZooWrapper(
+        env=auv_env.parallel_env("multi_obstacle_disturbed", max_cycles=10), return_state=True, use_mask=False
+    )
+    check_env_specs(env)
+    rollout = env.rollout(25, break_when_any_done=False)  # crosses two time limits and their resets
+    assert rollout["next", "auv", "reward"].shape == (25, 3, 1)
+    assert rollout["next", "auv", "truncated"].sum() == 2 * 3
