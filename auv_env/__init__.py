@@ -1,6 +1,6 @@
 """auv-env: multi-AUV formation control and gyroscopic obstacle avoidance on SE(3).
 
-Public surface (SPEC section 11)::
+Public surface (design section 11)::
 
     import auv_env
     scn = auv_env.load_scenario("multi_obstacle")           # or a path to a .toml file

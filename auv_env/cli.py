@@ -1,4 +1,4 @@
-"""The ``auv-env`` command line (SPEC section 11)."""
+"""The ``auv-env`` command line (design section 11)."""
 
 from __future__ import annotations
 

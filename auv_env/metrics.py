@@ -1,4 +1,4 @@
-"""Metrics of SPEC section 10, shared by the envs, the reports and the benchmarks.
+"""Metrics of design section 10, shared by the envs, the reports and the benchmarks.
 
 Array functions take any leading time/batch axes; :func:`rollout_metrics` turns a
 :class:`~auv_env.sim.Rollout` into the dictionary written as ``metrics.json``. AUV indices are 0-based
@@ -44,7 +44,7 @@ def fleet_errors_into(pose, twist, pair_i, pair_j, slot_rel_inv, out, work):
 
     ``pose (N, 4, 4)``, ``twist (N, 6)``; ``pair_i, pair_j (P,)`` index the pairs ``i < j`` and
     ``slot_rel_inv (P, 4, 4)`` holds ``gbar_ij^-1``. Formation: ``sum |log(gbar_ij^-1 g_i^-1 g_j)|``;
-    velocity: ``sum |xi_j - Ad(g_ij^-1) xi_i|`` (SPEC section 10). ``work`` is scratch from
+    velocity: ``sum |xi_j - Ad(g_ij^-1) xi_i|`` (design section 10). ``work`` is scratch from
     :func:`fleet_errors_work`.
     """
     mats, vecs = work
@@ -178,7 +178,7 @@ def chattering(active) -> np.ndarray:
 
 
 def rollout_metrics(rollout) -> dict:
-    """The metrics of SPEC section 10 for a rollout, JSON-ready."""
+    """The metrics of design section 10 for a rollout, JSON-ready."""
     scn = rollout.scenario
     n = scn.n_auvs
     err, err_m = formation_error(rollout.pose, scn.formation.slots)

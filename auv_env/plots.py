@@ -1,4 +1,4 @@
-"""The paper's figure set from a rollout (SPEC section 9), written as PNG files.
+"""The paper's figure set from a rollout (design section 9), written as PNG files.
 
 Uses ``matplotlib.figure.Figure`` directly (no pyplot): nothing global changes and no window opens.
 AUVs are labelled 1..N as in the paper.

@@ -3,7 +3,7 @@
 ``advance(state, wrench, scenario)`` is the physics of one control step: the wrench is saturated at
 the vehicle's limits (if it has any), held over ``control_dt`` while RKMK4 takes ``substeps`` steps of
 ``physics_dt``, and the obstacles move on. ``simulate`` closes the loop with a policy and records a
-:class:`Rollout` (the arrays of ``rollout.npz``, SPEC section 11).
+:class:`Rollout` (the arrays of ``rollout.npz``, design section 11).
 """
 
 from __future__ import annotations

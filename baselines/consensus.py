@@ -1,4 +1,4 @@
-"""The paper's consensus formation law on SE(3) (eq. 24-34, signs restored; SPEC section 6).
+"""The paper's consensus formation law on SE(3) (eq. 24-34, signs restored; design section 6).
 
 Transformed ("formation-frame") system: ``gt_i = g_i gbar_i^-1``, ``xit_i = Ad(gbar_i) xi_i``. For each
 neighbour ``k`` of ``i``:
@@ -64,7 +64,7 @@ def consensus_kernel(
     wrench_out,
     twin_wrench_out,
 ):
-    """Wrenches of the real AUVs and of their virtual twins (SPEC sections 6 and 8).
+    """Wrenches of the real AUVs and of their virtual twins (design sections 6 and 8).
 
     Agent ``k`` is represented to its neighbours by its twin while ``twin_active[k]``. A real AUV with an
     active twin tracks the twin alone (weight 1, same slot); every other real AUV and every twin follows

@@ -54,7 +54,7 @@ def gyroscopic_kernel(
     obstacle_out,
     detected_out,
 ):
-    """Gyroscopic body acceleration of each AUV from the nearest triggering obstacle (SPEC section 7).
+    """Gyroscopic body acceleration of each AUV from the nearest triggering obstacle (design section 7).
 
     An AUV that was avoiding keeps a detection range widened by ``hysteresis`` (m) and, against the same
     obstacle, its turning direction and an approach test relaxed by ``hysteresis_angle`` (rad): it turns

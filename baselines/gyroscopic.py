@@ -1,4 +1,4 @@
-"""Gyroscopic obstacle avoidance (paper sec. 4, after Chang & Marsden 2003; SPEC section 7).
+"""Gyroscopic obstacle avoidance (paper sec. 4, after Chang & Marsden 2003; design section 7).
 
 In a plane with coordinates ``(q_1, q_2)``, the gyroscopic force ``S q_dot`` with
 ``S = [[0, -w], [w, 0]]`` is orthogonal to ``q_dot``: it does no work and only turns the velocity. Its

@@ -1,4 +1,4 @@
-"""The paper's point agent in the plane (sec. 4.1; SPEC section 7): potential, dissipation, gyroscope.
+"""The paper's point agent in the plane (sec. 4.1; design section 7): potential, dissipation, gyroscope.
 
     q_ddot = -grad V - D q_dot + S(q, q_dot) q_dot,   V = |q - q_T|^2 / 2,   D = 2 I
 

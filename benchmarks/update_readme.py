@@ -1,5 +1,8 @@
-"""Re-run the benchmarks and the ablation and rewrite their tables in README.md between the markers
-``<!-- BEGIN name -->`` and ``<!-- END name -->``. Run: ``python benchmarks/update_readme.py``."""
+"""Re-run the benchmarks, the ablation and the reward ranking and rewrite their tables in README.md
+between the markers ``<!-- BEGIN name -->`` and ``<!-- END name -->``.
+
+Run: ``python benchmarks/update_readme.py [SECTION ...]`` (all sections by default; the env and batch
+benchmarks need ``pip install -e ".[bench]"``)."""
 
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ import bench_batched  # noqa: E402
 import bench_core  # noqa: E402
 import bench_env  # noqa: E402
 import bench_sim  # noqa: E402
+import reward_ranking  # noqa: E402
 import scaling  # noqa: E402
 
 README = Path(__file__).resolve().parent.parent / "README.md"
@@ -45,19 +49,33 @@ def replace(text: str, name: str, body: str) -> str:
     return pattern.sub(lambda m: m.group(1) + body.rstrip("\n") + "\n" + m.group(2), text)
 
 
-def main() -> None:
+def _scaling() -> str:
+    out = captured(lambda argv: scaling.main(["--plot", str(README.parent / "docs/figures/scaling.png")]))
+    return out.split("\nwrote")[0].strip()
+
+
+SECTIONS = {
+    "ablation": ablation.table,
+    "reward_ranking": reward_ranking.table,
+    "bench_core": lambda: as_markdown(captured(bench_core.main)),
+    "bench_sim": lambda: as_markdown(captured(bench_sim.main)),
+    "bench_env": lambda: as_markdown(captured(bench_env.main)),
+    "bench_batched": lambda: as_markdown(captured(bench_batched.main)),
+    "scaling": _scaling,
+}
+
+
+def main(argv=None) -> None:
+    names = (sys.argv[1:] if argv is None else argv) or list(SECTIONS)
+    unknown = sorted(set(names) - set(SECTIONS))
+    if unknown:
+        raise SystemExit(f"unknown section(s) {unknown}; sections: {list(SECTIONS)}")
     text = README.read_text()
-    text = replace(text, "ablation", ablation.table())
-    text = replace(text, "bench_core", as_markdown(captured(bench_core.main)))
-    text = replace(text, "bench_sim", as_markdown(captured(bench_sim.main)))
-    text = replace(text, "bench_env", as_markdown(captured(bench_env.main)))
-    text = replace(text, "bench_batched", as_markdown(captured(bench_batched.main)))
-    scaling_text = captured(
-        lambda argv: scaling.main(["--plot", str(README.parent / "docs/figures/scaling.png")])
-    )
-    text = replace(text, "scaling", scaling_text.split("\nwrote")[0].strip())
+    for name in names:
+        print(f"running {name} ...", flush=True)
+        text = replace(text, name, SECTIONS[name]())
     README.write_text(text)
-    print(f"updated {README}")
+    print(f"updated {README}: {', '.join(names)}")
 
 
 if __name__ == "__main__":

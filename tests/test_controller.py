@@ -60,7 +60,7 @@ def test_feedback_linearisation_gives_the_desired_acceleration_exactly():
     policy = ConsensusGyroPolicy(scn)
     wrench = policy(state)
     acc = body_acceleration(state.twist, wrench, scn.vehicle)
-    # recompute the law of SPEC section 6 directly with the public Lie functions
+    # recompute the law of design section 6 directly with the public Lie functions
     slots = scn.formation.slots
     gt = state.pose @ lie.se3_inv(slots)
     xit = lie.Ad_apply(slots, state.twist)

@@ -1,4 +1,4 @@
-"""SO(3)/SE(3): accuracy at every angle, the identities of SPEC section 2, and two independent oracles."""
+"""SO(3)/SE(3): accuracy at every angle, the identities of design section 2, and two independent oracles."""
 
 import numpy as np
 import pytest

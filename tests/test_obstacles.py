@@ -1,4 +1,4 @@
-"""Obstacle geometry: 3D clearance and the in-plane section of SPEC section 7, with its edge cases."""
+"""Obstacle geometry: 3D clearance and the in-plane section of design section 7, with its edge cases."""
 
 import numpy as np
 import pytest

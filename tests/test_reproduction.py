@@ -1,4 +1,4 @@
-"""The paper reproduced: one test per claim of SPEC section 9, each tolerance stated where it is used.
+"""The paper reproduced: one test per claim of design section 9, each tolerance stated where it is used.
 
 AUV numbers in the claims are the paper's (1-based); array indices are 0-based.
 """

@@ -6,7 +6,7 @@ Policies: ``reference`` (the paper's controller), ``residual:PATH`` (reference +
 state). Per episode:
 
 * ``success``: reached the duration with no collision and a final formation error below 0.5;
-* ``rms_formation_error``: RMS of the formation error (SPEC section 10) from t = 10 s on;
+* ``rms_formation_error``: RMS of the formation error (design section 10) from t = 10 s on;
 * ``time_to_formation``: first time after which the formation error stays below 0.5 (s; NaN if never);
 * ``min_clearance``: smallest 3D clearance to any obstacle (m);
 * ``collisions``: 1 if the episode ended in a collision;

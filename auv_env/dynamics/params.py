@@ -1,4 +1,4 @@
-"""Vehicle parameters: a frozen, validated dataclass (SPEC section 3).
+"""Vehicle parameters: a frozen, validated dataclass (design section 3).
 
 Generalised inertia ``I = blockdiag(J, M)`` in the ``(Omega, v)`` order, with ``J`` the rigid-body plus
 added moment of inertia (kg m^2) and ``M`` the rigid mass plus added mass (kg), both in the body frame
@@ -123,7 +123,7 @@ class VehicleParams:
 
     @classmethod
     def paper(cls, **overrides) -> VehicleParams:
-        """The paper's vehicle (its ref. [30]): SPEC section 3's ``J``, ``M`` and ``D``."""
+        """The paper's vehicle (its ref. [30]): design section 3's ``J``, ``M`` and ``D``."""
         values = dict(
             inertia=[2037.999, 13586.983, 13586.9966],
             mass=[5454.5324, 5454.485, 5454.3],

@@ -1,4 +1,4 @@
-"""Kirchhoff dynamics with damping and the RKMK4 Lie-group integrator (SPEC sections 3-4).
+"""Kirchhoff dynamics with damping and the RKMK4 Lie-group integrator (design sections 3-4).
 
 Equations, body frame, ``(Omega, v)`` order, wrench ``phi = (tau, u)``:
 
@@ -8,8 +8,9 @@ where ``xi_r = (Omega, v - R^T v_c)`` is the twist relative to the water (``v_c`
 current, zero unless given), so the current acts through the damping only. Integration: RKMK4, the
 classical RK4 tableau on ``u`` in the Lie algebra with ``g = g0 exp(u)``. Because ``xi`` is a body
 twist (``g_dot = g hat6(xi)``), ``u_dot = dexp^-1_{-u}(xi) = xi + [u, xi] / 2 + [u, [u, xi]] / 12``:
-SPEC section 4's ``- [u, a] / 2`` is the form for ``g = exp(u) g0`` and spatial twists, and with body
-twists it makes the scheme second order (``test_rkmk4_is_fourth_order_...`` catches it). The
+the textbook ``- [u, a] / 2`` is the form for ``g = exp(u) g0`` and spatial twists (design section
+4), and with body twists it makes the scheme second order (``test_rkmk4_is_fourth_order_...`` catches
+it). The
 wrench, disturbance and current are held constant over a step.
 """
 
@@ -93,7 +94,7 @@ def body_acceleration_into(R, xi, wrench, current, inertia, inertia_inv, damping
 
 @element_kernel
 def inverse_dynamics_into(xi, acceleration, inertia, damping, damping_quad, work, out):
-    """The wrench that gives body acceleration ``acceleration`` in still water (SPEC section 6):
+    """The wrench that gives body acceleration ``acceleration`` in still water (design section 6):
 
     ``out = I a - ad(xi)^T I xi + D(xi) xi``, the exact inverse of :func:`body_acceleration_into`
     with no current. ``work`` is a (3, 6) scratch array.
@@ -416,7 +417,7 @@ def _acceleration_batch(pose, twist, wrench, current, inertia, inertia_inv, damp
 
 
 def body_acceleration(twist, wrench, params: VehicleParams, *, pose=None, current=None) -> np.ndarray:
-    """``xi_dot`` (``(..., 6)``, rad/s^2 and m/s^2) of SPEC section 3; ``pose`` is needed with a current."""
+    """``xi_dot`` (``(..., 6)``, rad/s^2 and m/s^2) of design section 3; ``pose`` is needed with a current."""
     twist = _float_array("twist", twist, (6,))
     wrench = np.broadcast_to(_float_array("wrench", wrench, (6,)), twist.shape)
     batch = twist.shape[:-1]

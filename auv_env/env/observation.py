@@ -13,7 +13,7 @@ formation frame, SI units, twists ``(Omega, v)``:
 
 ``d`` is the in-plane vector to the sphere's section (the controller's avoidance plane, body
 coordinates); the relative velocity is the AUV's velocity minus the obstacle's, in that plane.
-``X_ik`` and ``e_ik`` are SPEC section 6's relative pose and twist in the transformed system (zero
+``X_ik`` and ``e_ik`` are design section 6's relative pose and twist in the transformed system (zero
 when ``i`` and ``k`` sit in their slots with equal velocities). Absent slots are zero, ``present = 0``.
 """
 

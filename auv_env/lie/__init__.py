@@ -1,4 +1,4 @@
-"""Batched, pure SO(3) and SE(3) operations (SPEC section 2).
+"""Batched, pure SO(3) and SE(3) operations (design section 2).
 
 Conventions:
 

@@ -1,6 +1,6 @@
 """Compiled single-element kernels of SO(3) and SE(3): the one copy of every formula.
 
-Conventions (SPEC section 1-2):
+Conventions (design sections 1-2):
 
 * twist ``xi = (Omega, v)``: angular part first, then linear, body frame;
 * pose ``g = [[R, x], [0, 1]]`` with ``R`` body-to-inertial and ``x`` the origin in the inertial frame;

@@ -1,1 +1,1 @@
-"""Built-in scenario files (TOML, the schema of SPEC section 11); list them with ``auv-env scenarios``."""
+"""Built-in scenario files (TOML, the schema of design section 11); list them with ``auv-env scenarios``."""

@@ -1,4 +1,4 @@
-"""Desired formations and communication topologies (SPEC section 5).
+"""Desired formations and communication topologies (design section 5).
 
 A formation is one pose ``gbar_i`` in SE(3) per AUV, relative to a formation frame (``gbar_1 = I`` by
 convention, not enforced); the desired relative pose of ``j`` seen from ``i`` is

@@ -1,4 +1,4 @@
-"""Spherical obstacles in constant-velocity motion, and the AUV-to-obstacle geometry (SPEC section 7).
+"""Spherical obstacles in constant-velocity motion, and the AUV-to-obstacle geometry (design section 7).
 
 Frames: obstacle centres and velocities are inertial (m, m/s). The in-plane geometry is that of the
 plane through an AUV's centre spanned by its body axes ``b1, b2`` (``"horizontal"``, normal ``R e3``) or
@@ -248,7 +248,7 @@ def _raise_for(code: int, what: str) -> None:
 def clearance(positions, centers, radii) -> np.ndarray:
     """3D clearance (m) from AUV centres ``(..., N, 3)`` to sphere surfaces: ``(..., N, K)``.
 
-    Negative inside a sphere; a collision is a clearance below the safety radius (SPEC section 10).
+    Negative inside a sphere; a collision is a clearance below the safety radius (design section 10).
     """
     positions = _shaped("positions", positions, (3,))
     centers, radii = _spheres(centers, radii)
@@ -263,7 +263,8 @@ _PLANE_AXES = {name: np.array(axes, dtype=np.int64) for name, axes in PLANES.ite
 
 
 def plane_sections(pose, centers, radii, plane: str = "horizontal") -> PlaneSection:
-    """In-plane vector ``d`` and distance from each AUV ``(..., N, 4, 4)`` to each sphere, SPEC section 7."""
+    """In-plane vector ``d`` and distance from each AUV ``(..., N, 4, 4)`` to each sphere (design
+    section 7)."""
     axes = _PLANE_AXES.get(plane)
     if axes is None:
         raise ValueError(f"plane must be one of {sorted(PLANES)}, got {plane!r}")

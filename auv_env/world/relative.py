@@ -1,4 +1,4 @@
-"""Formation-frame relative states (SPEC section 6), compiled: shared by the controller and the envs.
+"""Formation-frame relative states (design section 6), compiled: shared by the controller and the envs.
 
 Transformed system: ``gt_i = g_i gbar_i^-1``, ``xit_i = Ad(gbar_i) xi_i``. Seen from ``i``, agent ``k`` is
 at ``X_ik = log(gt_i^-1 gt_k)`` with relative twist ``e_ik = Ad(gt_ik) xit_k - xit_i``; the formation is

@@ -1,4 +1,4 @@
-"""Scenarios: the TOML schema of SPEC section 11, its validation, the built-ins and ``--set`` overrides.
+"""Scenarios: the TOML schema of design section 11, its validation, the built-ins and ``--set`` overrides.
 
 A scenario is plain data: the vehicle, the controller's settings, the formation, the AUVs' initial
 states and the obstacles. Built-in scenarios are TOML files shipped in ``auv_env/scenarios``; a path
@@ -56,7 +56,7 @@ class ControllerConfig:
         detection_range: ``r_det`` (m): avoidance and the twin start within this in-plane distance.
         safety_radius: ``r_s`` (m), the radius of each AUV's safety sphere: a clearance to an obstacle
             below it, or two AUVs closer than ``2 r_s``, is a collision.
-        virtual_twin: use the paper's triggering strategy (SPEC section 8).
+        virtual_twin: use the paper's triggering strategy (design section 8).
         avoidance_plane: ``"horizontal"`` (body ``b1-b2``, the paper's) or ``"vertical"`` (``b1-b3``).
         obstacle_velocity: ``"own"`` (the paper's: the AUV's own velocity) or ``"relative"`` (the
             velocity relative to a moving obstacle) in the gyroscopic law.
