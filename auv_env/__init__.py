@@ -16,7 +16,7 @@ from auv_env.world.registry import builtin_scenarios, load_scenario
 from auv_env.world.scenario import ControllerConfig, Scenario, ScenarioError
 from auv_env.world.state import FleetState
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
 def parallel_env(scenario="multi_obstacle", **kwargs):

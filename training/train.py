@@ -4,14 +4,14 @@
 
     name = "residual"            # run name: the model is written to OUT/NAME.zip
     mode = "residual"            # or "plain" (no base policy)
-    scenario = "random_field"    # or a built-in / TOML scenario
+    scenario = "random_field"    # any registered scenario (auv-env scenarios) or a TOML path
     n_episodes = 16              # parallel episodes (x N AUVs environments)
     total_timesteps = 1_000_000  # AUV-environment steps
     seed = 0
     beta = 0.5                   # residual scale
     out = "runs/train"           # models, checkpoints, TensorBoard logs
     checkpoint_every = 200_000   # timesteps between checkpoints (0: none)
-    [random_field]               # random_field(...) arguments, with scenario = "random_field"
+    [random_field]               # generator arguments, with a generated scenario (random_field...)
     [ppo]                        # PPO arguments: learning_rate, n_steps, batch_size, n_epochs, gamma, ...
     [policy]                     # net_arch = [64, 64], log_std_init = -2.5
 
@@ -83,9 +83,16 @@ def make_venv(config: dict):
     """The training VecEnv of a config (wrapped in ``VecMonitor`` for episode statistics)."""
     from stable_baselines3.common.vec_env import VecMonitor
 
+    from auv_env.world.registry import is_generated
     from training.residual import ResidualVecEnv
 
-    kwargs = {"random_field": config["random_field"]} if config["scenario"] == "random_field" else {}
+    generated = is_generated(config["scenario"])
+    if config["random_field"] and not generated:
+        raise ValueError(
+            f"[random_field] arguments need a generated scenario, not {config['scenario']!r} "
+            "(random_field or random_field_disturbed)"
+        )
+    kwargs = {"random_field": config["random_field"]} if generated else {}
     venv = ResidualVecEnv(
         config["scenario"],
         config["n_episodes"],
