@@ -11,17 +11,123 @@ Two decorators, so that every compiled function says which kind it is:
   those pairs. The atomics were about half of the integrator's time, and on shared arrays they also
   stopped the threads of a parallel loop from scaling (measured on 2 cores: RKMK4 for 3,072 vehicles
   went from 1.15 to 0.48 ms). They stay callable from Python.
+
+**The disk cache cannot outlive a source change.** numba stamps a cached function with a hash of its
+own file only, so a caller compiled with an inlined kernel from another file kept running the old
+kernel after that file changed (zeroing ``coad_into`` in ``lie/kernels.py`` left ``rkmk4_step``
+bit-identical until ``__pycache__`` was deleted). This package's kernels are therefore cached by
+:class:`KernelCacheLocator`, whose stamp is :data:`SOURCE_STAMP`: one hash of every module of
+``auv_env`` and ``baselines`` that holds compiled code. Any edit to any of them recompiles them all
+(about a minute on 2 cores); nothing else changes numba's caching. Where no cache directory can be
+written, the kernels compile without a cache, with a warning.
 """
 
 from __future__ import annotations
 
-from numba import njit
+import hashlib
+import warnings
+from pathlib import Path
 
-__all__ = ["element_kernel", "kernel", "parallel_kernel"]
+from numba import njit
+from numba.core import caching
+
+__all__ = [
+    "SOURCE_STAMP",
+    "KernelCacheLocator",
+    "element_kernel",
+    "kernel",
+    "kernel_sources",
+    "parallel_kernel",
+]
+
+_PACKAGE = Path(__file__).resolve().parent
+_ROOTS = (_PACKAGE, _PACKAGE.parent / "baselines")
+
+
+def kernel_sources() -> list[Path]:
+    """The files whose compiled code this package caches: this module and every module that uses it."""
+    out = []
+    for root in _ROOTS:
+        for path in sorted(root.rglob("*.py")):
+            if path == Path(__file__).resolve() or b"auv_env.jit" in path.read_bytes():
+                out.append(path)
+    return out
+
+
+def _stamp() -> bytes:
+    h = hashlib.sha256()
+    for path in kernel_sources():
+        h.update(path.relative_to(_PACKAGE.parent).as_posix().encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+    return h.digest()
+
+
+#: Hash of every kernel source of the package (:func:`kernel_sources`), the stamp of every cache entry.
+SOURCE_STAMP = _stamp()
+
+
+def _ours(py_file: str) -> bool:
+    path = Path(py_file).resolve()
+    return any(root in path.parents for root in _ROOTS)
+
+
+class _PackageStamped:
+    """Stamps a cache entry with :data:`SOURCE_STAMP` instead of the hash of its own file."""
+
+    def get_source_stamp(self):
+        return SOURCE_STAMP
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        if not _ours(py_file):
+            return None  # another package's function: numba's own locators, unchanged
+        return super().from_function(py_func, py_file)
+
+
+class _UserProvided(_PackageStamped, caching.UserProvidedCacheLocator):
+    """``NUMBA_CACHE_DIR``, when the user set one."""
+
+
+class KernelCacheLocator(_PackageStamped, caching.InTreeCacheLocator):
+    """The package's ``__pycache__`` directories, stamped with :data:`SOURCE_STAMP`."""
+
+
+class _UserWide(_PackageStamped, caching.UserWideCacheLocator):
+    """The user's cache directory, for a package installed where it cannot write."""
+
+
+def _install_locators() -> None:
+    ours = [_UserProvided, KernelCacheLocator, _UserWide]
+    locators = caching.CacheImpl._locator_classes  # numba's list, tried in order for every function
+    if locators[: len(ours)] != ours:
+        locators[:0] = ours
+
+
+_install_locators()
+
+
+def _compiled(**options):
+    """``njit`` with a disk cache, or without one when no cache directory can be written."""
+    cached, uncached = njit(cache=True, **options), njit(cache=False, **options)
+
+    def decorate(fn):
+        try:
+            return cached(fn)
+        except RuntimeError as err:  # numba: "cannot cache function ...: no locator available"
+            if "cannot cache" not in str(err):
+                raise
+            warnings.warn(
+                f"{fn.__qualname__}: no writable cache directory, compiling without a cache", stacklevel=2
+            )
+            return uncached(fn)
+
+    return decorate
+
 
 #: A compiled, disk-cached function; ``error_model="numpy"`` makes ``x / 0`` give inf/nan, not raise.
-kernel = njit(cache=True, error_model="numpy")
+kernel = _compiled(error_model="numpy")
 #: :data:`kernel` whose ``numba.prange`` loops run on all cores.
-parallel_kernel = njit(cache=True, error_model="numpy", parallel=True)
+parallel_kernel = _compiled(error_model="numpy", parallel=True)
 #: A one-element building block, inlined into its compiled callers (see the module docstring).
-element_kernel = njit(cache=True, error_model="numpy", inline="always")
+element_kernel = _compiled(error_model="numpy", inline="always")
