@@ -11,10 +11,14 @@ Public surface (design section 11)::
 ``auv_env.envs.auv_formation_v1`` is the PettingZoo-style module (``env``, ``parallel_env``, ``raw_env``).
 """
 
-from auv_env.sim import Rollout, simulate
-from auv_env.world.registry import builtin_scenarios, load_scenario
-from auv_env.world.scenario import ControllerConfig, Scenario, ScenarioError
-from auv_env.world.state import FleetState
+from auv_env import threads as _threads
+
+_threads.configure()  # before anything imports numba: see auv_env.threads
+
+from auv_env.sim import Rollout, simulate  # noqa: E402
+from auv_env.world.registry import builtin_scenarios, load_scenario  # noqa: E402
+from auv_env.world.scenario import ControllerConfig, Scenario, ScenarioError  # noqa: E402
+from auv_env.world.state import FleetState  # noqa: E402
 
 __version__ = "0.2.0"
 

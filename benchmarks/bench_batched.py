@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from auv_env.env.batched import BatchedFleet
+from auv_env.threads import print_thread_settings
 
 N_ENVS = 1024
 N_AGENTS = 3
@@ -82,6 +83,7 @@ def main(argv=None) -> None:
     parser.add_argument("--steps", type=int, default=100, help="steps per timing")
     parser.add_argument("--rounds", type=int, default=5, help="turns each simulator takes")
     args = parser.parse_args(argv)
+    print_thread_settings()
     vmas = vmas_runner(args.steps)
     runners = {
         "auv-env BatchedFleet, multi_obstacle": fleet_runner(args.steps, "multi_obstacle"),

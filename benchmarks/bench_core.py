@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from auv_env import lie
 from auv_env.dynamics import VehicleParams, rkmk4_step
+from auv_env.threads import print_thread_settings
 from auv_env.world import clearance, plane_sections
 
 
@@ -35,6 +36,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats (for smoke runs)")
     args = parser.parse_args(argv)
+    print_thread_settings()
     scale = 0.1 if args.quick else 1.0
     rng = np.random.default_rng(0)
     params = VehicleParams.paper()

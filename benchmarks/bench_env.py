@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 import auv_env
+from auv_env.threads import print_thread_settings
 from auv_env.world.random_field import random_field
 
 
@@ -41,6 +42,7 @@ def main(argv=None) -> None:
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args(argv)
+    print_thread_settings()
     rng = np.random.default_rng(0)
     rows = []
     try:

@@ -15,6 +15,7 @@ import numpy as np
 
 import auv_env
 from auv_env.sim import advance, initial_state
+from auv_env.threads import print_thread_settings
 from auv_env.world.scenario import scenario_from_dict
 from baselines import ConsensusGyroPolicy
 
@@ -58,6 +59,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     args = parser.parse_args(argv)
+    print_thread_settings()
     repeat = 2 if args.quick else 7
     scn = auv_env.load_scenario("multi_obstacle")
     auv_env.simulate(scn)  # warm-up: compile and cache

@@ -17,6 +17,7 @@ from bench_batched import fleet_rate
 from bench_sim import fleet_scenario
 
 from auv_env.sim import initial_state
+from auv_env.threads import print_thread_settings
 from baselines import ConsensusGyroPolicy
 
 EPISODES = (1, 16, 256, 1024, 4096)
@@ -41,6 +42,7 @@ def main(argv=None) -> None:
     parser.add_argument("--plot", type=Path, default=None, help="write the log-log plot here")
     parser.add_argument("--quick", action="store_true", help="fewer sizes and steps")
     args = parser.parse_args(argv)
+    print_thread_settings()
     episodes = EPISODES[:3] if args.quick else EPISODES
     rates = {}
     for n in AUVS:

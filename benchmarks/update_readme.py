@@ -19,6 +19,7 @@ import bench_batched  # noqa: E402
 import bench_core  # noqa: E402
 import bench_env  # noqa: E402
 import bench_sim  # noqa: E402
+import bench_threads  # noqa: E402
 import reward_ranking  # noqa: E402
 import scaling  # noqa: E402
 
@@ -54,6 +55,12 @@ def _scaling() -> str:
     return out.split("\nwrote")[0].strip()
 
 
+def _threads() -> str:
+    table, _, seen = captured(bench_threads.main).partition("\nthread settings seen by the workers:")
+    lines = [f"- {line.strip()}" for line in seen.strip().splitlines()]
+    return as_markdown(table) + "\n\nThread settings the workers reported:\n\n" + "\n".join(lines)
+
+
 SECTIONS = {
     "ablation": ablation.table,
     "reward_ranking": reward_ranking.table,
@@ -62,6 +69,7 @@ SECTIONS = {
     "bench_env": lambda: as_markdown(captured(bench_env.main)),
     "bench_batched": lambda: as_markdown(captured(bench_batched.main)),
     "scaling": _scaling,
+    "bench_threads": _threads,
 }
 
 

@@ -133,6 +133,9 @@ def evaluate(
     policies: list[str], scenarios: list[str], seeds: list[int], progress: bool = True
 ) -> list[dict]:
     """One row per (scenario, policy): mean and 95% half-width of each metric over the seeds."""
+    from auv_env.threads import for_training
+
+    for_training()  # one thread per process unless AUV_ENV_THREADS says otherwise (auv_env.threads)
     loaded = [load_policy(p) for p in policies]
     rows = []
     total = len(loaded) * len(scenarios) * len(seeds)

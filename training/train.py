@@ -153,6 +153,10 @@ def train(config: dict, progress: bool = True) -> Path:
     """Train as configured; returns the path of the saved model (``OUT/NAME.zip``)."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
+    from auv_env.threads import for_training
+
+    for_training()  # one thread per process unless AUV_ENV_THREADS says otherwise (auv_env.threads)
+
     out = Path(config["out"])
     out.mkdir(parents=True, exist_ok=True)
     venv = make_venv(config)

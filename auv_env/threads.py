@@ -1,0 +1,111 @@
+"""Thread policy: numba's pool, torch's pool and other processes share the cores.
+
+numba's ``omp`` layer and torch share one OpenMP runtime here (a numba parallel kernel resets torch's
+thread count to numba's), and OpenMP's idle workers spin-wait for their next task, taking the core a
+competing process needs. ``python benchmarks/bench_threads.py`` measures the settings on 2 cores, idle
+and with one busy process; the policy follows its figures (README, "Threads"):
+
+* **Training and evaluation** (``auv-env train``, ``auv-env evaluate``) run one thread per process:
+  small batches, torch and numba alternating, and one thread was the fastest setting idle and under
+  load alike (two spinning threads ran at half its speed under load).
+* **The library** (``BatchedFleet``, the envs) keeps numba's thread count (all cores) with
+  ``OMP_WAIT_POLICY=PASSIVE``, set at ``import auv_env`` unless the environment sets a wait policy:
+  idle workers sleep. That has the best worst case of the settings measured for a large batch (about
+  0.6x the fastest idle, 0.8x under load, against 0.46x for spinning threads under load and for one
+  thread idle); on a machine shared with other work, one thread is fastest.
+* ``AUV_ENV_THREADS=N`` (the one option) overrides both: numba's and torch's thread counts, ``N >= 1``.
+"""
+
+from __future__ import annotations
+
+import os
+
+__all__ = [
+    "ENV_VAR",
+    "TRAINING_THREADS",
+    "configure",
+    "for_training",
+    "print_thread_settings",
+    "settings",
+    "thread_count",
+]
+
+#: The environment variable that sets the thread count of every pool the package uses.
+ENV_VAR = "AUV_ENV_THREADS"
+#: Threads per training or evaluation process when ``AUV_ENV_THREADS`` is unset.
+TRAINING_THREADS = 1
+
+
+def thread_count() -> int | None:
+    """``AUV_ENV_THREADS`` as an integer, or ``None`` when unset; a clear error when invalid."""
+    text = os.environ.get(ENV_VAR)
+    if text is None or text.strip() == "":
+        return None
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(f"{ENV_VAR} must be an integer >= 1 (threads per process), got {text!r}")
+    return n
+
+
+def configure() -> None:
+    """Apply the policy; called by ``import auv_env`` before anything imports numba."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    n = thread_count()
+    if n is not None:
+        os.environ.setdefault("NUMBA_NUM_THREADS", str(n))
+        os.environ.setdefault("OMP_NUM_THREADS", str(n))  # torch's pool, if torch starts after us
+        import numba
+
+        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+
+
+def for_training() -> int:
+    """Set numba's and torch's thread counts for a training or evaluation process: ``AUV_ENV_THREADS``,
+    else :data:`TRAINING_THREADS`. Returns the count."""
+    import numba
+
+    n = min(thread_count() or TRAINING_THREADS, numba.config.NUMBA_NUM_THREADS)
+    numba.set_num_threads(n)
+    try:
+        import torch
+    except ImportError:
+        return n
+    torch.set_num_threads(n)
+    return n
+
+
+def _layer(numba) -> str:
+    try:
+        return numba.threading_layer()  # the layer started by the first parallel kernel
+    except ValueError:
+        return f"not started yet (configured: {numba.config.THREADING_LAYER})"
+
+
+def settings() -> dict:
+    """The thread settings in force, for benchmarks to print."""
+    import numba
+
+    out = {
+        ENV_VAR: os.environ.get(ENV_VAR, "(unset)"),
+        "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "(unset)"),
+        "numba threads": numba.get_num_threads(),
+        "numba layer": _layer(numba),
+    }
+    try:
+        import torch
+
+        out["torch threads"] = torch.get_num_threads()
+    except ImportError:
+        pass
+    return out
+
+
+def print_thread_settings(file=None) -> None:
+    """One line of :func:`settings` on standard error (benchmarks print it before they measure)."""
+    import sys
+
+    line = ", ".join(f"{k}={v}" for k, v in settings().items())
+    print(f"threads: {line}", file=sys.stderr if file is None else file)
