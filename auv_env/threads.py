@@ -19,6 +19,7 @@ and with one busy process; the policy follows its figures (README, "Threads"):
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 
 __all__ = [
     "ENV_VAR",
@@ -62,19 +63,27 @@ def configure() -> None:
         numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
 
 
-def for_training() -> int:
-    """Set numba's and torch's thread counts for a training or evaluation process: ``AUV_ENV_THREADS``,
-    else :data:`TRAINING_THREADS`. Returns the count."""
+@contextmanager
+def for_training():
+    """Within the block, numba and torch run ``AUV_ENV_THREADS`` threads, else :data:`TRAINING_THREADS`;
+    their previous counts come back afterwards. Yields the count."""
     import numba
 
-    n = min(thread_count() or TRAINING_THREADS, numba.config.NUMBA_NUM_THREADS)
-    numba.set_num_threads(n)
     try:
         import torch
     except ImportError:
-        return n
-    torch.set_num_threads(n)
-    return n
+        torch = None
+    before = numba.get_num_threads(), (torch.get_num_threads() if torch is not None else None)
+    n = min(thread_count() or TRAINING_THREADS, numba.config.NUMBA_NUM_THREADS)
+    numba.set_num_threads(n)
+    if torch is not None:
+        torch.set_num_threads(n)
+    try:
+        yield n
+    finally:
+        numba.set_num_threads(before[0])
+        if torch is not None:
+            torch.set_num_threads(before[1])
 
 
 def _layer(numba) -> str:

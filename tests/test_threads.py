@@ -48,12 +48,12 @@ def test_training_runs_one_thread_unless_the_option_says_otherwise(monkeypatch):
     import numba
 
     before = (numba.get_num_threads(), torch.get_num_threads())
-    try:
-        monkeypatch.delenv(threads.ENV_VAR, raising=False)
-        assert threads.for_training() == threads.TRAINING_THREADS == 1
+    monkeypatch.delenv(threads.ENV_VAR, raising=False)
+    with threads.for_training() as n:
+        assert n == threads.TRAINING_THREADS == 1
         assert numba.get_num_threads() == torch.get_num_threads() == 1
-        monkeypatch.setenv(threads.ENV_VAR, str(numba.config.NUMBA_NUM_THREADS))
-        assert threads.for_training() == numba.config.NUMBA_NUM_THREADS == torch.get_num_threads()
-    finally:
-        numba.set_num_threads(before[0])
-        torch.set_num_threads(before[1])
+    assert (numba.get_num_threads(), torch.get_num_threads()) == before  # restored
+    monkeypatch.setenv(threads.ENV_VAR, str(numba.config.NUMBA_NUM_THREADS))
+    with threads.for_training() as n:
+        assert n == numba.config.NUMBA_NUM_THREADS == torch.get_num_threads()
+    assert (numba.get_num_threads(), torch.get_num_threads()) == before

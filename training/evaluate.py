@@ -132,10 +132,15 @@ def _interval(values: np.ndarray) -> tuple[float, float]:
 def evaluate(
     policies: list[str], scenarios: list[str], seeds: list[int], progress: bool = True
 ) -> list[dict]:
-    """One row per (scenario, policy): mean and 95% half-width of each metric over the seeds."""
+    """One row per (scenario, policy): mean and 95% half-width of each metric over the seeds; on one
+    thread unless ``AUV_ENV_THREADS`` says otherwise (:mod:`auv_env.threads`)."""
     from auv_env.threads import for_training
 
-    for_training()  # one thread per process unless AUV_ENV_THREADS says otherwise (auv_env.threads)
+    with for_training():
+        return _evaluate(policies, scenarios, seeds, progress)
+
+
+def _evaluate(policies: list[str], scenarios: list[str], seeds: list[int], progress: bool) -> list[dict]:
     loaded = [load_policy(p) for p in policies]
     rows = []
     total = len(loaded) * len(scenarios) * len(seeds)

@@ -150,12 +150,18 @@ def _progress_bar(total: int):
 
 
 def train(config: dict, progress: bool = True) -> Path:
-    """Train as configured; returns the path of the saved model (``OUT/NAME.zip``)."""
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    """Train as configured; returns the path of the saved model (``OUT/NAME.zip``).
 
+    Runs on one thread unless ``AUV_ENV_THREADS`` says otherwise (:mod:`auv_env.threads`); PPO's
+    weights depend on the thread count, so the model's ``.toml`` records it."""
     from auv_env.threads import for_training
 
-    for_training()  # one thread per process unless AUV_ENV_THREADS says otherwise (auv_env.threads)
+    with for_training() as threads:
+        return _train(config, progress, threads)
+
+
+def _train(config: dict, progress: bool, threads: int) -> Path:
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
     out = Path(config["out"])
     out.mkdir(parents=True, exist_ok=True)
@@ -171,6 +177,7 @@ def train(config: dict, progress: bool = True) -> Path:
     path = out / f"{config['name']}.zip"
     model.save(path)
     meta = {k: config[k] for k in ("mode", "scenario", "beta", "n_episodes", "total_timesteps", "seed")}
+    meta["threads"] = threads
     (out / f"{config['name']}.toml").write_text(
         "".join(f"{k} = {v!r}\n".replace("'", '"') for k, v in meta.items())
     )
