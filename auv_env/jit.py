@@ -32,6 +32,7 @@ from numba import njit
 from numba.core import caching
 
 __all__ = [
+    "on_disk",
     "SOURCE_STAMP",
     "KernelCacheLocator",
     "element_kernel",
@@ -131,3 +132,15 @@ kernel = _compiled(error_model="numpy")
 parallel_kernel = _compiled(error_model="numpy", parallel=True)
 #: A one-element building block, inlined into its compiled callers (see the module docstring).
 element_kernel = _compiled(error_model="numpy", inline="always")
+
+
+def on_disk(dispatcher) -> bool:
+    """Whether ``dispatcher`` (a :data:`kernel`) is compiled in this process or cached on disk for the
+    current sources, i.e. whether calling it will not compile. Progress displays use it to say that a
+    first run is compiling rather than show a misleading rate."""
+    if dispatcher.signatures:
+        return True
+    try:
+        return bool(dispatcher._cache._cache_file._load_index())  # numba's index, checked against the stamp
+    except Exception:  # no cache, or numba changed its internals: assume a compile
+        return False

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -255,6 +256,13 @@ def simulate(
     if progress:
         from tqdm import tqdm
 
+        from auv_env.dynamics.rigid_body import rkmk4_kernel
+        from auv_env.jit import on_disk
+
+        if not on_disk(rkmk4_kernel):
+            print(
+                "compiling kernels (first run only; cached for later runs) ...", file=sys.stderr, flush=True
+            )
         bar = tqdm(total=steps, desc=f"simulate {scn.name}", unit="step", leave=False)
     for s in range(T):
         t[s], pose[s], twist[s], centers[s] = state.t, state.pose, state.twist, state.obstacle_center
@@ -270,6 +278,8 @@ def simulate(
             twin[s], avoiding[s], rate[s] = diag["twin_active"], diag["avoiding"], diag["gyro_rate"]
         state = advance(state, u, scn, rng=rng)
         if bar is not None:
+            if s == 0:  # the first step may have compiled: keep it out of the rate
+                bar.reset()
             bar.update()
     if bar is not None:
         bar.close()
