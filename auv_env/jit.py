@@ -138,7 +138,7 @@ def on_disk(dispatcher) -> bool:
     """Whether ``dispatcher`` (a :data:`kernel`) is compiled in this process or cached on disk for the
     current sources, i.e. whether calling it will not compile. Progress displays use it to say that a
     first run is compiling rather than show a misleading rate."""
-    if dispatcher.signatures:
+    if getattr(dispatcher, "signatures", None):
         return True
     try:
         return bool(dispatcher._cache._cache_file._load_index())  # numba's index, checked against the stamp
