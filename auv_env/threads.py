@@ -1,19 +1,19 @@
 """Thread policy: numba's pool, torch's pool and other processes share the cores.
 
 numba's ``omp`` layer and torch share one OpenMP runtime here (a numba parallel kernel resets torch's
-thread count to numba's), and OpenMP's idle workers spin-wait for their next task, taking the core a
-competing process needs. ``python benchmarks/bench_threads.py`` measures the settings on 2 cores, idle
-and with one busy process; the policy follows its figures (README, "Threads"):
+thread count to numba's), and OpenMP's idle workers spin for a while before they sleep, taking the
+core a competing process needs. ``python benchmarks/bench_threads.py`` measures the settings on 2
+cores, idle and with one busy process; the policy follows its figures (README, "Threads"):
 
 * **Training and evaluation** (``auv-env train``, ``auv-env evaluate``) run one thread per process:
   small batches, torch and numba alternating, and one thread was the fastest setting idle and under
-  load alike (two spinning threads ran at half its speed under load).
-* **The library** (``BatchedFleet``, the envs) keeps numba's thread count (all cores) with
-  ``OMP_WAIT_POLICY=PASSIVE``, set at ``import auv_env`` unless the environment sets a wait policy:
-  idle workers sleep. That has the best worst case of the settings measured for a large batch (about
-  0.6x the fastest idle, 0.8x under load, against 0.46x for spinning threads under load and for one
-  thread idle); on a machine shared with other work, one thread is fastest.
-* ``AUV_ENV_THREADS=N`` (the one option) overrides both: numba's and torch's thread counts, ``N >= 1``.
+  load alike (all cores ran at 0.12x of it under load).
+* **The library** (``BatchedFleet``, the envs) keeps numba's thread count (all cores) and OpenMP's own
+  wait policy: fastest on an idle machine. Under load one thread is fastest: set ``AUV_ENV_THREADS=1``.
+  ``OMP_WAIT_POLICY=PASSIVE`` (sleeping workers) would soften the loss under load, but it slows every
+  OpenMP user in the process when idle (torch-based VMAS ran at half speed), so the package does not
+  set it.
+* ``AUV_ENV_THREADS=N`` (the one option) sets numba's and torch's thread counts, ``N >= 1``, for both.
 """
 
 from __future__ import annotations
@@ -52,8 +52,7 @@ def thread_count() -> int | None:
 
 
 def configure() -> None:
-    """Apply the policy; called by ``import auv_env`` before anything imports numba."""
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    """Apply ``AUV_ENV_THREADS``; called by ``import auv_env`` before anything imports numba."""
     n = thread_count()
     if n is not None:
         os.environ.setdefault("NUMBA_NUM_THREADS", str(n))

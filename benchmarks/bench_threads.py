@@ -7,12 +7,11 @@ Workloads, each in a fresh process so that every setting starts its own pools:
 * ``batch``: ``BatchedFleet("multi_obstacle")``, 1,024 episodes x 3 AUVs, random actions (agent-steps/s);
 * ``train``: ``auv-env train`` with ``training/configs/residual.toml`` for 24,576 timesteps (timesteps/s).
 
-Settings: ``package default`` (``auv_env.threads``: the library with all cores and
-``OMP_WAIT_POLICY=PASSIVE``, training with one thread); ``1 thread`` (``AUV_ENV_THREADS=1``); ``all
-cores, sleeping`` (``AUV_ENV_THREADS`` = the core count, idle workers sleep); ``all cores, spinning``
-(the same with OpenMP's own wait policy, under which workers spin before they sleep: the libraries'
-default). Rounds interleave the settings; each row gives the median and its ratio to the best setting
-under the same condition.
+Settings: ``package default`` (``auv_env.threads``: the library on all cores, training on one thread);
+``1 thread`` (``AUV_ENV_THREADS=1``); ``all cores, spinning`` (``AUV_ENV_THREADS`` = the core count,
+OpenMP's own wait policy, under which idle workers spin before they sleep); ``all cores, sleeping``
+(the same with ``OMP_WAIT_POLICY=PASSIVE``). Rounds interleave the settings; each row gives the median
+and its ratio to the best setting under the same condition.
 """
 
 from __future__ import annotations
@@ -32,9 +31,8 @@ CORES = str(os.cpu_count())
 SETTINGS = {
     "package default": {},
     "1 thread": {"AUV_ENV_THREADS": "1"},
-    "all cores, sleeping": {"AUV_ENV_THREADS": CORES},
-    # set but empty: auv_env leaves it alone and libgomp, which cannot parse it, uses its own policy
-    "all cores, spinning": {"AUV_ENV_THREADS": CORES, "OMP_WAIT_POLICY": ""},
+    "all cores, spinning": {"AUV_ENV_THREADS": CORES},
+    "all cores, sleeping": {"AUV_ENV_THREADS": CORES, "OMP_WAIT_POLICY": "PASSIVE"},
 }
 
 

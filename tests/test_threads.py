@@ -23,9 +23,9 @@ def probe(**env) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def test_import_makes_idle_openmp_workers_sleep_unless_the_user_chose():
-    assert probe()["omp"] == "PASSIVE"
-    assert probe(OMP_WAIT_POLICY="ACTIVE")["omp"] == "ACTIVE"
+def test_import_leaves_the_openmp_wait_policy_to_the_user():
+    assert probe()["omp"] is None  # a process-wide policy would slow other OpenMP users (torch)
+    assert probe(OMP_WAIT_POLICY="PASSIVE")["omp"] == "PASSIVE"
 
 
 def test_one_option_sets_the_thread_count():
