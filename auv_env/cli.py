@@ -89,7 +89,10 @@ def _add_overrides(parser: argparse.ArgumentParser, help: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from auv_env import __version__
+
     parser = argparse.ArgumentParser(prog="auv-env", description="Multi-AUV formation control on SE(3).")
+    parser.add_argument("--version", action="version", version=f"auv-env {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)

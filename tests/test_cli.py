@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from auv_env.cli import main
 
@@ -121,3 +122,12 @@ def test_train_and_evaluate_commands_end_to_end(tmp_path, capsys):
     assert main(["train", "--set", "mode=sideways", "--quiet"]) == 2
     assert "mode" in capsys.readouterr().err
     assert main(["evaluate", "--policies", "ppo:/no/such/model", "--quiet"]) == 2
+
+
+def test_version(capsys):
+    import auv_env
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out.strip() == f"auv-env {auv_env.__version__}"
