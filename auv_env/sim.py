@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import numbers
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,7 @@ __all__ = [
     "POLICIES",
     "Rollout",
     "advance",
+    "episode_steps",
     "initial_state",
     "make_policy",
     "perceive",
@@ -56,6 +58,39 @@ def make_policy(policy, scenario: Scenario):
         raise ValueError(f"unknown policy {policy!r}; registered: {sorted(POLICIES)}")
     module, factory = POLICIES[policy].split(":")
     return getattr(importlib.import_module(module), factory)(scenario)
+
+
+def episode_steps(scenario: Scenario, max_cycles=None, duration=None) -> int:
+    """Control steps in an episode: ``max_cycles``, else ``duration`` (s), else the scenario's duration.
+
+    ``max_cycles`` is an integer >= 1; a duration is a positive whole number of control steps; both
+    given must agree. The one check behind ``simulate`` and the envs.
+    """
+    steps = None
+    if max_cycles is not None:
+        if isinstance(max_cycles, bool) or not isinstance(max_cycles, numbers.Integral) or max_cycles < 1:
+            raise ValueError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
+        steps = int(max_cycles)
+    if duration is None and steps is not None:
+        return steps
+    seconds = scenario.duration if duration is None else duration
+    if (
+        isinstance(seconds, bool)
+        or not isinstance(seconds, numbers.Real)
+        or not (math.isfinite(seconds) and seconds > 0)
+    ):
+        raise ValueError(f"duration must be a positive number of seconds, got {seconds!r}")
+    n = round(seconds / scenario.control_dt)
+    if n < 1 or abs(n * scenario.control_dt - seconds) > 1e-9 * max(1.0, seconds):
+        raise ValueError(
+            f"duration {seconds} s is not a whole number of control steps of {scenario.control_dt} s"
+        )
+    if steps is not None and steps != n:
+        raise ValueError(
+            f"max_cycles={steps} and duration={seconds} s ({n} steps of {scenario.control_dt} s) "
+            "conflict; give one of them"
+        )
+    return n
 
 
 def initial_state(scenario: Scenario) -> FleetState:
@@ -231,14 +266,7 @@ def simulate(
     """
     rng = np.random.default_rng(seed)
     scn = load_scenario(scenario, overrides, rng=rng)
-    duration = scn.duration if duration is None else float(duration)
-    if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
-    steps = round(duration / scn.control_dt)
-    if steps < 1 or abs(steps * scn.control_dt - duration) > 1e-9 * max(1.0, duration):
-        raise ValueError(
-            f"duration {duration} s is not a whole number of control steps of {scn.control_dt} s"
-        )
+    steps = episode_steps(scn, duration=duration)
     pol = make_policy(policy, scn)
     state = initial_state(scn)
     if hasattr(pol, "reset"):

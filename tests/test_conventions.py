@@ -128,3 +128,12 @@ def test_torchrl_pettingzoo_wrapper_checks_specs_and_rolls_out():
     rollout = env.rollout(25, break_when_any_done=False)  # crosses two time limits and their resets
     assert rollout["next", "auv", "reward"].shape == (25, 3, 1)
     assert rollout["next", "auv", "truncated"].sum() == 2 * 3
+
+
+def test_the_env_and_simulate_agree_on_a_scenario_duration_that_is_not_whole_steps():
+    odd = auv_env.load_scenario("formation", ["duration=0.25"])  # 2.5 control steps of 0.1 s
+    with pytest.raises(ValueError, match="not a whole number of control steps"):
+        auv_env.parallel_env(odd)
+    with pytest.raises(ValueError, match="not a whole number of control steps"):
+        auv_env.simulate(odd)
+    assert auv_env.parallel_env(odd, max_cycles=3).max_cycles == 3  # an explicit length replaces it

@@ -101,12 +101,12 @@ from auv_env.env.core import (
     reward_weights,
     rewards,
 )
-from auv_env.sim import advance, initial_state, perceive
+from auv_env.sim import advance, episode_steps, initial_state, perceive
 from auv_env.world.registry import GENERATED, is_generated, load_scenario
 from auv_env.world.scenario import Scenario
 from auv_env.world.state import FleetState, state_size
 
-__all__ = ["AUVFormationParallelEnv", "episode_steps", "parallel_env"]
+__all__ = ["AUVFormationParallelEnv", "parallel_env"]
 
 #: Every info dict (reset and step) has exactly these keys, so clients that build their specs from the
 #: reset infos (TorchRL, BenchMARL) see what every step returns.
@@ -133,38 +133,6 @@ def _positive(name: str, value) -> float:
     ):
         raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
     return float(value)
-
-
-def episode_steps(scenario: Scenario, max_cycles=None, duration=None) -> int:
-    """Steps in an episode: ``max_cycles``, else ``duration / control_dt``, else the scenario's.
-
-    Both given must agree; ``max_cycles`` is an integer >= 1, ``duration`` a positive whole number of
-    control steps (s).
-    """
-    steps = None
-    if max_cycles is not None:
-        if isinstance(max_cycles, bool) or not isinstance(max_cycles, numbers.Integral) or max_cycles < 1:
-            raise ValueError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
-        steps = int(max_cycles)
-    if duration is not None:
-        if (
-            isinstance(duration, bool)
-            or not isinstance(duration, numbers.Real)
-            or not (math.isfinite(duration) and duration > 0)
-        ):
-            raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
-        n = round(duration / scenario.control_dt)
-        if n < 1 or abs(n * scenario.control_dt - duration) > 1e-9 * max(1.0, duration):
-            raise ValueError(
-                f"duration {duration} s is not a whole number of control steps of {scenario.control_dt} s"
-            )
-        if steps is not None and steps != n:
-            raise ValueError(
-                f"max_cycles={steps} and duration={duration} s ({n} steps of {scenario.control_dt} s) "
-                "conflict; give one of them"
-            )
-        steps = n
-    return scenario.n_steps if steps is None else steps
 
 
 class AUVFormationParallelEnv(ParallelEnv):
