@@ -44,6 +44,7 @@ def test_episode_e_reproduces_a_single_env_step_for_step(n_episodes, field):
                 seen, final = env.perceived_state(), result.final_perceived[e]  # before the restart
                 assert final.t == seen.t > 0
                 assert np.array_equal(final.pose, seen.pose) and np.array_equal(final.twist, seen.twist)
+                assert not np.shares_memory(final.pose, fleet.pose)  # copied before the restart
                 o, _ = env.reset()
             assert np.abs(fleet.pose[e] - env.fleet_state().pose).max() < 1e-9
             assert np.array_equal(result.obs[e], np.stack(list(o.values())))

@@ -10,6 +10,7 @@ draws and the resets after it ends, which continue its own generator.
 from __future__ import annotations
 
 import numbers
+from collections.abc import Mapping
 
 import numba
 import numpy as np
@@ -30,7 +31,7 @@ from auv_env.sim import advance, initial_state
 from auv_env.world.random_field import FieldSampler, initial_state_of
 from auv_env.world.state import FleetState
 
-__all__ = ["BatchedFleet", "StepResult"]
+__all__ = ["BatchedFleet", "FinalStates", "StepResult"]
 
 
 @kernel
@@ -44,6 +45,27 @@ def _clip_finite(actions, out):
                 finite &= np.isfinite(x)
                 out[e, i, j] = min(max(x, -1.0), 1.0)
     return finite
+
+
+class FinalStates(Mapping):
+    """``{episode: FleetState}`` of the episodes that ended at a step, as they perceived their final
+    state. The arrays are copied (one indexing each) before the episodes restart; a ``FleetState`` is
+    built only when asked for, so a step pays nothing for consumers that never look."""
+
+    def __init__(self, episodes: np.ndarray, t, pose, twist, center, velocity, radius, current) -> None:
+        self._row = {int(e): j for j, e in enumerate(episodes)}
+        self._t = t[episodes]
+        self._arrays = tuple(a[episodes] for a in (pose, twist, center, velocity, radius, current))
+
+    def __getitem__(self, e: int) -> FleetState:
+        j = self._row[e]
+        return FleetState(float(self._t[j]), *(a[j] for a in self._arrays))
+
+    def __iter__(self):
+        return iter(self._row)
+
+    def __len__(self) -> int:
+        return len(self._row)
 
 
 class StepResult:
@@ -80,8 +102,8 @@ class StepResult:
         self.errors, self.clearance, self.collision = errors, clearance, collision
         #: ``{episode: (N, size) observation}`` of the episodes that ended at this step, before restarting
         self.final_obs = final_obs
-        #: ``{episode: FleetState}``: what those episodes' AUVs perceived in their final state (the state
-        #: their final observation came from), for policies that must act on it (residual bootstrapping)
+        #: :class:`FinalStates`: what those episodes' AUVs perceived in their final state (the state their
+        #: final observation came from), for policies that must act on it (residual bootstrapping)
         self.final_perceived = final_perceived
 
 
@@ -336,7 +358,17 @@ class BatchedFleet:
         done = np.flatnonzero(terminated | truncated)
         obs = seen.obs
         final = {int(e): obs[e].copy() for e in done}
-        final_perceived = {int(e): self.perceived_state(int(e)) for e in done}
+        noisy = self.scenario.disturbance.noisy
+        final_perceived = FinalStates(
+            done,
+            self.t,
+            self.perceived_pose if noisy else self.pose,
+            self.perceived_twist if noisy else self.twist,
+            self.obstacle_center,
+            self.obstacle_velocity,
+            self.obstacle_radius,
+            self.current,
+        )
         if done.size:  # restart them, and observe their first states
             self._reset_episodes(done)
             obs[done] = self._observe(done).obs
