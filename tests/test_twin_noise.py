@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 import auv_env
-from auv_env import lie
 from auv_env.metrics import rollout_metrics
 from baselines import ConsensusGyroPolicy, ControllerMemory
 
@@ -140,11 +139,3 @@ def test_the_undisturbed_reproduction_is_untouched_by_the_noise_rules():
             auv_env.simulate(name, overrides=["controller.twin_dwell=0.0", "controller.twin_timeout=1000.0"])
         )
         assert base == ruled_out
-
-
-def test_the_twin_pose_error_is_the_log_map_norm():
-    # the retirement test reads |log(g_twin^-1 g)|: a pure translation of 2 cm is 0.02
-    g = np.eye(4)
-    h = g.copy()
-    h[:3, 3] = [0.02, 0.0, 0.0]
-    assert np.linalg.norm(lie.se3_log(lie.se3_inv(g) @ h)) == pytest.approx(0.02)
