@@ -67,3 +67,17 @@ def test_unknown_names_list_every_registered_scenario():
         load_scenario("no_such_scenario")
     with pytest.raises(ValueError, match="generated"):
         auv_env.parallel_env("multi_obstacle", random_field={"n_auvs": 4})
+
+
+def test_training_takes_generator_arguments_only_for_a_generated_scenario():
+    pytest.importorskip("stable_baselines3")
+    from training.train import load_config, make_venv
+
+    bad = load_config(None, {"scenario": "multi_obstacle", "random_field": {"n_auvs": 4}})
+    with pytest.raises(ValueError, match="generated scenario"):
+        make_venv(bad)
+    ok = load_config(
+        None, {"scenario": "random_field_disturbed", "random_field": {"n_auvs": 4}, "n_episodes": 2}
+    )
+    venv = make_venv(ok)
+    assert venv.num_envs == 2 * 4 and venv.venv.fleet.scenario.disturbance.noisy
