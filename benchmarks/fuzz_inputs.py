@@ -7,7 +7,7 @@ Each case runs in a fresh process (a crash or a hang cannot take the harness wit
 * ``typed``: the right outcome. For the CLI, a non-zero exit with a one-line ``error:`` message and no
   traceback; for the API, a ``ValueError`` / ``TypeError`` / ``IndexError`` / ``RuntimeError`` raised by
   this package's own code (not a message leaking from NumPy, numba or SB3). Cases whose right outcome is
-  a valid result (``so3_exp`` of a huge angle is still a rotation) count here when the result is right.
+  a valid result (a copy that can be edited safely) count here when the result is right.
 * ``obscure``: an error, but the wrong one: a traceback, another library's message, an unexpected type.
 * ``silent``: accepted: exit 0 / no exception for an input that is wrong, or a wrong result.
 * ``crash``: the process died on a signal or did not finish within the timeout.
@@ -32,9 +32,19 @@ ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT = 60.0
 OURS = (str(ROOT / "auv_env"), str(ROOT / "baselines"), str(ROOT / "training"))
 #: messages that come from NumPy's or Python's internals even when raised through our frames
-FOREIGN = ("could not broadcast", "operands could not", "could not convert", "setting an array element",
-           "object is not iterable", "unhashable", "has no attribute", "not supported between",
-           "log-scaled", "Unexpected observation shape", "Int value is too large")
+FOREIGN = (
+    "could not broadcast",
+    "operands could not",
+    "could not convert",
+    "setting an array element",
+    "object is not iterable",
+    "unhashable",
+    "has no attribute",
+    "not supported between",
+    "log-scaled",
+    "Unexpected observation shape",
+    "Int value is too large",
+)
 
 # ---- the cases ------------------------------------------------------------------------------------
 # (label, kind, payload, expect): kind "cli" runs `python -m auv_env.cli *payload` in a fresh directory;
@@ -79,19 +89,37 @@ for key, value in [
     ("nonsense", "1"),
 ]:
     cli(f"simulate --set {key}={value}", *SIM, "--set", f"{key}={value}")
-for key, value in [("obstacle.0.velocity", "[1e308,0,0]"), ("obstacle.0.radius", "1e300"),
-                   ("obstacle.0.center", "[1e300,0,0]")]:
-    cli(f"simulate moving_obstacle --set {key}={value}", "simulate", "moving_obstacle", "--duration", "2",
-        "--no-figures", "--quiet", "--set", f"{key}={value}")
-for label, adjacency in [("no spanning tree", "[[0,1,0],[1,0,0],[0,0,0]]"), ("no edges", "[[0,0,0]]*3"),
-                         ("negative weight", "[[0,-1,1],[1,0,1],[1,1,0]]")]:
-    py(f"formation.adjacency: {label}", textwrap.dedent(f'''\
+for key, value in [
+    ("obstacle.0.velocity", "[1e308,0,0]"),
+    ("obstacle.0.radius", "1e300"),
+    ("obstacle.0.center", "[1e300,0,0]"),
+]:
+    cli(
+        f"simulate moving_obstacle --set {key}={value}",
+        "simulate",
+        "moving_obstacle",
+        "--duration",
+        "2",
+        "--no-figures",
+        "--quiet",
+        "--set",
+        f"{key}={value}",
+    )
+for label, adjacency in [
+    ("no spanning tree", "[[0,1,0],[1,0,0],[0,0,0]]"),
+    ("no edges", "[[0,0,0]]*3"),
+    ("negative weight", "[[0,-1,1],[1,0,1],[1,1,0]]"),
+]:
+    py(
+        f"formation.adjacency: {label}",
+        textwrap.dedent(f"""\
         import auv_env
         from auv_env.world.scenario import _read_raw, scenario_from_dict
         raw = _read_raw("formation"); del raw["formation"]["topology"]
         raw["formation"]["adjacency"] = {adjacency}
         scenario_from_dict(raw)
-        '''))
+        """),
+    )
 cli("simulate --duration 1e308", "simulate", "formation", "--duration", "1e308", "--quiet", "--no-figures")
 cli("simulate --duration 1e12", "simulate", "formation", "--duration", "1e12", "--quiet", "--no-figures")
 cli("simulate --duration 0.25", "simulate", "formation", "--duration", "0.25", "--quiet", "--no-figures")
@@ -100,20 +128,54 @@ cli("simulate --duration nan", "simulate", "formation", "--duration", "nan", "--
 cli("simulate --seed -1", *SIM, "--seed", "-1")
 cli("simulate unknown scenario", "simulate", "no_such_scenario", "--quiet")
 cli("simulate --policy bogus", *SIM, "--policy", "bogus")
-cli("simulate diverging (tiny mass)", "simulate", "formation", "--quiet", "--no-figures", "--duration", "5",
-    "--set", "vehicle.mass=[1e-9,1e-9,1e-9]", "--set", "vehicle.inertia=[1e-9,1e-9,1e-9]")
+cli(
+    "simulate diverging (tiny mass)",
+    "simulate",
+    "formation",
+    "--quiet",
+    "--no-figures",
+    "--duration",
+    "5",
+    "--set",
+    "vehicle.mass=[1e-9,1e-9,1e-9]",
+    "--set",
+    "vehicle.inertia=[1e-9,1e-9,1e-9]",
+)
 cli("simulate --out /dev/full/x", *SIM, "--out", "/dev/full/x")
 cli("simulate --out /proc/auv", *SIM, "--out", "/proc/auv")
 cli("simulate --out an existing file", *SIM, "--out", str(ROOT / "README.md"))
-cli("simulate random_field --set random_field.spacing=0", "simulate", "random_field", "--quiet",
-    "--no-figures", "--duration", "1", "--set", "random_field.spacing=0")
+cli(
+    "simulate random_field --set random_field.spacing=0",
+    "simulate",
+    "random_field",
+    "--quiet",
+    "--no-figures",
+    "--duration",
+    "1",
+    "--set",
+    "random_field.spacing=0",
+)
 cli("simulate --set without =", *SIM, "--set", "controller.k1")
 # training
 cli("train without --config", "train", "--quiet", "--set", "out=t", "--set", "total_timesteps=0")
 cli("train --config missing.toml", "train", "--config", "missing.toml", "--quiet")
-for setting in ["ppo=5", "ppo={n_steps=0}", "ppo={bogus=1}", "checkpoint_every=-10", "total_timesteps=-5",
-                "total_timesteps=1.5", "name=", "name=../../x", "n_episodes=0", "beta=nan", "seed=-1",
-                "mode=bogus", "scenario=no_such", "policy={net_arch=5}", "random_field={spacing=0}"]:
+for setting in [
+    "ppo=5",
+    "ppo={n_steps=0}",
+    "ppo={bogus=1}",
+    "checkpoint_every=-10",
+    "total_timesteps=-5",
+    "total_timesteps=1.5",
+    "name=",
+    "name=../../x",
+    "n_episodes=0",
+    "beta=nan",
+    "seed=-1",
+    "mode=bogus",
+    "scenario=no_such",
+    "policy={net_arch=5}",
+    "random_field={spacing=0}",
+]:
     cli(f"train --set {setting}", *TRAIN, "--set", setting)
 cli("train --out /dev/full/x", *TRAIN[:-2], "--set", "out='/dev/full/x'", "--set", "total_timesteps=64")
 # evaluation
@@ -121,52 +183,119 @@ cli("evaluate --seeds 0", "evaluate", "--seeds", "0", "--quiet", "--out", "e")
 cli("evaluate --seeds -3", "evaluate", "--seeds", "-3", "--quiet", "--out", "e")
 cli("evaluate unknown policy", "evaluate", "--policies", "bogus", "--seeds", "1", "--quiet", "--out", "e")
 cli("evaluate missing model", "evaluate", "--policies", "residual:nope.zip", "--seeds", "1", "--quiet")
-cli("evaluate plain model as residual", "evaluate", "--policies",
-    f"residual:{ROOT / 'training/models/plain.zip'}", "--scenarios", "formation", "--seeds", "1", "--quiet",
-    "--out", "e")
+cli(
+    "evaluate plain model as residual",
+    "evaluate",
+    "--policies",
+    f"residual:{ROOT / 'training/models/plain.zip'}",
+    "--scenarios",
+    "formation",
+    "--seeds",
+    "1",
+    "--quiet",
+    "--out",
+    "e",
+)
 cli("evaluate unknown scenario", "evaluate", "--scenarios", "no_such", "--seeds", "1", "--quiet")
-cli("evaluate --out /dev/full/x", "evaluate", "--scenarios", "formation", "--seeds", "1", "--quiet",
-    "--out", "/dev/full/x")
+cli(
+    "evaluate --out /dev/full/x",
+    "evaluate",
+    "--scenarios",
+    "formation",
+    "--seeds",
+    "1",
+    "--quiet",
+    "--out",
+    "/dev/full/x",
+)
 
 # the library
 ENV = "import auv_env, numpy as np\n"
-py("lie.so3_exp huge angle", "from auv_env import lie; import numpy as np\n"
-   "R = lie.so3_exp(np.array([1e155, 0, 0]))\nassert np.isfinite(R).all() and np.allclose(R @ R.T, np.eye(3))",
-   expect="ok")
-py("lie.se3_exp huge angle", "from auv_env import lie; import numpy as np\n"
-   "g = lie.se3_exp(np.array([1e155, 0, 0, 1, 0, 0]))\nassert np.isfinite(g).all()", expect="ok")
+# past 2^52 rad float64 cannot tell whole turns apart: an error is right, a NaN or a made-up rotation not
+py(
+    "lie.so3_exp huge angle",
+    "from auv_env import lie; import numpy as np\nlie.so3_exp(np.array([1e155, 0, 0]))",
+)
+py(
+    "lie.se3_exp huge angle",
+    "from auv_env import lie; import numpy as np\nlie.se3_exp(np.array([1e155, 0, 0, 1, 0, 0]))",
+)
 py("lie.so3_exp complex", "from auv_env import lie; import numpy as np\nlie.so3_exp(np.array([1j, 0, 0]))")
 py("lie.so3_exp strings", "from auv_env import lie\nlie.so3_exp(['1', '0', '0'])")
 py("lie.so3_exp nan", "from auv_env import lie\nlie.so3_exp([float('nan'), 0, 0])")
 py("lie.so3_exp wrong shape", "from auv_env import lie\nlie.so3_exp([1.0, 0])")
 py("lie.se3_log non-SE(3)", "from auv_env import lie; import numpy as np\nlie.se3_log(np.ones((4, 4)))")
-for kw in ["formation_weight=1e308", "collision_penalty=-1", "action_scale=[1,2]", "action_scale=[[1]*6]*7",
-           "max_cycles=0", "max_cycles=1.5", "duration=0.25", "n_obstacle_observations=-1",
-           "sensing_range=float('nan')", "render_mode='bogus'"]:
+for kw in [
+    "formation_weight=1e308",
+    "collision_penalty=-1",
+    "action_scale=[1,2]",
+    "action_scale=[[1]*6]*7",
+    "max_cycles=0",
+    "max_cycles=1.5",
+    "duration=0.25",
+    "n_obstacle_observations=-1",
+    "sensing_range=float('nan')",
+    "render_mode='bogus'",
+]:
     py(f"parallel_env({kw})", ENV + f"auv_env.parallel_env('multi_obstacle', {kw})")
-py("parallel_env step before reset", ENV + "env = auv_env.parallel_env('formation')\n"
-   "env.step({a: np.zeros(6) for a in env.possible_agents})")
-py("parallel_env unknown agent", ENV + "env = auv_env.parallel_env('formation'); env.reset(seed=0)\n"
-   "env.step({'auv_9': np.zeros(6)})")
-py("parallel_env NaN action", ENV + "env = auv_env.parallel_env('formation'); env.reset(seed=0)\n"
-   "env.step({a: np.full(6, np.nan) for a in env.agents})")
+py(
+    "parallel_env step before reset",
+    ENV + "env = auv_env.parallel_env('formation')\nenv.step({a: np.zeros(6) for a in env.possible_agents})",
+)
+py(
+    "parallel_env unknown agent",
+    ENV + "env = auv_env.parallel_env('formation'); env.reset(seed=0)\nenv.step({'auv_9': np.zeros(6)})",
+)
+py(
+    "parallel_env NaN action",
+    ENV + "env = auv_env.parallel_env('formation'); env.reset(seed=0)\n"
+    "env.step({a: np.full(6, np.nan) for a in env.agents})",
+)
 py("parallel_env seed=1.5", ENV + "auv_env.parallel_env('formation').reset(seed=1.5)")
-py("gymnasium numpy-integer seed", "import gymnasium as gym, numpy as np, auv_env\n"
-   "gym.make('auv_env/AUVFormation-v1').reset(seed=np.int64(3))", expect="ok")
-py("perceived_state is a copy", ENV + "from auv_env.env.batched import BatchedFleet\n"
-   "b = BatchedFleet('formation', 2); b.reset(seeds=0)\n"
-   "p = b.perceived_state(0); p.pose[0, 0, 3] += 1000\nassert b.state(0).pose[0, 0, 3] < 100", expect="ok")
-py("StepResult.obs is a copy", ENV + "from auv_env.env.batched import BatchedFleet\n"
-   "b = BatchedFleet('formation', 2); b.reset(seeds=0)\n"
-   "r = b.step(np.zeros((2, 3, 6))); r.obs[:] = 1e9; obs = b.reset(episodes=[0])\n"
-   "assert abs(obs).max() < 1e8", expect="ok")
-py("ParallelEnv.perceived_state is a copy", ENV + "env = auv_env.parallel_env('formation'); env.reset(seed=0)\n"
-   "env.perceived_state().pose[0, 0, 3] += 1000\nassert env.fleet_state().pose[0, 0, 3] < 100", expect="ok")
-for call in ["b.reset(seeds=1.5)", "b.reset(seeds=True)", "b.reset(episodes=[0, 0])",
-             "b.reset(episodes=[0.5])", "b.reset(seeds=[1, 2, 3])", "b.step(np.zeros((2, 3)))"]:
-    py(f"BatchedFleet.{call[2:]}", ENV + "from auv_env.env.batched import BatchedFleet\n"
-       f"b = BatchedFleet('formation', 2)\nb.reset(seeds=0) if 'reset' not in {call!r} else None\n{call}")
-py("BatchedFleet failing auto-reset is atomic", ENV + textwrap.dedent("""\
+py(
+    "gymnasium numpy-integer seed",
+    "import gymnasium as gym, numpy as np, auv_env\n"
+    "gym.make('auv_env/AUVFormation-v1').reset(seed=np.int64(3))",
+    expect="ok",
+)
+py(
+    "perceived_state is a copy",
+    ENV + "from auv_env.env.batched import BatchedFleet\n"
+    "b = BatchedFleet('formation', 2); b.reset(seeds=0)\n"
+    "p = b.perceived_state(0); p.pose[0, 0, 3] += 1000\nassert b.state(0).pose[0, 0, 3] < 100",
+    expect="ok",
+)
+py(
+    "StepResult.obs is a copy",
+    ENV + "from auv_env.env.batched import BatchedFleet\n"
+    "b = BatchedFleet('formation', 2); b.reset(seeds=0)\n"
+    "r = b.step(np.zeros((2, 3, 6))); r.obs[:] = 1e9; obs = b.reset(episodes=[0])\n"
+    "assert abs(obs).max() < 1e8",
+    expect="ok",
+)
+py(
+    "ParallelEnv.perceived_state is a copy",
+    ENV + "env = auv_env.parallel_env('formation'); env.reset(seed=0)\n"
+    "env.perceived_state().pose[0, 0, 3] += 1000\nassert env.fleet_state().pose[0, 0, 3] < 100",
+    expect="ok",
+)
+for call in [
+    "b.reset(seeds=1.5)",
+    "b.reset(seeds=True)",
+    "b.reset(episodes=[0, 0])",
+    "b.reset(episodes=[0.5])",
+    "b.reset(seeds=[1, 2, 3])",
+    "b.step(np.zeros((2, 3)))",
+]:
+    py(
+        f"BatchedFleet.{call[2:]}",
+        ENV + "from auv_env.env.batched import BatchedFleet\n"
+        f"b = BatchedFleet('formation', 2)\nb.reset(seeds=0) if 'reset' not in {call!r} else None\n{call}",
+    )
+py(
+    "BatchedFleet failing auto-reset is atomic",
+    ENV
+    + textwrap.dedent("""\
     from auv_env.env.batched import BatchedFleet
     from auv_env.world.scenario import ScenarioError
     b = BatchedFleet('random_field', 4, random_field={'n_obstacles': 12, 'max_tries': 5, 'corridor': 20.0},
@@ -186,19 +315,33 @@ py("BatchedFleet failing auto-reset is atomic", ENV + textwrap.dedent("""\
             b.step(a)
     except ScenarioError:
         assert (b.t == before[0]).all() and (b.pose == before[1]).all() and (b.steps == before[2]).all()
-    """), expect="ok")
-py("metrics.json strict JSON", ENV + textwrap.dedent("""\
+    """),
+    expect="ok",
+)
+py(
+    "metrics.json strict JSON",
+    ENV
+    + textwrap.dedent("""\
     import json, math
     from auv_env.metrics import rollout_metrics
     r = auv_env.simulate('formation', duration=1.0, progress=False)
     json.loads(json.dumps(rollout_metrics(r), allow_nan=False))
-    """), expect="ok")
-py("scenario name shadowed by a directory", textwrap.dedent("""\
+    """),
+    expect="ok",
+)
+py(
+    "scenario name shadowed by a directory",
+    textwrap.dedent("""\
     import os, tempfile, auv_env
     os.chdir(tempfile.mkdtemp()); os.mkdir('formation')
     assert auv_env.load_scenario('formation').name == 'formation'
-    """), expect="ok")
-py("random_field(spacing=0)", "from auv_env.world.random_field import random_field\nrandom_field(0, spacing=0)")
+    """),
+    expect="ok",
+)
+py(
+    "random_field(spacing=0)",
+    "from auv_env.world.random_field import random_field\nrandom_field(0, spacing=0)",
+)
 
 
 # ---- running ---------------------------------------------------------------------------------------
@@ -232,7 +375,9 @@ def run_case(case, workdir: Path) -> dict:
     else:
         cmd, stdin = [sys.executable, "-c", PY_WRAPPER], payload
     try:
-        p = subprocess.run(cmd, input=stdin, capture_output=True, text=True, timeout=TIMEOUT, cwd=cwd, env=env)
+        p = subprocess.run(
+            cmd, input=stdin, capture_output=True, text=True, timeout=TIMEOUT, cwd=cwd, env=env
+        )
     except subprocess.TimeoutExpired:
         return {"label": label, "class": "crash", "detail": f"no result within {TIMEOUT:.0f} s"}
     if p.returncode < 0:
@@ -242,8 +387,12 @@ def run_case(case, workdir: Path) -> dict:
         if p.returncode == 0:
             return {"label": label, "class": "typed" if expect == "ok" else "silent", "detail": "exit 0"}
         last = err_lines[-1] if err_lines else ""
-        ok = ("Traceback" not in p.stderr and "error" in last and len(last) < 400
-              and not any(f in last for f in FOREIGN))
+        ok = (
+            "Traceback" not in p.stderr
+            and "error" in last
+            and len(last) < 400
+            and not any(f in last for f in FOREIGN)
+        )
         return {"label": label, "class": "typed" if ok else "obscure", "detail": last[:200]}
     lines = [line for line in p.stdout.splitlines() if line.startswith("FUZZ ")]
     if not lines:
@@ -276,7 +425,11 @@ def main() -> None:
             print(f"{r['class']:<8} {r['label']}: {r['detail']}")
     counts = Counter(r["class"] for r in results)
     print("\n| tried | typed | obscure | silent | crash |\n|---:|---:|---:|---:|---:|")
-    print(f"| {len(results)} | " + " | ".join(str(counts[c]) for c in ("typed", "obscure", "silent", "crash")) + " |")
+    print(
+        f"| {len(results)} | "
+        + " | ".join(str(counts[c]) for c in ("typed", "obscure", "silent", "crash"))
+        + " |"
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1) + "\n")
 

@@ -123,7 +123,7 @@ def test_inter_agent_avoidance_keeps_two_crossing_auvs_apart():
     raw = {
         "name": "cross",
         "duration": 20.0,
-        "formation": {"slots": [{"position": [0, 0, 0]}, {"position": [0, 0, 0.0001]}]},
+        "formation": {"slots": [{"position": [0, 0, 0]}, {"position": [0, 0, 1.0]}]},
         "auv": [
             {"position": [-6, 0.05, 0], "twist": [0, 0, 0, 1, 0, 0]},
             {"position": [6, 0, 0], "rotvec": [0, 0, np.pi - 1e-3], "twist": [0, 0, 0, 1, 0, 0]},

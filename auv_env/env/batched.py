@@ -29,6 +29,7 @@ from auv_env.env.core import (
 from auv_env.jit import kernel
 from auv_env.sim import advance, initial_state
 from auv_env.world.random_field import FieldSampler, initial_state_of
+from auv_env.world.scenario import ScenarioError
 from auv_env.world.state import FleetState
 
 __all__ = ["BatchedFleet", "FinalStates", "StepResult"]
@@ -209,6 +210,8 @@ class BatchedFleet:
         bad = idx[(idx < 0) | (idx >= self.n_episodes)]
         if bad.size:
             raise IndexError(f"episode(s) {bad.tolist()} do not exist; there are {self.n_episodes}")
+        if len(np.unique(idx)) != len(idx):
+            raise ValueError(f"episodes must be distinct, got {np.asarray(episodes).tolist()}")
         return idx
 
     def reset(self, episodes=None, seeds=None) -> np.ndarray:
@@ -218,11 +221,14 @@ class BatchedFleet:
         """
         idx = self._check_episodes(episodes)
         if seeds is not None:
-            seeds = (
-                list(seeds)
-                if not isinstance(seeds, numbers.Integral)
-                else [int(seeds) + j for j in range(len(idx))]
-            )
+            if isinstance(seeds, numbers.Integral) and not isinstance(seeds, bool):
+                seeds = [int(seeds) + j for j in range(len(idx))]
+            elif isinstance(seeds, (bool, str, bytes)) or not hasattr(seeds, "__len__"):
+                raise TypeError(
+                    f"seeds must be a non-negative int or one per episode reset, got {type(seeds).__name__} "
+                    f"{seeds!r}"
+                )
+            seeds = list(seeds)
             if len(seeds) != len(idx):
                 raise ValueError(f"{len(seeds)} seeds for {len(idx)} episodes")
             for s in seeds:
@@ -265,14 +271,14 @@ class BatchedFleet:
     def state(self, e: int) -> FleetState:
         """Episode ``e``'s exact state (copies)."""
         return FleetState(
-            float(self.t[e]),
-            self.pose[e].copy(),
-            self.twist[e].copy(),
-            self.obstacle_center[e].copy(),
-            self.obstacle_velocity[e].copy(),
-            self.obstacle_radius[e].copy(),
-            self.current[e].copy(),
-        )
+            self.t[e],
+            self.pose[e],
+            self.twist[e],
+            self.obstacle_center[e],
+            self.obstacle_velocity[e],
+            self.obstacle_radius[e],
+            self.current[e],
+        ).copy()
 
     def perceived_state(self, e: int) -> FleetState:
         """Episode ``e``'s state as its last observation perceived it (with the sensing noise)."""
@@ -323,12 +329,36 @@ class BatchedFleet:
             raise ValueError(f"actions of episode(s) {bad.tolist()} have non-finite entries")
         return clipped
 
+    def _undo_record(self) -> dict:
+        """What a step changes before its resets draw new fields (which can fail): the arrays it
+        replaces (kept by reference), those it writes in place (copied) and, when the step draws noise or
+        a current before the resets, every episode's generator state (about 1 us per episode)."""
+        dist = self.scenario.disturbance
+        rngs = None
+        if dist.noisy or dist.current_sigma:
+            rngs = {e: rng.bit_generator.state for e, rng in enumerate(self._rngs)}
+        return {
+            "replaced": (self.t, self.pose, self.twist, self.obstacle_center, self.current, self._last_obs),
+            "steps": self.steps.copy(),
+            "perceived": (self.perceived_pose.copy(), self.perceived_twist.copy()) if dist.noisy else None,
+            "rngs": rngs,
+        }
+
+    def _restore(self, undo: dict) -> None:
+        self.t, self.pose, self.twist, self.obstacle_center, self.current, self._last_obs = undo["replaced"]
+        self.steps[:] = undo["steps"]
+        if undo["perceived"] is not None:
+            self.perceived_pose[:], self.perceived_twist[:] = undo["perceived"]
+        for e, state in undo["rngs"].items():
+            self._rngs[e].bit_generator.state = state
+
     def step(self, actions) -> StepResult:
         """Advance every episode by one control step under ``actions (E, N, 6)`` (normalised, clipped)."""
         if not self._started:
             raise RuntimeError("step() before reset(): call reset() first")
         action = self._validated(actions)
         dist = self.scenario.disturbance
+        undo = self._undo_record() if self._sampler is not None else None
         state = FleetState(
             self.t,
             self.pose,
@@ -370,9 +400,15 @@ class BatchedFleet:
             self.current,
         )
         if done.size:  # restart them, and observe their first states
-            self._reset_episodes(done)
+            if undo is not None and undo["rngs"] is None:  # only the draw below uses the generators
+                undo["rngs"] = {int(e): self._rngs[e].bit_generator.state for e in done}
+            try:
+                self._reset_episodes(done)
+            except ScenarioError:  # a field that cannot be placed: the step changes nothing
+                self._restore(undo)
+                raise
             obs[done] = self._observe(done).obs
-        self._last_obs = obs
+        self._last_obs = obs.copy()  # the caller owns obs: editing it must not reach a later reset()
         return StepResult(
             obs,
             reward,

@@ -369,25 +369,17 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def perceived_state(self) -> FleetState:
         """The state the last observation was computed from: the true state plus the scenario's sensing
-        noise (the true state when it has none). What a scripted policy should act on."""
+        noise (the true state when it has none). What a scripted policy should act on. Copies, so a
+        policy that edits them cannot move the fleet."""
         if self._state is None:
             raise RuntimeError("perceived_state() before reset(): call reset() first")
-        return self._perceived
+        return self._perceived.copy()
 
     def fleet_state(self) -> FleetState:
         """The exact (float64) state; copies, so the env's own state cannot be changed through it."""
         if self._state is None:
             raise RuntimeError("fleet_state() before reset(): call reset() first")
-        s = self._state
-        return FleetState(
-            s.t,
-            s.pose.copy(),
-            s.twist.copy(),
-            s.obstacle_center.copy(),
-            s.obstacle_velocity.copy(),
-            s.obstacle_radius.copy(),
-            np.array(s.current, dtype=np.float64),
-        )
+        return self._state.copy()
 
     # ---- rendering -------------------------------------------------------------------------------
     def render(self, mode: str | None = None):

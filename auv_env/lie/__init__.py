@@ -92,9 +92,18 @@ _LOOPS = {
 }
 
 
+#: Largest rotation-angle entry (rad) the exponentials take: past 2^52 rad, float64 no longer resolves
+#: the angle to within a turn, so the rotation is undetermined (and its square overflows past 1e154).
+MAX_ANGLE = 2.0**52
+
+
 def _checked(name: str, arg: str, x, core_shape: tuple[int, ...]) -> np.ndarray:
-    """``x`` as a float64 array with trailing shape ``core_shape``, or a ``ValueError``."""
-    x = np.asarray(x, dtype=np.float64)
+    """``x`` as a float64 array with trailing shape ``core_shape``; a ``TypeError`` for anything but
+    real numbers (complex, strings, booleans), a ``ValueError`` for a wrong shape or non-finite entries."""
+    x = np.asarray(x)
+    if x.dtype.kind not in "iuf":
+        raise TypeError(f"{name}: {arg} must be real numbers, got dtype {x.dtype}")
+    x = x.astype(np.float64, copy=False)
     k = len(core_shape)
     if x.ndim < k or x.shape[x.ndim - k :] != core_shape:
         expected = "(..., " + ", ".join(map(str, core_shape)) + ")"
@@ -143,7 +152,14 @@ def _run_unary(name, x, out_shape):
     batch = x.shape[: x.ndim - len(core)]
     out = np.empty((math.prod(batch),) + out_shape)
     _LOOPS[name](np.ascontiguousarray(x).reshape((-1,) + core), out)
-    return out.reshape(batch + out_shape)
+    return _finite_result(name, out).reshape(batch + out_shape)
+
+
+def _finite_result(name: str, out: np.ndarray) -> np.ndarray:
+    """Finite inputs whose result is not (entries near 1e308 multiplied): an error, not inf or NaN."""
+    if not np.isfinite(out).all():
+        raise ValueError(f"{name}: the result overflowed float64; the inputs are too large")
+    return out
 
 
 def _run_binary(name, a, b, out_shape):
@@ -151,7 +167,7 @@ def _run_binary(name, a, b, out_shape):
     batch = np.broadcast_shapes(a.shape[: a.ndim - len(core_a)], b.shape[: b.ndim - len(core_b)])
     out = np.empty((math.prod(batch),) + out_shape)
     _LOOPS[name](_flatten(a, batch, core_a), _flatten(b, batch, core_b), out)
-    return out.reshape(batch + out_shape)
+    return _finite_result(name, out).reshape(batch + out_shape)
 
 
 _IN_SHAPES = {
@@ -195,9 +211,18 @@ def vee6(X) -> np.ndarray:
     return _run_unary("vee6", _checked("vee6", "X", X, (4, 4)), (6,))
 
 
+def _angle_checked(name: str, arg: str, w: np.ndarray) -> np.ndarray:
+    if w.size and np.abs(w).max() > MAX_ANGLE:
+        raise ValueError(
+            f"{name}: {arg} has an angle entry of {np.abs(w).max():.3g} rad, beyond 2^52 rad where float64 "
+            "no longer resolves whole turns; reduce it modulo 2 pi first"
+        )
+    return w
+
+
 def so3_exp(w) -> np.ndarray:
     """``(..., 3) -> (..., 3, 3)``: Rodrigues' formula, rotation of angle ``|w|`` about ``w``."""
-    return _run_unary("so3_exp", _checked("so3_exp", "w", w, (3,)), (3, 3))
+    return _run_unary("so3_exp", _angle_checked("so3_exp", "w", _checked("so3_exp", "w", w, (3,))), (3, 3))
 
 
 def so3_log(R) -> np.ndarray:
@@ -213,7 +238,9 @@ def so3_log(R) -> np.ndarray:
 
 def se3_exp(xi) -> np.ndarray:
     """``(..., 6) -> (..., 4, 4)``: ``[[exp(hat Omega), V(Omega) v], [0, 1]]``."""
-    return _run_unary("se3_exp", _checked("se3_exp", "xi", xi, (6,)), (4, 4))
+    xi = _checked("se3_exp", "xi", xi, (6,))
+    _angle_checked("se3_exp", "xi", xi[..., :3])
+    return _run_unary("se3_exp", xi, (4, 4))
 
 
 def se3_log(g) -> np.ndarray:

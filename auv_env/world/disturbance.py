@@ -32,12 +32,26 @@ import numpy as np
 __all__ = ["Disturbance"]
 
 
+#: Largest magnitude of a current (m/s), a noise level (m, m/s, rad/s), a time constant (s) or a model
+#: error: beyond it the physics overflows or the scenario means nothing.
+MAX_MAGNITUDE = 1e3
+
+
+def _is_number(v) -> bool:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:  # an integer beyond float64
+        return False
+
+
 def _vector3(path: str, value) -> np.ndarray:
-    if not isinstance(value, (list, tuple)) or len(value) != 3:
-        raise ValueError(f"{path}: expected a list of 3 numbers, got {value!r}")
+    if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(map(_is_number, value)):
+        raise ValueError(f"{path}: expected a list of 3 finite numbers, got {value!r}")
     out = np.array([float(v) for v in value])
-    if not np.isfinite(out).all():
-        raise ValueError(f"{path}: expected finite numbers, got {value!r}")
+    if np.abs(out).max() > MAX_MAGNITUDE:
+        raise ValueError(f"{path}: expected magnitudes of at most {MAX_MAGNITUDE:g}, got {value!r}")
     return out
 
 
@@ -81,8 +95,11 @@ class Disturbance:
             if key not in table:
                 continue
             value = table[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"disturbance.{key}: expected a finite number, got {value!r}")
+            if not _is_number(value) or abs(value) > MAX_MAGNITUDE:
+                raise ValueError(
+                    f"disturbance.{key}: expected a finite number of magnitude at most {MAX_MAGNITUDE:g}, "
+                    f"got {value!r}"
+                )
             minimum = -0.9 if key.startswith("model_") else 0.0
             if key == "current_tau" and value <= 0 or value < minimum:
                 raise ValueError(

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from auv_env import lie
 
@@ -68,6 +68,14 @@ def _validated_adjacency(adjacency) -> np.ndarray:
     if n_parts > 1:
         groups = [np.flatnonzero(labels == p).tolist() for p in range(n_parts)]
         raise ValueError(f"adjacency: the topology is disconnected, into the groups {groups}")
+    # Consensus needs a directed spanning tree: an AUV whose information reaches every other one
+    # (AUV i hears k when a_ik > 0, so information flows along the edges of a^T).
+    reach = [breadth_first_order(a.T, r, directed=True, return_predecessors=False) for r in range(len(a))]
+    if max(map(len, reach)) < len(a):
+        raise ValueError(
+            "adjacency: no AUV's information reaches all the others (no directed spanning tree), so the "
+            f"fleet cannot reach consensus; AUV i hears k when a[i][k] > 0, got {a.tolist()}"
+        )
     return a
 
 

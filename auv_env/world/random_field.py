@@ -218,6 +218,22 @@ class FieldSampler:
             raise ScenarioError(f"random_field: n_auvs must be an integer >= 2, got {n_auvs!r}")
         if isinstance(n_obstacles, bool) or not isinstance(n_obstacles, (int, np.integer)) or n_obstacles < 0:
             raise ScenarioError(f"random_field: n_obstacles must be an integer >= 0, got {n_obstacles!r}")
+        for name, value, low in (("spacing", spacing, 0.0), ("corridor", corridor, 0.0),
+                                 ("cruise_speed", cruise_speed, None), ("spawn_margin", spawn_margin, None),
+                                 ("moving_fraction", moving_fraction, None)):  # fmt: skip
+            finite = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+            if not finite or value < 0 or (low is not None and value <= low):
+                bound = "> 0" if low is not None else ">= 0"
+                raise ScenarioError(f"random_field: {name} must be a finite number {bound}, got {value!r}")
+        if moving_fraction > 1:
+            raise ScenarioError(f"random_field: moving_fraction must be in [0, 1], got {moving_fraction!r}")
+        for name, pair in (("radius_range", radius_range), ("speed_range", speed_range)):
+            if len(pair) != 2 or not all(
+                not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) for v in pair
+            ):
+                raise ScenarioError(
+                    f"random_field: {name} must be two finite numbers (low, high), got {pair!r}"
+                )
         lo, hi = radius_range
         if not (0 < lo <= hi):
             raise ScenarioError(f"random_field: radius_range must be 0 < low <= high, got {radius_range!r}")

@@ -44,6 +44,25 @@ class ScenarioError(ValueError):
     """An invalid scenario: the message names the key and says what was expected."""
 
 
+# Largest magnitudes a scenario takes. Beyond them float64 physics overflows, or a step takes minutes
+# (substeps) or an episode terabytes (steps): finite values whose results would not be.
+#: m: positions, slots, obstacle centres and radii.
+MAX_LENGTH = 1e6
+#: m/s and rad/s: twists and obstacle velocities.
+MAX_SPEED = 1e3
+#: rad: rotation vectors (any rotation is one of at most pi).
+MAX_ANGLE = 1e3
+#: control steps in an episode (a rollout keeps every step).
+MAX_STEPS = 1_000_000
+#: physics steps per control step.
+MAX_SUBSTEPS = 10_000
+#: gains and other controller settings.
+MAX_SETTING = 1e6
+#: RK4 is stable on a decaying mode while ``rate * dt`` stays below 2.78; the scenario keeps the
+#: linear damping's fastest mode ``max eig(M^-1 D)`` times ``physics_dt`` under this.
+MAX_STIFFNESS = 2.5
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Settings of the paper's controller (``[controller]`` in a scenario file).
@@ -95,39 +114,29 @@ class ControllerConfig:
     twin_timeout: float = 20.0
 
     def __post_init__(self) -> None:
-        for name in (
-            "k1",
-            "k2",
-            "v_max",
-            "detection_range",
-            "safety_radius",
-            "twin_pose_tolerance",
-            "twin_twist_tolerance",
-            "twin_timeout",
-        ):
+        positive = ("k1", "k2", "v_max", "detection_range", "safety_radius", "twin_pose_tolerance",
+                    "twin_twist_tolerance", "twin_timeout")  # fmt: skip
+        non_negative = ("bracket_weight", "hysteresis", "hysteresis_angle", "twin_noise_margin", "twin_dwell")
+        for name in positive + non_negative:
             value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not (math.isfinite(value) and value > 0)
-            ):
-                raise ScenarioError(f"controller.{name}: expected a positive finite number, got {value!r}")
-        for name in ("bracket_weight", "hysteresis", "hysteresis_angle", "twin_noise_margin", "twin_dwell"):
-            value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not (math.isfinite(value) and value >= 0)
-            ):
-                raise ScenarioError(f"controller.{name}: expected a finite number >= 0, got {value!r}")
+            expected = "positive" if name in positive else ">= 0"
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ScenarioError(f"controller.{name}: expected a number {expected}, got {value!r}")
+            number = float(value) if abs(value) <= MAX_SETTING else math.inf  # no int overflow
+            if not (math.isfinite(number) and (number > 0 if name in positive else number >= 0)):
+                raise ScenarioError(
+                    f"controller.{name}: expected a finite number {expected} and at most {MAX_SETTING:g}, "
+                    f"got {value!r}"
+                )
+            object.__setattr__(self, name, number)  # compiled code takes floats
         for name in ("virtual_twin", "inter_agent_avoidance"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"controller.{name}: expected true or false, got {getattr(self, name)!r}")
-        if self.avoidance_plane not in PLANES:
+        if not isinstance(self.avoidance_plane, str) or self.avoidance_plane not in PLANES:
             raise ScenarioError(
                 f"controller.avoidance_plane: expected one of {sorted(PLANES)}, got {self.avoidance_plane!r}"
             )
-        if self.obstacle_velocity not in ("own", "relative"):
+        if not isinstance(self.obstacle_velocity, str) or self.obstacle_velocity not in ("own", "relative"):
             raise ScenarioError(
                 f"controller.obstacle_velocity: expected 'own' or 'relative', got {self.obstacle_velocity!r}"
             )
@@ -234,12 +243,24 @@ def _tables(value: Any, path: str, allowed: tuple[str, ...]) -> list[dict]:
     return [_table(v, f"{path}[{i}]", allowed) for i, v in enumerate(value)]
 
 
-def _number(value: Any, path: str, *, positive: bool = False, minimum: float | None = None) -> float:
+def _number(
+    value: Any,
+    path: str,
+    *,
+    positive: bool = False,
+    minimum: float | None = None,
+    limit: float | None = None,
+) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(f"{path}: expected a number, got {value!r}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an integer beyond float64
+        value = math.inf
     if not math.isfinite(value):
         raise ScenarioError(f"{path}: expected a finite number, got {value!r}")
+    if limit is not None and abs(value) > limit:
+        raise ScenarioError(f"{path}: expected a magnitude of at most {limit:g}, got {value!r}")
     if positive and value <= 0:
         raise ScenarioError(f"{path}: expected a positive number, got {value!r}")
     if minimum is not None and value < minimum:
@@ -247,11 +268,11 @@ def _number(value: Any, path: str, *, positive: bool = False, minimum: float | N
     return value
 
 
-def _vector(value: Any, path: str, length: int) -> np.ndarray:
+def _vector(value: Any, path: str, length: int, limit: float | None = None) -> np.ndarray:
     if not isinstance(value, (list, tuple)) or len(value) != length:
         got = f"{len(value)} entries" if isinstance(value, (list, tuple)) else repr(value)
         raise ScenarioError(f"{path}: expected a list of {length} numbers, got {got}")
-    return np.array([_number(v, f"{path}[{i}]") for i, v in enumerate(value)])
+    return np.array([_number(v, f"{path}[{i}]", limit=limit) for i, v in enumerate(value)])
 
 
 def _matrix_or_diagonal(value: Any, path: str, n: int) -> np.ndarray:
@@ -327,12 +348,15 @@ def _formation(raw: dict, n: int) -> Formation:
         )
     positions = np.array(
         [
-            _vector(s.get("position", [0, 0, 0]), f"formation.slots[{i}].position", 3)
+            _vector(s.get("position", [0, 0, 0]), f"formation.slots[{i}].position", 3, MAX_LENGTH)
             for i, s in enumerate(slots)
         ]
     )
     rotvecs = np.array(
-        [_vector(s.get("rotvec", [0, 0, 0]), f"formation.slots[{i}].rotvec", 3) for i, s in enumerate(slots)]
+        [
+            _vector(s.get("rotvec", [0, 0, 0]), f"formation.slots[{i}].rotvec", 3, MAX_ANGLE)
+            for i, s in enumerate(slots)
+        ]
     )
     try:
         return Formation(lie.se3_from_rotvec(rotvecs, positions), adjacency, topology)
@@ -347,6 +371,32 @@ def _disturbance(raw) -> Disturbance:
         return Disturbance.from_table(raw)
     except ValueError as err:
         raise ScenarioError(str(err)) from err
+
+
+def _check_stiffness(scn: Scenario) -> None:
+    """RK4 on the linear damping's fastest mode: ``rate * physics_dt`` below :data:`MAX_STIFFNESS`."""
+    v = scn.vehicle
+    rate = float(np.abs(np.linalg.eigvals(v.generalised_inertia_inv @ v.damping)).max())
+    if not math.isfinite(rate) or rate * scn.physics_dt > MAX_STIFFNESS:
+        raise ScenarioError(
+            f"physics_dt: the vehicle's damping decays at up to {rate:.3g} 1/s, too stiff for a step of "
+            f"{scn.physics_dt} s (RK4 needs rate * physics_dt <= {MAX_STIFFNESS}); use physics_dt <= "
+            f"{MAX_STIFFNESS / rate:.3g} or check vehicle.mass, vehicle.inertia and vehicle.damping"
+        )
+
+
+def _check_slots(scn: Scenario) -> None:
+    """Two slots closer than two safety radii: the formation itself would be a collision."""
+    x = scn.formation.slots[:, :3, 3]
+    gaps = auv_gaps(x, scn.controller.safety_radius)
+    bad = np.argwhere(gaps < 0.0)
+    if bad.size:
+        i, j = bad[0]
+        r_s = scn.controller.safety_radius
+        raise ScenarioError(
+            f"formation.slots[{j}].position: {gaps[i, j] + 2 * r_s:.3g} m from slot {i}; in formation their "
+            f"safety spheres (radius {r_s}) would overlap: keep slots at least {2 * r_s:g} m apart"
+        )
 
 
 def _check_spawns(scn: Scenario) -> None:
@@ -382,12 +432,17 @@ def scenario_from_dict(raw: dict) -> Scenario:
     if n < 2:
         raise ScenarioError(f"auv: expected at least 2 [[auv]] tables, got {n}")
     positions = np.array(
-        [_vector(a.get("position", [0, 0, 0]), f"auv[{i}].position", 3) for i, a in enumerate(auvs)]
+        [
+            _vector(a.get("position", [0, 0, 0]), f"auv[{i}].position", 3, MAX_LENGTH)
+            for i, a in enumerate(auvs)
+        ]
     )
     rotvecs = np.array(
-        [_vector(a.get("rotvec", [0, 0, 0]), f"auv[{i}].rotvec", 3) for i, a in enumerate(auvs)]
+        [_vector(a.get("rotvec", [0, 0, 0]), f"auv[{i}].rotvec", 3, MAX_ANGLE) for i, a in enumerate(auvs)]
     )
-    twists = np.array([_vector(a.get("twist", [0] * 6), f"auv[{i}].twist", 6) for i, a in enumerate(auvs)])
+    twists = np.array(
+        [_vector(a.get("twist", [0] * 6), f"auv[{i}].twist", 6, MAX_SPEED) for i, a in enumerate(auvs)]
+    )
     obstacles_raw = _tables(top.get("obstacle", []), "obstacle", _OBSTACLE_KEYS)
     for i, o in enumerate(obstacles_raw):
         for key in ("center", "radius"):
@@ -395,17 +450,20 @@ def scenario_from_dict(raw: dict) -> Scenario:
                 raise ScenarioError(f"obstacle[{i}].{key}: missing")
     obstacles = Obstacles(
         centers=np.array(
-            [_vector(o["center"], f"obstacle[{i}].center", 3) for i, o in enumerate(obstacles_raw)]
+            [
+                _vector(o["center"], f"obstacle[{i}].center", 3, MAX_LENGTH)
+                for i, o in enumerate(obstacles_raw)
+            ]
         ).reshape(-1, 3),
         radii=np.array(
             [
-                _number(o["radius"], f"obstacle[{i}].radius", positive=True)
+                _number(o["radius"], f"obstacle[{i}].radius", positive=True, limit=MAX_LENGTH)
                 for i, o in enumerate(obstacles_raw)
             ]
         ),
         velocities=np.array(
             [
-                _vector(o.get("velocity", [0, 0, 0]), f"obstacle[{i}].velocity", 3)
+                _vector(o.get("velocity", [0, 0, 0]), f"obstacle[{i}].velocity", 3, MAX_SPEED)
                 for i, o in enumerate(obstacles_raw)
             ]
         ).reshape(-1, 3),
@@ -413,7 +471,19 @@ def scenario_from_dict(raw: dict) -> Scenario:
     duration = _number(top.get("duration", 50.0), "duration", positive=True)
     control_dt = _number(top.get("control_dt", 0.1), "control_dt", positive=True)
     physics_dt = _number(top.get("physics_dt", control_dt), "physics_dt", positive=True)
+    if control_dt > duration:
+        raise ScenarioError(f"control_dt ({control_dt} s) must not exceed the duration ({duration} s)")
+    if duration / control_dt > MAX_STEPS:
+        raise ScenarioError(
+            f"duration: {duration} s is {duration / control_dt:.3g} control steps of {control_dt} s; "
+            f"at most {MAX_STEPS:,} are supported (raise control_dt or shorten the duration)"
+        )
     ratio = control_dt / physics_dt
+    if ratio > MAX_SUBSTEPS:
+        raise ScenarioError(
+            f"physics_dt: {physics_dt} s gives {ratio:.3g} physics steps per control step of {control_dt} s; "
+            f"at most {MAX_SUBSTEPS:,} are supported"
+        )
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ScenarioError(
             f"physics_dt: control_dt ({control_dt}) must be a whole multiple of physics_dt ({physics_dt})"
@@ -436,6 +506,8 @@ def scenario_from_dict(raw: dict) -> Scenario:
         disturbance=_disturbance(top.get("disturbance", {})),
         raw=raw,
     )
+    _check_stiffness(scn)
+    _check_slots(scn)
     _check_spawns(scn)
     return scn
 
@@ -471,8 +543,10 @@ def apply_overrides(raw: dict, assignments) -> dict:
                 if not part.isdigit() or int(part) >= len(node):
                     raise ScenarioError(f"--set {key}: {where} indexes {len(node)} entries")
                 node = node[int(part)]
-            else:
+            elif isinstance(node, dict):
                 node = node.setdefault(part, {})
+            else:
+                raise ScenarioError(f"--set {key}: {'.'.join(parts[:depth])} is {node!r}, not a table")
         last = parts[-1]
         value = parse_value(text.strip())
         if isinstance(node, list):
@@ -501,7 +575,8 @@ def builtin_scenarios() -> dict[str, str]:
 
 def _read_raw(source: str | Path) -> dict:
     path = Path(source)
-    if path.suffix == ".toml" or path.exists():
+    is_name = isinstance(source, str) and source in builtin_scenarios()  # a name beats a local file
+    if not is_name and (path.suffix == ".toml" or path.exists()):
         if not path.is_file():
             raise ScenarioError(f"scenario file {str(path)!r} does not exist")
         text = path.read_text()

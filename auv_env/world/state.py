@@ -42,6 +42,13 @@ class FleetState(NamedTuple):
     def n_auvs(self) -> int:
         return self.pose.shape[0]
 
+    def copy(self) -> FleetState:
+        """A deep copy: editing its arrays cannot reach the state it came from."""
+        return FleetState(
+            float(self.t),
+            *(np.array(a, dtype=np.float64, copy=True) for a in self[1:]),
+        )
+
     def to_vector(self) -> np.ndarray:
         """Flat float64 ``[t, pose, twist, centers, velocities, radii, current]`` (row-major parts)."""
         return np.concatenate(
