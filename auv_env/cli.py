@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -22,6 +21,7 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
+    from auv_env.io import write_json
     from auv_env.metrics import rollout_metrics
     from auv_env.sim import simulate
 
@@ -36,7 +36,7 @@ def _cmd_simulate(args) -> int:
     )
     rollout.save(out)
     metrics = rollout_metrics(rollout)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_json(out / "metrics.json", metrics)
     written = [out / "rollout.npz", out / "metrics.json"]
     if not args.no_figures:
         from auv_env.plots import write_figures
@@ -58,16 +58,30 @@ def _cmd_simulate(args) -> int:
 
 def _cmd_train(args) -> int:
     from auv_env.world.scenario import parse_value
-    from training.train import load_config, train
+    from training.train import Interrupted, load_config, train
 
+    if args.resume is not None:
+        if args.config is not None or args.set:
+            raise ValueError("--resume continues a run with its own config: give no --config or --set")
+        try:
+            path = train(resume=args.resume, progress=not args.quiet)
+        except Interrupted as stop:
+            print(stop, file=sys.stderr)
+            return 130
+        print(f"wrote {path} (resumed; TensorBoard logs in {args.resume}/tensorboard)")
+        return 0
     overrides = {}
     for item in args.set:
         key, _, value = item.partition("=")
         if not _:
             raise ValueError(f"--set {item!r}: expected KEY=VALUE")
-        overrides[key] = parse_value(value)
+        overrides[key.strip()] = parse_value(value.strip())
     config = load_config(args.config, overrides)
-    path = train(config, progress=not args.quiet)
+    try:
+        path = train(config, progress=not args.quiet)
+    except Interrupted as stop:
+        print(stop, file=sys.stderr)
+        return 130
     print(f"wrote {path} (TensorBoard logs in {config['out']}/tensorboard)")
     return 0
 
@@ -75,6 +89,10 @@ def _cmd_train(args) -> int:
 def _cmd_evaluate(args) -> int:
     from training.evaluate import evaluate, write_table
 
+    if args.seeds < 1 or args.first_seed < 0:
+        raise ValueError(
+            f"--seeds must be >= 1 and --first-seed >= 0, got {args.seeds} and {args.first_seed}"
+        )
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     rows = evaluate(args.policies, args.scenarios, seeds, progress=not args.quiet)
     written = write_table(rows, args.out)
@@ -93,10 +111,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(prog="auv-env", description="Multi-AUV formation control on SE(3).")
     parser.add_argument("--version", action="version", version=f"auv-env {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("scenarios", help="list the built-in scenarios")
+    p = sub.add_parser("scenarios", parents=[common], help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)
-    p = sub.add_parser("simulate", help="simulate a scenario; write rollout.npz, metrics.json and figures")
+    p = sub.add_parser(
+        "simulate", parents=[common], help="simulate a scenario; write rollout.npz, metrics.json and figures"
+    )
     p.add_argument("scenario", help="a scenario name (see `auv-env scenarios`) or a path to a .toml file")
     p.add_argument("--policy", default="consensus_gyro", help="consensus_gyro (default) or none (free drift)")
     p.add_argument(
@@ -111,12 +133,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_cmd_simulate)
-    p = sub.add_parser("train", help="train a residual on the reference policy (or plain PPO) with SB3 PPO")
-    p.add_argument("--config", default=None, help="a TOML training config (see training/configs/)")
+    p = sub.add_parser(
+        "train", parents=[common], help="train a residual on the reference policy (or plain PPO) with SB3 PPO"
+    )
+    p.add_argument(
+        "--config", default=None, help="a TOML training config (see training/configs/; default: the defaults)"
+    )
+    p.add_argument(
+        "--resume",
+        default=None,
+        metavar="DIR",
+        help="continue the run in DIR (its --out) from its latest checkpoint; the result equals an "
+        "uninterrupted run's",
+    )
     _add_overrides(p, "override a top-level config key, e.g. --set total_timesteps=20000")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)
-    p = sub.add_parser("evaluate", help="policies x scenarios x held-out seeds -> metrics table and plot")
+    p = sub.add_parser(
+        "evaluate", parents=[common], help="policies x scenarios x held-out seeds -> metrics table and plot"
+    )
     p.add_argument(
         "--policies",
         nargs="+",
@@ -132,13 +167,39 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _describe(err: BaseException) -> tuple[str, int]:
+    """One line naming what went wrong (and what to change), and the exit status."""
+    if isinstance(err, FloatingPointError):
+        return (
+            f"the simulation diverged ({err}); check the vehicle and controller settings, or use a smaller "
+            "physics_dt",
+            1,
+        )
+    if isinstance(err, OSError):
+        where = f" {err.filename}" if err.filename else ""
+        return f"cannot write or read{where}: {err.strerror or err}", 1
+    if isinstance(err, MemoryError):
+        return "out of memory; shorten the run (--duration) or use fewer episodes", 1
+    if isinstance(err, (ValueError, TypeError, LookupError, RuntimeError)):  # this package's input errors
+        return str(err), 2
+    return f"internal error: {type(err).__name__}: {err} (rerun with --debug for the traceback)", 1
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as err:  # ScenarioError and other input errors: a message, not a traceback
-        print(f"auv-env {args.command}: error: {err}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"auv-env {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # one line for the user; the traceback behind --debug
+        if args.debug:
+            raise
+        message, status = _describe(err)
+        print(f"auv-env {args.command}: error: {message}", file=sys.stderr)
+        return status
 
 
 if __name__ == "__main__":

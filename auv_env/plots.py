@@ -165,5 +165,8 @@ def _circle(center, radius):
 
 
 def _save(fig, path: Path) -> Path:
-    fig.savefig(path, dpi=110)
+    from auv_env.io import atomic_file
+
+    with atomic_file(path) as f:
+        fig.savefig(f, format=path.suffix.lstrip(".") or "png", dpi=110)
     return path

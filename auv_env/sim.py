@@ -80,6 +80,13 @@ def episode_steps(scenario: Scenario, max_cycles=None, duration=None) -> int:
         or not (math.isfinite(seconds) and seconds > 0)
     ):
         raise ValueError(f"duration must be a positive number of seconds, got {seconds!r}")
+    from auv_env.world.scenario import MAX_STEPS
+
+    if seconds / scenario.control_dt > MAX_STEPS:
+        raise ValueError(
+            f"duration {seconds} s is {seconds / scenario.control_dt:.3g} control steps of "
+            f"{scenario.control_dt} s; at most {MAX_STEPS:,} are supported"
+        )
     n = round(seconds / scenario.control_dt)
     if n < 1 or abs(n * scenario.control_dt - seconds) > 1e-9 * max(1.0, seconds):
         raise ValueError(
@@ -238,7 +245,10 @@ class Rollout:
         if path.suffix != ".npz":
             path.mkdir(parents=True, exist_ok=True)
             path = path / "rollout.npz"
-        np.savez_compressed(path, **self.arrays())
+        from auv_env.io import atomic_file
+
+        with atomic_file(path) as f:  # a failed write keeps the previous rollout, never a truncated one
+            np.savez_compressed(f, **self.arrays())
         return path
 
 

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 import auv_env
+from auv_env.io import atomic_file, write_text
 from auv_env.metrics import time_to_formation
 from baselines import ConsensusGyroPolicy
 
@@ -58,12 +59,21 @@ def load_policy(spec: str) -> EvalPolicy:
         path = path.with_suffix(".zip")
     if not path.exists():
         raise ValueError(f"no model at {str(path)!r}")
-    beta = 0.5
-    meta = path.with_suffix(".toml")
-    if meta.exists():
-        from auv_env.world.scenario import tomllib
+    from training.checkpoint import read_metadata
 
-        beta = float(tomllib.loads(meta.read_text()).get("beta", beta))
+    meta = read_metadata(path)
+    if meta is None:
+        raise ValueError(
+            f"{path} carries no training metadata (mode, beta) and has no {path.with_suffix('.toml').name} "
+            "beside it; models written by auv-env train carry both"
+        )
+    mode = meta.get("mode", "residual")
+    if (kind == "residual") != (mode == "residual"):
+        want = "residual" if mode == "residual" else "ppo"
+        raise ValueError(f"{path} was trained with mode = {mode!r}: evaluate it as {want}:{path}")
+    if kind == "residual" and "beta" not in meta:
+        raise ValueError(f"{path}: its metadata gives no beta (the residual's scale)")
+    beta = float(meta.get("beta", 1.0))
     return EvalPolicy(f"{kind}:{path.stem}", kind, PPO.load(path, device="cpu"), beta)
 
 
@@ -74,6 +84,13 @@ def run_episode(policy: EvalPolicy, scenario: str, seed: int) -> dict:
     agents = env.possible_agents
     scale = env.action_scale
     reference = ConsensusGyroPolicy(env.scenario) if policy.kind in ("reference", "residual") else None
+    if policy.model is not None:
+        size = env.observation_space(agents[0]).shape[0] + (6 if policy.kind == "residual" else 0)
+        if policy.model.observation_space.shape != (size,):
+            raise ValueError(
+                f"{policy.name} takes observations of {policy.model.observation_space.shape[0]} entries, but "
+                f"{scenario!r} gives {size}: it was trained on another fleet or obstacle count"
+            )
     t, error, clearance, force2 = [], [], [], []
     collided = False
     while env.agents:
@@ -170,7 +187,7 @@ def write_table(rows: list[dict], out: str | Path) -> list[Path]:
     """``evaluation.csv``, ``evaluation.md`` and ``evaluation.png`` in ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "evaluation.csv", "w", newline="") as f:
+    with atomic_file(out / "evaluation.csv", "w") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
@@ -182,7 +199,7 @@ def write_table(rows: list[dict], out: str | Path) -> list[Path]:
     for r in rows:
         cells = [f"{r[m]:.3g} ± {r[m + '_ci95']:.2g}" for m in METRICS]
         lines.append(f"| {r['scenario']} | {r['policy']} | " + " | ".join(cells) + " |")
-    (out / "evaluation.md").write_text("\n".join(lines) + "\n")
+    write_text(out / "evaluation.md", "\n".join(lines) + "\n")
 
     from matplotlib.figure import Figure
 
@@ -203,7 +220,16 @@ def write_table(rows: list[dict], out: str | Path) -> list[Path]:
             capsize=3,
         )
     ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, scenarios, rotation=20, ha="right")
-    ax.set(ylabel="RMS formation error (t >= 10 s)", yscale="log", title="Formation error, mean and 95% CI")
+    values = np.array([r["rms_formation_error"] for r in rows], dtype=float)
+    positive = values[np.isfinite(values) & (values > 0)]
+    # log scale when the errors span decades and all can show; NaN (no episode reached 10 s) stays a gap
+    log = positive.size == values.size and positive.size > 0 and positive.max() > 20 * positive.min()
+    ax.set(
+        ylabel="RMS formation error (t >= 10 s)",
+        yscale="log" if log else "linear",
+        title="Formation error, mean and 95% CI",
+    )
     ax.legend()
-    fig.savefig(out / "evaluation.png", dpi=110)
+    with atomic_file(out / "evaluation.png") as f:
+        fig.savefig(f, format="png", dpi=110)
     return [out / "evaluation.csv", out / "evaluation.md", out / "evaluation.png"]

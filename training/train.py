@@ -22,6 +22,9 @@ its log-std low, so the first rollouts fly the paper's controller with small exp
 from __future__ import annotations
 
 import copy
+import json
+import math
+import re
 import sys
 from pathlib import Path
 
@@ -57,12 +60,61 @@ DEFAULTS = {
 }
 
 
+#: PPO arguments a config's ``[ppo]`` table may set, with the check each value must pass.
+PPO_KEYS = {
+    "learning_rate": ("a number > 0", lambda v: _real(v) and v > 0),
+    "n_steps": ("an integer >= 2", lambda v: _integer(v) and v >= 2),
+    "batch_size": ("an integer >= 2", lambda v: _integer(v) and v >= 2),
+    "n_epochs": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
+    "gamma": ("a number in (0, 1]", lambda v: _real(v) and 0 < v <= 1),
+    "gae_lambda": ("a number in [0, 1]", lambda v: _real(v) and 0 <= v <= 1),
+    "clip_range": ("a number > 0", lambda v: _real(v) and v > 0),
+    "clip_range_vf": ("a number > 0", lambda v: _real(v) and v > 0),
+    "normalize_advantage": ("true or false", lambda v: isinstance(v, bool)),
+    "ent_coef": ("a number >= 0", lambda v: _real(v) and v >= 0),
+    "vf_coef": ("a number >= 0", lambda v: _real(v) and v >= 0),
+    "max_grad_norm": ("a number > 0", lambda v: _real(v) and v > 0),
+    "target_kl": ("a number > 0", lambda v: _real(v) and v > 0),
+}
+#: The top-level keys' checks (the tables are checked key by key).
+CHECKS = {
+    "name": (
+        "a non-empty file name (letters, digits, - _ .)",
+        lambda v: isinstance(v, str) and _NAME.fullmatch(v),
+    ),
+    "mode": ("'residual' or 'plain'", lambda v: v in ("residual", "plain")),
+    "scenario": ("a scenario name or a .toml path", lambda v: isinstance(v, str) and v != ""),
+    "n_episodes": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
+    "total_timesteps": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
+    "seed": ("an integer >= 0", lambda v: _integer(v) and v >= 0),
+    "beta": ("a number > 0", lambda v: _real(v) and v > 0),
+    "out": ("a directory path", lambda v: isinstance(v, str) and v != ""),
+    "checkpoint_every": ("an integer >= 0 (0: no checkpoints)", lambda v: _integer(v) and v >= 0),
+}
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+
+
+def _integer(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _real(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:
-    """Defaults, updated by a TOML file and a dictionary; unknown keys are a ``ValueError``."""
+    """Defaults, updated by a TOML file and a dictionary; any invalid key or value is a ``ValueError``
+    naming it."""
     config = copy.deepcopy(DEFAULTS)
     updates = []
     if path is not None:
-        updates.append(tomllib.loads(Path(path).read_text()))
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"training config {str(path)!r} does not exist (see training/configs/)")
+        try:
+            updates.append(tomllib.loads(path.read_text()))
+        except tomllib.TOMLDecodeError as err:
+            raise ValueError(f"{path}: not valid TOML: {err}") from err
     if overrides:
         updates.append(overrides)
     for update in updates:
@@ -71,12 +123,38 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
             raise ValueError(f"unknown training key(s) {unknown}; expected {sorted(DEFAULTS)}")
         for key, value in update.items():
             if isinstance(DEFAULTS[key], dict):
+                if not isinstance(value, dict):
+                    raise ValueError(f"{key}: expected a table, e.g. {key} = {{...}}, got {value!r}")
                 config[key] = {**config[key], **value}
             else:
                 config[key] = value
-    if config["mode"] not in ("residual", "plain"):
-        raise ValueError(f"mode must be 'residual' or 'plain', got {config['mode']!r}")
+    _validate(config)
     return config
+
+
+def _validate(config: dict) -> None:
+    for key, (expected, ok) in CHECKS.items():
+        if not ok(config[key]):
+            raise ValueError(f"{key}: expected {expected}, got {config[key]!r}")
+    for key, value in config["ppo"].items():
+        if key not in PPO_KEYS:
+            raise ValueError(
+                f"ppo.{key}: not a PPO argument this project passes; expected one of {sorted(PPO_KEYS)}"
+            )
+        expected, ok = PPO_KEYS[key]
+        if not ok(value):
+            raise ValueError(f"ppo.{key}: expected {expected}, got {value!r}")
+    policy = config["policy"]
+    unknown = sorted(set(policy) - {"net_arch", "log_std_init"})
+    if unknown:
+        raise ValueError(f"policy: unknown key(s) {unknown}; expected net_arch and log_std_init")
+    arch = policy["net_arch"]
+    if not isinstance(arch, list) or not all(_integer(w) and w >= 1 for w in arch):
+        raise ValueError(
+            f"policy.net_arch: expected a list of layer widths >= 1, e.g. [64, 64], got {arch!r}"
+        )
+    if not _real(policy["log_std_init"]):
+        raise ValueError(f"policy.log_std_init: expected a finite number, got {policy['log_std_init']!r}")
 
 
 def make_venv(config: dict):
@@ -149,36 +227,160 @@ def _progress_bar(total: int):
     return ProgressBar()
 
 
-def train(config: dict, progress: bool = True) -> Path:
-    """Train as configured; returns the path of the saved model (``OUT/NAME.zip``).
+class Interrupted(Exception):
+    """Training stopped on SIGINT at a rollout boundary; ``checkpoint`` resumes it exactly."""
+
+    def __init__(self, out: Path, timesteps: int, model: Path) -> None:
+        super().__init__(
+            f"interrupted at {timesteps:,} timesteps; wrote {model} and a checkpoint: resume with "
+            f"auv-env train --resume {out}"
+        )
+        self.out, self.timesteps, self.model = out, timesteps, model
+
+
+def train(config: dict | None = None, progress: bool = True, *, resume: str | Path | None = None,
+          callbacks=()) -> Path:  # fmt: skip
+    """Train as configured, or continue the run in directory ``resume`` from its latest checkpoint (the
+    result equals the uninterrupted run's bit for bit); returns the path of the model (``OUT/NAME.zip``).
 
     Runs on one thread unless ``AUV_ENV_THREADS`` says otherwise (:mod:`auv_env.threads`); PPO's
-    weights depend on the thread count, so the model's ``.toml`` records it."""
+    weights depend on the thread count, so the model records it. The output directory is locked for
+    the run. On SIGINT the run stops at the next rollout boundary, writes the model so far and a
+    checkpoint, and raises :class:`Interrupted`; a second SIGINT stops at once. ``callbacks`` are
+    extra SB3 callbacks."""
+    from auv_env.io import DirectoryLock
     from auv_env.threads import for_training
 
-    with for_training() as threads:
-        return _train(config, progress, threads)
+    if (config is None) == (resume is None):
+        raise ValueError("give either a training config or a run directory to resume, not both")
+    out = Path(config["out"] if resume is None else resume)
+    with DirectoryLock(out, "training run"), for_training() as threads:
+        return _train(config, out, progress, threads, resume is not None, list(callbacks))
 
 
-def _train(config: dict, progress: bool, threads: int) -> Path:
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+def _train(config, out: Path, progress: bool, threads: int, resume: bool, extra: list) -> Path:
+    import signal
 
-    out = Path(config["out"])
-    out.mkdir(parents=True, exist_ok=True)
-    venv = make_venv(config)
-    model = make_model(config, venv, tensorboard_log=str(out / "tensorboard"))
-    callbacks = []
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from training.checkpoint import latest_checkpoint, read_metadata, read_state, restore_training_state
+
+    checkpoints = out / "checkpoints"
+    if resume:
+        found = latest_checkpoint(checkpoints)
+        if found is None:
+            raise ValueError(f"{checkpoints}: no complete checkpoint to resume from")
+        model_path, state_path = found
+        config = read_metadata(model_path)["config"]
+        config["out"] = str(out)
+        _validate(config)
+        venv = make_venv(config)
+        model = PPO.load(model_path, env=venv, device="cpu", tensorboard_log=str(out / "tensorboard"))
+        restore_training_state(model, venv, read_state(state_path))
+    else:
+        venv = make_venv(config)
+        model = make_model(config, venv, tensorboard_log=str(out / "tensorboard"))
+    total = int(config["total_timesteps"])
+    checkpointer = _checkpointer(config, out, threads)
+    callbacks = [checkpointer, *extra]
     if progress:
-        callbacks.append(_progress_bar(int(config["total_timesteps"])))
-    if config["checkpoint_every"]:
-        every = max(1, int(config["checkpoint_every"]) // venv.num_envs)
-        callbacks.append(CheckpointCallback(every, str(out / "checkpoints"), name_prefix=config["name"]))
-    model.learn(int(config["total_timesteps"]), callback=CallbackList(callbacks), tb_log_name=config["name"])
-    path = out / f"{config['name']}.zip"
-    model.save(path)
-    meta = {k: config[k] for k in ("mode", "scenario", "beta", "n_episodes", "total_timesteps", "seed")}
-    meta["threads"] = threads
-    (out / f"{config['name']}.toml").write_text(
-        "".join(f"{k} = {v!r}\n".replace("'", '"') for k, v in meta.items())
-    )
-    return path
+        callbacks.insert(0, _progress_bar(total))
+    previous = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, checkpointer.request_stop)
+    try:
+        model.learn(
+            total - model.num_timesteps,
+            callback=CallbackList(callbacks),
+            tb_log_name=config["name"],
+            reset_num_timesteps=not resume,
+        )
+    except _Stop:
+        path = checkpointer.save_model(model, complete=False)
+        raise Interrupted(out, model.num_timesteps, path) from None
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    return checkpointer.save_model(model, complete=True)
+
+
+class _Stop(Exception):
+    pass
+
+
+def _checkpointer(config: dict, out: Path, threads: int):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Checkpointer(_CheckpointerMixin, BaseCallback):
+        pass
+
+    return Checkpointer(config, out, threads)
+
+
+class _CheckpointerMixin:
+    """Checkpoints between rollouts (the one point where the whole state is on hand), every
+    ``checkpoint_every`` timesteps and on SIGINT; writes the final model with its metadata."""
+
+    def __init__(self, config: dict, out: Path, threads: int) -> None:
+        super().__init__()
+        self.config, self.out, self.threads = config, out, threads
+        self.every = int(config["checkpoint_every"])
+        self.stop_requested = False
+        self._last = None
+
+    def request_stop(self, signum, frame) -> None:
+        import signal
+
+        self.stop_requested = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # a second Ctrl-C stops at once
+        print("\nstopping at the end of this rollout (Ctrl-C again to abort without saving)", file=sys.stderr)
+
+    def _on_training_start(self) -> None:
+        self._last = self.model.num_timesteps
+
+    def _on_rollout_start(self) -> None:
+        steps = self.model.num_timesteps
+        due = self.every and steps - self._last >= self.every
+        if due or self.stop_requested:
+            self.save_checkpoint()
+            self._last = steps
+        if self.stop_requested:
+            raise _Stop
+
+    def _on_step(self) -> bool:
+        return True
+
+    def metadata(self, complete: bool) -> dict:
+        meta = {
+            k: self.config[k] for k in ("mode", "scenario", "beta", "n_episodes", "total_timesteps", "seed")
+        }
+        meta.update(threads=self.threads, timesteps=int(self.model.num_timesteps), complete=complete)
+        meta["config"] = self.config
+        return meta
+
+    def save_checkpoint(self) -> None:
+        from training.checkpoint import checkpoint_paths, save_model, training_state, write_state
+
+        directory = self.out / "checkpoints"
+        directory.mkdir(parents=True, exist_ok=True)
+        model_path, state_path = checkpoint_paths(directory, self.config["name"], self.model.num_timesteps)
+        save_model(self.model, model_path, self.metadata(complete=False))
+        write_state(state_path, training_state(self.model, self.model.get_env()))  # last: marks it complete
+
+    def save_model(self, model, complete: bool) -> Path:
+        from auv_env.io import write_text
+        from training.checkpoint import save_model
+
+        path = self.out / f"{self.config['name']}.zip"
+        meta = self.metadata(complete)
+        save_model(model, path, meta)
+        flat = {k: v for k, v in meta.items() if k != "config"}  # a human-readable copy beside it
+        write_text(path.with_suffix(".toml"), "".join(f"{k} = {_toml(v)}\n" for k, v in flat.items()))
+        return path
+
+
+def _toml(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    return repr(value)

@@ -1,0 +1,94 @@
+"""Outputs that are either complete or not there: write to a temporary file beside, then rename.
+
+A run killed while writing, or a full disk, leaves the previous file (or none), never a truncated one:
+``os.replace`` within one directory is atomic on POSIX and Windows. The temporary file is flushed to
+disk before the rename, so a power cut cannot leave the new name pointing at empty blocks either.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO
+
+__all__ = ["DirectoryLock", "atomic_file", "write_json", "write_text"]
+
+
+@contextmanager
+def atomic_file(path: str | Path, mode: str = "wb") -> Iterator[IO]:
+    """``with atomic_file(path) as f: ...`` writes ``f`` to ``path`` only if the block completes."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (UTF-8)."""
+    with atomic_file(path, "w") as f:
+        f.write(text)
+    return Path(path)
+
+
+def write_json(path: str | Path, data) -> Path:
+    """Strict JSON (``NaN`` and infinities as ``null``: other readers reject them), written atomically."""
+    return write_text(path, json.dumps(_strict(data), indent=2, allow_nan=False) + "\n")
+
+
+def _strict(value):
+    if isinstance(value, float):
+        return value if value == value and abs(value) != float("inf") else None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
+
+
+class DirectoryLock:
+    """``with DirectoryLock(path): ...`` holds ``path/.lock`` so that a second run on the same output
+    directory fails at once, with the holder's pid, instead of mixing its files with the first's. The
+    lock is the OS's (``fcntl.flock``): it goes with the process, even one that is killed."""
+
+    def __init__(self, path: str | Path, what: str = "run") -> None:
+        self.path = Path(path)
+        self.what = what
+        self._file = None
+
+    def __enter__(self) -> DirectoryLock:
+        import fcntl
+
+        self.path.mkdir(parents=True, exist_ok=True)
+        f = open(self.path / ".lock", "a+")  # noqa: SIM115 - held until __exit__
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "unknown"
+            f.close()
+            raise RuntimeError(
+                f"{self.path} is in use by another {self.what} (pid {holder}); wait for it to finish or "
+                "choose another output directory"
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        self._file = f
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._file is not None:
+            self._file.close()  # releases the lock
+            self._file = None
