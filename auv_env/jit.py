@@ -19,12 +19,14 @@ bit-identical until ``__pycache__`` was deleted). This package's kernels are the
 :class:`KernelCacheLocator`, whose stamp is :data:`SOURCE_STAMP`: one hash of every module of
 ``auv_env`` and ``baselines`` that holds compiled code. Any edit to any of them recompiles them all
 (about a minute on 2 cores); nothing else changes numba's caching. Where no cache directory can be
-written, the kernels compile without a cache, with a warning.
+written, the kernels compile without a cache, with a warning; a corrupt cache file (a run killed while
+numba wrote it) is recompiled and overwritten, with a warning.
 """
 
 from __future__ import annotations
 
 import hashlib
+import pickle
 import warnings
 from pathlib import Path
 
@@ -106,6 +108,45 @@ def _install_locators() -> None:
 
 
 _install_locators()
+
+#: What a truncated or garbled cache file raises when numba unpickles it.
+_CORRUPT = (EOFError, pickle.UnpicklingError, ValueError, TypeError, AttributeError, IndexError, ImportError)
+
+
+def _recovering(load, on_corrupt):
+    """Wrap an ``IndexDataCacheFile`` loader: for this package's entries (stamped with
+    :data:`SOURCE_STAMP`), a corrupt file is a cache miss (recompiled, then overwritten) with a warning,
+    not an error in every later run. Other packages' entries are left to numba."""
+
+    def wrapper(self, *args):
+        try:
+            return load(self, *args)
+        except _CORRUPT as err:
+            if self._source_stamp != SOURCE_STAMP:
+                raise
+            warnings.warn(
+                f"numba cache {self._index_path} is corrupt ({type(err).__name__}); recompiling",
+                stacklevel=2,
+            )
+            return on_corrupt()
+
+    return wrapper
+
+
+def _install_recovery() -> None:
+    cls = caching.IndexDataCacheFile
+    if getattr(cls, "_auv_env_recovers", False):
+        return
+
+    def missing():
+        raise OSError("corrupt cache data")  # IndexDataCacheFile.load treats OSError as a miss
+
+    cls._load_index = _recovering(cls._load_index, dict)
+    cls._load_data = _recovering(cls._load_data, missing)
+    cls._auv_env_recovers = True
+
+
+_install_recovery()
 
 
 def _compiled(**options):

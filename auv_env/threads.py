@@ -19,10 +19,13 @@ cores, idle and with one busy process; the policy follows its figures (README, "
 from __future__ import annotations
 
 import os
+import threading
 from contextlib import contextmanager
 
 __all__ = [
     "ENV_VAR",
+    "acquire_parallel",
+    "release_parallel",
     "TRAINING_THREADS",
     "configure",
     "for_training",
@@ -117,3 +120,44 @@ def print_thread_settings(file=None) -> None:
 
     line = ", ".join(f"{k}={v}" for k, v in settings().items())
     print(f"threads: {line}", file=sys.stderr if file is None else file)
+
+
+# ---- when a parallel kernel may run -----------------------------------------------------------------
+# Two hazards of numba's threading layers, both turned into the serial kernel (same numbers, bit for
+# bit) instead of a dead process:
+# * ``omp`` (GNU OpenMP): a child forked after the parent ran a parallel region aborts in its first
+#   one ("fork() called from a process already using GNU OpenMP"). Fork is Linux's default start
+#   method (AsyncVectorEnv, SubprocVecEnv, many Ray setups), so a forked child runs serial kernels.
+# * ``workqueue``: two threads in parallel regions at once abort the process ("Concurrent access has
+#   been detected"). One parallel region at a time: a thread that finds one running goes serial.
+_parallel_lock = threading.Lock()
+_parallel_started = False
+_forked_after_parallel = False
+
+
+def _after_fork_in_child() -> None:
+    global _forked_after_parallel, _parallel_lock
+    _forked_after_parallel = _forked_after_parallel or _parallel_started
+    _parallel_lock = threading.Lock()  # a lock held by another thread at the fork would never free
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+def acquire_parallel() -> bool:
+    """True if the caller may run a parallel kernel now: more than one thread, not in a child forked
+    after this process ran one, and no other thread inside one. Pair a True with
+    :func:`release_parallel`."""
+    global _parallel_started
+    import numba
+
+    if _forked_after_parallel or numba.get_num_threads() <= 1:
+        return False
+    if not _parallel_lock.acquire(blocking=False):
+        return False
+    _parallel_started = True
+    return True
+
+
+def release_parallel() -> None:
+    _parallel_lock.release()

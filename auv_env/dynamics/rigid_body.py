@@ -25,6 +25,7 @@ from auv_env import lie
 from auv_env.dynamics.params import VehicleParams
 from auv_env.jit import element_kernel, kernel, parallel_kernel
 from auv_env.lie import kernels as lk
+from auv_env.threads import acquire_parallel, release_parallel
 
 __all__ = [
     "body_acceleration",
@@ -371,23 +372,27 @@ def rkmk4_step(
     pose_out = np.empty((n, 4, 4))
     twist_out = np.empty((n, 6))
     status_out = np.empty(n, dtype=np.int8)
-    parallel = n >= PARALLEL_THRESHOLD
-    status = (rkmk4_kernel_parallel if parallel else rkmk4_kernel)(
-        pose.reshape(n, 4, 4),
-        twist.reshape(n, 6),
-        wrench.reshape(n, 6),
-        current,
-        params.generalised_inertia,
-        params.generalised_inertia_inv,
-        params.damping,
-        params.damping_quadratic,
-        float(dt),
-        int(substeps),
-        pose_out,
-        twist_out,
-        status_out,
-        *((4 * numba.get_num_threads(),) if parallel else ()),
-    )
+    parallel = n >= PARALLEL_THRESHOLD and acquire_parallel()
+    try:
+        status = (rkmk4_kernel_parallel if parallel else rkmk4_kernel)(
+            pose.reshape(n, 4, 4),
+            twist.reshape(n, 6),
+            wrench.reshape(n, 6),
+            current,
+            params.generalised_inertia,
+            params.generalised_inertia_inv,
+            params.damping,
+            params.damping_quadratic,
+            float(dt),
+            int(substeps),
+            pose_out,
+            twist_out,
+            status_out,
+            *((4 * numba.get_num_threads(),) if parallel else ()),
+        )
+    finally:
+        if parallel:
+            release_parallel()
     if status == STATUS_BAD_INPUT:
         raise ValueError("rkmk4_step: pose, twist, wrench, disturbance and current must be finite")
     pose_out, twist_out = pose_out.reshape(batch + (4, 4)), twist_out.reshape(batch + (6,))

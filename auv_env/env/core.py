@@ -17,6 +17,7 @@ from auv_env.env.observation import ObservationLayout, build_observations, obser
 from auv_env.jit import kernel, parallel_kernel
 from auv_env.lie import se3_inv
 from auv_env.metrics import fleet_errors_into, fleet_errors_work, pair_slots_inverse, pairs
+from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.obstacles import PLANES, fleet_safety_kernel
 from auv_env.world.scenario import Scenario
 
@@ -217,32 +218,36 @@ def observe(
         np.empty((e, n)),
         np.empty((e, n), dtype=np.bool_),
     )
-    parallel = e >= PARALLEL_EPISODES
-    (_observe_parallel if parallel else _observe_serial)(
-        *((4 * numba.get_num_threads(),) if parallel else ()),
-        pose,
-        twist,
-        centers,
-        velocities,
-        radii,
-        ctx.slots,
-        ctx.slots_inv,
-        ctx.weights,
-        ctx.neighbours,
-        ctx.pair_i,
-        ctx.pair_j,
-        ctx.slot_rel_inv,
-        ctx.axes,
-        ctx.sensing_range,
-        ctx.layout.n_obstacles,
-        ctx.safety_radius,
-        out.obs,
-        out.formation_term,
-        out.velocity_term,
-        out.errors,
-        out.clearance,
-        out.collision,
-    )
+    parallel = e >= PARALLEL_EPISODES and acquire_parallel()
+    try:
+        (_observe_parallel if parallel else _observe_serial)(
+            *((4 * numba.get_num_threads(),) if parallel else ()),
+            pose,
+            twist,
+            centers,
+            velocities,
+            radii,
+            ctx.slots,
+            ctx.slots_inv,
+            ctx.weights,
+            ctx.neighbours,
+            ctx.pair_i,
+            ctx.pair_j,
+            ctx.slot_rel_inv,
+            ctx.axes,
+            ctx.sensing_range,
+            ctx.layout.n_obstacles,
+            ctx.safety_radius,
+            out.obs,
+            out.formation_term,
+            out.velocity_term,
+            out.errors,
+            out.clearance,
+            out.collision,
+        )
+    finally:
+        if parallel:
+            release_parallel()
     return out
 
 
