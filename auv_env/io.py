@@ -8,6 +8,7 @@ disk before the rename, so a power cut cannot leave the new name pointing at emp
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -47,8 +48,10 @@ def write_json(path: str | Path, data) -> Path:
 
 
 def _strict(value):
+    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):  # NumPy scalars and arrays
+        value = value.tolist()
     if isinstance(value, float):
-        return value if value == value and abs(value) != float("inf") else None
+        return value if math.isfinite(value) else None
     if isinstance(value, dict):
         return {k: _strict(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

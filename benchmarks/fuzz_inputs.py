@@ -320,12 +320,11 @@ py(
 )
 py(
     "metrics.json strict JSON",
-    ENV
-    + textwrap.dedent("""\
-    import json, math
-    from auv_env.metrics import rollout_metrics
-    r = auv_env.simulate('formation', duration=1.0, progress=False)
-    json.loads(json.dumps(rollout_metrics(r), allow_nan=False))
+    textwrap.dedent("""\
+    import json
+    from auv_env.cli import main
+    assert main(["simulate", "formation", "--duration", "1", "--quiet", "--no-figures", "--out", "m"]) == 0
+    json.loads(open("m/metrics.json").read(), parse_constant=lambda c: 1 / 0)  # NaN or Infinity: an error
     """),
     expect="ok",
 )

@@ -57,6 +57,8 @@ class AUVFormationEnv(gymnasium.Env):
         }
 
     def reset(self, *, seed=None, options=None):
+        if isinstance(seed, np.integer):  # as the ParallelEnv takes them; Gymnasium wants a Python int
+            seed = int(seed)
         super().reset(seed=seed)
         obs, infos = self.fleet.reset(seed=seed, options=options)
         self.np_random = self.fleet.np_random

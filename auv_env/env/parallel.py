@@ -125,13 +125,17 @@ INFO_KEYS = (
 )
 
 
+#: Largest reward weight, cap or sensing range: beyond it a reward overflows to -inf over an episode.
+MAX_WEIGHT = 1e6
+
+
 def _positive(name: str, value) -> float:
     if (
         isinstance(value, bool)
         or not isinstance(value, numbers.Real)
-        or not (math.isfinite(value) and value >= 0)
+        or not (math.isfinite(value) and 0 <= value <= MAX_WEIGHT)
     ):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        raise ValueError(f"{name} must be a finite number in [0, {MAX_WEIGHT:g}], got {value!r}")
     return float(value)
 
 
