@@ -293,9 +293,10 @@ for call in [
         f"b = BatchedFleet('formation', 2)\nb.reset(seeds=0) if 'reset' not in {call!r} else None\n{call}",
     )
 py(
-    "BatchedFleet failing auto-reset is atomic",
+    "BatchedFleet failing auto-reset: the step stands, the next changes nothing",
     ENV
     + textwrap.dedent("""\
+    import pickle
     from auv_env.env.batched import BatchedFleet
     from auv_env.world.scenario import ScenarioError
     b = BatchedFleet('random_field', 4, random_field={'n_obstacles': 12, 'max_tries': 5, 'corridor': 20.0},
@@ -307,14 +308,16 @@ py(
         except ScenarioError:
             continue
     a = np.zeros((4, b.n_auvs, 6))
-    b.step(a)
-    before = (b.t.copy(), b.pose.copy(), b.steps.copy())
+    for _ in range(100):
+        if b.step(a).reset_error is not None:
+            break
+    before = pickle.dumps(b)
     try:
-        for _ in range(50):
-            before = (b.t.copy(), b.pose.copy(), b.steps.copy())
-            b.step(a)
+        b.step(a)
     except ScenarioError:
-        assert (b.t == before[0]).all() and (b.pose == before[1]).all() and (b.steps == before[2]).all()
+        assert pickle.dumps(b) == before
+    else:
+        raise AssertionError("stepped past episodes that could not restart")
     """),
     expect="ok",
 )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import re
 
 import numpy as np
 import pytest
@@ -165,8 +166,18 @@ def test_batched_reset_rejects_bad_arguments_and_changes_nothing(call, error, ma
     assert pickle.dumps(fleet) == before
 
 
+_FLEET_ARRAYS = ("t", "pose", "twist", "obstacle_center", "obstacle_velocity", "obstacle_radius", "current",
+                 "steps", "perceived_pose", "perceived_twist", "_last_obs")  # fmt: skip
+
+
+def _assert_unchanged(fleet, kept):
+    for name in _FLEET_ARRAYS:
+        assert np.array_equal(getattr(fleet, name), getattr(kept, name)), name
+    assert [r.bit_generator.state for r in fleet._rngs] == [r.bit_generator.state for r in kept._rngs]
+
+
 @pytest.mark.parametrize("scenario", ["random_field", "random_field_disturbed"])
-def test_a_step_whose_auto_reset_fails_changes_nothing(scenario):
+def test_a_step_whose_auto_reset_fails_completes_and_the_next_one_changes_nothing(scenario):
     # a crowded corridor: about one draw in five cannot place its spheres
     fleet = BatchedFleet(
         scenario, 4, random_field={"n_obstacles": 12, "max_tries": 5, "corridor": 20.0}, max_cycles=2
@@ -175,20 +186,28 @@ def test_a_step_whose_auto_reset_fails_changes_nothing(scenario):
     assert seed >= 0
     actions = np.zeros((4, fleet.n_auvs, 6))
     for _ in range(100):
-        before = pickle.dumps(fleet)
+        result = fleet.step(actions)
+        if result.reset_error is not None:
+            break
+    else:
+        pytest.fail("no auto-reset failed in 100 steps")
+    stuck = fleet._unrestarted_episodes.tolist()
+    ended = np.flatnonzero(result.terminated | result.truncated).tolist()
+    assert stuck and set(stuck) <= set(ended)  # the step stands: its episode ends are reported, once
+    assert all(np.array_equal(result.obs[e], result.final_obs[e]) for e in stuck)
+    kept = pickle.loads(pickle.dumps(fleet))
+    with pytest.raises(ScenarioError, match=re.escape(f"episode(s) {stuck} ended and could not restart")):
+        fleet.step(actions)
+    _assert_unchanged(fleet, kept)
+    # a reset that cannot draw changes nothing either; one that can restarts them
+    for s in range(1000):
+        kept = pickle.loads(pickle.dumps(fleet))
         try:
-            fleet.step(actions)
-        except ScenarioError as err:
-            kept = pickle.loads(before)
-            for name in ("t", "pose", "twist", "obstacle_center", "obstacle_velocity", "obstacle_radius",
-                         "current", "steps", "perceived_pose", "perceived_twist", "_last_obs"):  # fmt: skip
-                assert np.array_equal(getattr(fleet, name), getattr(kept, name)), name
-            assert [r.bit_generator.state for r in fleet._rngs] == [r.bit_generator.state for r in kept._rngs]
-            with pytest.raises(ScenarioError) as again:  # the same generators: the same failure
-                fleet.step(actions)
-            assert str(again.value) == str(err)
-            return
-    pytest.fail("no auto-reset failed in 100 steps")
+            fleet.reset(episodes=stuck, seeds=[s + 7919 * j for j in range(len(stuck))])
+            break
+        except ScenarioError:
+            _assert_unchanged(fleet, kept)
+    assert fleet.step(actions).obs.shape == (4, fleet.n_auvs, fleet.layout.size)
 
 
 def _resets(fleet, seed) -> bool:

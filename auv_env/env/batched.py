@@ -83,6 +83,7 @@ class StepResult:
         "collision",
         "final_obs",
         "final_perceived",
+        "reset_error",
     )
 
     def __init__(
@@ -97,6 +98,7 @@ class StepResult:
         collision,
         final_obs,
         final_perceived,
+        reset_error=None,
     ):
         self.obs, self.reward, self.terms = obs, reward, terms
         self.terminated, self.truncated = terminated, truncated
@@ -106,6 +108,10 @@ class StepResult:
         #: :class:`FinalStates`: what those episodes' AUVs perceived in their final state (the state their
         #: final observation came from), for policies that must act on it (residual bootstrapping)
         self.final_perceived = final_perceived
+        #: ``None``, or the :class:`ScenarioError` of the episodes that ended at this step and could not
+        #: restart (no field could be drawn for them): they keep their final state, and the next
+        #: ``step()`` raises it, changing nothing, until ``reset(episodes=...)`` restarts them
+        self.reset_error = reset_error
 
 
 class BatchedFleet:
@@ -121,7 +127,10 @@ class BatchedFleet:
         :class:`~auv_env.env.parallel.AUVFormationParallelEnv`.
 
     ``step(actions (E, N, 6))`` auto-resets the episodes that end and reports their last observation in
-    ``StepResult.final_obs``; ``reset(episodes, seeds)`` resets any subset.
+    ``StepResult.final_obs``; ``reset(episodes, seeds)`` resets any subset. If an ending episode's new
+    random field cannot be drawn, the step still completes (``StepResult.reset_error``), and every later
+    step raises that error, changing nothing, until ``reset`` restarts the episode; a ``reset`` that
+    cannot draw changes nothing either.
     """
 
     def __init__(
@@ -197,6 +206,8 @@ class BatchedFleet:
         self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
         self._typed_rngs = None  # the same generators as a numba typed list, built when first needed
         self._started = False
+        self._unrestarted_episodes = np.zeros(0, dtype=np.int64)
+        self._unrestarted_cause: ScenarioError | None = None
 
     @property
     def action_scale(self) -> np.ndarray:
@@ -234,12 +245,19 @@ class BatchedFleet:
             for s in seeds:
                 if isinstance(s, bool) or not isinstance(s, numbers.Integral) or s < 0:
                     raise ValueError(f"seeds must be non-negative ints, got {s!r}")
+        # a random field that cannot be drawn leaves the generators as they were (a few, off the hot path)
+        kept = {int(e): (self._rngs[e], self._rngs[e].bit_generator.state) for e in idx}
         if seeds is not None:
             for j, e in enumerate(idx):
-                self._rngs[e] = seeding.np_random(int(seeds[j]))[0]
-                if self._typed_rngs is not None:
-                    self._typed_rngs[e] = self._rngs[e]
-        self._reset_episodes(idx)
+                self._set_generator(e, seeding.np_random(int(seeds[j]))[0])
+        try:
+            self._reset_episodes(idx)
+        except ScenarioError:
+            for e, (rng, state) in kept.items():
+                rng.bit_generator.state = state
+                self._set_generator(e, rng)
+            raise
+        self._unrestarted_episodes = np.setdiff1d(self._unrestarted_episodes, idx)
         if self._last_obs is None:
             self._last_obs = np.zeros((self.n_episodes, self.n_auvs, self.layout.size), dtype=np.float32)
         self._last_obs[idx] = self._observe(idx).obs
@@ -258,6 +276,11 @@ class BatchedFleet:
         self.t[idx] = 0.0
         self.current[idx] = self.scenario.disturbance.current
         self.steps[idx] = 0
+
+    def _set_generator(self, e: int, rng: np.random.Generator) -> None:
+        self._rngs[e] = rng
+        if self._typed_rngs is not None:
+            self._typed_rngs[e] = rng
 
     def _generators(self) -> numba.typed.List:
         """The episodes' generators (the same objects) as a list compiled code takes in one call."""
@@ -329,36 +352,26 @@ class BatchedFleet:
             raise ValueError(f"actions of episode(s) {bad.tolist()} have non-finite entries")
         return clipped
 
-    def _undo_record(self) -> dict:
-        """What a step changes before its resets draw new fields (which can fail): the arrays it
-        replaces (kept by reference), those it writes in place (copied) and, when the step draws noise or
-        a current before the resets, every episode's generator state (about 1 us per episode)."""
-        dist = self.scenario.disturbance
-        rngs = None
-        if dist.noisy or dist.current_sigma:
-            rngs = {e: rng.bit_generator.state for e, rng in enumerate(self._rngs)}
-        return {
-            "replaced": (self.t, self.pose, self.twist, self.obstacle_center, self.current, self._last_obs),
-            "steps": self.steps.copy(),
-            "perceived": (self.perceived_pose.copy(), self.perceived_twist.copy()) if dist.noisy else None,
-            "rngs": rngs,
-        }
+    def _unrestarted(self, episodes: np.ndarray, cause: ScenarioError) -> ScenarioError:
+        """Remember that ``episodes`` ended and could not restart; returns the error steps now raise."""
+        self._unrestarted_episodes = np.union1d(self._unrestarted_episodes, episodes)
+        self._unrestarted_cause = cause
+        return self._unrestarted_error()
 
-    def _restore(self, undo: dict) -> None:
-        self.t, self.pose, self.twist, self.obstacle_center, self.current, self._last_obs = undo["replaced"]
-        self.steps[:] = undo["steps"]
-        if undo["perceived"] is not None:
-            self.perceived_pose[:], self.perceived_twist[:] = undo["perceived"]
-        for e, state in undo["rngs"].items():
-            self._rngs[e].bit_generator.state = state
+    def _unrestarted_error(self) -> ScenarioError:
+        return ScenarioError(
+            f"episode(s) {self._unrestarted_episodes.tolist()} ended and could not restart: "
+            f"{self._unrestarted_cause}; restart them with reset(episodes=..., seeds=...) first"
+        )
 
     def step(self, actions) -> StepResult:
         """Advance every episode by one control step under ``actions (E, N, 6)`` (normalised, clipped)."""
         if not self._started:
             raise RuntimeError("step() before reset(): call reset() first")
+        if self._unrestarted_episodes.size:  # before anything changes
+            raise self._unrestarted_error()
         action = self._validated(actions)
         dist = self.scenario.disturbance
-        undo = self._undo_record() if self._sampler is not None else None
         state = FleetState(
             self.t,
             self.pose,
@@ -399,15 +412,14 @@ class BatchedFleet:
             self.obstacle_radius,
             self.current,
         )
+        reset_error = None
         if done.size:  # restart them, and observe their first states
-            if undo is not None and undo["rngs"] is None:  # only the draw below uses the generators
-                undo["rngs"] = {int(e): self._rngs[e].bit_generator.state for e in done}
             try:
                 self._reset_episodes(done)
-            except ScenarioError:  # a field that cannot be placed: the step changes nothing
-                self._restore(undo)
-                raise
-            obs[done] = self._observe(done).obs
+            except ScenarioError as err:  # no field for them: this step stands, the next one refuses
+                reset_error = self._unrestarted(done, err)
+            else:
+                obs[done] = self._observe(done).obs
         self._last_obs = obs.copy()  # the caller owns obs: editing it must not reach a later reset()
         return StepResult(
             obs,
@@ -420,4 +432,5 @@ class BatchedFleet:
             seen.collision,
             final,
             final_perceived,
+            reset_error,
         )

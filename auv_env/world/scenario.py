@@ -385,17 +385,25 @@ def _check_stiffness(scn: Scenario) -> None:
         )
 
 
+def _first_overlap(positions: np.ndarray, r_s: float) -> tuple[int, int, float] | None:
+    """The first pair ``(i, j, distance)`` whose safety spheres overlap, or ``None``."""
+    gaps = auv_gaps(positions, r_s)
+    bad = np.argwhere(gaps < 0.0)
+    if not bad.size:
+        return None
+    i, j = bad[0]
+    return int(i), int(j), float(gaps[i, j] + 2 * r_s)
+
+
 def _check_slots(scn: Scenario) -> None:
     """Two slots closer than two safety radii: the formation itself would be a collision."""
-    x = scn.formation.slots[:, :3, 3]
-    gaps = auv_gaps(x, scn.controller.safety_radius)
-    bad = np.argwhere(gaps < 0.0)
-    if bad.size:
-        i, j = bad[0]
-        r_s = scn.controller.safety_radius
+    r_s = scn.controller.safety_radius
+    overlap = _first_overlap(scn.formation.slots[:, :3, 3], r_s)
+    if overlap is not None:
+        i, j, d = overlap
         raise ScenarioError(
-            f"formation.slots[{j}].position: {gaps[i, j] + 2 * r_s:.3g} m from slot {i}; in formation their "
-            f"safety spheres (radius {r_s}) would overlap: keep slots at least {2 * r_s:g} m apart"
+            f"formation.slots[{j}].position: {d:.3g} m from slot {i}; in formation their safety spheres "
+            f"(radius {r_s}) would overlap: keep slots at least {2 * r_s:g} m apart"
         )
 
 
@@ -411,13 +419,12 @@ def _check_spawns(scn: Scenario) -> None:
             raise ScenarioError(
                 f"auv[{i}].position: spawns {where} obstacle[{k}], within the safety radius {r_s}"
             )
-    gaps = auv_gaps(x, r_s)
-    bad = np.argwhere(gaps < 0.0)
-    if bad.size:
-        i, j = bad[0]
+    overlap = _first_overlap(x, r_s)
+    if overlap is not None:
+        i, j, d = overlap
         raise ScenarioError(
-            f"auv[{j}].position: spawns {gaps[i, j] + 2 * r_s:.3g} m from auv[{i}]: their safety spheres "
-            f"(radius {r_s}) overlap; keep AUVs at least {2 * r_s:g} m apart"
+            f"auv[{j}].position: spawns {d:.3g} m from auv[{i}]: their safety spheres (radius {r_s}) "
+            f"overlap; keep AUVs at least {2 * r_s:g} m apart"
         )
 
 
