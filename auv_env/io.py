@@ -60,20 +60,22 @@ def _strict(value):
 
 
 class DirectoryLock:
-    """``with DirectoryLock(path): ...`` holds ``path/.lock`` so that a second run on the same output
-    directory fails at once, with the holder's pid, instead of mixing its files with the first's. The
+    """``with DirectoryLock(path, what, name): ...`` holds ``path/.NAME.lock`` so that a second run
+    writing the same files (the same ``name`` in the same directory) fails at once, with the holder's
+    pid, instead of mixing its files with the first's; runs of other names share the directory. The
     lock is the OS's (``fcntl.flock``): it goes with the process, even one that is killed."""
 
-    def __init__(self, path: str | Path, what: str = "run") -> None:
+    def __init__(self, path: str | Path, what: str = "run", name: str = "run") -> None:
         self.path = Path(path)
         self.what = what
+        self.name = name
         self._file = None
 
     def __enter__(self) -> DirectoryLock:
         import fcntl
 
         self.path.mkdir(parents=True, exist_ok=True)
-        f = open(self.path / ".lock", "a+")  # noqa: SIM115 - held until __exit__
+        f = open(self.path / f".{self.name}.lock", "a+")  # noqa: SIM115 - held until __exit__
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -81,8 +83,8 @@ class DirectoryLock:
             holder = f.read().strip() or "unknown"
             f.close()
             raise RuntimeError(
-                f"{self.path} is in use by another {self.what} (pid {holder}); wait for it to finish or "
-                "choose another output directory"
+                f"{self.path / self.name} is in use by another {self.what} (pid {holder}); wait for it to "
+                "finish, or choose another output directory or name"
             ) from None
         f.seek(0)
         f.truncate()

@@ -134,6 +134,11 @@ def test_a_second_run_on_a_locked_directory_is_refused(tmp_path):
                 pass
     with DirectoryLock(tmp_path):  # released
         pass
+    with (
+        DirectoryLock(tmp_path, "training run", "residual"),
+        DirectoryLock(tmp_path, "training run", "plain"),
+    ):
+        pass  # two runs of different names share a directory: their files never mix
 
 
 # ---- the command line ------------------------------------------------------------------------------
@@ -189,8 +194,11 @@ def test_models_carry_their_metadata_and_refuse_the_wrong_kind(tmp_path):
     plain = ROOT / "training" / "models" / "plain.zip"
     with pytest.raises(ValueError, match="trained with mode = 'plain': evaluate it as ppo:"):
         load_policy(f"residual:{plain}")
-    bare = tmp_path / "bare.zip"
-    shutil.copy(plain, bare)  # no metadata inside, no .toml beside: no silent default beta
+    bare = tmp_path / "bare.zip"  # SB3's members only, no .toml beside: no silent default beta
+    with zipfile.ZipFile(plain) as src, zipfile.ZipFile(bare, "w") as dst:
+        for member in src.namelist():
+            if member != "auv_env.json":
+                dst.writestr(member, src.read(member))
     with pytest.raises(ValueError, match="carries no training metadata"):
         load_policy(f"ppo:{bare}")
     assert read_metadata(ROOT / "training" / "models" / "residual.zip")["beta"] == 0.3
@@ -240,3 +248,21 @@ def test_sigint_then_resume_equals_the_uninterrupted_run(tmp_path):
     first = PPO.load(tmp_path / "whole" / "checkpoints" / f"r_{16 * n * 2}_steps.zip").policy.state_dict()
     assert not all(np.array_equal(a[k].numpy(), first[k].numpy()) for k in a)
     assert zipfile.is_zipfile(resumed)
+
+
+def test_resume_names_the_run_when_a_directory_holds_several(tmp_path):
+    from training.train import _resume_target
+
+    checkpoints = tmp_path / "checkpoints"
+    checkpoints.mkdir()
+    for name in ("plain", "residual"):
+        (checkpoints / f"{name}_6144_steps.zip").write_bytes(b"")
+        (checkpoints / f"{name}_6144_steps.state.pkl").write_bytes(b"")
+    (checkpoints / "residual_12288_steps.zip").write_bytes(b"")  # no state: killed mid-write, not a run
+    with pytest.raises(
+        ValueError, match="holds checkpoints of several runs; resume one of .*plain, .*residual"
+    ):
+        _resume_target(tmp_path)
+    assert _resume_target(tmp_path / "residual") == (tmp_path, "residual")
+    with pytest.raises(ValueError, match=r"no complete checkpoint to resume from \(run 'other'\)"):
+        _resume_target(tmp_path / "other")

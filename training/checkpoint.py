@@ -11,6 +11,7 @@ state exists, so a run killed mid-write resumes from the previous one.
 
 from __future__ import annotations
 
+import glob
 import io
 import json
 import pickle
@@ -23,7 +24,14 @@ import numpy as np
 
 from auv_env.io import atomic_file
 
-__all__ = ["latest_checkpoint", "read_metadata", "restore_training_state", "save_model", "training_state"]
+__all__ = [
+    "checkpointed_runs",
+    "latest_checkpoint",
+    "read_metadata",
+    "restore_training_state",
+    "save_model",
+    "training_state",
+]
 
 METADATA = "auv_env.json"
 _STEPS = re.compile(r"_(\d+)_steps\.state\.pkl$")
@@ -105,13 +113,23 @@ def checkpoint_paths(directory: Path, name: str, steps: int) -> tuple[Path, Path
     return stem.with_suffix(".zip"), Path(f"{stem}.state.pkl")
 
 
-def latest_checkpoint(directory: str | Path) -> tuple[Path, Path] | None:
-    """The (model, state) pair of the most advanced complete checkpoint in ``directory``."""
-    found = []
+def checkpointed_runs(directory: str | Path) -> list[str]:
+    """Names of the runs with a complete checkpoint in ``directory``."""
+    names = set()
     for state in Path(directory).glob("*_steps.state.pkl"):
         match = _STEPS.search(state.name)
+        if match and Path(str(state)[: -len(".state.pkl")] + ".zip").is_file():
+            names.add(state.name[: match.start()])
+    return sorted(names)
+
+
+def latest_checkpoint(directory: str | Path, name: str) -> tuple[Path, Path] | None:
+    """The (model, state) pair of run ``name``'s most advanced complete checkpoint in ``directory``."""
+    found = []
+    for state in Path(directory).glob(f"{glob.escape(name)}_*_steps.state.pkl"):
+        match = _STEPS.search(state.name)
         model = Path(str(state)[: -len(".state.pkl")] + ".zip")
-        if match and model.is_file():
+        if match and state.name[: match.start()] == name and model.is_file():
             found.append((int(match.group(1)), model, state))
     if not found:
         return None

@@ -233,32 +233,51 @@ class Interrupted(Exception):
     def __init__(self, out: Path, timesteps: int, model: Path) -> None:
         super().__init__(
             f"interrupted at {timesteps:,} timesteps; wrote {model} and a checkpoint: resume with "
-            f"auv-env train --resume {out}"
+            f"auv-env train --resume {model.with_suffix('')}"
         )
         self.out, self.timesteps, self.model = out, timesteps, model
 
 
 def train(config: dict | None = None, progress: bool = True, *, resume: str | Path | None = None,
           callbacks=()) -> Path:  # fmt: skip
-    """Train as configured, or continue the run in directory ``resume`` from its latest checkpoint (the
-    result equals the uninterrupted run's bit for bit); returns the path of the model (``OUT/NAME.zip``).
+    """Train as configured, or continue a run from its latest checkpoint (the result equals the
+    uninterrupted run's bit for bit); returns the path of the model (``OUT/NAME.zip``). ``resume`` is
+    the run's output directory, or ``OUT/NAME`` when that directory holds several runs.
 
     Runs on one thread unless ``AUV_ENV_THREADS`` says otherwise (:mod:`auv_env.threads`); PPO's
-    weights depend on the thread count, so the model records it. The output directory is locked for
-    the run. On SIGINT the run stops at the next rollout boundary, writes the model so far and a
-    checkpoint, and raises :class:`Interrupted`; a second SIGINT stops at once. ``callbacks`` are
-    extra SB3 callbacks."""
+    weights depend on the thread count, so the model records it. The run's name is locked in its
+    output directory (runs of other names may share it). On SIGINT the run stops at the next rollout
+    boundary, writes the model so far and a checkpoint, and raises :class:`Interrupted`; a second
+    SIGINT stops at once. ``callbacks`` are extra SB3 callbacks."""
     from auv_env.io import DirectoryLock
     from auv_env.threads import for_training
 
     if (config is None) == (resume is None):
         raise ValueError("give either a training config or a run directory to resume, not both")
-    out = Path(config["out"] if resume is None else resume)
-    with DirectoryLock(out, "training run"), for_training() as threads:
-        return _train(config, out, progress, threads, resume is not None, list(callbacks))
+    out, name = (Path(config["out"]), config["name"]) if resume is None else _resume_target(Path(resume))
+    with DirectoryLock(out, "training run", name), for_training() as threads:
+        return _train(config, out, name, progress, threads, list(callbacks))
 
 
-def _train(config, out: Path, progress: bool, threads: int, resume: bool, extra: list) -> Path:
+def _resume_target(path: Path) -> tuple[Path, str]:
+    """``(out, name)`` of the run to resume: ``path`` is its output directory or ``OUT/NAME``."""
+    from training.checkpoint import checkpointed_runs
+
+    if path.is_dir():
+        names = checkpointed_runs(path / "checkpoints")
+        if len(names) == 1:
+            return path, names[0]
+        if names:
+            choices = ", ".join(str(path / n) for n in names)
+            raise ValueError(f"{path} holds checkpoints of several runs; resume one of {choices}")
+        raise ValueError(f"{path / 'checkpoints'}: no complete checkpoint to resume from")
+    out, name = path.parent, path.name.removesuffix(".zip")
+    if name not in checkpointed_runs(out / "checkpoints"):
+        raise ValueError(f"{out / 'checkpoints'}: no complete checkpoint to resume from (run {name!r})")
+    return out, name
+
+
+def _train(config, out: Path, name: str, progress: bool, threads: int, extra: list) -> Path:
     import signal
 
     from stable_baselines3 import PPO
@@ -266,12 +285,9 @@ def _train(config, out: Path, progress: bool, threads: int, resume: bool, extra:
 
     from training.checkpoint import latest_checkpoint, read_metadata, read_state, restore_training_state
 
-    checkpoints = out / "checkpoints"
+    resume = config is None
     if resume:
-        found = latest_checkpoint(checkpoints)
-        if found is None:
-            raise ValueError(f"{checkpoints}: no complete checkpoint to resume from")
-        model_path, state_path = found
+        model_path, state_path = latest_checkpoint(out / "checkpoints", name)
         config = read_metadata(model_path)["config"]
         config["out"] = str(out)
         _validate(config)
