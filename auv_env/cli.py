@@ -43,17 +43,36 @@ def _cmd_simulate(args) -> int:
 
         written += write_figures(rollout, out)
     if not args.quiet:
-        d = ", ".join(f"{v:.3f}" for v in metrics["pairwise_distance_final"].values())
-        print(f"{metrics['scenario']} with {metrics['policy']}: {metrics['duration']:.1f} s simulated")
-        print(f"  final pairwise distances: {d} m; formation error {metrics['formation_error_final']:.2e}")
-        print(f"  final velocities: {metrics['velocity_final']}")
-        print(
-            f"  min clearance {metrics['min_clearance']:.3f} m (safety radius {metrics['safety_radius']}), "
-            f"collisions: {metrics['collisions']}"
-        )
-        print(f"  avoiding AUVs (0-based): {metrics['avoiding_auvs']}")
+        print(_summary(metrics))
         print("  wrote " + ", ".join(str(p) for p in written))
     return 0
+
+
+def _summary(metrics: dict) -> str:
+    """The run in a few lines; AUVs numbered from 1, as in the figures (``metrics.json`` keeps indices)."""
+
+    def auvs(key: str) -> str:
+        a, b = key.split("-")
+        return f"{int(a) + 1}-{int(b) + 1}"
+
+    distances = ", ".join(f"{auvs(k)}: {v:.3f}" for k, v in metrics["pairwise_distance_final"].items())
+    velocities = "; ".join(
+        f"{i + 1}: ({', '.join(f'{c:.3f}' for c in v)})" for i, v in enumerate(metrics["velocity_final"])
+    )
+    clearance = metrics["min_clearance"]
+    clearance = "no obstacles" if clearance is None or clearance == float("inf") else f"{clearance:.3f} m"
+    avoiding = ", ".join(str(i + 1) for i in metrics["avoiding_auvs"]) or "none"
+    return "\n".join(
+        [
+            f"{metrics['scenario']} with {metrics['policy']}: {metrics['duration']:.1f} s simulated",
+            f"  final distances between AUVs (m): {distances}; formation error "
+            f"{metrics['formation_error_final']:.2e}",
+            f"  final velocities (m/s): {velocities}",
+            f"  min clearance: {clearance} (safety radius {metrics['safety_radius']} m), "
+            f"collisions: {metrics['collisions']}",
+            f"  AUVs that avoided an obstacle: {avoiding}",
+        ]
+    )
 
 
 def _cmd_train(args) -> int:
@@ -61,28 +80,38 @@ def _cmd_train(args) -> int:
     from training.train import Interrupted, load_config, train
 
     if args.resume is not None:
-        if args.config is not None or args.set:
-            raise ValueError("--resume continues a run with its own config: give no --config or --set")
-        try:
-            path = train(resume=args.resume, progress=not args.quiet)
-        except Interrupted as stop:
-            print(stop, file=sys.stderr)
-            return 130
-        print(f"wrote {path} (resumed; TensorBoard logs in {args.resume}/tensorboard)")
-        return 0
-    overrides = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        if not _:
-            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
-        overrides[key.strip()] = parse_value(value.strip())
-    config = load_config(args.config, overrides)
+        if args.config is not None or args.set or args.overwrite:
+            raise ValueError(
+                "--resume continues a run with its own config: give no --config, --set or --overwrite"
+            )
+        run = {"resume": args.resume}
+    else:
+        overrides: dict = {}
+        for item in args.set:
+            key, sep, value = item.partition("=")
+            parts = key.strip().split(".")
+            if not sep or not all(parts) or len(parts) > 2:
+                raise ValueError(
+                    f"--set {item!r}: expected KEY=VALUE or TABLE.KEY=VALUE, e.g. ppo.n_steps=256"
+                )
+            target = overrides if len(parts) == 1 else overrides.setdefault(parts[0], {})
+            if not isinstance(target, dict):
+                raise ValueError(f"--set {item!r}: {parts[0]} was set to a value, not a table")
+            target[parts[-1]] = parse_value(value.strip())
+        config = load_config(args.config, overrides)
+        source = args.config or "the built-in defaults (no --config)"
+        print(
+            f"training {config['name']!r} ({config['mode']}) on {config['scenario']} for "
+            f"{config['total_timesteps']:,} timesteps, seed {config['seed']}, from {source} "
+            f"-> {config['out']}/{config['name']}.zip"
+        )
+        run = {"config": config, "overwrite": args.overwrite}
     try:
-        path = train(config, progress=not args.quiet)
+        path = train(progress=not args.quiet, **run)
     except Interrupted as stop:
         print(stop, file=sys.stderr)
         return 130
-    print(f"wrote {path} (TensorBoard logs in {config['out']}/tensorboard)")
+    print(f"wrote {path} (TensorBoard logs in {path.parent}/tensorboard)")
     return 0
 
 
@@ -106,6 +135,20 @@ def _add_overrides(parser: argparse.ArgumentParser, help: str) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=help)
 
 
+class _Help(argparse.HelpFormatter):
+    """``--help`` shows the default of every option that has a value (not flags, not 'the scenario's')."""
+
+    def _get_help_string(self, action) -> str:
+        text = action.help or ""
+        if (
+            "default" in text
+            or action.default in (None, False, [], argparse.SUPPRESS)
+            or not action.option_strings
+        ):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     from auv_env import __version__
 
@@ -114,18 +157,28 @@ def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("scenarios", parents=[common], help="list the built-in scenarios")
+    p = sub.add_parser(
+        "scenarios", parents=[common], formatter_class=_Help, help="list the built-in scenarios"
+    )
     p.set_defaults(func=_cmd_scenarios)
     p = sub.add_parser(
-        "simulate", parents=[common], help="simulate a scenario; write rollout.npz, metrics.json and figures"
+        "simulate",
+        parents=[common],
+        formatter_class=_Help,
+        help="simulate a scenario; write rollout.npz, metrics.json and figures",
     )
     p.add_argument("scenario", help="a scenario name (see `auv-env scenarios`) or a path to a .toml file")
-    p.add_argument("--policy", default="consensus_gyro", help="consensus_gyro (default) or none (free drift)")
+    p.add_argument(
+        "--policy",
+        default="consensus_gyro",
+        help="a registered policy (consensus_gyro: the paper's controller; zero: free drift) or an entry "
+        "point module:factory (factory(scenario) returns the policy)",
+    )
     p.add_argument(
         "--seed",
         type=int,
         default=0,
-        help="seeds a generated scenario's draw, then the disturbances (default 0), as env.reset(seed=...)",
+        help="seeds a generated scenario's draw, then the disturbances, as env.reset(seed=...)",
     )
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     p.add_argument("--out", default=None, help="output directory (default: runs/SCENARIO)")
@@ -134,10 +187,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser(
-        "train", parents=[common], help="train a residual on the reference policy (or plain PPO) with SB3 PPO"
+        "train",
+        parents=[common],
+        formatter_class=_Help,
+        help="train a residual on the reference policy (or plain PPO) with SB3 PPO",
     )
     p.add_argument(
-        "--config", default=None, help="a TOML training config (see training/configs/; default: the defaults)"
+        "--config",
+        default=None,
+        help="a TOML training config (see training/configs/; default: none, the built-in defaults: "
+        "residual on random_field, 1,000,000 timesteps)",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a model of the same name in --out that a different config trained",
     )
     p.add_argument(
         "--resume",
@@ -146,11 +210,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="continue the run in DIR (its --out) from its latest checkpoint; the result equals an "
         "uninterrupted run's",
     )
-    _add_overrides(p, "override a top-level config key, e.g. --set total_timesteps=20000")
+    _add_overrides(
+        p,
+        "override a config key, e.g. --set total_timesteps=20000 or --set ppo.learning_rate=1e-4; repeatable",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)
     p = sub.add_parser(
-        "evaluate", parents=[common], help="policies x scenarios x held-out seeds -> metrics table and plot"
+        "evaluate",
+        parents=[common],
+        formatter_class=_Help,
+        help="policies x scenarios x held-out seeds -> metrics table and plot",
     )
     p.add_argument(
         "--policies",
@@ -158,7 +228,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=["reference", "zero"],
         help="reference, zero, residual:PATH, ppo:PATH",
     )
-    p.add_argument("--scenarios", nargs="+", default=["multi_obstacle", "multi_obstacle_disturbed"])
+    p.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=["multi_obstacle", "multi_obstacle_disturbed"],
+        help="scenarios to run",
+    )
     p.add_argument("--seeds", type=int, default=20, help="number of held-out seeds")
     p.add_argument("--first-seed", type=int, default=1000, help="first held-out seed (training uses 0..)")
     p.add_argument("--out", default="runs/evaluate", help="output directory")

@@ -35,29 +35,55 @@ __all__ = [
     "simulate",
 ]
 
-#: Policy names and their entry points (``module:factory``), imported only when asked for, so that the
-#: simulator never depends on a policy package.
-POLICIES: dict[str, str] = {
+#: Policy names and their factories: an entry point ``"module:factory"`` (imported only when asked for,
+#: so that the simulator never depends on a policy package) or a callable ``factory(scenario)``.
+POLICIES: dict[str, object] = {
     "consensus_gyro": "baselines.consensus_gyro:ConsensusGyroPolicy",
-    "none": "baselines.zero:ZeroPolicy",
+    "zero": "baselines.zero:ZeroPolicy",
 }
+#: Old names still accepted: ``none`` was ``simulate``'s name for ``zero`` before 0.3.
+ALIASES = {"none": "zero"}
 
 
-def register_policy(name: str, entry_point: str) -> None:
-    """Make ``simulate(..., policy=name)`` build ``entry_point`` (``"module:factory"``) with the scenario."""
-    if ":" not in entry_point:
-        raise ValueError(f"entry_point must look like 'module:factory', got {entry_point!r}")
-    POLICIES[name] = entry_point
+def _entry_point(text: str) -> bool:
+    module, sep, factory = text.partition(":")
+    return bool(sep and module and factory.isidentifier())
+
+
+def register_policy(name: str, factory) -> None:
+    """Make ``simulate(..., policy=name)`` (and ``auv-env simulate --policy name``) build a policy with
+    ``factory(scenario)``: a callable, or an entry point ``"module:factory"`` imported when first used."""
+    if not isinstance(name, str) or not name or ":" in name:
+        raise ValueError(f"a policy name is a non-empty string without ':', got {name!r}")
+    if isinstance(factory, str):
+        if not _entry_point(factory):
+            raise ValueError(f"entry point must look like 'module:factory', got {factory!r}")
+    elif not callable(factory):
+        raise TypeError(f"factory must be callable or a 'module:factory' string, got {factory!r}")
+    POLICIES[name] = factory
 
 
 def make_policy(policy, scenario: Scenario):
-    """A policy object from a registered name, or ``policy`` itself if it is already callable."""
+    """A policy from a registered name, from an entry point ``"module:factory"`` (called with the
+    scenario), or ``policy`` itself if it is already a policy object (callable)."""
     if callable(policy) and not isinstance(policy, str):
         return policy
-    if policy not in POLICIES:
-        raise ValueError(f"unknown policy {policy!r}; registered: {sorted(POLICIES)}")
-    module, factory = POLICIES[policy].split(":")
-    return getattr(importlib.import_module(module), factory)(scenario)
+    if not isinstance(policy, str):
+        raise TypeError(f"policy must be a name, a 'module:factory' string or a policy, got {policy!r}")
+    factory = POLICIES.get(ALIASES.get(policy, policy))
+    if factory is None and _entry_point(policy):
+        factory = policy
+    if factory is None:
+        raise ValueError(
+            f"unknown policy {policy!r}; registered: {sorted(POLICIES)}, or an entry point 'module:factory'"
+        )
+    if isinstance(factory, str):
+        module, name = factory.split(":")
+        try:
+            factory = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as err:
+            raise ValueError(f"policy entry point {factory!r} cannot be loaded: {err}") from err
+    return factory(scenario)
 
 
 def episode_steps(scenario: Scenario, max_cycles=None, duration=None) -> int:
@@ -265,7 +291,8 @@ def simulate(
 
     Args:
         scenario: a :class:`Scenario`, a built-in name or a path to a TOML file.
-        policy: a registered name (``"consensus_gyro"``, ``"none"``) or a policy object:
+        policy: a registered name (``"consensus_gyro"``, ``"zero"``), an entry point ``"module:factory"``
+            (``factory(scenario)`` builds the policy), or a policy object:
             ``policy(state: FleetState) -> wrench (N, 6)``, with an optional ``reset(state)``.
         duration: simulated seconds; a whole number of control steps.
         progress: show a progress bar.
@@ -323,7 +350,9 @@ def simulate(
         bar.close()
     # like the wrench, the last sample's diagnostics repeat the one before
     twin[-1], avoiding[-1], rate[-1] = twin[-2], avoiding[-2], rate[-2]
-    name = policy if isinstance(policy, str) else getattr(pol, "name", type(pol).__name__)
+    name = (
+        ALIASES.get(policy, policy) if isinstance(policy, str) else getattr(pol, "name", type(pol).__name__)
+    )
     return Rollout(
         scn, name, t, pose, twist, wrench, centers, scn.obstacles.radii.copy(), twin, avoiding, rate
     )

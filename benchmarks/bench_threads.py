@@ -60,7 +60,7 @@ def worker(kind: str) -> None:
             {"total_timesteps": 24_576, "out": "/tmp/bench_threads_train", "checkpoint_every": 0},
         )
         start = time.perf_counter()
-        train(config, progress=False)
+        train(config, progress=False, overwrite=True)  # the same scratch run, again and again
         rate = 24_576 / (time.perf_counter() - start)
     del auv_env
     print(json.dumps({"rate": rate, "settings": settings()}))

@@ -1,5 +1,7 @@
 """The ecosystems' conventions: PettingZoo's module and max_cycles, info keys, deprecations, TorchRL."""
 
+import functools
+import types
 import warnings
 
 import gymnasium
@@ -19,7 +21,14 @@ def zero(env):
 
 
 def test_pettingzoo_max_cycles_test():
-    max_cycles_test(auv_formation_v1)
+    # The checker resets unseeded and acts at random, and assumes every agent lives max_cycles steps. On
+    # the default random_field, random full thrust hits a sphere within 3 steps in about 3% of draws
+    # (spawns are 1.5 m from a surface), so the checker runs on the obstacle-free formation scenario.
+    module = types.SimpleNamespace(
+        parallel_env=functools.partial(auv_formation_v1.parallel_env, scenario="formation"),
+        env=functools.partial(auv_formation_v1.env, scenario="formation"),
+    )
+    max_cycles_test(module)
 
 
 def test_the_module_has_env_parallel_env_and_raw_env():

@@ -96,7 +96,9 @@ def test_sampler_of_ignores_the_scenario_tables_and_validates_once():
     for bad in ({"n_auvs": 1}, {"n_obstacles": -1}, {"radius_range": (2.0, 1.0)}, {"max_tries": 0}):
         with pytest.raises(ScenarioError):
             FieldSampler(**bad)
-    with pytest.raises(TypeError):
+    with pytest.raises(
+        ScenarioError, match=r"unknown argument\(s\) \['colour'\]; expected any of \['n_auvs'"
+    ):
         FieldSampler.of({"colour": "blue"})
 
 

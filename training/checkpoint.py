@@ -123,6 +123,12 @@ def checkpointed_runs(directory: str | Path) -> list[str]:
     return sorted(names)
 
 
+def checkpoint_files(directory: str | Path, name: str) -> list[Path]:
+    """Every checkpoint file of run ``name`` in ``directory`` (not those of a run ``name_other``)."""
+    pattern = re.compile(rf"{re.escape(name)}_\d+_steps\.(zip|state\.pkl)")
+    return sorted(p for p in Path(directory).glob(f"{glob.escape(name)}_*") if pattern.fullmatch(p.name))
+
+
 def latest_checkpoint(directory: str | Path, name: str) -> tuple[Path, Path] | None:
     """The (model, state) pair of run ``name``'s most advanced complete checkpoint in ``directory``."""
     found = []

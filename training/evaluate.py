@@ -159,6 +159,12 @@ def evaluate(
 
 def _evaluate(policies: list[str], scenarios: list[str], seeds: list[int], progress: bool) -> list[dict]:
     loaded = [load_policy(p) for p in policies]
+    names = [p.name for p in loaded]
+    for p, spec in zip(loaded, policies, strict=True):
+        if names.count(p.name) > 1:  # two models of one file name: tell them apart by their paths
+            p.name = spec.removesuffix(".zip")
+    if len({p.name for p in loaded}) < len(loaded):
+        raise ValueError(f"a policy is listed twice: {policies}")
     rows = []
     total = len(loaded) * len(scenarios) * len(seeds)
     bar = None

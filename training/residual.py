@@ -62,6 +62,11 @@ class ResidualVecEnv(InProcessVecEnv):
     def fleet(self):
         return self.inner.fleet
 
+    @property
+    def fleet_step(self):
+        """The batch's last :class:`~auv_env.env.batched.StepResult` (metrics for logging)."""
+        return self.inner.last_step
+
     def _base_actions(self, episodes) -> None:
         """The reference policy's normalised actions for ``episodes``, from what each perceives."""
         if self.plain:

@@ -28,6 +28,8 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -239,7 +241,7 @@ class Interrupted(Exception):
 
 
 def train(config: dict | None = None, progress: bool = True, *, resume: str | Path | None = None,
-          callbacks=()) -> Path:  # fmt: skip
+          overwrite: bool = False, callbacks=()) -> Path:  # fmt: skip
     """Train as configured, or continue a run from its latest checkpoint (the result equals the
     uninterrupted run's bit for bit); returns the path of the model (``OUT/NAME.zip``). ``resume`` is
     the run's output directory, or ``OUT/NAME`` when that directory holds several runs.
@@ -248,7 +250,9 @@ def train(config: dict | None = None, progress: bool = True, *, resume: str | Pa
     weights depend on the thread count, so the model records it. The run's name is locked in its
     output directory (runs of other names may share it). On SIGINT the run stops at the next rollout
     boundary, writes the model so far and a checkpoint, and raises :class:`Interrupted`; a second
-    SIGINT stops at once. ``callbacks`` are extra SB3 callbacks."""
+    SIGINT stops at once. A model of the same name that a different config trained is not replaced
+    unless ``overwrite``; a fresh run removes the old run's checkpoints of its name. ``callbacks`` are
+    extra SB3 callbacks."""
     from auv_env.io import DirectoryLock
     from auv_env.threads import for_training
 
@@ -256,7 +260,31 @@ def train(config: dict | None = None, progress: bool = True, *, resume: str | Pa
         raise ValueError("give either a training config or a run directory to resume, not both")
     out, name = (Path(config["out"]), config["name"]) if resume is None else _resume_target(Path(resume))
     with DirectoryLock(out, "training run", name), for_training() as threads:
+        if config is not None:
+            _replace_run(config, out, name, overwrite)
         return _train(config, out, name, progress, threads, list(callbacks))
+
+
+def _replace_run(config: dict, out: Path, name: str, overwrite: bool) -> None:
+    """Before a fresh run: refuse to replace another config's model, and clear the old checkpoints of
+    this name (a later --resume must never pick one up)."""
+    from training.checkpoint import checkpoint_files, read_metadata
+
+    previous = out / f"{name}.zip"
+    if previous.is_file() and not overwrite:
+        recorded = (read_metadata(previous) or {}).get("config")
+        fix = "choose another name (--set name=...) or --out, or pass --overwrite"
+        if recorded is None:
+            raise ValueError(f"{previous} exists and does not record the config that trained it; {fix}")
+        before = {k: v for k, v in recorded.items() if k != "out"}
+        now = {k: v for k, v in config.items() if k != "out"}
+        if before != now:
+            changed = sorted(k for k in now.keys() | before.keys() if before.get(k) != now.get(k))
+            raise ValueError(
+                f"{previous} exists from a run with another config (differing in {', '.join(changed)}); {fix}"
+            )
+    for old in checkpoint_files(out / "checkpoints", name):
+        old.unlink()
 
 
 def _resume_target(path: Path) -> tuple[Path, str]:
@@ -299,7 +327,7 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
         model = make_model(config, venv, tensorboard_log=str(out / "tensorboard"))
     total = int(config["total_timesteps"])
     checkpointer = _checkpointer(config, out, threads)
-    callbacks = [checkpointer, *extra]
+    callbacks = [checkpointer, _env_metrics(), *extra]
     if progress:
         callbacks.insert(0, _progress_bar(total))
     previous = signal.getsignal(signal.SIGINT)
@@ -330,6 +358,42 @@ def _checkpointer(config: dict, out: Path, threads: int):
         pass
 
     return Checkpointer(config, out, threads)
+
+
+def _env_metrics():
+    """An SB3 callback logging the fleet's own metrics per rollout to TensorBoard (``env/...``), beside
+    SB3's return and loss curves: a return can rise while the formation gets worse (design section 12)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class EnvMetrics(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            self.sums = np.zeros(2)
+            self.steps = 0
+            self.clearance = np.inf
+            self.ended = self.collided = 0
+
+        def _on_step(self) -> bool:
+            step = self.training_env.venv.fleet_step
+            self.sums += step.errors[:, [0, 2]].mean(axis=0)
+            self.steps += 1
+            self.clearance = min(self.clearance, float(step.clearance.min()))
+            ended = step.terminated | step.truncated
+            self.ended += int(ended.sum())
+            self.collided += int((step.terminated & step.collision.any(axis=1)).sum())
+            return True
+
+        def _on_rollout_end(self) -> None:
+            if not self.steps:
+                return
+            formation, velocity = self.sums / self.steps
+            self.logger.record("env/formation_error", formation)
+            self.logger.record("env/velocity_consensus_error", velocity)
+            if np.isfinite(self.clearance):
+                self.logger.record("env/min_clearance", self.clearance)
+            self.logger.record("env/episodes_ended", self.ended)
+            self.logger.record("env/collision_rate", self.collided / max(self.ended, 1))
+
+    return EnvMetrics()
 
 
 class _CheckpointerMixin:

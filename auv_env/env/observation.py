@@ -60,7 +60,14 @@ class ObservationLayout(NamedTuple):
 
 def unpack_observation(obs, layout: ObservationLayout) -> dict[str, np.ndarray]:
     """Split an observation ``(..., size)`` into its named parts (views with trailing shapes)."""
+    if isinstance(obs, dict):
+        raise TypeError(
+            "unpack_observation takes one observation array (..., size), not the env's dict of them: "
+            "pass obs[agent], or np.stack(list(obs.values()))"
+        )
     obs = np.asarray(obs)
+    if obs.dtype.kind not in "iuf" or obs.ndim < 1:
+        raise TypeError(f"an observation is an array of numbers (..., {layout.size}), got {obs!r:.80}")
     if obs.shape[-1] != layout.size:
         raise ValueError(f"an observation of this layout has {layout.size} entries, got {obs.shape[-1]}")
     batch = obs.shape[:-1]

@@ -8,6 +8,7 @@ starts within ``spawn_margin`` of a surface; AUVs never start within each other'
 
 from __future__ import annotations
 
+import inspect
 import math
 from typing import NamedTuple
 
@@ -270,7 +271,20 @@ class FieldSampler:
     def of(cls, random_field_arguments: dict) -> FieldSampler:
         """The sampler of :func:`random_field_raw`'s keyword arguments (ignoring the scenario's own)."""
         scenario_only = ("duration", "controller", "vehicle", "disturbance", "seed", "rng")
-        return cls(**{k: v for k, v in random_field_arguments.items() if k not in scenario_only})
+        draw = {k: v for k, v in random_field_arguments.items() if k not in scenario_only}
+        return cls.checked(draw)
+
+    @classmethod
+    def checked(cls, draw: dict) -> FieldSampler:
+        """``FieldSampler(**draw)``, with unknown keys a :class:`ScenarioError` listing the valid ones."""
+        known = [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
+        unknown = sorted(set(draw) - set(known))
+        if unknown:
+            raise ScenarioError(
+                f"random_field: unknown argument(s) {unknown}; expected any of {known} "
+                "(and duration, controller, vehicle, disturbance)"
+            )
+        return cls(**draw)
 
     def __call__(self, rng: np.random.Generator) -> FieldDraw:
         """One field from ``rng`` (arrays without a leading axis)."""
@@ -349,7 +363,7 @@ def random_field_raw(
         draw: the field's parameters, those of :class:`FieldSampler` (``n_auvs``, ``shape``,
             ``n_obstacles``, ...).
     """
-    sampler = FieldSampler(**draw)
+    sampler = FieldSampler.checked(draw)
     field = sampler(np.random.default_rng(seed) if rng is None else rng)
     raw = {
         "name": f"random_field_{sampler.shape}_{sampler.n_auvs}",

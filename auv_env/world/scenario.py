@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import sys
 from dataclasses import dataclass, field, fields
 from importlib import resources
@@ -542,7 +543,8 @@ def apply_overrides(raw: dict, assignments) -> dict:
         if "=" not in assignment:
             raise ScenarioError(f"--set {assignment!r}: expected KEY=VALUE, e.g. controller.k1=0.5")
         key, text = assignment.split("=", 1)
-        parts = key.strip().split(".")
+        # error messages name keys as auv[0].position; --set takes that form too, and auv.0.position
+        parts = re.sub(r"\[(\d+)\]", r".\1", key.strip()).split(".")
         node: Any = raw
         for depth, part in enumerate(parts[:-1]):
             where = ".".join(parts[: depth + 1])
@@ -584,6 +586,10 @@ def _read_raw(source: str | Path) -> dict:
     path = Path(source)
     is_name = isinstance(source, str) and source in builtin_scenarios()  # a name beats a local file
     if not is_name and (path.suffix == ".toml" or path.exists()):
+        if path.is_dir():
+            raise ScenarioError(
+                f"scenario {str(path)!r} is a directory; give a .toml file or a scenario name"
+            )
         if not path.is_file():
             raise ScenarioError(f"scenario file {str(path)!r} does not exist")
         text = path.read_text()

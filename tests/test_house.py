@@ -1,0 +1,175 @@
+"""A newcomer's friction points: policy names, --help, --set forms, messages, summaries, overwrites."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import auv_env
+from auv_env.cli import build_parser, main
+from auv_env.env.observation import unpack_observation
+from auv_env.sim import POLICIES, register_policy
+from auv_env.world.scenario import ScenarioError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_policies_by_name_alias_entry_point_and_registered_callable(capsys, tmp_path):
+    zero = auv_env.simulate("formation", "zero", duration=1.0)
+    assert zero.policy == "zero"
+    assert auv_env.simulate("formation", "none", duration=1.0).policy == "zero"  # the old name
+    entry = auv_env.simulate("formation", "baselines.zero:ZeroPolicy", duration=1.0)
+    assert np.array_equal(entry.pose, zero.pose)
+    calls = []
+
+    def factory(scenario):
+        calls.append(scenario.name)
+        return lambda state: np.zeros((state.n_auvs, 6))
+
+    register_policy("my_zero", factory)
+    try:
+        assert main(["simulate", "formation", "--policy", "my_zero", "--duration", "1", "--quiet",
+                     "--no-figures", "--out", str(tmp_path)]) == 0  # fmt: skip
+        assert calls == ["formation"]
+        assert json.loads((tmp_path / "metrics.json").read_text())["policy"] == "my_zero"
+    finally:
+        POLICIES.pop("my_zero")
+    with pytest.raises(ValueError, match="unknown policy 'bogus'; registered: .*or an entry point"):
+        auv_env.simulate("formation", "bogus", duration=1.0)
+    with pytest.raises(ValueError, match="cannot be loaded"):
+        auv_env.simulate("formation", "baselines.zero:Nothing", duration=1.0)
+    with pytest.raises(TypeError, match="factory must be callable"):
+        register_policy("x", 5)
+
+
+def test_help_shows_the_defaults():
+    sub = build_parser()._subparsers._group_actions[0].choices
+    text = sub["evaluate"].format_help()
+    assert "(default: 20)" in text and "(default: runs/evaluate)" in text
+    assert "1,000,000 timesteps" in sub["train"].format_help()
+    assert "(default: consensus_gyro)" in sub["simulate"].format_help()
+
+
+def test_set_takes_the_key_form_errors_print():
+    a = auv_env.load_scenario("formation", ["auv[0].position=[1, 2, -5]"])
+    b = auv_env.load_scenario("formation", ["auv.0.position=[1, 2, -5]"])
+    assert np.array_equal(a.initial_pose, b.initial_pose) and a.initial_pose[0, 0, 3] == 1.0
+
+
+def test_messages_name_what_to_change(tmp_path):
+    with pytest.raises(ScenarioError, match="is a directory; give a .toml file"):
+        auv_env.load_scenario(str(tmp_path))
+    with pytest.raises(ScenarioError, match=r"unknown argument\(s\) \['n_auv'\]; expected any of \['n_auvs'"):
+        auv_env.parallel_env("random_field", random_field={"n_auv": 5})
+    env = auv_env.parallel_env("formation")
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(TypeError, match="not the env's dict"):
+        unpack_observation(obs, env.layout)
+    assert unpack_observation(obs["auv_0"], env.layout)["own_twist"].shape == (6,)
+
+
+def test_the_summary_numbers_auvs_as_the_figures_do(capsys, tmp_path):
+    assert main(["simulate", "formation", "--duration", "2", "--no-figures", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "min clearance: no obstacles" in out and "inf" not in out
+    assert "final distances between AUVs (m): 1-2: " in out
+    assert "AUVs that avoided an obstacle: none" in out
+    velocities = out.split("final velocities (m/s): ")[1].splitlines()[0]
+    assert velocities.startswith("1: (") and all(len(x.split(".")[1]) == 3 for x in velocities.replace(
+        "(", "").replace(")", "").replace(";", ",").split(", ")[1:] if "." in x)  # fmt: skip
+    main(["simulate", "multi_obstacle", "--no-figures", "--out", str(tmp_path)])
+    assert "AUVs that avoided an obstacle: 2, 3" in capsys.readouterr().out  # metrics.json: [1, 2]
+
+
+# ---- training --------------------------------------------------------------------------------------
+
+
+def _tiny(tmp_path, **changes):
+    from training.train import load_config
+
+    base = {
+        "scenario": "formation",
+        "n_episodes": 1,
+        "total_timesteps": 96,
+        "checkpoint_every": 48,
+        "ppo": {"n_steps": 16, "batch_size": 48, "n_epochs": 1},
+        "out": str(tmp_path),
+        "name": "r",
+    }
+    return load_config(None, {**base, **changes})
+
+
+def test_a_seed_sweep_does_not_overwrite_another_configs_model(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from training.train import train
+
+    first = train(_tiny(tmp_path), progress=False)
+    stamp = first.read_bytes()
+    with pytest.raises(ValueError, match="exists from a run with another config .differing in seed."):
+        train(_tiny(tmp_path, seed=1), progress=False)
+    assert first.read_bytes() == stamp
+    train(_tiny(tmp_path), progress=False)  # the same config: a re-run replaces it
+    old = tmp_path / "checkpoints" / "r_999_steps.zip"
+    old.write_bytes(b"stale")
+    (tmp_path / "checkpoints" / "r_x_48_steps.zip").write_bytes(b"another run's")
+    train(_tiny(tmp_path, seed=1), progress=False, overwrite=True)
+    assert not old.exists()  # the replaced run's checkpoints go with it, so --resume never finds them
+    assert (tmp_path / "checkpoints" / "r_x_48_steps.zip").exists()  # a run named r_x is not r
+    from training.checkpoint import read_metadata
+
+    assert read_metadata(first)["seed"] == 1
+
+
+def test_train_set_takes_table_keys_and_says_what_it_will_run(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    out = "out=" + json.dumps(str(tmp_path))
+    argv = ["train", "--quiet", "--set", out, "--set", "scenario=formation",
+            "--set", "n_episodes=1", "--set", "total_timesteps=48", "--set", "ppo.n_steps=16",
+            "--set", "ppo.batch_size=48", "--set", "checkpoint_every=0"]  # fmt: skip
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert (
+        "training 'residual' (residual) on formation for 48 timesteps, seed 0, from the built-in defaults"
+        in out
+    )
+    from training.checkpoint import read_metadata
+
+    assert read_metadata(tmp_path / "residual.zip")["config"]["ppo"]["n_steps"] == 16
+    assert main(["train", "--set", "ppo.bogus=1", "--quiet"]) == 2
+    assert "ppo.bogus: not a PPO argument" in capsys.readouterr().err
+
+
+def test_training_logs_the_fleets_metrics_to_tensorboard(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from training.train import train
+
+    train(_tiny(tmp_path, scenario="multi_obstacle"), progress=False)
+    events = next((tmp_path / "tensorboard").rglob("events.out.tfevents.*"))
+    acc = EventAccumulator(str(events))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for tag in ("env/formation_error", "env/velocity_consensus_error", "env/min_clearance",
+                "env/episodes_ended", "env/collision_rate"):  # fmt: skip
+        assert tag in tags, tags
+    assert all(np.isfinite(e.value) and e.value > 0 for e in acc.Scalars("env/formation_error"))
+
+
+def test_two_models_of_one_file_name_are_told_apart(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from training.evaluate import evaluate
+
+    for d in ("a", "b"):
+        (tmp_path / d).mkdir()
+        for suffix in (".zip", ".toml"):
+            shutil.copy(ROOT / "training" / "models" / f"plain{suffix}", tmp_path / d / f"plain{suffix}")
+    specs = [f"ppo:{tmp_path / 'a' / 'plain'}", f"ppo:{tmp_path / 'b' / 'plain.zip'}"]
+    rows = evaluate(specs, ["multi_obstacle_disturbed"], [0], progress=False)
+    assert [r["policy"] for r in rows] == [specs[0], specs[1].removesuffix(".zip")]
+    with pytest.raises(ValueError, match="listed twice"):
+        evaluate(["reference", "reference"], ["formation"], [0], progress=False)
