@@ -9,14 +9,13 @@ the vehicle's limits (if it has any), held over ``control_dt`` while RKMK4 takes
 from __future__ import annotations
 
 import importlib
-import math
-import numbers
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from auv_env.checks import is_integer, is_real
 from auv_env.dynamics import VehicleParams, rkmk4_step
 from auv_env.world.registry import load_scenario
 from auv_env.world.scenario import Scenario
@@ -94,17 +93,13 @@ def episode_steps(scenario: Scenario, max_cycles=None, duration=None) -> int:
     """
     steps = None
     if max_cycles is not None:
-        if isinstance(max_cycles, bool) or not isinstance(max_cycles, numbers.Integral) or max_cycles < 1:
+        if not is_integer(max_cycles) or max_cycles < 1:
             raise ValueError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
         steps = int(max_cycles)
     if duration is None and steps is not None:
         return steps
     seconds = scenario.duration if duration is None else duration
-    if (
-        isinstance(seconds, bool)
-        or not isinstance(seconds, numbers.Real)
-        or not (math.isfinite(seconds) and seconds > 0)
-    ):
+    if not (is_real(seconds) and seconds > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {seconds!r}")
     from auv_env.world.scenario import MAX_STEPS
 

@@ -23,7 +23,7 @@ from auv_env import lie
 from auv_env.dynamics import VehicleParams, rkmk4_step
 from auv_env.jit import kernel
 from auv_env.sim import saturate
-from auv_env.world.obstacles import NO_SECTION, PLANES, auv_gaps, plane_sections
+from auv_env.world.obstacles import NO_SECTION, PLANES, auv_gaps, plane_sections, relative_velocity_component
 from auv_env.world.scenario import ControllerConfig, Scenario
 from auv_env.world.state import FleetState
 from baselines.consensus import consensus_kernel
@@ -84,12 +84,12 @@ def gyroscopic_kernel(
                 continue
             if distance[i, k] <= r_det:
                 detected_out[i] = True
-            q0 = twist[i, 3 + a0]
-            q1 = twist[i, 3 + a1]
             if relative:  # velocity relative to the obstacle, in body coordinates
-                for m in range(3):
-                    q0 -= pose[i, m, a0] * obstacle_velocity[k, m]
-                    q1 -= pose[i, m, a1] * obstacle_velocity[k, m]
+                q0 = relative_velocity_component(pose[i], twist[i], obstacle_velocity[k], a0)
+                q1 = relative_velocity_component(pose[i], twist[i], obstacle_velocity[k], a1)
+            else:
+                q0 = twist[i, 3 + a0]
+                q1 = twist[i, 3 + a1]
             margin = math.sin(hysteresis_angle) if (was_active[i] and last_obstacle[i] == k) else 0.0
             w = gyro_rate_scalar(d_plane[i, k, 0], d_plane[i, k, 1], q0, q1, r_det, v_max, 1.0, margin)
             if w != 0.0 and distance[i, k] < best_dist:  # triggers, and is the nearest so far

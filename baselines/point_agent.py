@@ -29,13 +29,16 @@ class Disc:
     center: tuple[float, float]
     radius: float
 
+    def clearance(self, q: np.ndarray) -> float:
+        """Distance (m) from ``q`` to the disc's edge; negative inside."""
+        return float(np.linalg.norm(q - np.asarray(self.center, dtype=float)) - self.radius)
+
     def nearest_vector(self, q: np.ndarray) -> np.ndarray:
         """Vector from ``q`` to the disc's nearest point (zero inside the disc)."""
-        rel = np.asarray(self.center, dtype=float) - q
-        dist = np.linalg.norm(rel)
-        if dist <= self.radius:
+        if self.clearance(q) <= 0.0:
             return np.zeros(2)
-        return rel * (1.0 - self.radius / dist)
+        rel = np.asarray(self.center, dtype=float) - q
+        return rel * (1.0 - self.radius / np.linalg.norm(rel))
 
 
 @dataclass
@@ -77,7 +80,7 @@ def simulate_point_agent(
     qs, vs = np.empty((steps + 1, 2)), np.empty((steps + 1, 2))
     clear = np.empty(steps + 1)
     qs[0], vs[0] = q, v
-    clear[0] = np.linalg.norm(q - obstacle.center) - obstacle.radius
+    clear[0] = obstacle.clearance(q)
     for s in range(steps):
         v = v - 0.5 * dt * (q - target)
         w = gyroscopic_rate(obstacle.nearest_vector(q), v, detection_range, v_max)
@@ -86,6 +89,6 @@ def simulate_point_agent(
         q = q + dt * v
         v = v - 0.5 * dt * (q - target)
         qs[s + 1], vs[s + 1] = q, v
-        clear[s + 1] = np.linalg.norm(q - obstacle.center) - obstacle.radius
+        clear[s + 1] = obstacle.clearance(q)
     t = np.arange(steps + 1) * dt
     return PointAgentResult(t, qs, vs, energy(qs, vs, target), clear)

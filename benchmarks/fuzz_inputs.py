@@ -266,10 +266,12 @@ py(
     expect="ok",
 )
 py(
-    "StepResult.obs is a copy",
+    "StepResult.obs cannot be edited into the batch",
     ENV + "from auv_env.env.batched import BatchedFleet\n"
     "b = BatchedFleet('formation', 2); b.reset(seeds=0)\n"
-    "r = b.step(np.zeros((2, 3, 6))); r.obs[:] = 1e9; obs = b.reset(episodes=[0])\n"
+    "r = b.step(np.zeros((2, 3, 6)))\n"
+    "try:\n    r.obs[:] = 1e9\nexcept ValueError:\n    pass  # read-only: the right outcome\n"
+    "obs = b.reset(episodes=[0])\n"
     "assert abs(obs).max() < 1e8",
     expect="ok",
 )

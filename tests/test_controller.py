@@ -6,9 +6,9 @@ import pytest
 import auv_env
 from auv_env import lie
 from auv_env.dynamics import body_acceleration
+from auv_env.metrics import rollout_metrics
 from auv_env.sim import initial_state
 from auv_env.world.scenario import scenario_from_dict
-from auv_env.world.state import FleetState
 from baselines import ConsensusGyroPolicy
 from baselines.gains import linearised_poles, tuned_gains
 from baselines.gyroscopic import gyroscopic_rate, inter_agent_direction
@@ -113,8 +113,10 @@ def test_gyroscopic_rate_cases():
 
 
 def test_inter_agent_direction_cases():
-    # head-on along x with agent 1 slightly left: both turn so that they pass each other
-    assert inter_agent_direction(1.0, 0.0, 1.0, 0.1, -1.0, 0.0) in (1.0, -1.0)
+    # head-on along x, agent 1 heading slightly left of agent 2: it turns further left (+1, counter-
+    # clockwise), away from 2's path; mirrored, it turns right
+    assert inter_agent_direction(1.0, 0.0, 1.0, 0.1, -1.0, 0.0) == 1.0
+    assert inter_agent_direction(1.0, 0.0, 1.0, -0.1, -1.0, 0.0) == -1.0
     assert inter_agent_direction(1.0, 0.0, -1.0, 0.0, 1.0, 0.0) == 0.0  # moving apart
     assert inter_agent_direction(1.0, 0.0, 1.0, 0.2, 1.0, -0.2) == 1.0
 
@@ -147,20 +149,27 @@ def test_hysteresis_reduces_chattering_and_relative_velocity_runs():
     )
     switches = lambda r: np.abs(np.diff(r.avoiding.astype(int), axis=0)).sum()  # noqa: E731
     assert switches(banded) < 0.6 * switches(plain)
+    own = auv_env.simulate("moving_obstacle")
     relative = auv_env.simulate("moving_obstacle", overrides=["controller.obstacle_velocity=relative"])
     assert relative.avoiding.any()
+    assert not np.array_equal(relative.pose, own.pose)  # the option changes what the law steers by
+    assert rollout_metrics(relative)["min_clearance"] > 0.3  # and it still clears the moving sphere
 
 
 def test_vertical_plane_avoids_over_or_under():
+    horizontal = auv_env.simulate("multi_obstacle")
     r = auv_env.simulate("multi_obstacle", overrides=["controller.avoidance_plane=vertical"])
+    assert np.abs(horizontal.pose[:, :, 2, 3] - (-5.0)).max() < 1e-6  # b1-b2 avoidance stays at depth
     z = r.pose[:, :, 2, 3]
     assert np.abs(z - (-5.0)).max() > 0.1  # the avoiding AUVs leave the z = -5 plane
+    assert rollout_metrics(r)["min_clearance"] > 0.3 and rollout_metrics(r)["collisions"] == 0
 
 
 def test_policy_rejects_wrong_shapes():
     scn = auv_env.load_scenario("formation")
     policy = ConsensusGyroPolicy(scn)
     state = initial_state(scn)
+    fresh = ConsensusGyroPolicy(scn)(state)
     with pytest.raises(ValueError, match=r"expected poses \(3, 4, 4\)"):
         policy(state._replace(pose=state.pose[:2]))
-    assert isinstance(state, FleetState)
+    assert np.array_equal(policy(state), fresh)  # the rejected call changed nothing

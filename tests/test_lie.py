@@ -136,10 +136,13 @@ def test_adjoint_is_a_homomorphism(g, h):
 @settings(max_examples=150, deadline=None)
 @given(pose, twist)
 def test_ad_of_adjoint_is_conjugated_ad(g, a):
-    Adg = lie.Ad(g)
+    # Ad(g)^-1 = Ad(g^-1) exactly: no matrix inversion, so the only error is the products' round-off,
+    # bounded entry by entry by a few ulps of |Ad(g)| |ad(a)| |Ad(g^-1)| (the sizes of the summands)
+    Adg, Adg_inv = lie.Ad(g), lie.Ad(lie.se3_inv(g))
     lhs = lie.ad(Adg @ a)
-    rhs = Adg @ lie.ad(a) @ np.linalg.inv(Adg)
-    assert np.abs(lhs - rhs).max() < 1e-9 * (1 + np.abs(g).max()) ** 3 * (1 + np.abs(a).max())
+    rhs = Adg @ lie.ad(a) @ Adg_inv
+    bound = np.abs(Adg) @ np.abs(lie.ad(a)) @ np.abs(Adg_inv) + np.abs(lie.ad(np.abs(Adg) @ np.abs(a)))
+    assert (np.abs(lhs - rhs) <= 64 * np.finfo(float).eps * bound).all()
 
 
 @settings(max_examples=150, deadline=None)

@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import auv_env
 from auv_env import lie
 from auv_env.world import INSIDE, NO_SECTION, ON_SURFACE, OUTSIDE, Obstacles, clearance, plane_sections
 
@@ -108,9 +109,12 @@ def test_batched_over_auvs_and_obstacles():
 
 
 def test_obstacles_move_at_constant_velocity():
-    obs = Obstacles(centers=[[20.0, -10.0, -3.8]], radii=[2.0], velocities=[[0.0, 0.65, 0.0]])
-    assert np.allclose(obs.centers_at(10.0), [[20.0, -3.5, -3.8]])
-    assert obs.centers_at(np.array([0.0, 1.0])).shape == (2, 1, 3)
+    # the simulator moves them a step at a time; after 500 steps that is c0 + v t to round-off
+    scn = auv_env.load_scenario("moving_obstacle")
+    rollout = auv_env.simulate(scn)
+    exact = scn.obstacles.centers + rollout.t[:, None, None] * scn.obstacles.velocities
+    assert np.abs(rollout.obstacle_center - exact).max() < 1e-12
+    assert np.abs(scn.obstacles.velocities).max() > 0.1  # it does move
     assert len(Obstacles(centers=np.zeros((0, 3)), radii=[])) == 0
 
 

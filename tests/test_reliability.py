@@ -144,8 +144,12 @@ def test_perceived_state_and_step_results_are_the_callers(scenario):
     assert fleet.state(0).pose[0, 0, 3] < 100
     result = fleet.step(np.zeros((2, 3, 6)))
     kept = result.obs.copy()
-    result.obs[:] = 1e9
-    assert np.array_equal(fleet.reset(episodes=[0])[1], kept[1])
+    with pytest.raises(ValueError, match="read-only"):  # shared without a copy, so not writable
+        result.obs[:] = 1e9
+    fresh = fleet.reset(episodes=[0])
+    assert np.array_equal(fresh[1], kept[1])
+    fresh[:] = 1e9  # what reset returns is the caller's own
+    assert np.array_equal(fleet.reset(episodes=[0])[1], kept[1]) and np.array_equal(result.obs, kept)
 
 
 @pytest.mark.parametrize(

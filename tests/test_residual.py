@@ -213,8 +213,12 @@ def test_the_shipped_models_load_are_small_and_evaluate_deterministically():
     models = Path(__file__).resolve().parent.parent / "training" / "models"
     for name in ("residual", "plain"):
         assert (models / f"{name}.zip").stat().st_size < 1_000_000
-    residual = load_policy(f"residual:{models / 'residual'}")
+    residual = load_policy(f"residual:{models / 'residual'}")  # the .zip suffix is optional
     assert residual.beta == 0.3 and residual.kind == "residual"
     a = run_episode(residual, "moving_obstacle_disturbed", 1000)
-    b = run_episode(load_policy(f"residual:{models / 'residual.zip'}"), "moving_obstacle_disturbed", 1000)
-    assert a == b and a["collisions"] == 0.0
+    b = run_episode(residual, "moving_obstacle_disturbed", 1000)
+    assert a == b and a["collisions"] == 0.0  # deterministic
+    reference = run_episode(load_policy("reference"), "moving_obstacle_disturbed", 1000)
+    assert a["rms_formation_error"] != reference["rms_formation_error"]  # the residual acts
+    plain = load_policy(f"ppo:{models / 'plain.zip'}")
+    assert plain.kind == "ppo" and run_episode(plain, "moving_obstacle_disturbed", 1000) != a

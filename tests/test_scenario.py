@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import auv_env
+from auv_env.metrics import pair_slots_inverse
 from auv_env.world.formation import Formation, adjacency_matrix, normalised_adjacency
 from auv_env.world.scenario import ScenarioError, apply_overrides, load_scenario, scenario_from_dict
 
@@ -148,4 +149,5 @@ def test_named_topologies():
     assert np.array_equal(adjacency_matrix("star", 3), [[0, 1, 1], [1, 0, 0], [1, 0, 0]])
     assert np.allclose(normalised_adjacency(adjacency_matrix("star", 4)).sum(1), 1)
     f = Formation.from_positions(np.eye(3) * 5, topology="ring")
-    assert np.allclose(f.relative_slots()[0, 1][:3, 3], [-5, 5, 0])
+    # the consensus law's pair slots gbar_01^-1 = gbar_1^-1 gbar_0 (auv_env.metrics, the one definition)
+    assert np.allclose(pair_slots_inverse(f.slots)[0][:3, 3], [5, -5, 0])

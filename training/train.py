@@ -23,12 +23,14 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import re
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from auv_env.checks import is_integer as _integer
+from auv_env.checks import is_real as _real
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -94,14 +96,6 @@ CHECKS = {
     "checkpoint_every": ("an integer >= 0 (0: no checkpoints)", lambda v: _integer(v) and v >= 0),
 }
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
-
-
-def _integer(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _real(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from auv_env.checks import is_integer
 from auv_env.env.batched import BatchedFleet, StepResult
 
 __all__ = ["AUVFormationVecEnv", "InProcessVecEnv"]
@@ -64,9 +65,7 @@ class AUVFormationVecEnv(InProcessVecEnv):
         return obs.reshape(self.num_envs, -1)
 
     def seed(self, seed: int | None = None):
-        if seed is not None and (
-            isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0
-        ):
+        if seed is not None and (not is_integer(seed) or seed < 0):
             raise ValueError(f"seed must be None or a non-negative int, got {seed!r}")
         self._seed = None if seed is None else int(seed)
         return [
@@ -105,7 +104,7 @@ class AUVFormationVecEnv(InProcessVecEnv):
                 info["terminal_observation"] = final[i]
                 info["TimeLimit.truncated"] = truncated
         return (
-            result.obs.reshape(self.num_envs, -1),
+            np.array(result.obs.reshape(self.num_envs, -1)),  # writable: torch will not take a read-only one
             result.reward.reshape(-1).astype(np.float32),
             dones,
             infos,

@@ -9,13 +9,13 @@ draws and the resets after it ends, which continue its own generator.
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Mapping
 
 import numba
 import numpy as np
 from gymnasium.utils import seeding
 
+from auv_env.checks import is_integer
 from auv_env.env.core import (
     FORMATION_CAP,
     VELOCITY_CAP,
@@ -151,7 +151,7 @@ class BatchedFleet:
         formation_cap: float = FORMATION_CAP,
         velocity_cap: float = VELOCITY_CAP,
     ) -> None:
-        if isinstance(n_episodes, bool) or not isinstance(n_episodes, numbers.Integral) or n_episodes < 1:
+        if not is_integer(n_episodes) or n_episodes < 1:
             raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
         from auv_env.env.parallel import AUVFormationParallelEnv  # one validation of the shared arguments
 
@@ -232,7 +232,7 @@ class BatchedFleet:
         """
         idx = self._check_episodes(episodes)
         if seeds is not None:
-            if isinstance(seeds, numbers.Integral) and not isinstance(seeds, bool):
+            if is_integer(seeds):
                 seeds = [int(seeds) + j for j in range(len(idx))]
             elif isinstance(seeds, (bool, str, bytes)) or not hasattr(seeds, "__len__"):
                 raise TypeError(
@@ -243,7 +243,7 @@ class BatchedFleet:
             if len(seeds) != len(idx):
                 raise ValueError(f"{len(seeds)} seeds for {len(idx)} episodes")
             for s in seeds:
-                if isinstance(s, bool) or not isinstance(s, numbers.Integral) or s < 0:
+                if not is_integer(s) or s < 0:
                     raise ValueError(f"seeds must be non-negative ints, got {s!r}")
         # a random field that cannot be drawn leaves the generators as they were (a few, off the hot path)
         kept = {int(e): (self._rngs[e], self._rngs[e].bit_generator.state) for e in idx}
@@ -260,6 +260,8 @@ class BatchedFleet:
         self._unrestarted_episodes = np.setdiff1d(self._unrestarted_episodes, idx)
         if self._last_obs is None:
             self._last_obs = np.zeros((self.n_episodes, self.n_auvs, self.layout.size), dtype=np.float32)
+        elif not self._last_obs.flags.writeable:  # a step's obs, which its caller may still hold
+            self._last_obs = self._last_obs.copy()
         self._last_obs[idx] = self._observe(idx).obs
         self._started = True
         return self._last_obs.copy()
@@ -420,7 +422,8 @@ class BatchedFleet:
                 reset_error = self._unrestarted(done, err)
             else:
                 obs[done] = self._observe(done).obs
-        self._last_obs = obs.copy()  # the caller owns obs: editing it must not reach a later reset()
+        obs.setflags(write=False)  # shared with the caller without a copy: editing it is an error
+        self._last_obs = obs
         return StepResult(
             obs,
             reward,

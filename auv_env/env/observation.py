@@ -26,7 +26,7 @@ import numpy as np
 
 from auv_env.jit import element_kernel, kernel
 from auv_env.lie import kernels as lk
-from auv_env.world.obstacles import NO_SECTION, section_into
+from auv_env.world.obstacles import NO_SECTION, distance3, relative_velocity_component, section_into
 from auv_env.world.relative import relative_state_into, transformed_into
 
 __all__ = ["ObservationLayout", "build_observations", "observation_work", "unpack_observation"]
@@ -174,10 +174,9 @@ def build_observations(
         R = pose[i, 0:3, 0:3]
         x = pose[i, 0:3, 3]
         for k in range(k_count):
-            gap = math.sqrt(
-                (centers[k, 0] - x[0]) ** 2 + (centers[k, 1] - x[1]) ** 2 + (centers[k, 2] - x[2]) ** 2
-            )
-            if gap - radii[k] > sensing_range:  # the in-plane distance is never below the 3D clearance
+            if (
+                distance3(x, centers[k]) - radii[k] > sensing_range
+            ):  # the in-plane distance is never below the 3D clearance
                 dist[k] = math.inf
                 continue
             dk, status = section_into(R, x, centers[k], radii[k], axes, d_world, d_plane)
@@ -198,11 +197,7 @@ def build_observations(
             row[base] = d_all[best, 0]
             row[base + 1] = d_all[best, 1]
             for c in range(2):
-                col = axes[c]
-                rv = twist[i, 3 + col]
-                for q in range(3):
-                    rv -= pose[i, q, col] * velocities[best, q]
-                row[base + 2 + c] = rv
+                row[base + 2 + c] = relative_velocity_component(pose[i], twist[i], velocities[best], axes[c])
             row[base + 4] = 1.0
         tail = obs_start + 5 * n_obstacle_slots
         for j in range(6):

@@ -81,8 +81,6 @@ from the env's generator at every reset).
 
 from __future__ import annotations
 
-import math
-import numbers
 import warnings
 
 import gymnasium
@@ -90,6 +88,7 @@ import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from auv_env.checks import is_integer, is_real
 from auv_env.env.core import (
     FORMATION_CAP,
     REWARD_TERMS,
@@ -130,11 +129,7 @@ MAX_WEIGHT = 1e6
 
 
 def _positive(name: str, value) -> float:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, numbers.Real)
-        or not (math.isfinite(value) and 0 <= value <= MAX_WEIGHT)
-    ):
+    if not (is_real(value) and 0 <= value <= MAX_WEIGHT):
         raise ValueError(f"{name} must be a finite number in [0, {MAX_WEIGHT:g}], got {value!r}")
     return float(value)
 
@@ -171,11 +166,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
             )
-        if (
-            isinstance(n_obstacle_observations, bool)
-            or not isinstance(n_obstacle_observations, numbers.Integral)
-            or n_obstacle_observations < 0
-        ):
+        if not is_integer(n_obstacle_observations) or n_obstacle_observations < 0:
             raise ValueError(
                 f"n_obstacle_observations must be an integer >= 0, got {n_obstacle_observations!r}"
             )
@@ -246,7 +237,7 @@ class AUVFormationParallelEnv(ParallelEnv):
     # ---- episode -------------------------------------------------------------------------------
     def reset(self, seed=None, options=None):
         if seed is not None:
-            if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+            if not is_integer(seed):
                 raise TypeError(
                     f"seed must be None or a non-negative int, got {type(seed).__name__} {seed!r}"
                 )

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from auv_env.checks import is_real
+
 __all__ = ["Disturbance"]
 
 
@@ -37,17 +39,8 @@ __all__ = ["Disturbance"]
 MAX_MAGNITUDE = 1e3
 
 
-def _is_number(v) -> bool:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        return False
-    try:
-        return math.isfinite(float(v))
-    except OverflowError:  # an integer beyond float64
-        return False
-
-
 def _vector3(path: str, value) -> np.ndarray:
-    if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(map(_is_number, value)):
+    if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(map(is_real, value)):
         raise ValueError(f"{path}: expected a list of 3 finite numbers, got {value!r}")
     out = np.array([float(v) for v in value])
     if np.abs(out).max() > MAX_MAGNITUDE:
@@ -95,7 +88,7 @@ class Disturbance:
             if key not in table:
                 continue
             value = table[key]
-            if not _is_number(value) or abs(value) > MAX_MAGNITUDE:
+            if not is_real(value) or abs(value) > MAX_MAGNITUDE:
                 raise ValueError(
                     f"disturbance.{key}: expected a finite number of magnitude at most {MAX_MAGNITUDE:g}, "
                     f"got {value!r}"

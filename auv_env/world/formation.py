@@ -125,9 +125,4 @@ class Formation:
     @property
     def weights(self) -> np.ndarray:
         """The normalised adjacency ``abar``, rows summing to 1."""
-        return self.adjacency / self.adjacency.sum(axis=1, keepdims=True)
-
-    def relative_slots(self) -> np.ndarray:
-        """``gbar_ij = gbar_i^-1 gbar_j`` for every pair: ``(N, N, 4, 4)``."""
-        inv = lie.se3_inv(self.slots)
-        return inv[:, None] @ self.slots[None, :]
+        return normalised_adjacency(self.adjacency)

@@ -151,6 +151,26 @@ def sections_kernel(pose, centers, radii, axes, d_world, d_plane, distance, stat
     return _OK
 
 
+@element_kernel
+def distance3(p, q):
+    """``|p - q|`` of two 3-vectors (m), summed in the order NumPy sums ``((p - q) ** 2).sum()``."""
+    s = 0.0
+    for i in range(3):
+        dx = p[i] - q[i]
+        s += dx * dx
+    return math.sqrt(s)
+
+
+@element_kernel
+def relative_velocity_component(pose, twist, velocity, axis):
+    """Body-axis ``axis`` component of an AUV's velocity relative to a body moving at ``velocity``
+    (inertial, m/s): ``v[axis] - (R^T velocity)[axis]``, ``pose (4, 4)``, body ``twist (6,)``."""
+    v = twist[3 + axis]
+    for q in range(3):
+        v -= pose[q, axis] * velocity[q]
+    return v
+
+
 @kernel
 def clearance_kernel(positions, centers, radii, out):
     """3D distance from each position ``(N, 1, 3)`` to each sphere's surface: ``(N, K)``, negative inside."""
@@ -159,11 +179,7 @@ def clearance_kernel(positions, centers, radii, out):
         return code
     for a in range(positions.shape[0]):
         for k in range(centers.shape[0]):
-            s = 0.0
-            for i in range(3):
-                dx = positions[a, 0, i] - centers[k, i]
-                s += dx * dx
-            out[a, k] = math.sqrt(s) - radii[k]
+            out[a, k] = distance3(positions[a, 0], centers[k]) - radii[k]
     return _OK
 
 
@@ -171,11 +187,7 @@ def clearance_kernel(positions, centers, radii, out):
 def safety_gap(p, q, safety_radius):
     """Gap (m) between the safety spheres of two AUVs at positions ``p`` and ``q`` (3-vectors):
     ``|p - q| - 2 r_s``; below 0 they collide."""
-    s = 0.0
-    for i in range(3):
-        dx = p[i] - q[i]
-        s += dx * dx
-    return math.sqrt(s) - 2.0 * safety_radius
+    return distance3(p, q) - 2.0 * safety_radius
 
 
 @element_kernel
@@ -186,11 +198,7 @@ def fleet_safety_kernel(pose, centers, radii, safety_radius, clearance_out, hit_
     for a in range(n):
         least = math.inf
         for k in range(centers.shape[0]):
-            s = 0.0
-            for i in range(3):
-                dx = pose[a, i, 3] - centers[k, i]
-                s += dx * dx
-            least = min(least, math.sqrt(s) - radii[k])
+            least = min(least, distance3(pose[a, :3, 3], centers[k]) - radii[k])
         clearance_out[a] = least
         hit = least < safety_radius
         for b in range(n):
@@ -324,8 +332,3 @@ class Obstacles:
 
     def __len__(self) -> int:
         return self.radii.shape[0]
-
-    def centers_at(self, t) -> np.ndarray:
-        """Centres at time(s) ``t`` (s): ``(K, 3)`` for a scalar, ``(T, K, 3)`` for an array of times."""
-        t = np.asarray(t, dtype=np.float64)
-        return self.centers + t[..., None, None] * self.velocities

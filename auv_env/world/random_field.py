@@ -14,7 +14,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from auv_env.checks import is_integer, is_real
 from auv_env.jit import element_kernel, kernel
+from auv_env.world.obstacles import distance3
 from auv_env.world.scenario import Scenario, ScenarioError, scenario_from_dict
 from auv_env.world.state import FleetState
 
@@ -77,15 +79,6 @@ class FieldDraw(NamedTuple):
 
 
 @element_kernel
-def _distance(p, q):
-    """``|p - q|`` of two 3-vectors, summed in NumPy's order (the draw's comparisons depend on it)."""
-    d0 = p[0] - q[0]
-    d1 = p[1] - q[1]
-    d2 = p[2] - q[2]
-    return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-
-
-@element_kernel
 def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
     """Draw one field from ``rng`` into ``start (N, 3)``, ``surge (N,)`` (before removing its mean),
     ``centers (K, 3)``, ``radii``, ``heading`` (nan for a fixed sphere) and ``speed (K,)``, in the order
@@ -120,7 +113,7 @@ def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
         while True:
             least = math.inf
             for a in range(i):
-                least = min(least, _distance(start[a], start[i]))
+                least = min(least, distance3(start[a], start[i]))
             if least >= 1.0:
                 break
             for j in range(3):
@@ -143,11 +136,11 @@ def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
             for t in range(tries):
                 gap_spawn = math.inf
                 for a in range(n):
-                    gap_spawn = min(gap_spawn, _distance(start[a], c[t]))
+                    gap_spawn = min(gap_spawn, distance3(start[a], c[t]))
                 gap_spawn -= r[t]
                 gap_other = math.inf
                 for q in range(k):
-                    gap_other = min(gap_other, _distance(centers[q], c[t]) - radii[q] - r[t])
+                    gap_other = min(gap_other, distance3(centers[q], c[t]) - radii[q] - r[t])
                 if gap_spawn >= spawn_margin and gap_other >= 1.0:
                     found = t
                     break
@@ -215,23 +208,20 @@ class FieldSampler:
         spawn_margin: float = 1.5,
         max_tries: int = 200,
     ) -> None:
-        if isinstance(n_auvs, bool) or not isinstance(n_auvs, (int, np.integer)) or n_auvs < 2:
+        if not is_integer(n_auvs) or n_auvs < 2:
             raise ScenarioError(f"random_field: n_auvs must be an integer >= 2, got {n_auvs!r}")
-        if isinstance(n_obstacles, bool) or not isinstance(n_obstacles, (int, np.integer)) or n_obstacles < 0:
+        if not is_integer(n_obstacles) or n_obstacles < 0:
             raise ScenarioError(f"random_field: n_obstacles must be an integer >= 0, got {n_obstacles!r}")
         for name, value, low in (("spacing", spacing, 0.0), ("corridor", corridor, 0.0),
                                  ("cruise_speed", cruise_speed, None), ("spawn_margin", spawn_margin, None),
                                  ("moving_fraction", moving_fraction, None)):  # fmt: skip
-            finite = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
-            if not finite or value < 0 or (low is not None and value <= low):
+            if not is_real(value) or value < 0 or (low is not None and value <= low):
                 bound = "> 0" if low is not None else ">= 0"
                 raise ScenarioError(f"random_field: {name} must be a finite number {bound}, got {value!r}")
         if moving_fraction > 1:
             raise ScenarioError(f"random_field: moving_fraction must be in [0, 1], got {moving_fraction!r}")
         for name, pair in (("radius_range", radius_range), ("speed_range", speed_range)):
-            if len(pair) != 2 or not all(
-                not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) for v in pair
-            ):
+            if len(pair) != 2 or not all(map(is_real, pair)):
                 raise ScenarioError(
                     f"random_field: {name} must be two finite numbers (low, high), got {pair!r}"
                 )
@@ -240,7 +230,7 @@ class FieldSampler:
             raise ScenarioError(f"random_field: radius_range must be 0 < low <= high, got {radius_range!r}")
         if not (0 <= speed_range[0] <= speed_range[1]):
             raise ScenarioError(f"random_field: speed_range must be 0 <= low <= high, got {speed_range!r}")
-        if isinstance(max_tries, bool) or not isinstance(max_tries, (int, np.integer)) or max_tries < 1:
+        if not is_integer(max_tries) or max_tries < 1:
             raise ScenarioError(f"random_field: max_tries must be an integer >= 1, got {max_tries!r}")
         self.shape = shape
         self.n_auvs = int(n_auvs)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from auv_env import lie
+from auv_env.checks import is_real
 from auv_env.dynamics import VehicleParams
 from auv_env.world.disturbance import Disturbance
 from auv_env.world.formation import TOPOLOGIES, Formation, adjacency_matrix
@@ -123,13 +124,16 @@ class ControllerConfig:
             expected = "positive" if name in positive else ">= 0"
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ScenarioError(f"controller.{name}: expected a number {expected}, got {value!r}")
-            number = float(value) if abs(value) <= MAX_SETTING else math.inf  # no int overflow
-            if not (math.isfinite(number) and (number > 0 if name in positive else number >= 0)):
+            if not (
+                is_real(value)
+                and abs(value) <= MAX_SETTING
+                and (value > 0 if name in positive else value >= 0)
+            ):
                 raise ScenarioError(
                     f"controller.{name}: expected a finite number {expected} and at most {MAX_SETTING:g}, "
                     f"got {value!r}"
                 )
-            object.__setattr__(self, name, number)  # compiled code takes floats
+            object.__setattr__(self, name, float(value))  # compiled code takes floats
         for name in ("virtual_twin", "inter_agent_avoidance"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"controller.{name}: expected true or false, got {getattr(self, name)!r}")
@@ -254,12 +258,9 @@ def _number(
 ) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(f"{path}: expected a number, got {value!r}")
-    try:
-        value = float(value)
-    except OverflowError:  # an integer beyond float64
-        value = math.inf
-    if not math.isfinite(value):
+    if not is_real(value):
         raise ScenarioError(f"{path}: expected a finite number, got {value!r}")
+    value = float(value)
     if limit is not None and abs(value) > limit:
         raise ScenarioError(f"{path}: expected a magnitude of at most {limit:g}, got {value!r}")
     if positive and value <= 0:
