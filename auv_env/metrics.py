@@ -18,6 +18,7 @@ from auv_env.world.obstacles import auv_gaps
 from auv_env.world.obstacles import clearance as _clearance
 
 __all__ = [
+    "SETTLING_TIME",
     "chattering",
     "clearances",
     "control_effort",
@@ -28,6 +29,10 @@ __all__ = [
     "time_to_formation",
     "velocity_consensus_error",
 ]
+
+#: Seconds after which the paper's formations have formed (its figures): errors "after formation" and
+#: the evaluation's RMS error count from here on.
+SETTLING_TIME = 10.0
 
 #: Formation-error tolerance (sum over pairs of the log norm) for "time to formation".
 FORMATION_TOLERANCE = 0.05
@@ -202,7 +207,7 @@ def rollout_metrics(rollout) -> dict:
         "n_auvs": n,
         "formation_error_final": float(err[-1]),
         "formation_error_final_m": float(err_m[-1]),
-        "formation_error_max_after_formation": float(err[rollout.t >= 10.0].max(initial=0.0)),
+        "formation_error_max_after_formation": float(err[rollout.t >= SETTLING_TIME].max(initial=0.0)),
         "time_to_formation": time_to_formation(rollout.t, err),
         "formation_tolerance": FORMATION_TOLERANCE,
         "velocity_consensus_error_final": float(vel_err[-1]),

@@ -147,7 +147,7 @@ def perceive(
     if normals is None:
         if rng is None:
             raise ValueError("a scenario with sensing noise needs a random generator (seed)")
-        normals = rng.standard_normal(state.twist.shape[:-1] + (9,))
+        normals = dist.sensing_normals(rng, state.twist.shape[:-1])
     pose, twist = dist.perceive(state.pose, state.twist, normals)
     return state._replace(pose=pose, twist=twist)
 
@@ -207,7 +207,7 @@ def advance(
         if current_normals is None:
             if rng is None:
                 raise ValueError("a Gauss-Markov current needs a random generator (seed)")
-            current_normals = rng.standard_normal(np.shape(state.current))
+            current_normals = dist.current_normals(rng, np.shape(state.current))
         next_current = dist.next_current(state.current, dt, current_normals)
     new = FleetState(
         t,

@@ -52,6 +52,37 @@ def test_attitude_stays_orthonormal_over_1e5_steps_while_euler_drifts():
     assert np.abs(R_e.T @ R_e - np.eye(3)).max() > 1e-3
 
 
+def _rkmk4_uncorrected(g, xi, wrench, params, dt, steps):
+    """RKMK4 written out from the public Lie functions, without the kernel's round-off retraction."""
+    for _ in range(steps):
+        k, b = [xi], [body_acceleration(xi, wrench, params)]
+        for h in (0.5 * dt, 0.5 * dt, dt):
+            stage = xi + h * b[-1]
+            k.append(lie.dexp_inv_body(h * k[-1], stage))
+            b.append(body_acceleration(stage, wrench, params))
+        u = dt / 6 * (k[0] + 2 * k[1] + 2 * k[2] + k[3])
+        xi = xi + dt / 6 * (b[0] + 2 * b[1] + 2 * b[2] + b[3])
+        g = g @ lie.se3_exp(u)
+    return g, xi
+
+
+def test_rkmk4_stays_on_the_group_without_its_round_off_correction():
+    # The kernel applies one Newton-Schulz step per step, which would also keep Euler plus a projection
+    # on SO(3); without it, the Lie-group update alone keeps R orthonormal to round-off.
+    one = _rkmk4_uncorrected(np.eye(4), TUMBLING, WRENCH, GENERIC, 0.01, 1)
+    kernel = integrate(GENERIC, TUMBLING, WRENCH, 0.01, 0.01)
+    assert state_error(one, kernel) < 1e-14  # the same scheme as the compiled one
+    g, _ = _rkmk4_uncorrected(np.eye(4), TUMBLING, WRENCH, GENERIC, 0.01, 20_000)
+    R = g[:3, :3]
+    assert np.abs(R.T @ R - np.eye(3)).max() < 1e-12
+    # the same update on the matrix entries (first-order, no exponential) leaves the group
+    R_e, xi = np.eye(3), TUMBLING.copy()
+    for _ in range(2_000):
+        R_e = R_e + 0.01 * R_e @ lie.hat(xi[:3])
+        xi = xi + 0.01 * body_acceleration(xi, WRENCH, GENERIC)
+    assert np.abs(R_e.T @ R_e - np.eye(3)).max() > 1e-3
+
+
 def _invariant_drift(dt, duration=10.0):
     """Largest relative drift of kinetic energy and spatial momentum in free motion."""
     g, xi = np.eye(4), TUMBLING.copy()

@@ -251,7 +251,7 @@ def test_calls_out_of_order_and_bad_seeds():
 def test_invalid_keyword_arguments(kwargs, message):
     with pytest.raises(ValueError, match=message):
         make(**kwargs)
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="colour"):
         make(colour="blue")
 
 

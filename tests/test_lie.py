@@ -245,3 +245,24 @@ def test_functions_do_not_modify_their_input():
 def test_bad_input_is_a_value_error(call, message):
     with pytest.raises(ValueError, match=message):
         call()
+
+
+@settings(max_examples=100, deadline=None)
+@given(twist, twist)
+def test_dexp_inv_forms_are_the_derivatives_of_log_in_their_trivialisations(u, a):
+    # u small enough that the truncation's error O(|u|^3 |a|) sits far below the O(|u| |a|) sign term
+    u = 0.05 * u / (1.0 + np.abs(u).max())
+    h = 1e-6
+    body = lie.se3_log(lie.se3_exp(u) @ lie.se3_exp(h * a)) - lie.se3_log(
+        lie.se3_exp(u) @ lie.se3_exp(-h * a)
+    )
+    left = lie.se3_log(lie.se3_exp(h * a) @ lie.se3_exp(u)) - lie.se3_log(
+        lie.se3_exp(-h * a) @ lie.se3_exp(u)
+    )
+    scale = 1.0 + np.abs(a).max()
+    tol = 1e-4 * np.abs(u).max() ** 2 * scale + 1e-8 * scale
+    assert np.abs(body / (2 * h) - lie.dexp_inv_body(u, a)).max() < tol
+    assert np.abs(left / (2 * h) - lie.dexp_inv(u, a)).max() < tol
+    # and the two differ by the first-order term, which the tolerance could not hide
+    if np.abs(lie.bracket(u, a)).max() > 1e3 * tol:
+        assert np.abs(body / (2 * h) - lie.dexp_inv(u, a)).max() > tol

@@ -1,6 +1,5 @@
 """Disturbances, the residual wrapper, training end to end, and the evaluation's determinism."""
 
-import warnings
 
 import numpy as np
 import pytest
@@ -8,8 +7,6 @@ import pytest
 import auv_env
 from auv_env.world.disturbance import Disturbance
 from auv_env.world.scenario import ScenarioError, load_scenario
-
-warnings.filterwarnings("ignore", category=UserWarning)
 
 
 # ---- disturbances ------------------------------------------------------------------------------------

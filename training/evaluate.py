@@ -26,7 +26,7 @@ import numpy as np
 
 import auv_env
 from auv_env.io import atomic_file, write_text
-from auv_env.metrics import time_to_formation
+from auv_env.metrics import SETTLING_TIME, time_to_formation
 from baselines import ConsensusGyroPolicy
 
 __all__ = ["EvalPolicy", "evaluate", "load_policy", "run_episode", "write_table"]
@@ -121,7 +121,7 @@ def run_episode(policy: EvalPolicy, scenario: str, seed: int) -> dict:
         force2.append(float((applied[:, 3:] ** 2).sum(axis=1).mean()))
         collided |= any(infos[a]["collision"] for a in agents)
     t, error = np.array(t), np.array(error)
-    late = t >= 10.0
+    late = t >= SETTLING_TIME
     finished = not any(terms.values())
     return {
         "success": float(finished and not collided and error[-1] < SUCCESS_TOLERANCE),
@@ -231,7 +231,7 @@ def write_table(rows: list[dict], out: str | Path) -> list[Path]:
     # log scale when the errors span decades and all can show; NaN (no episode reached 10 s) stays a gap
     log = positive.size == values.size and positive.size > 0 and positive.max() > 20 * positive.min()
     ax.set(
-        ylabel="RMS formation error (t >= 10 s)",
+        ylabel=f"RMS formation error (t >= {SETTLING_TIME:g} s)",
         yscale="log" if log else "linear",
         title="Formation error, mean and 95% CI",
     )

@@ -322,7 +322,8 @@ class BatchedFleet:
         seen_pose = seen_twist = None
         if self.scenario.disturbance.noisy:
             episodes = self._all if idx is None else idx
-            normals = np.stack([self._rngs[e].standard_normal((self.n_auvs, 9)) for e in episodes])
+            dist = self.scenario.disturbance
+            normals = np.stack([dist.sensing_normals(self._rngs[e], (self.n_auvs,)) for e in episodes])
             seen_pose, seen_twist = self.scenario.disturbance.perceive(pose, twist, normals)
             target = slice(None) if idx is None else idx
             self.perceived_pose[target], self.perceived_twist[target] = seen_pose, seen_twist
@@ -383,7 +384,7 @@ class BatchedFleet:
             self.obstacle_radius,
             self.current,
         )
-        normals = np.stack([rng.standard_normal(3) for rng in self._rngs]) if dist.current_sigma else None
+        normals = np.stack([dist.current_normals(rng) for rng in self._rngs]) if dist.current_sigma else None
         new, finite = advance(
             state, action * self._scale, self.scenario, current_normals=normals, report_overflow=True
         )

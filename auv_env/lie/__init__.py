@@ -31,6 +31,7 @@ __all__ = [
     "bracket",
     "coad",
     "dexp_inv",
+    "dexp_inv_body",
     "hat",
     "hat6",
     "se3_compose",
@@ -71,6 +72,11 @@ def _dexp_inv_core(u, a, out):
     _k.dexp_inv_into(u, a, np.empty(6), out)
 
 
+@njit(cache=True)
+def _dexp_inv_body_core(u, a, out):
+    _k.dexp_inv_body_into(u, a, np.empty(6), out)
+
+
 _LOOPS = {
     "hat": _unary_loop(_k.hat_into),
     "vee": _unary_loop(_k.vee_into),
@@ -89,6 +95,7 @@ _LOOPS = {
     "bracket": _binary_loop(_k.bracket_into),
     "coad": _binary_loop(_k.coad_into),
     "dexp_inv": _binary_loop(_dexp_inv_core),
+    "dexp_inv_body": _binary_loop(_dexp_inv_body_core),
 }
 
 
@@ -188,6 +195,7 @@ _IN_SHAPES = {
     "bracket": ((6,), (6,)),
     "coad": ((6,), (6,)),
     "dexp_inv": ((6,), (6,)),
+    "dexp_inv_body": ((6,), (6,)),
 }
 
 
@@ -313,7 +321,21 @@ def coad(xi, mu) -> np.ndarray:
 
 
 def dexp_inv(u, a) -> np.ndarray:
-    """``(..., 6) x (..., 6) -> (..., 6)``: ``a - [u, a] / 2 + [u, [u, a]] / 12`` (RKMK4's truncation)."""
+    """``(..., 6) x (..., 6) -> (..., 6)``: ``a - [u, a] / 2 + [u, [u, a]] / 12``, the left-trivialised
+    inverse derivative of ``exp`` to second order: for ``g = exp(u) g0`` and ``g_dot = hat(a) g``,
+    ``u_dot = dexp_inv(u, a)``. Body twists need :func:`dexp_inv_body`."""
     return _run_binary(
         "dexp_inv", _checked("dexp_inv", "u", u, (6,)), _checked("dexp_inv", "a", a, (6,)), (6,)
+    )
+
+
+def dexp_inv_body(u, a) -> np.ndarray:
+    """``(..., 6) x (..., 6) -> (..., 6)``: ``a + [u, a] / 2 + [u, [u, a]] / 12``, the form RKMK4 uses on
+    body twists: for ``g = g0 exp(u)`` and ``g_dot = g hat(a)``, ``u_dot = dexp_inv_body(u, a)``
+    (``dexp_inv`` at ``-u``: the first-order term changes sign, the second does not)."""
+    return _run_binary(
+        "dexp_inv_body",
+        _checked("dexp_inv_body", "u", u, (6,)),
+        _checked("dexp_inv_body", "a", a, (6,)),
+        (6,),
     )
