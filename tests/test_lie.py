@@ -142,7 +142,8 @@ def test_ad_of_adjoint_is_conjugated_ad(g, a):
     lhs = lie.ad(Adg @ a)
     rhs = Adg @ lie.ad(a) @ Adg_inv
     bound = np.abs(Adg) @ np.abs(lie.ad(a)) @ np.abs(Adg_inv) + np.abs(lie.ad(np.abs(Adg) @ np.abs(a)))
-    assert (np.abs(lhs - rhs) <= 64 * np.finfo(float).eps * bound).all()
+    # (plus an absolute floor: on subnormal inputs the round-off is absolute, not relative)
+    assert (np.abs(lhs - rhs) <= 64 * np.finfo(float).eps * bound + 1e-300).all()
 
 
 @settings(max_examples=150, deadline=None)

@@ -1,6 +1,5 @@
 """Disturbances, the residual wrapper, training end to end, and the evaluation's determinism."""
 
-
 import numpy as np
 import pytest
 

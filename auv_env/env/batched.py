@@ -19,13 +19,11 @@ from auv_env.checks import is_integer
 from auv_env.env.core import (
     FORMATION_CAP,
     VELOCITY_CAP,
-    ObservationContext,
-    action_scale_for,
     episode_endings,
     observe,
-    reward_weights,
     rewards,
 )
+from auv_env.env.settings import EnvSettings
 from auv_env.jit import kernel
 from auv_env.sim import advance, initial_state
 from auv_env.world.random_field import FieldSampler, initial_state_of
@@ -153,9 +151,7 @@ class BatchedFleet:
     ) -> None:
         if not is_integer(n_episodes) or n_episodes < 1:
             raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
-        from auv_env.env.parallel import AUVFormationParallelEnv  # one validation of the shared arguments
-
-        self._template = AUVFormationParallelEnv(
+        settings = EnvSettings.from_arguments(
             scenario,
             max_cycles=max_cycles,
             duration=duration,
@@ -170,25 +166,22 @@ class BatchedFleet:
             velocity_cap=velocity_cap,
             random_field=random_field,
         )
-        self.max_cycles = self._template.max_cycles
+        self.settings = settings
+        self.max_cycles = settings.max_cycles
         self.n_episodes = int(n_episodes)
-        self.weights = self._template.weights
-        self._reward_weights = reward_weights(self.weights)
-        agent = self._template.possible_agents[0]
+        self.weights = settings.weights
+        self._reward_weights = settings.reward_weights
         #: The per-AUV spaces of ``auv_formation_v1`` (the same for every AUV).
-        self.observation_space = self._template.observation_space(agent)
-        self.action_space = self._template.action_space(agent)
-        self.layout = self._template.layout
-        self._random_field = self._template._random_field
+        self.observation_space, self.action_space = settings.agent_spaces()
+        self._random_field = settings.random_field
         self._sampler = None if self._random_field is None else FieldSampler.of(self._random_field)
-        base = self._template.scenario
+        base = settings.scenario
         self.scenario = base
         self.n_auvs = base.n_auvs
         self.n_obstacles = len(base.obstacles)
-        self._ctx = ObservationContext.from_scenario(
-            base, n_obstacle_observations, self._template.sensing_range
-        )
-        self._scale = action_scale_for(base, action_scale)
+        self._ctx = settings.context()
+        self.layout = self._ctx.layout
+        self._scale = settings.action_scale
         e, n, k = self.n_episodes, self.n_auvs, self.n_obstacles
         self.t = np.zeros(e)
         self.pose = np.broadcast_to(np.eye(4), (e, n, 4, 4)).copy()

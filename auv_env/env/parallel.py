@@ -88,20 +88,17 @@ import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from auv_env.checks import is_integer, is_real
+from auv_env.checks import is_integer
 from auv_env.env.core import (
     FORMATION_CAP,
     REWARD_TERMS,
     VELOCITY_CAP,
-    ObservationContext,
-    action_scale_for,
     episode_endings,
     observe,
-    reward_weights,
     rewards,
 )
-from auv_env.sim import advance, episode_steps, initial_state, perceive
-from auv_env.world.registry import GENERATED, is_generated, load_scenario
+from auv_env.env.settings import EnvSettings
+from auv_env.sim import advance, initial_state, perceive
 from auv_env.world.scenario import Scenario
 from auv_env.world.state import FleetState, state_size
 
@@ -122,16 +119,6 @@ INFO_KEYS = (
     "diverged",
     "TimeLimit.truncated",
 )
-
-
-#: Largest reward weight, cap or sensing range: beyond it a reward overflows to -inf over an episode.
-MAX_WEIGHT = 1e6
-
-
-def _positive(name: str, value) -> float:
-    if not (is_real(value) and 0 <= value <= MAX_WEIGHT):
-        raise ValueError(f"{name} must be a finite number in [0, {MAX_WEIGHT:g}], got {value!r}")
-    return float(value)
 
 
 class AUVFormationParallelEnv(ParallelEnv):
@@ -166,43 +153,37 @@ class AUVFormationParallelEnv(ParallelEnv):
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
             )
-        if not is_integer(n_obstacle_observations) or n_obstacle_observations < 0:
-            raise ValueError(
-                f"n_obstacle_observations must be an integer >= 0, got {n_obstacle_observations!r}"
-            )
         self.render_mode = render_mode
-        self._family = GENERATED[scenario] if is_generated(scenario) else None
-        self._random_field = None
-        if self._family is not None:
-            self._random_field = self._family.arguments(random_field)
-            scn = self._draw_field(np.random.default_rng(0))
-        else:
-            if random_field is not None:
-                raise ValueError(
-                    f"random_field=... is only used with a generated scenario ({sorted(GENERATED)})"
-                )
-            scn = load_scenario(scenario)
-        self.max_cycles = episode_steps(scn, max_cycles, duration)
-        self.sensing_range = _positive("sensing_range", sensing_range)
-        self.weights = {
-            "formation": _positive("formation_weight", formation_weight),
-            "velocity": _positive("velocity_weight", velocity_weight),
-            "collision": _positive("collision_penalty", collision_penalty),
-            "control": _positive("control_weight", control_weight),
-            "formation_cap": _positive("formation_cap", formation_cap),
-            "velocity_cap": _positive("velocity_cap", velocity_cap),
-        }
-        self._reward_weights = reward_weights(self.weights)
-        self._n_obstacle_observations = int(n_obstacle_observations)
-        self._set_scenario(scn)
-        self._scale = action_scale_for(scn, action_scale)
+        settings = EnvSettings.from_arguments(
+            scenario,
+            max_cycles=max_cycles,
+            duration=duration,
+            n_obstacle_observations=n_obstacle_observations,
+            sensing_range=sensing_range,
+            action_scale=action_scale,
+            formation_weight=formation_weight,
+            velocity_weight=velocity_weight,
+            collision_penalty=collision_penalty,
+            control_weight=control_weight,
+            formation_cap=formation_cap,
+            velocity_cap=velocity_cap,
+            random_field=random_field,
+        )
+        self.settings = settings
+        self._family, self._random_field = settings.family, settings.random_field
+        self.max_cycles = settings.max_cycles
+        self.sensing_range = settings.sensing_range
+        self.weights = settings.weights
+        self._reward_weights = settings.reward_weights
+        self._set_scenario(settings.scenario)
+        self._scale = settings.action_scale
+        scn = settings.scenario
         n = scn.n_auvs
         self.possible_agents = [f"auv_{i}" for i in range(n)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self.layout = self._ctx.layout
-        obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.layout.size,), np.float32)
-        act_space = gymnasium.spaces.Box(-1.0, 1.0, (6,), np.float32)
+        obs_space, act_space = settings.agent_spaces()
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
         self.state_space = gymnasium.spaces.Box(
@@ -221,7 +202,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def _set_scenario(self, scn: Scenario) -> None:
         self.scenario = scn
-        self._ctx = ObservationContext.from_scenario(scn, self._n_obstacle_observations, self.sensing_range)
+        self._ctx = self.settings.context(scn)
 
     @property
     def action_scale(self) -> np.ndarray:
