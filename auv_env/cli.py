@@ -42,6 +42,12 @@ def _cmd_simulate(args) -> int:
         from auv_env.plots import write_figures
 
         written += write_figures(rollout, out)
+    if args.video is not None:
+        from auv_env.env.render import write_video
+        from auv_env.world.registry import load_scenario
+
+        scenario = load_scenario(args.scenario, args.set, seed=args.seed)
+        written.append(write_video(rollout, scenario, args.video, fps=args.fps, progress=not args.quiet))
     if not args.quiet:
         print(_summary(metrics))
         print("  wrote " + ", ".join(str(p) for p in written))
@@ -184,6 +190,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default: runs/SCENARIO)")
     _add_overrides(p, "override a scenario key, e.g. --set controller.k1=0.5 (repeatable)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--video",
+        default=None,
+        metavar="PATH",
+        help='also write the run as a video: PATH.mp4 (needs pip install "auv-env[video]") or PATH.gif',
+    )
+    p.add_argument("--fps", type=int, default=20, help="video frames per second (one frame per control step)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser(

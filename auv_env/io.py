@@ -16,7 +16,17 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
 
-__all__ = ["DirectoryLock", "atomic_file", "write_json", "write_text"]
+__all__ = ["DirectoryLock", "atomic_file", "atomic_path", "write_json", "write_text"]
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: Permissions of a new file as open() would make it (tempfile's are 0600, private to the owner).
+_FILE_MODE = 0o666 & ~_umask()
 
 
 @contextmanager
@@ -24,11 +34,28 @@ def atomic_file(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     """``with atomic_file(path) as f: ...`` writes ``f`` to ``path`` only if the block completes."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.fchmod(fd, _FILE_MODE)
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """``with atomic_path(path) as tmp: write(tmp)`` for writers that take a file name (ffmpeg): ``tmp``
+    sits beside ``path`` with its suffix and replaces it only if the block completes."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.fchmod(fd, _FILE_MODE)
+    os.close(fd)
+    try:
+        yield Path(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -194,6 +194,8 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._steps = 0
         self._done = True
         self._figure = None
+        self._view = None
+        self._no_display = False
         self._perceived: FleetState | None = None
 
     # ---- configuration ---------------------------------------------------------------------------
@@ -234,6 +236,8 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._state = initial_state(self.scenario)
         self._steps = 0
         self._done = False
+        if self._view is not None:
+            self._view.reset()  # a new episode: no trails from the last one
         self.agents = list(self.possible_agents)
         seen = self._observe()
         no = np.zeros(1, dtype=np.bool_)
@@ -373,11 +377,22 @@ class AUVFormationParallelEnv(ParallelEnv):
             return None
         if self._state is None:
             raise RuntimeError("render() before reset(): call reset() first")
-        from auv_env.env.render import draw_frame
+        from auv_env.env.render import FleetView, human_figure
 
+        if self.render_mode == "human" and self._no_display:
+            return None
+        if self._view is None or self._view.scenario is not self.scenario:  # a new draw: a new view
+            if self.render_mode == "human":
+                self.close()  # this env's previous window, if any
+                self._figure = human_figure()
+                if self._figure is None:  # no display: warned once, nothing to draw
+                    self._no_display = True
+                    return None
+            self._view = FleetView(self.scenario, figure=self._figure)
+        self._view.frame(self._state)
         if self.render_mode == "rgb_array":
-            return draw_frame(self._state, self.scenario, None)
-        self._figure = draw_frame(self._state, self.scenario, self._figure, human=True)
+            return self._view.image()
+        self._view.show()
         return None
 
     def close(self):
@@ -386,10 +401,12 @@ class AUVFormationParallelEnv(ParallelEnv):
 
             close_figure(self._figure)
             self._figure = None
+        self._view = None
+        self._no_display = False
 
     def __getstate__(self):
         d = self.__dict__.copy()
-        d["_figure"] = None  # a window does not travel
+        d["_figure"] = d["_view"] = None  # a window does not travel
         return d
 
 
