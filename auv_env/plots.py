@@ -86,7 +86,18 @@ def write_figures(rollout, out_dir: str | Path) -> list[Path]:
 
     # 2. top view at four instants (the paper's figs. 14-17)
     instants = [s for s in (10.0, 19.0, 34.0, 50.0) if s <= t[-1]] or [t[-1]]
-    fig, axes = _figure(1, len(instants), size=(4 * len(instants), 4.2))
+    # one frame for every panel (the whole run and the spheres, with a margin), so that the panels share
+    # a scale and a size, and a figure shaped to it, so that nothing overlaps or is cut
+    r = np.asarray(rollout.obstacle_radius)[None, :, None]
+    extent = [x[..., :2].reshape(-1, 2)]
+    if r.size:
+        extent += [(rollout.obstacle_center[..., :2] - r[..., 0:1]).reshape(-1, 2),
+                   (rollout.obstacle_center[..., :2] + r[..., 0:1]).reshape(-1, 2)]  # fmt: skip
+    pts = np.concatenate(extent)
+    lo, hi = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
+    panel = 4.0
+    height = panel * (hi[1] - lo[1]) / (hi[0] - lo[0])
+    fig, axes = _figure(1, len(instants), size=(panel * len(instants) + 0.6, height + 1.3))
     for ax, when in zip(axes[0], instants, strict=True):
         s = int(np.argmin(np.abs(t - when)))
         for i in range(n):
@@ -94,7 +105,14 @@ def write_figures(rollout, out_dir: str | Path) -> list[Path]:
             ax.plot(*x[s, i, :2], "o", color=_color(i), markersize=4)
         for k in range(len(rollout.obstacle_radius)):
             ax.add_patch(_circle(rollout.obstacle_center[s, k, :2], rollout.obstacle_radius[k]))
-        ax.set(title=f"t = {t[s]:.0f} s", xlabel="x (m)", ylabel="y (m)", aspect="equal")
+        ax.set(
+            title=f"t = {t[s]:.0f} s",
+            xlabel="x (m)",
+            aspect="equal",
+            xlim=(lo[0], hi[0]),
+            ylim=(lo[1], hi[1]),
+        )
+    axes[0, 0].set_ylabel("y (m)")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(f"Top view: {title}")
     written.append(_save(fig, out_dir / "snapshots.png"))

@@ -189,6 +189,50 @@ def _evaluate(policies: list[str], scenarios: list[str], seeds: list[int], progr
     return rows
 
 
+def _figure(rows: list[dict]):
+    """One small panel per scenario (three to a row, so the picture stays readable at any count),
+    a horizontal bar per policy: the mean RMS formation error and its 95% interval. A policy without a
+    value (no episode reached the settling time) is written out, not left as a silent gap; on a log
+    axis an interval reaching below zero is drawn down to the axis' edge and marked as cut."""
+    from matplotlib.figure import Figure
+
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    columns = min(3, len(scenarios))
+    lines = -(-len(scenarios) // columns)
+    fig = Figure(figsize=(3.4 * columns, 0.5 + (0.45 * len(policies) + 0.9) * lines), layout="constrained")
+    axes = fig.subplots(lines, columns, squeeze=False)
+    for ax in axes.flat[len(scenarios) :]:
+        ax.set_visible(False)
+    colors = [f"C{j}" for j in range(len(policies))]
+    for ax, scenario in zip(axes.flat, scenarios, strict=False):
+        sel = [next(r for r in rows if r["scenario"] == scenario and r["policy"] == p) for p in policies]
+        mean = np.array([r["rms_formation_error"] for r in sel], dtype=float)
+        half = np.nan_to_num(np.array([r["rms_formation_error_ci95"] for r in sel], dtype=float))
+        shown = np.isfinite(mean)
+        positive = mean[shown & (mean > 0)]
+        log = positive.size == shown.sum() and positive.size > 1 and positive.max() > 20 * positive.min()
+        y = np.arange(len(policies))
+        low = np.where(log, np.minimum(half, 0.999 * np.nan_to_num(mean)), half)
+        ax.barh(
+            y[shown], mean[shown], xerr=[low[shown], half[shown]], color=np.array(colors)[shown], capsize=3
+        )
+        for k in np.flatnonzero(~shown):
+            ax.text(0.02, y[k], f"no value (ended before {SETTLING_TIME:g} s)", va="center", fontsize=7,
+                    transform=ax.get_yaxis_transform())  # fmt: skip
+        if log:
+            ax.set_xscale("log")
+            for k in np.flatnonzero(shown & (half >= mean)):
+                ax.annotate("interval cut at 0", (mean[k], y[k]), xytext=(4, 6), textcoords="offset points",
+                            fontsize=6)  # fmt: skip
+        ax.set_yticks(y, policies, fontsize=8)
+        ax.invert_yaxis()
+        ax.set_title(scenario, fontsize=9)
+        ax.tick_params(axis="x", labelsize=7)
+    fig.supxlabel(f"RMS formation error (t >= {SETTLING_TIME:g} s): mean and 95% interval", fontsize=9)
+    return fig
+
+
 def write_table(rows: list[dict], out: str | Path) -> list[Path]:
     """``evaluation.csv``, ``evaluation.md`` and ``evaluation.png`` in ``out``."""
     out = Path(out)
@@ -207,35 +251,7 @@ def write_table(rows: list[dict], out: str | Path) -> list[Path]:
         lines.append(f"| {r['scenario']} | {r['policy']} | " + " | ".join(cells) + " |")
     write_text(out / "evaluation.md", "\n".join(lines) + "\n")
 
-    from matplotlib.figure import Figure
-
-    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
-    policies = list(dict.fromkeys(r["policy"] for r in rows))
-    fig = Figure(figsize=(max(6, 1.6 * len(scenarios) * len(policies) / 2), 4), layout="constrained")
-    ax = fig.add_subplot()
-    width = 0.8 / len(policies)
-    for j, p in enumerate(policies):
-        sel = [next(r for r in rows if r["scenario"] == s and r["policy"] == p) for s in scenarios]
-        x = np.arange(len(scenarios)) + j * width
-        ax.bar(
-            x,
-            [r["rms_formation_error"] for r in sel],
-            width,
-            yerr=[r["rms_formation_error_ci95"] for r in sel],
-            label=p,
-            capsize=3,
-        )
-    ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, scenarios, rotation=20, ha="right")
-    values = np.array([r["rms_formation_error"] for r in rows], dtype=float)
-    positive = values[np.isfinite(values) & (values > 0)]
-    # log scale when the errors span decades and all can show; NaN (no episode reached 10 s) stays a gap
-    log = positive.size == values.size and positive.size > 0 and positive.max() > 20 * positive.min()
-    ax.set(
-        ylabel=f"RMS formation error (t >= {SETTLING_TIME:g} s)",
-        yscale="log" if log else "linear",
-        title="Formation error, mean and 95% CI",
-    )
-    ax.legend()
+    fig = _figure(rows)
     with atomic_file(out / "evaluation.png") as f:
         fig.savefig(f, format="png", dpi=110)
     return [out / "evaluation.csv", out / "evaluation.md", out / "evaluation.png"]
