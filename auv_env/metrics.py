@@ -217,7 +217,8 @@ def rollout_metrics(rollout) -> dict:
             for a, b in zip(i, j, strict=True)
         },
         "mean_velocity_initial": v[0].mean(axis=0).tolist(),
-        "velocity_before_first_avoidance": (v[first[0] - 1] if first.size else v[-1]).tolist(),
+        # the sample before the first avoidance; the initial one when avoidance starts at once
+        "velocity_before_first_avoidance": (v[max(first[0] - 1, 0)] if first.size else v[-1]).tolist(),
         "first_avoidance_time": float(rollout.t[first[0]]) if first.size else None,
         "velocity_final": v[-1].tolist(),
         "min_clearance": float(clr.min(initial=np.inf)),

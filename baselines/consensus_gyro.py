@@ -23,7 +23,14 @@ from auv_env import lie
 from auv_env.dynamics import VehicleParams, rkmk4_step
 from auv_env.jit import kernel
 from auv_env.sim import saturate
-from auv_env.world.obstacles import NO_SECTION, PLANES, auv_gaps, plane_sections, relative_velocity_component
+from auv_env.world.obstacles import (
+    INSIDE,
+    NO_SECTION,
+    PLANES,
+    auv_gaps,
+    plane_sections,
+    relative_velocity_component,
+)
 from auv_env.world.scenario import ControllerConfig, Scenario
 from auv_env.world.state import FleetState
 from baselines.consensus import consensus_kernel
@@ -43,6 +50,7 @@ def gyroscopic_kernel(
     axes,
     detection_range,
     v_max,
+    min_distance,
     hysteresis,
     hysteresis_angle,
     relative,
@@ -78,6 +86,8 @@ def gyroscopic_kernel(
         best_dist = math.inf
         best_q0 = 0.0
         best_q1 = 0.0
+        best_d0 = 0.0
+        best_d1 = 0.0
         best_margin = 0.0
         for k in range(d_plane.shape[1]):
             if status[i, k] == NO_SECTION:
@@ -91,17 +101,23 @@ def gyroscopic_kernel(
                 q0 = twist[i, 3 + a0]
                 q1 = twist[i, 3 + a1]
             margin = math.sin(hysteresis_angle) if (was_active[i] and last_obstacle[i] == k) else 0.0
-            w = gyro_rate_scalar(d_plane[i, k, 0], d_plane[i, k, 1], q0, q1, r_det, v_max, 1.0, margin)
+            # inside a section circle d points out to its nearest point; the obstacle lies the other way
+            flip = -1.0 if status[i, k] == INSIDE else 1.0
+            d0 = flip * d_plane[i, k, 0]
+            d1 = flip * d_plane[i, k, 1]
+            w = gyro_rate_scalar(d0, d1, q0, q1, r_det, v_max, 1.0, margin, min_distance)
             if w != 0.0 and distance[i, k] < best_dist:  # triggers, and is the nearest so far
                 best = k
                 best_dist = distance[i, k]
                 best_q0 = q0
                 best_q1 = q1
+                best_d0 = d0
+                best_d1 = d1
                 best_margin = margin
         if best >= 0:
             keep = last_sign[i] if (banded and was_active[i] and last_obstacle[i] == best) else 0.0
             w = gyro_rate_scalar(
-                d_plane[i, best, 0], d_plane[i, best, 1], best_q0, best_q1, r_det, v_max, keep, best_margin
+                best_d0, best_d1, best_q0, best_q1, r_det, v_max, keep, best_margin, min_distance
             )
             rate_out[i] = w
             obstacle_out[i] = best
@@ -247,6 +263,7 @@ class ConsensusGyroPolicy:
                 self._axes,
                 cfg.detection_range,
                 cfg.v_max,
+                cfg.safety_radius,  # the gain's floor on |d| (binds only in a collision)
                 cfg.hysteresis,
                 cfg.hysteresis_angle,
                 cfg.obstacle_velocity == "relative",
@@ -346,5 +363,5 @@ class ConsensusGyroPolicy:
             v2 = R_t @ v_world[near].mean(axis=0)
             v1 = twist[i, 3:]
             f = inter_agent_direction(q21[a0], q21[a1], v1[a0], v1[a1], v2[a0], v2[a1])
-            rates[i] = f * math.pi * cfg.v_max / max(gap[i][near].min(), 1e-6)
+            rates[i] = f * math.pi * cfg.v_max / max(gap[i][near].min(), cfg.safety_radius)  # bounded
         return rates

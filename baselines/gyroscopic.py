@@ -9,6 +9,12 @@ rate, with ``d`` the vector from the agent to the closest obstacle point, is
     w = 0                 otherwise,            det[a, b] = a_1 b_2 - a_2 b_1,
 
 so an agent heading at an obstacle turns away from it, to the side its velocity already leans to.
+
+Two edge cases the formula leaves open, closed here (design section 7): the gain ``pi V_max / |d|`` is
+unbounded as ``|d| -> 0``, so the controller floors ``|d|`` at its safety radius (``min_distance``);
+the in-plane distance is never below the 3D clearance, so the floor binds only in a collision and
+changes nothing in a collision-free run. And at ``d = 0`` (on the obstacle) neither test has a
+direction: a moving agent turns left (the ``det = 0`` case) at the floored rate instead of stopping.
 """
 
 from __future__ import annotations
@@ -23,25 +29,29 @@ __all__ = ["gyroscopic_rate", "inter_agent_direction", "signed_angle_within"]
 
 
 @element_kernel
-def gyro_rate_scalar(d0, d1, q0, q1, r_det, v_max, keep_sign, approach_margin):
+def gyro_rate_scalar(d0, d1, q0, q1, r_det, v_max, keep_sign, approach_margin, min_distance):
     """The rate ``w`` (rad/s) above.
 
     ``keep_sign`` (+-1) forces the turning direction (0 leaves it free); ``approach_margin`` relaxes
     the approach test to ``d . q_dot > -approach_margin |d| |q_dot|`` (0 is the paper's test). Both are
-    the hysteresis of an avoidance already under way.
+    the hysteresis of an avoidance already under way. ``min_distance`` (m) floors ``|d|`` in the gain
+    (0: the paper's unbounded gain).
     """
     dist = math.sqrt(d0 * d0 + d1 * d1)
-    closing = d0 * q0 + d1 * q1
-    if dist > r_det or closing <= -approach_margin * dist * math.sqrt(q0 * q0 + q1 * q1):
+    speed = math.sqrt(q0 * q0 + q1 * q1)
+    sign = keep_sign if keep_sign != 0.0 else 1.0
+    if dist > r_det:
         return 0.0
-    if keep_sign != 0.0:
-        sign = keep_sign
-    else:
+    if dist == 0.0:  # on the obstacle: no direction to test; a moving agent turns at the floored rate
+        return sign * math.pi * v_max / min_distance if (speed > 0.0 and min_distance > 0.0) else 0.0
+    if d0 * q0 + d1 * q1 <= -approach_margin * dist * speed:
+        return 0.0
+    if keep_sign == 0.0:
         sign = 1.0 if d0 * q1 - d1 * q0 >= 0.0 else -1.0
-    return sign * math.pi * v_max / dist
+    return sign * math.pi * v_max / max(dist, min_distance)
 
 
-def gyroscopic_rate(d, q_dot, detection_range: float, v_max: float) -> np.ndarray:
+def gyroscopic_rate(d, q_dot, detection_range: float, v_max: float, min_distance: float = 0.0) -> np.ndarray:
     """Vectorised ``w`` for ``d (..., 2)`` and ``q_dot (..., 2)``; see the module docstring."""
     d = np.asarray(d, dtype=np.float64)
     q_dot = np.asarray(q_dot, dtype=np.float64)
@@ -50,7 +60,15 @@ def gyroscopic_rate(d, q_dot, detection_range: float, v_max: float) -> np.ndarra
     flat_d, flat_q, flat_out = d.reshape(-1, 2), q_dot.reshape(-1, 2), out.reshape(-1)
     for n in range(flat_out.shape[0]):
         flat_out[n] = gyro_rate_scalar(
-            flat_d[n, 0], flat_d[n, 1], flat_q[n, 0], flat_q[n, 1], detection_range, v_max, 0.0, 0.0
+            flat_d[n, 0],
+            flat_d[n, 1],
+            flat_q[n, 0],
+            flat_q[n, 1],
+            detection_range,
+            v_max,
+            0.0,
+            0.0,
+            min_distance,
         )
     return out
 

@@ -173,3 +173,91 @@ def test_policy_rejects_wrong_shapes():
     with pytest.raises(ValueError, match=r"expected poses \(3, 4, 4\)"):
         policy(state._replace(pose=state.pose[:2]))
     assert np.array_equal(policy(state), fresh)  # the rejected call changed nothing
+
+
+def test_the_gyroscopic_gain_is_bounded_and_has_a_direction_on_the_obstacle():
+    v_max, r_s = 2.0, 0.3
+    bound = np.pi * v_max / r_s
+    assert np.isclose(gyroscopic_rate([1e-9, 0.0], [1.0, 0.1], 1.5, v_max, min_distance=r_s), bound)
+    assert np.isclose(gyroscopic_rate([1.0, 0.0], [1.0, 0.1], 1.5, v_max, min_distance=r_s), np.pi * v_max)
+    # on the obstacle (d = 0) a moving agent still turns (left, the det = 0 case), at the bounded rate
+    assert np.isclose(gyroscopic_rate([0.0, 0.0], [1.0, 0.0], 1.5, v_max, min_distance=r_s), bound)
+    assert gyroscopic_rate([0.0, 0.0], [0.0, 0.0], 1.5, v_max, min_distance=r_s) == 0  # no motion, no turn
+
+
+def test_inside_a_section_circle_the_turn_keeps_its_direction():
+    # an AUV heading +x past a sphere's left side: just outside, then (a collision) just inside the circle
+    scn = scenario_from_dict(
+        {
+            "name": "probe",
+            "duration": 1.0,
+            "formation": {"slots": [{"position": [0, 0, 0]}, {"position": [0, -10, 0]}]},
+            "auv": [{"position": [-20, -10, -5]}, {"position": [-20, -20, -5]}],
+            "obstacle": [{"center": [5.0, 0.0, -5.0], "radius": 2.0}],
+            "controller": {"virtual_twin": False},
+        }
+    )
+    policy = ConsensusGyroPolicy(scn)
+    base = initial_state(scn)
+    rates = []
+    for x in (3.05, 3.2):  # the circle's edge is at x = 5 - sqrt(4 - 0.25) = 3.06 on the line y = 0.5
+        pose = base.pose.copy()
+        pose[0, :3, 3] = [x, 0.5, -5.0]
+        twist = base.twist.copy()
+        twist[0, 3] = 1.0
+        _, memory = policy.act(base._replace(pose=pose, twist=twist), policy.memory)
+        rates.append(memory.gyro_rate[0])
+    outside, inside = rates
+    assert outside != 0 and inside != 0 and np.sign(inside) == np.sign(outside)
+    assert abs(inside) <= np.pi * scn.controller.v_max / scn.controller.safety_radius + 1e-9
+
+
+def test_the_inter_agent_rate_is_bounded_when_safety_spheres_touch():
+    scn = auv_env.load_scenario("formation", ["controller.inter_agent_avoidance=true"])
+    policy = ConsensusGyroPolicy(scn)
+    state = initial_state(scn)
+    pose = state.pose.copy()
+    pose[1, :3, 3] = pose[0, :3, 3] + [0.6 + 1e-9, 0.0, 0.0]  # safety spheres all but touching
+    twist = state.twist.copy()
+    twist[:, 3] = [1.0, -1.0, 0.0]
+    rates = policy._inter_agent_rates(pose, twist)
+    assert np.abs(rates).max() <= np.pi * scn.controller.v_max / scn.controller.safety_radius + 1e-9
+    assert np.abs(rates[:2]).max() > 0
+
+
+def test_velocity_before_an_avoidance_that_starts_at_once_is_the_initial_one():
+    scn = scenario_from_dict(
+        {
+            "name": "at_once",
+            "duration": 2.0,
+            "formation": {"slots": [{"position": [0, 0, 0]}, {"position": [0, -10, 0]}]},
+            "auv": [{"position": [0.8, 0.2, -5], "twist": [0, 0, 0, 1, 0, 0]}, {"position": [0, -10, -5]}],
+            "obstacle": [{"center": [3.0, 0.0, -5.0], "radius": 1.0}],
+        }
+    )
+    rollout = auv_env.simulate(scn)
+    assert rollout.avoiding[0].any()  # avoiding from the first sample
+    m = rollout_metrics(rollout)
+    assert m["first_avoidance_time"] == 0.0
+    v0 = rollout_metrics(rollout)["mean_velocity_initial"]
+    assert np.allclose(np.mean(m["velocity_before_first_avoidance"], axis=0), v0)
+
+
+def test_how_the_avoidance_depends_on_the_control_step():
+    # design section 7: the paper's law chatters at the detection edge (a sliding mode: about one switch
+    # per step there, so the count grows like 1/dt); the hysteresis band removes it, and the count no
+    # longer depends on the step. Every run stays collision-free.
+    def run(scenario, dt, band):
+        extra = ["controller.hysteresis=0.3", "controller.hysteresis_angle=0.2"] if band else []
+        r = auv_env.simulate(scenario, overrides=[f"control_dt={dt}", f"physics_dt={dt}", *extra])
+        m = rollout_metrics(r)
+        assert m["collisions"] == 0 and m["min_clearance"] > 0.3
+        return int(np.abs(np.diff(r.avoiding.astype(int), axis=0)).sum()), m["min_clearance"]
+
+    paper = [run("multi_obstacle", dt, False)[0] for dt in (0.1, 0.02)]
+    banded = [run("multi_obstacle", dt, True)[0] for dt in (0.1, 0.02)]
+    assert paper[1] > 2.5 * paper[0]  # 110 -> 320 switches
+    assert max(banded) < 1.3 * min(banded)  # 52 and 58
+    # the moving obstacle's clearance converges as the step shrinks; 0.1 s is the coarse outlier
+    clearance = [run("moving_obstacle", dt, False)[1] for dt in (0.1, 0.02, 0.01)]
+    assert abs(clearance[1] - clearance[2]) < 0.01 < abs(clearance[0] - clearance[2])
