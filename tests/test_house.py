@@ -173,3 +173,48 @@ def test_two_models_of_one_file_name_are_told_apart(tmp_path):
     assert [r["policy"] for r in rows] == [specs[0], specs[1].removesuffix(".zip")]
     with pytest.raises(ValueError, match="listed twice"):
         evaluate(["reference", "reference"], ["formation"], [0], progress=False)
+
+
+def test_the_observations_obstacle_and_slot_error_parts():
+    from auv_env.world.obstacles import plane_sections
+
+    env = auv_env.parallel_env("moving_obstacle", sensing_range=10.0)
+    obs, _ = env.reset(seed=0)
+    for _ in range(150):  # until the sphere is in sensing range of someone
+        obs, *_ = env.step({a: np.zeros(6, dtype=np.float32) for a in env.agents})
+        parts = {a: unpack_observation(obs[a], env.layout) for a in env.agents}
+        if any(p["obstacle_present"][0] for p in parts.values()):
+            break
+    state = env.fleet_state()
+    sec = plane_sections(state.pose, state.obstacle_center, state.obstacle_radius)
+    w = env.scenario.formation.weights
+    checked = 0
+    for i, a in enumerate(env.possible_agents):
+        p = parts[a]
+        # sum_k abar_ik X_ik over the neighbour entries (index order, present ones only)
+        neighbours = [k for k in range(env.scenario.n_auvs) if k != i and w[i, k] > 0]
+        expected = sum(w[i, k] * p["neighbour_X"][m] for m, k in enumerate(neighbours))
+        assert np.allclose(p["slot_error"], expected, atol=1e-5)
+        if p["obstacle_present"][0]:
+            assert np.allclose(p["obstacle_d"][0], sec.d_plane[i, 0], atol=1e-5)
+            R, v = state.pose[i, :3, :3], state.twist[i, 3:]
+            relative = v - R.T @ state.obstacle_velocity[0]
+            assert np.allclose(p["obstacle_relative_velocity"][0], relative[:2], atol=1e-5)  # b1-b2 plane
+            checked += 1
+        else:
+            assert np.array_equal(p["obstacle_d"][0], np.zeros(2))  # absent: zeros
+    assert checked >= 1
+
+
+def test_fleet_state_round_trips_through_the_envs_state_vector():
+    from auv_env.world.state import FleetState
+
+    env = auv_env.parallel_env("moving_obstacle_disturbed")
+    env.reset(seed=3)
+    for _ in range(5):
+        env.step({a: np.full(6, 0.1, dtype=np.float32) for a in env.agents})
+    exact = env.fleet_state()
+    back = FleetState.from_vector(exact.to_vector(), exact.n_auvs, len(exact.obstacle_radius))
+    for name, a, b in zip(FleetState._fields, exact, back, strict=True):
+        assert np.allclose(a, b, rtol=0, atol=1e-12), name
+    assert back.current.any()  # the disturbed scenario's current travels too
