@@ -76,10 +76,12 @@ def vee6_into(X, out):
 
 @element_kernel
 def _exp_coefficients(t):
-    """``(cos t, sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3)``, accurate for every ``t >= 0``.
+    """``(cos t, sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3)`` for every ``t >= 0``.
 
     Two trigonometric calls, on the half angle: ``sin t = 2 s c`` and ``1 - cos t = 2 s^2`` carry no
-    cancellation; below ``SMALL_ANGLE`` the Taylor series replace the 0/0 forms.
+    cancellation; below ``SMALL_ANGLE`` the Taylor series replace the 0/0 forms. The last coefficient
+    does cancel just above ``SMALL_ANGLE`` (``t - sin t ~ t^3 / 6``: about 9 digits left at 1e-3), which
+    is harmless where it is used: it multiplies ``W^2 ~ t^2`` in ``V``, leaving an error near 6 eps.
     """
     if t < SMALL_ANGLE:
         t2 = t * t
