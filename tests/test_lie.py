@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
@@ -135,15 +135,19 @@ def test_adjoint_is_a_homomorphism(g, h):
 
 @settings(max_examples=150, deadline=None)
 @given(pose, twist)
+@example(  # found by CI: a small entry of Ad(g) computed by cancellation
+    g=lie.se3_exp(np.array([0.0, 2.20970869, 2.20970869, 0.0, 0.0, 0.0])),
+    a=np.array([0.0, 0.0, 0.0, 0.0, 1.0, 0.0]),
+)
 def test_ad_of_adjoint_is_conjugated_ad(g, a):
-    # Ad(g)^-1 = Ad(g^-1) exactly: no matrix inversion, so the only error is the products' round-off,
-    # bounded entry by entry by a few ulps of |Ad(g)| |ad(a)| |Ad(g^-1)| (the sizes of the summands)
+    # Ad(g)^-1 = Ad(g^-1) exactly: no matrix inversion. The error is round-off, norm-wise: Ad(g)'s own
+    # entries come out of exp with errors relative to the whole matrix (a small entry is a cancellation),
+    # so the bound is a few ulps of |Ad(g)| |ad(a)| |Ad(g^-1)| in the max norm, times the 6-term sums
     Adg, Adg_inv = lie.Ad(g), lie.Ad(lie.se3_inv(g))
     lhs = lie.ad(Adg @ a)
     rhs = Adg @ lie.ad(a) @ Adg_inv
-    bound = np.abs(Adg) @ np.abs(lie.ad(a)) @ np.abs(Adg_inv) + np.abs(lie.ad(np.abs(Adg) @ np.abs(a)))
-    # (plus an absolute floor: on subnormal inputs the round-off is absolute, not relative)
-    assert (np.abs(lhs - rhs) <= 64 * np.finfo(float).eps * bound + 1e-300).all()
+    scale = np.abs(Adg).max() * np.abs(lie.ad(a)).max() * np.abs(Adg_inv).max()
+    assert np.abs(lhs - rhs).max() <= 64 * np.finfo(float).eps * 36 * scale + 1e-300
 
 
 @settings(max_examples=150, deadline=None)
