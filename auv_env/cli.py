@@ -129,16 +129,55 @@ def _cmd_evaluate(args) -> int:
             f"--seeds must be >= 1 and --first-seed >= 0, got {args.seeds} and {args.first_seed}"
         )
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    rows = evaluate(args.policies, args.scenarios, seeds, progress=not args.quiet)
+    if args.workers < 0:
+        raise ValueError(f"--workers must be >= 0 (0 with no --address: serial), got {args.workers}")
+    rows = evaluate(
+        args.policies,
+        args.scenarios,
+        seeds,
+        progress=not args.quiet,
+        workers=args.workers,
+        address=args.address,
+    )
     written = write_table(rows, args.out)
     print((Path(args.out) / "evaluation.md").read_text())
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from training.sweep import load_sweep, run_sweep
+
+    sweep = load_sweep(args.config)
+    configurations = len({t.label for t in sweep.trials})
+    print(
+        f"sweep {sweep.name!r}: {configurations} configuration(s) x {len(sweep.trials) // configurations} "
+        f"seed(s) = {len(sweep.trials)} trials, validated on {len(sweep.validation_seeds)} seeds "
+        f"-> {sweep.out}"
+    )
+    result = run_sweep(sweep, address=args.address, resume=args.resume, progress=not args.quiet)
+    print((sweep.out / "results.md").read_text())
+    print("wrote " + ", ".join(str(p) for p in result["paths"]))
+    statuses = [r["status"] for r in result["rows"]]
+    if "not finished" in statuses:
+        print(f"some trials did not finish: auv-env sweep --config {args.config} --resume", file=sys.stderr)
+        return 130
+    return 1 if "failed" in statuses else 0
+
+
 def _add_overrides(parser: argparse.ArgumentParser, help: str) -> None:
     """The repeatable ``--set KEY=VALUE`` option."""
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=help)
+
+
+def _add_address(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--address",
+        default=None,
+        metavar="HOST:PORT",
+        help="join this Ray cluster (as `ray start --head` prints it; default: $RAY_ADDRESS, else Ray "
+        "starts in this process on this machine)",
+    )
 
 
 class _Help(argparse.HelpFormatter):
@@ -250,8 +289,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=20, help="number of held-out seeds")
     p.add_argument("--first-seed", type=int, default=1000, help="first held-out seed (training uses 0..)")
     p.add_argument("--out", default="runs/evaluate", help="output directory")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="spread the episodes over N Ray workers (0: serial here, or one per CPU with --address); "
+        "the table is identical to the serial one",
+    )
+    _add_address(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
+    p = sub.add_parser(
+        "sweep",
+        parents=[common],
+        formatter_class=_Help,
+        help="training configurations x seeds as Ray Tune trials, each validated; one results table",
+    )
+    p.add_argument("--config", required=True, help="a sweep TOML (see training/configs/sweep.toml)")
+    _add_address(p)
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="finish the sweep already in its out directory: finished trials are kept, the others "
+        "continue from their checkpoints",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
     return parser
 
 

@@ -29,7 +29,7 @@ from auv_env.io import atomic_file, write_text
 from auv_env.metrics import SETTLING_TIME, time_to_formation
 from baselines import ConsensusGyroPolicy
 
-__all__ = ["EvalPolicy", "evaluate", "load_policy", "run_episode", "write_table"]
+__all__ = ["EvalPolicy", "evaluate", "load_policies", "load_policy", "run_episode", "write_table"]
 
 SUCCESS_TOLERANCE = 0.5
 METRICS = ("success", "rms_formation_error", "time_to_formation", "min_clearance", "collisions", "effort")
@@ -147,45 +147,77 @@ def _interval(values: np.ndarray) -> tuple[float, float]:
 
 
 def evaluate(
-    policies: list[str], scenarios: list[str], seeds: list[int], progress: bool = True
+    policies: list[str],
+    scenarios: list[str],
+    seeds: list[int],
+    progress: bool = True,
+    *,
+    workers: int = 0,
+    address: str | None = None,
 ) -> list[dict]:
     """One row per (scenario, policy): mean and 95% half-width of each metric over the seeds; on one
-    thread unless ``AUV_ENV_THREADS`` says otherwise (:mod:`auv_env.threads`)."""
-    from auv_env.threads import for_training
+    thread unless ``AUV_ENV_THREADS`` says otherwise (:mod:`auv_env.threads`).
 
-    with for_training():
-        return _evaluate(policies, scenarios, seeds, progress)
+    ``workers > 0`` (or an ``address``) spreads the episodes over Ray workers
+    (:mod:`training.distributed`); every episode runs the same code on one thread there, so the table
+    is identical, bit for bit, to the serial one."""
+    loaded = load_policies(policies)
+    episodes = [(p, scenario, seed) for scenario in scenarios for p in policies for seed in seeds]
+    if workers or address:
+        from training.distributed import absolute_policy, absolute_scenario, run_episodes
+
+        remote = [(absolute_policy(p), absolute_scenario(s), seed) for p, s, seed in episodes]
+        results = run_episodes(remote, workers=workers, address=address, progress=progress)
+    else:
+        from auv_env.threads import for_training
+
+        by_spec = dict(zip(policies, loaded, strict=True))
+        with for_training():
+            results = _run_serial(episodes, by_spec, progress)
+    return _rows(loaded, scenarios, seeds, results)
 
 
-def _evaluate(policies: list[str], scenarios: list[str], seeds: list[int], progress: bool) -> list[dict]:
+def load_policies(policies: list[str]) -> list[EvalPolicy]:
+    """Load each policy spec once; two models of one file name are told apart by their paths."""
     loaded = [load_policy(p) for p in policies]
     names = [p.name for p in loaded]
     for p, spec in zip(loaded, policies, strict=True):
-        if names.count(p.name) > 1:  # two models of one file name: tell them apart by their paths
+        if names.count(p.name) > 1:
             p.name = spec.removesuffix(".zip")
     if len({p.name for p in loaded}) < len(loaded):
         raise ValueError(f"a policy is listed twice: {policies}")
-    rows = []
-    total = len(loaded) * len(scenarios) * len(seeds)
+    return loaded
+
+
+def _run_serial(episodes: list[tuple], by_spec: dict, progress: bool) -> list[dict]:
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, unit="episode", desc="evaluate")
+        bar = tqdm(total=len(episodes), unit="episode", desc="evaluate")
+    results = []
+    for spec, scenario, seed in episodes:
+        results.append(run_episode(by_spec[spec], scenario, seed))
+        if bar is not None:
+            bar.update()
+    if bar is not None:
+        bar.close()
+    return results
+
+
+def _rows(loaded: list[EvalPolicy], scenarios: list[str], seeds: list[int], results: list) -> list[dict]:
+    """The table from the per-episode results, listed scenario-major, then policy, then seed."""
+    rows = []
+    k = 0
     for scenario in scenarios:
         for pol in loaded:
-            per_seed = []
-            for seed in seeds:
-                per_seed.append(run_episode(pol, scenario, seed))
-                if bar is not None:
-                    bar.update()
+            per_seed = results[k : k + len(seeds)]
+            k += len(seeds)
             row = {"scenario": scenario, "policy": pol.name, "episodes": len(seeds)}
             for m in METRICS:
                 mean, half = _interval(np.array([r[m] for r in per_seed]))
                 row[m], row[m + "_ci95"] = mean, half
             rows.append(row)
-    if bar is not None:
-        bar.close()
     return rows
 
 

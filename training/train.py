@@ -301,6 +301,7 @@ def _resume_target(path: Path) -> tuple[Path, str]:
 
 def _train(config, out: Path, name: str, progress: bool, threads: int, extra: list) -> Path:
     import signal
+    import threading
 
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList
@@ -324,8 +325,12 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
     callbacks = [checkpointer, _env_metrics(), *extra]
     if progress:
         callbacks.insert(0, _progress_bar(total))
-    previous = signal.getsignal(signal.SIGINT)
-    signal.signal(signal.SIGINT, checkpointer.request_stop)
+    # Only the main thread may set a handler; elsewhere (a Ray Tune trial runs in a thread) the
+    # caller owns interruption, and the periodic checkpoints are what a restart resumes from.
+    handle_sigint = threading.current_thread() is threading.main_thread()
+    if handle_sigint:
+        previous = signal.getsignal(signal.SIGINT)
+        signal.signal(signal.SIGINT, checkpointer.request_stop)
     try:
         model.learn(
             total - model.num_timesteps,
@@ -337,7 +342,8 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
         path = checkpointer.save_model(model, complete=False)
         raise Interrupted(out, model.num_timesteps, path) from None
     finally:
-        signal.signal(signal.SIGINT, previous)
+        if handle_sigint:
+            signal.signal(signal.SIGINT, previous)
     return checkpointer.save_model(model, complete=True)
 
 

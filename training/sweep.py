@@ -1,0 +1,601 @@
+"""Sweeps: training configurations x seeds as Ray Tune trials, each trained then evaluated on
+validation seeds, gathered into one table that names the best model of each configuration.
+
+``auv-env sweep --config SWEEP.toml [--address HOST:PORT] [--resume]`` reads:
+
+    name = "residual_beta"            # the sweep's name
+    base = "residual.toml"            # a training config (relative to this file); default: the defaults
+    seeds = [0, 1]                    # training seeds: every configuration runs once per seed
+    out = "runs/sweep/residual_beta"  # the table, the figure and one directory per trial
+
+    [set]                             # keys every trial overrides (as train's --set)
+    total_timesteps = 100_000
+
+    [grid]                            # every combination of these lists is a configuration
+    beta = [0.2, 0.4]
+    "ppo.learning_rate" = [1e-4, 3e-4]  # (or a [grid.ppo] table)
+    # instead of [grid], a list: [[configs]] tables, one configuration each
+
+    [validation]                      # how a trial is scored, and so which seed is "best"
+    scenarios = ["multi_obstacle_disturbed"]
+    seeds = [5000, 5001, 5002, 5003]  # evaluation seeds (env.reset(seed=...))
+    metric = "rms_formation_error"    # any of training.evaluate.METRICS
+
+    [resources]
+    cpus_per_trial = 1                # numba's and torch's threads in a trial, and Ray's CPU request
+    max_concurrent = 0                # trials at once (0: as many as the cluster's CPUs hold)
+    max_failures = 1                  # retries of a trial whose worker dies or that raises
+
+Every trial writes into ``OUT/trials/NAME/`` (its model, checkpoints, TensorBoard logs and
+``result.json``) and is idempotent: a trial whose ``result.json`` exists returns it, one with a
+checkpoint continues from it (exactly, as ``auv-env train --resume``). So ``--resume`` re-submits the
+sweep and only the unfinished trials do work, and Tune's retry of a trial whose worker died continues
+from that trial's last checkpoint. ``OUT`` belongs to one sweep: a different sweep there is refused.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from auv_env.checks import is_integer
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["Sweep", "Trial", "load_sweep", "run_sweep", "run_trial"]
+
+KEYS = ("name", "base", "seeds", "out", "set", "grid", "configs", "validation", "resources")
+VALIDATION = {"scenarios": None, "seeds": None, "metric": "rms_formation_error"}
+RESOURCES = {"cpus_per_trial": 1, "max_concurrent": 0, "max_failures": 1}
+#: Keys a sweep sets itself in every trial's training config.
+OWNED = ("name", "out", "seed")
+#: Whether a larger value of an evaluation metric is better (chooses the best seed).
+HIGHER_IS_BETTER = {"success": True, "min_clearance": True}
+SWEEP_FILE = "sweep.json"
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One training run of a sweep: configuration ``label`` (its overrides) with training ``seed``."""
+
+    name: str
+    label: str
+    overrides: dict
+    seed: int
+    config: dict = field(repr=False)
+
+
+@dataclass
+class Sweep:
+    """A validated sweep: its trials in table order, and how each is scored and scheduled."""
+
+    name: str
+    out: Path
+    trials: list[Trial]
+    keys: list[str]
+    scenarios: list[str]
+    validation_seeds: list[int]
+    metric: str
+    cpus_per_trial: int
+    max_concurrent: int
+    max_failures: int
+
+    def identity(self) -> dict:
+        """What makes two sweeps the same (resources may change between a run and its resume)."""
+        return {
+            "name": self.name,
+            "trials": [{"name": t.name, "config": t.config} for t in self.trials],
+            "validation": {
+                "scenarios": self.scenarios,
+                "seeds": self.validation_seeds,
+                "metric": self.metric,
+            },
+        }
+
+
+def _flatten(table: dict, prefix: str = "") -> dict:
+    """``{"ppo": {"learning_rate": x}}`` -> ``{"ppo.learning_rate": x}`` (TOML's dotted keys nest)."""
+    flat = {}
+    for key, value in table.items():
+        if isinstance(value, dict) and not prefix:
+            flat.update(_flatten(value, f"{key}."))
+        else:
+            flat[prefix + key] = value
+    return flat
+
+
+def _nest(flat: dict) -> dict:
+    nested: dict = {}
+    for key, value in flat.items():
+        head, sep, tail = key.partition(".")
+        if sep:
+            nested.setdefault(head, {})[tail] = value
+        else:
+            nested[key] = value
+    return nested
+
+
+def _seed_list(value, what: str) -> list[int]:
+    if not isinstance(value, list) or not value:
+        raise ValueError(f"{what}: expected a non-empty list of integers >= 0, got {value!r}")
+    bad = [v for v in value if not (is_integer(v) and v >= 0)]
+    if bad:
+        raise ValueError(f"{what}: expected integers >= 0, got {bad[0]!r} in {value!r}")
+    if len(set(value)) < len(value):
+        raise ValueError(f"{what}: a seed is listed twice in {value!r}")
+    return [int(v) for v in value]
+
+
+def _table(raw: dict, key: str, defaults: dict) -> dict:
+    value = raw.get(key, {})
+    if not isinstance(value, dict):
+        raise ValueError(f"{key}: expected a table [{key}], got {value!r}")
+    unknown = sorted(set(value) - set(defaults))
+    if unknown:
+        raise ValueError(f"[{key}]: unknown key(s) {unknown}; expected {sorted(defaults)}")
+    return {**defaults, **value}
+
+
+def _configurations(raw: dict) -> list[dict]:
+    """The configurations' overrides (flat dotted keys), from ``[grid]`` or ``[[configs]]``."""
+    if "grid" in raw and "configs" in raw:
+        raise ValueError("give either [grid] or [[configs]], not both")
+    if "configs" in raw:
+        configs = raw["configs"]
+        if not isinstance(configs, list) or not configs or not all(isinstance(c, dict) for c in configs):
+            raise ValueError(f"configs: expected a non-empty list of tables [[configs]], got {configs!r}")
+        return [_flatten(c) for c in configs]
+    if "grid" not in raw:
+        return [{}]  # one configuration, the base: a seed-only sweep
+    grid = raw["grid"]
+    if not isinstance(grid, dict) or not grid:
+        raise ValueError("[grid] is empty: give each key a list of values, e.g. beta = [0.2, 0.4]")
+    grid = _flatten(grid)
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ValueError(f"grid.{key}: expected a non-empty list of values, got {values!r}")
+    keys = list(grid)
+    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*grid.values())]
+
+
+def _label(overrides: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in overrides.items()) or "base"
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and check a sweep file; every trial's training config is validated here, before Ray
+    starts, so a bad value is a ``ValueError`` naming it rather than a failed trial."""
+    from training.distributed import absolute_scenario
+    from training.evaluate import METRICS
+    from training.train import load_config
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"sweep config {str(path)!r} does not exist (see training/configs/sweep.toml)")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: not valid TOML: {err}") from err
+    unknown = sorted(set(raw) - set(KEYS))
+    if unknown:
+        raise ValueError(f"{path}: unknown key(s) {unknown}; expected {sorted(KEYS)}")
+    for key in ("name", "seeds", "out"):
+        if key not in raw:
+            raise ValueError(f"{path}: missing {key!r}")
+    name = raw["name"]
+    if not isinstance(name, str) or not name or "/" in name:
+        raise ValueError(f"name: expected a non-empty name without '/', got {name!r}")
+    seeds = _seed_list(raw["seeds"], "seeds")
+    base = raw.get("base")
+    if base is not None:
+        if not isinstance(base, str) or not base:
+            raise ValueError(f"base: expected a training config's path, got {base!r}")
+        base = path.parent / base
+    fixed = raw.get("set", {})
+    if not isinstance(fixed, dict):
+        raise ValueError(f"set: expected a table [set], got {fixed!r}")
+    fixed = _flatten(fixed)
+    configurations = _configurations(raw)
+    for key in {k for c in configurations for k in c} | set(fixed):
+        if key.partition(".")[0] in OWNED:
+            raise ValueError(f"{key}: the sweep sets each trial's {', '.join(OWNED)} itself")
+    validation = _table(raw, "validation", VALIDATION)
+    scenarios = validation["scenarios"]
+    if not isinstance(scenarios, list) or not scenarios or not all(isinstance(s, str) for s in scenarios):
+        raise ValueError(f"validation.scenarios: expected a non-empty list of scenarios, got {scenarios!r}")
+    validation_seeds = _seed_list(validation["seeds"], "validation.seeds")
+    if validation["metric"] not in METRICS:
+        raise ValueError(f"validation.metric: expected one of {list(METRICS)}, got {validation['metric']!r}")
+    resources = _table(raw, "resources", RESOURCES)
+    for key, low in (("cpus_per_trial", 1), ("max_concurrent", 0), ("max_failures", 0)):
+        if not (is_integer(resources[key]) and resources[key] >= low):
+            raise ValueError(f"resources.{key}: expected an integer >= {low}, got {resources[key]!r}")
+
+    out = Path(raw["out"]).resolve()
+    trials = []
+    width = len(str(len(configurations) - 1))
+    for index, overrides in enumerate(configurations):
+        for seed in seeds:
+            trial = f"c{index:0{width}d}-seed{seed}"
+            where = f"configuration {index} ({_label(overrides)})"
+            try:
+                config = load_config(
+                    base, _nest({**fixed, **overrides, "name": "model", "seed": seed, "out": "-"})
+                )
+            except ValueError as err:
+                raise ValueError(f"{where}: {err}") from None
+            config["out"] = str(out / "trials" / trial)
+            config["scenario"] = absolute_scenario(config["scenario"])
+            trials.append(Trial(trial, _label(overrides), overrides, seed, config))
+    keys = list(dict.fromkeys(k for c in configurations for k in c))
+    return Sweep(
+        name=name,
+        out=out,
+        trials=trials,
+        keys=keys,
+        scenarios=[absolute_scenario(s) for s in scenarios],
+        validation_seeds=validation_seeds,
+        metric=validation["metric"],
+        cpus_per_trial=int(resources["cpus_per_trial"]),
+        max_concurrent=int(resources["max_concurrent"]),
+        max_failures=int(resources["max_failures"]),
+    )
+
+
+# ---- one trial (runs on a Ray worker) -----------------------------------------------------------
+
+
+def run_trial(spec: dict) -> dict:
+    """Train ``spec["config"]`` (or continue it from its checkpoint), evaluate the model on the
+    validation seeds and write ``result.json``; a trial that already has one returns it."""
+    from auv_env.io import write_json, write_text
+    from training.checkpoint import latest_checkpoint
+    from training.distributed import worker_threads
+    from training.evaluate import evaluate
+    from training.train import train
+
+    config = spec["config"]
+    directory = Path(config["out"])
+    done = directory / "result.json"
+    if done.is_file():
+        return json.loads(done.read_text())
+    directory.mkdir(parents=True, exist_ok=True)
+    attempts_file = directory / "attempts"
+    attempts = int(attempts_file.read_text()) + 1 if attempts_file.is_file() else 1
+    write_text(attempts_file, f"{attempts}\n")
+    write_text(directory / "worker.pid", f"{os.getpid()}\n")
+    with worker_threads(spec["cpus"]) as threads:
+        start = time.perf_counter()
+        if latest_checkpoint(directory / "checkpoints", config["name"]) is not None:
+            model = train(resume=directory / config["name"], progress=False)
+        else:
+            model = train(copy.deepcopy(config), progress=False, overwrite=True)
+        trained = time.perf_counter() - start
+        kind = "residual" if config["mode"] == "residual" else "ppo"
+        rows = evaluate([f"{kind}:{model}"], spec["scenarios"], spec["seeds"], progress=False)
+    result = {
+        "trial": spec["trial"],
+        "status": "ok",
+        "attempts": attempts,
+        "node": _node(),
+        "threads": threads,
+        "model": str(model),
+        "train_seconds": trained,
+        "timesteps_per_second": config["total_timesteps"] / trained,
+        "validation": {
+            r["scenario"]: {k: v for k, v in r.items() if k not in ("scenario", "policy")} for r in rows
+        },
+    }
+    write_json(done, result)
+    return result
+
+
+def _node() -> str:
+    """The Ray node this process runs on ("" outside Ray)."""
+    try:
+        import ray
+
+        return ray.get_runtime_context().get_node_id() if ray.is_initialized() else ""
+    except ImportError:
+        return ""
+
+
+def _trainable(params: dict) -> None:
+    """Ray Tune's function trainable: one trial, reported once."""
+    from ray import tune
+
+    result = run_trial(params["trial"])
+    metric = params["trial"]["metric"]
+    tune.report({f"validation_{metric}": _score(result, metric), "attempts": result["attempts"]})
+
+
+def _score(result: dict, metric: str) -> float:
+    """The trial's validation value: the metric's mean over the validation scenarios."""
+    values = [v[metric] for v in result["validation"].values()]
+    return float(np.mean(values)) if values else math.nan
+
+
+# ---- the sweep (runs on the driver) -------------------------------------------------------------
+
+
+def _claim(sweep: Sweep, resume: bool, write: bool = True) -> None:
+    """``OUT`` is this sweep's: a fresh directory, or (with ``resume``) one that holds this very sweep.
+    With ``write``, a fresh directory records the sweep."""
+    from auv_env.io import write_json
+
+    record = sweep.out / SWEEP_FILE
+    if record.is_file():
+        before = json.loads(record.read_text())
+        now = json.loads(json.dumps(sweep.identity()))
+        if before != now:
+            raise ValueError(
+                f"{sweep.out} holds another sweep ({before.get('name')!r}, {len(before.get('trials', []))} "
+                "trials, or other settings); choose another out, or delete it"
+            )
+        if not resume:
+            raise ValueError(f"{sweep.out} holds this sweep already: pass --resume to finish it")
+        return
+    if resume:
+        raise ValueError(f"{sweep.out}: no sweep to resume there (no {SWEEP_FILE})")
+    if sweep.out.exists() and any(p.name != f".{sweep.name}.lock" for p in sweep.out.iterdir()):
+        raise ValueError(f"{sweep.out} exists and is not a sweep's directory; choose another out")
+    if write:
+        write_json(record, sweep.identity())
+
+
+def _progress(total: int):
+    from ray import tune
+    from tqdm import tqdm
+
+    class Progress(tune.Callback):
+        """Trials done out of all, with the running, retried and failed counts."""
+
+        def __init__(self) -> None:
+            self.bar = tqdm(total=total, unit="trial", desc="sweep")
+            self.running: set = set()
+            self.retried = self.failed = 0
+
+        def _show(self) -> None:
+            self.bar.set_postfix(running=len(self.running), retried=self.retried, failed=self.failed)
+
+        def on_trial_start(self, iteration, trials, trial, **info):
+            self.running.add(trial.trial_id)
+            self._show()
+
+        def on_trial_recover(self, iteration, trials, trial, **info):
+            self.retried += 1
+            self._show()
+
+        def on_trial_complete(self, iteration, trials, trial, **info):
+            self.running.discard(trial.trial_id)
+            self.bar.update(1)
+            self._show()
+
+        def on_trial_error(self, iteration, trials, trial, **info):
+            self.running.discard(trial.trial_id)
+            self.failed += 1
+            self.bar.update(1)
+            self._show()
+
+        def on_experiment_end(self, trials, **info):
+            self.bar.close()
+
+    return Progress()
+
+
+def run_sweep(sweep: Sweep, address: str | None = None, resume: bool = False, progress: bool = True) -> dict:
+    """Run the sweep's trials on Ray (in-process here, or the cluster at ``address``) and write its
+    table; returns ``{"rows", "best", "paths", "seconds"}``."""
+    from auv_env.io import DirectoryLock
+    from training.distributed import connect
+
+    _claim(sweep, resume, write=False)  # refuse before the lock creates anything
+    with DirectoryLock(sweep.out, "sweep", sweep.name):
+        _claim(sweep, resume)
+        where = connect(address)
+        start = time.perf_counter()
+        errors = _fit(sweep, progress)
+        seconds = time.perf_counter() - start
+        rows = _rows(sweep, errors)
+        best = _best(sweep, rows)
+        paths = _write(sweep, rows, best, seconds, where)
+    return {"rows": rows, "best": best, "paths": paths, "seconds": seconds}
+
+
+def _fit(sweep: Sweep, progress: bool) -> dict[str, str]:
+    """Run the trials as one Tune experiment; returns the errors of the trials that failed."""
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # with verbose=0: no banner, no status tables
+    from ray import tune
+
+    specs = [
+        {
+            "trial": t.name,
+            "config": t.config,
+            "scenarios": sweep.scenarios,
+            "seeds": sweep.validation_seeds,
+            "metric": sweep.metric,
+            "cpus": sweep.cpus_per_trial,
+        }
+        for t in sweep.trials
+    ]
+    storage = sweep.out / "ray"
+    attempt = 1 + sum(1 for p in storage.glob("run-*")) if storage.is_dir() else 1
+    tuner = tune.Tuner(
+        tune.with_resources(_trainable, {"cpu": sweep.cpus_per_trial}),
+        param_space={"trial": tune.grid_search(specs)},
+        tune_config=tune.TuneConfig(
+            max_concurrent_trials=sweep.max_concurrent or None,
+            trial_name_creator=_trial_name,
+            trial_dirname_creator=_trial_name,
+        ),
+        run_config=tune.RunConfig(
+            name=f"run-{attempt}",
+            storage_path=str(storage),
+            failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
+            verbose=0,
+            callbacks=[_progress(len(specs))] if progress else None,
+        ),
+    )
+    results = tuner.fit()
+    errors = {}
+    for result in results:
+        if result.error is not None:
+            errors[result.config["trial"]["trial"]] = _one_line(result.error)
+    return errors
+
+
+def _trial_name(trial) -> str:
+    return trial.config["trial"]["trial"]
+
+
+def _one_line(error: BaseException) -> str:
+    cause = getattr(error, "cause", None) or error
+    text = f"{type(cause).__name__}: {cause}".strip().splitlines()
+    return text[-1] if text else type(cause).__name__
+
+
+def _rows(sweep: Sweep, errors: dict) -> list[dict]:
+    """One row per trial, in the sweep's order; a trial without a result is charged as failed."""
+    from training.evaluate import METRICS
+
+    rows = []
+    for t in sweep.trials:
+        row = {"trial": t.name, "configuration": t.label, **{k: t.overrides.get(k, "") for k in sweep.keys}}
+        row["seed"] = t.seed
+        done = Path(t.config["out"]) / "result.json"
+        attempts = Path(t.config["out"]) / "attempts"
+        result = json.loads(done.read_text()) if done.is_file() else None
+        if result is None:
+            row["status"] = "failed" if t.name in errors else "not finished"
+            row["attempts"] = int(attempts.read_text()) if attempts.is_file() else 0
+            row["score"] = math.nan
+            row["error"] = errors.get(t.name, "")
+            row["model"] = ""
+        else:
+            row["status"] = "ok"
+            row["attempts"] = result["attempts"]
+            row["score"] = _score(result, sweep.metric)
+            row["error"] = ""
+            row["model"] = result["model"]
+            row["node"] = result["node"]
+            row["train_seconds"] = result["train_seconds"]
+            row["timesteps_per_second"] = result["timesteps_per_second"]
+        for scenario in sweep.scenarios:
+            values = (result or {}).get("validation", {}).get(scenario, {})
+            for m in METRICS:
+                row[f"{Path(scenario).stem}:{m}"] = values.get(m, math.nan)
+        rows.append(row)
+    return rows
+
+
+def _best(sweep: Sweep, rows: list[dict]) -> dict:
+    """Per configuration: its seeds' scores and the best finished trial (failed seeds stay counted)."""
+    higher = HIGHER_IS_BETTER.get(sweep.metric, False)
+    best = {}
+    for label in dict.fromkeys(r["configuration"] for r in rows):
+        mine = [r for r in rows if r["configuration"] == label]
+        ok = [r for r in mine if r["status"] == "ok" and math.isfinite(r["score"])]
+        entry = {"seeds": len(mine), "finished": len(ok), "failed": len(mine) - len(ok)}
+        if ok:
+            pick = (max if higher else min)(ok, key=lambda r: r["score"])
+            entry.update(
+                median=float(np.median([r["score"] for r in ok])),
+                best_trial=pick["trial"],
+                best_seed=pick["seed"],
+                best_score=pick["score"],
+                model=pick["model"],
+            )
+        best[label] = entry
+    return best
+
+
+def _write(sweep: Sweep, rows, best, seconds: float, where: str) -> list[Path]:
+    from auv_env.io import atomic_file, write_json, write_text
+
+    out = sweep.out
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    with atomic_file(out / "results.csv", "w") as f:
+        writer = csv.DictWriter(f, fieldnames=columns, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+    write_json(out / "best.json", best)
+    metric = sweep.metric
+    lines = [
+        f"# Sweep {sweep.name}",
+        "",
+        f"{len(rows)} trials on {where}, {seconds:.0f} s. Validation: {metric} "
+        f"(mean over {', '.join(Path(s).stem for s in sweep.scenarios)}; "
+        f"{'higher' if HIGHER_IS_BETTER.get(metric) else 'lower'} is better), "
+        f"{len(sweep.validation_seeds)} seeds each.",
+        "",
+        f"| trial | configuration | seed | status | attempts | {metric} | train (s) | node | model |",
+        "|---|---|---:|---|---:|---:|---:|---|---|",
+    ]
+    for r in rows:
+        status = r["status"] + (f" ({r['error']})" if r["error"] else "")
+        train = f"{r['train_seconds']:.0f}" if "train_seconds" in r else ""
+        lines.append(
+            f"| {r['trial']} | {r['configuration']} | {r['seed']} | {status} | {r['attempts']} | "
+            f"{r['score']:.4g} | {train} | {r.get('node', '')[:8]} | {r['model']} |"
+        )
+    lines += [
+        "",
+        "## Per configuration",
+        "",
+        f"| configuration | finished / seeds | median {metric} | best seed | best model |",
+        "|---|---:|---:|---:|---|",
+    ]
+    for label, b in best.items():
+        median = f"{b['median']:.4g}" if "median" in b else "n/a"
+        lines.append(
+            f"| {label} | {b['finished']} / {b['seeds']} | {median} | {b.get('best_seed', '')} | "
+            f"{b.get('model', 'none finished')} |"
+        )
+    write_text(out / "results.md", "\n".join(lines) + "\n")
+    fig = _figure(sweep, rows)
+    with atomic_file(out / "sweep.png") as f:
+        fig.savefig(f, format="png", dpi=110)
+    return [out / "results.csv", out / "results.md", out / "best.json", out / "sweep.png"]
+
+
+def _figure(sweep: Sweep, rows: list[dict]):
+    """Each configuration's validation scores, one dot per seed and a bar at the median; a failed
+    seed is a red cross at the panel's edge, so it cannot hide."""
+    from matplotlib.figure import Figure
+
+    labels = list(dict.fromkeys(r["configuration"] for r in rows))
+    fig = Figure(figsize=(6.4, 0.9 + 0.42 * len(labels)), layout="constrained")
+    ax = fig.subplots()
+    finite = [r["score"] for r in rows if math.isfinite(r["score"])]
+    edge = max(finite) * 1.05 if finite else 1.0
+    marked = False
+    for y, label in enumerate(labels):
+        scores = np.array([r["score"] for r in rows if r["configuration"] == label], dtype=float)
+        ok = np.isfinite(scores)
+        if ok.any():
+            ax.barh(y, np.median(scores[ok]), color="C0", alpha=0.3)
+            ax.plot(scores[ok], np.full(ok.sum(), y), "o", color="C0")
+        if (~ok).any():
+            ax.plot(np.full((~ok).sum(), edge), np.full((~ok).sum(), y), "x", color="C3", markersize=9,
+                    label=None if marked else "failed seed")  # fmt: skip
+            marked = True
+    ax.set_yticks(range(len(labels)), labels, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel(f"validation {sweep.metric} (dots: seeds; bar: median)")
+    ax.set_title(f"sweep {sweep.name}", fontsize=10)
+    if marked:
+        ax.legend(fontsize=8, loc="lower right")
+    return fig
