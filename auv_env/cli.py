@@ -81,8 +81,24 @@ def _summary(metrics: dict) -> str:
     )
 
 
-def _cmd_train(args) -> int:
+def _overrides(items: list[str]) -> dict:
+    """``--set KEY=VALUE`` / ``TABLE.KEY=VALUE`` items as a (two-level) dictionary."""
     from auv_env.world.scenario import parse_value
+
+    overrides: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(parts) or len(parts) > 2:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE or TABLE.KEY=VALUE, e.g. ppo.n_steps=256")
+        target = overrides if len(parts) == 1 else overrides.setdefault(parts[0], {})
+        if not isinstance(target, dict):
+            raise ValueError(f"--set {item!r}: {parts[0]} was set to a value, not a table")
+        target[parts[-1]] = parse_value(value.strip())
+    return overrides
+
+
+def _cmd_train(args) -> int:
     from training.train import Interrupted, load_config, train
 
     if args.resume is not None:
@@ -92,19 +108,7 @@ def _cmd_train(args) -> int:
             )
         run = {"resume": args.resume}
     else:
-        overrides: dict = {}
-        for item in args.set:
-            key, sep, value = item.partition("=")
-            parts = key.strip().split(".")
-            if not sep or not all(parts) or len(parts) > 2:
-                raise ValueError(
-                    f"--set {item!r}: expected KEY=VALUE or TABLE.KEY=VALUE, e.g. ppo.n_steps=256"
-                )
-            target = overrides if len(parts) == 1 else overrides.setdefault(parts[0], {})
-            if not isinstance(target, dict):
-                raise ValueError(f"--set {item!r}: {parts[0]} was set to a value, not a table")
-            target[parts[-1]] = parse_value(value.strip())
-        config = load_config(args.config, overrides)
+        config = load_config(args.config, _overrides(args.set))
         source = args.config or "the built-in defaults (no --config)"
         print(
             f"training {config['name']!r} ({config['mode']}) on {config['scenario']} for "
@@ -163,6 +167,20 @@ def _cmd_sweep(args) -> int:
         print(f"some trials did not finish: auv-env sweep --config {args.config} --resume", file=sys.stderr)
         return 130
     return 1 if "failed" in statuses else 0
+
+
+def _cmd_rllib(args) -> int:
+    from training.rllib import load_config, require_rllib, train_rllib
+
+    config = load_config(args.config, _overrides(args.set))
+    require_rllib()
+    print(
+        f"RLlib PPO {config['name']!r} ({config['policies']} policies) on {config['scenario']} for "
+        f"{config['iterations']} iterations -> {config['out']}/{config['name']}"
+    )
+    path = train_rllib(config, progress=not args.quiet, address=args.address)
+    print(f"wrote {path} (progress.csv and TensorBoard logs beside it)")
+    return 0
 
 
 def _add_overrides(parser: argparse.ArgumentParser, help: str) -> None:
@@ -315,6 +333,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)
+    p = sub.add_parser(
+        "rllib",
+        parents=[common],
+        formatter_class=_Help,
+        help="multi-agent PPO with RLlib on the ParallelEnv (needs the rllib extra, in its own venv)",
+    )
+    p.add_argument("--config", default=None, help="an RLlib TOML (see training/configs/rllib.toml)")
+    _add_overrides(p, "override a config key, e.g. --set iterations=5 or --set ppo.lr=1e-4; repeatable")
+    _add_address(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_rllib)
     return parser
 
 
