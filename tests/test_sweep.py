@@ -291,3 +291,11 @@ def test_a_sweep_runs_on_both_nodes_of_a_cluster(tmp_path, two_nodes):
     results = [json.loads(p.read_text()) for p in sorted((tmp_path / "out" / "trials").glob("*/result.json"))]
     assert len(results) == 2
     assert len({r["node"] for r in results}) == 2  # one CPU per node, two trials at once
+
+
+def test_the_shipped_sweep_config_loads():
+    sweep = load_sweep(ROOT / "training" / "configs" / "sweep.toml")
+    assert [t.name for t in sweep.trials] == ["c0-seed0", "c0-seed1", "c1-seed0", "c1-seed1"]
+    assert {t.config["beta"] for t in sweep.trials} == {0.15, 0.3}
+    assert all(t.config["scenario"] == "multi_obstacle_disturbed" for t in sweep.trials)
+    assert not set(sweep.validation_seeds) & {t.seed for t in sweep.trials}
