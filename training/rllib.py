@@ -26,9 +26,7 @@ README has the lines). The config:
 
 from __future__ import annotations
 
-import copy
 import csv
-import sys
 import time
 from pathlib import Path
 
@@ -36,11 +34,7 @@ import numpy as np
 
 from auv_env.checks import is_integer as _integer
 from auv_env.checks import is_real as _real
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from training.config_file import check_values, read_config
 
 __all__ = ["DEFAULTS", "build_algorithm", "load_config", "require_rllib", "train_rllib"]
 
@@ -91,40 +85,9 @@ ENV_METRICS = ("formation_error", "velocity_consensus_error", "min_clearance", "
 
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:
     """Defaults, updated by a TOML file and a dictionary; an invalid key or value is a ``ValueError``."""
-    config = copy.deepcopy(DEFAULTS)
-    updates = []
-    if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise ValueError(f"RLlib config {str(path)!r} does not exist (see training/configs/rllib.toml)")
-        try:
-            updates.append(tomllib.loads(path.read_text()))
-        except tomllib.TOMLDecodeError as err:
-            raise ValueError(f"{path}: not valid TOML: {err}") from err
-    if overrides:
-        updates.append(overrides)
-    for update in updates:
-        unknown = sorted(set(update) - set(DEFAULTS))
-        if unknown:
-            raise ValueError(f"unknown RLlib key(s) {unknown}; expected {sorted(DEFAULTS)}")
-        for key, value in update.items():
-            if isinstance(DEFAULTS[key], dict):
-                if not isinstance(value, dict):
-                    raise ValueError(f"{key}: expected a table, got {value!r}")
-                config[key] = {**config[key], **value}
-            else:
-                config[key] = value
-    for key, (expected, ok) in CHECKS.items():
-        if not ok(config[key]):
-            raise ValueError(f"{key}: expected {expected}, got {config[key]!r}")
-    for key, value in config["ppo"].items():
-        if key not in PPO_KEYS:
-            raise ValueError(
-                f"ppo.{key}: not a PPO setting this entry point passes; expected {sorted(PPO_KEYS)}"
-            )
-        expected, ok = PPO_KEYS[key]
-        if not ok(value):
-            raise ValueError(f"ppo.{key}: expected {expected}, got {value!r}")
+    config = read_config(DEFAULTS, path, overrides, "RLlib", "training/configs/rllib.toml")
+    check_values(config, CHECKS)
+    check_values(config["ppo"], PPO_KEYS, "ppo.", unknown="not a PPO setting this entry point passes")
     unknown = sorted(set(config["model"]) - {"fcnet_hiddens"})
     hidden = config["model"].get("fcnet_hiddens")
     if unknown or not (isinstance(hidden, list) and hidden and all(_integer(w) and w >= 1 for w in hidden)):

@@ -21,7 +21,6 @@ its log-std low, so the first rollouts fly the paper's controller with small exp
 
 from __future__ import annotations
 
-import copy
 import json
 import re
 import sys
@@ -31,11 +30,7 @@ import numpy as np
 
 from auv_env.checks import is_integer as _integer
 from auv_env.checks import is_real as _real
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from training.config_file import check_values, read_config
 
 __all__ = ["DEFAULTS", "load_config", "make_model", "make_venv", "train"]
 
@@ -101,45 +96,14 @@ _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:
     """Defaults, updated by a TOML file and a dictionary; any invalid key or value is a ``ValueError``
     naming it."""
-    config = copy.deepcopy(DEFAULTS)
-    updates = []
-    if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise ValueError(f"training config {str(path)!r} does not exist (see training/configs/)")
-        try:
-            updates.append(tomllib.loads(path.read_text()))
-        except tomllib.TOMLDecodeError as err:
-            raise ValueError(f"{path}: not valid TOML: {err}") from err
-    if overrides:
-        updates.append(overrides)
-    for update in updates:
-        unknown = sorted(set(update) - set(DEFAULTS))
-        if unknown:
-            raise ValueError(f"unknown training key(s) {unknown}; expected {sorted(DEFAULTS)}")
-        for key, value in update.items():
-            if isinstance(DEFAULTS[key], dict):
-                if not isinstance(value, dict):
-                    raise ValueError(f"{key}: expected a table, e.g. {key} = {{...}}, got {value!r}")
-                config[key] = {**config[key], **value}
-            else:
-                config[key] = value
+    config = read_config(DEFAULTS, path, overrides, "training", "training/configs/")
     _validate(config)
     return config
 
 
 def _validate(config: dict) -> None:
-    for key, (expected, ok) in CHECKS.items():
-        if not ok(config[key]):
-            raise ValueError(f"{key}: expected {expected}, got {config[key]!r}")
-    for key, value in config["ppo"].items():
-        if key not in PPO_KEYS:
-            raise ValueError(
-                f"ppo.{key}: not a PPO argument this project passes; expected one of {sorted(PPO_KEYS)}"
-            )
-        expected, ok = PPO_KEYS[key]
-        if not ok(value):
-            raise ValueError(f"ppo.{key}: expected {expected}, got {value!r}")
+    check_values(config, CHECKS)
+    check_values(config["ppo"], PPO_KEYS, "ppo.", unknown="not a PPO argument this project passes")
     policy = config["policy"]
     unknown = sorted(set(policy) - {"net_arch", "log_std_init"})
     if unknown:
