@@ -13,6 +13,8 @@ An agent reads only the neighbours with ``abar_ik > 0``: the law is decentralise
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from auv_env.dynamics.rigid_body import inverse_dynamics_into
@@ -20,7 +22,14 @@ from auv_env.jit import element_kernel, kernel
 from auv_env.lie import kernels as lk
 from auv_env.world.relative import relative_state_into, transformed_into
 
-__all__ = ["consensus_kernel"]
+__all__ = [
+    "ConsensusGains",
+    "ConsensusOutputs",
+    "FormationArrays",
+    "ModelArrays",
+    "consensus_batch",
+    "consensus_kernel",
+]
 
 
 @element_kernel
@@ -44,48 +53,68 @@ def _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, e
             )
 
 
-@kernel
-def consensus_kernel(
-    pose,
-    twist,
-    twin_active,
-    twin_pose,
-    twin_twist,
-    slots,
-    slots_inv,
-    weights,
-    k1,
-    k2,
-    c_b,
-    extra_acceleration,
-    inertia,
-    damping,
-    damping_quad,
-    wrench_out,
-    twin_wrench_out,
-):
-    """Wrenches of the real AUVs and of their virtual twins (design sections 6 and 8).
+class FormationArrays(NamedTuple):
+    """The formation as the law reads it: ``slots (N, 4, 4)`` (``gbar_i``), their inverses, and the
+    normalised adjacency ``weights (N, N)`` (``abar_ik``)."""
 
-    Agent ``k`` is represented to its neighbours by its twin while ``twin_active[k]``. A real AUV with an
-    active twin tracks the twin alone (weight 1, same slot); every other real AUV and every twin follows
-    the consensus law over its neighbours' representatives. ``extra_acceleration (N, 6)`` (the
-    gyroscopic term) is added to the real AUVs' body accelerations only. Twins' wrenches are written
-    only where ``twin_active``.
+    slots: np.ndarray
+    slots_inv: np.ndarray
+    weights: np.ndarray
+
+
+class ConsensusGains(NamedTuple):
+    """``k1`` (1/s^2), ``k2`` (1/s) and the bracket term's weight ``c_b`` (design section 6)."""
+
+    k1: float
+    k2: float
+    bracket_weight: float
+
+
+class ModelArrays(NamedTuple):
+    """The vehicle model the law inverts: generalised inertia ``(6, 6)``, linear damping ``(6, 6)`` and
+    quadratic damping ``(6,)`` (body frame, twist order ``(Omega, v)``)."""
+
+    inertia: np.ndarray
+    damping: np.ndarray
+    damping_quadratic: np.ndarray
+
+
+class ConsensusOutputs(NamedTuple):
+    """``wrench (E, N, 6)`` of the real AUVs and ``twin_wrench (E, N, 6)`` of their twins (written
+    only where a twin is active), body ``(tau, u)`` in N m and N."""
+
+    wrench: np.ndarray
+    twin_wrench: np.ndarray
+
+
+@kernel
+def consensus_kernel(pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, e, out):
+    """Wrenches of episode ``e``'s real AUVs and of their virtual twins (design sections 6 and 8);
+    every array has a leading episode axis: ``pose (E, N, 4, 4)``, ``twist (E, N, 6)``, the twins'
+    ``(E, N, ...)``, ``extra (E, N, 6)``; ``out`` is :class:`ConsensusOutputs`.
+
+    Agent ``k`` is represented to its neighbours by its twin while ``twin_active[e, k]``. A real AUV
+    with an active twin tracks the twin alone (weight 1, same slot); every other real AUV and every
+    twin follows the consensus law over its neighbours' representatives. ``extra`` (the gyroscopic
+    term) is added to the real AUVs' body accelerations only.
     """
-    n = pose.shape[0]
+    slots, slots_inv, weights = formation
+    k1, k2, c_b = gains
+    inertia, damping, damping_quad = model
+    n = pose.shape[1]
     gt = np.empty((n, 4, 4))  # representatives: twin if active, else the real AUV
     xit = np.empty((n, 6))
     for a in range(n):
-        if twin_active[a]:
-            transformed_into(twin_pose[a], twin_twist[a], slots[a], slots_inv[a], gt[a], xit[a])
+        if twin_active[e, a]:
+            transformed_into(twin_pose[e, a], twin_twist[e, a], slots[a], slots_inv[a], gt[a], xit[a])
         else:
-            transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt[a], xit[a])
+            transformed_into(pose[e, a], twist[e, a], slots[a], slots_inv[a], gt[a], xit[a])
     gt_self = np.empty((4, 4))
     gt_self_inv = np.empty((4, 4))
     xit_self = np.empty(6)
     rel_pose = np.empty((4, 4))
     X = np.empty(6)
-    e = np.empty(6)
+    err = np.empty(6)
     bracket = np.empty(6)
     w = np.empty(6)
     acc = np.empty(6)
@@ -93,23 +122,32 @@ def consensus_kernel(
     for a in range(n):
         # the real AUV
         w[:] = 0.0
-        if twin_active[a]:
-            transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt_self, xit_self)
+        if twin_active[e, a]:
+            transformed_into(pose[e, a], twist[e, a], slots[a], slots_inv[a], gt_self, xit_self)
             lk.se3_inv_into(gt_self, gt_self_inv)
             _accumulate_pair(
-                gt_self_inv, xit_self, gt[a], xit[a], 1.0, k1, k2, c_b, rel_pose, X, e, bracket, w
+                gt_self_inv, xit_self, gt[a], xit[a], 1.0, k1, k2, c_b, rel_pose, X, err, bracket, w
             )
         else:
-            _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, e, bracket, w)
+            _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, err, bracket, w)
         lk.Ad_inv_apply_into(slots[a], w, acc)
         for j in range(6):
-            acc[j] += extra_acceleration[a, j]
-        inverse_dynamics_into(twist[a], acc, inertia, damping, damping_quad, work, wrench_out[a])
+            acc[j] += extra[e, a, j]
+        inverse_dynamics_into(twist[e, a], acc, inertia, damping, damping_quad, work, out.wrench[e, a])
         # its twin, if any: the consensus law over the neighbours' representatives, no avoidance
-        if twin_active[a]:
+        if twin_active[e, a]:
             w[:] = 0.0
-            _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, e, bracket, w)
+            _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, err, bracket, w)
             lk.Ad_inv_apply_into(slots[a], w, acc)
             inverse_dynamics_into(
-                twin_twist[a], acc, inertia, damping, damping_quad, work, twin_wrench_out[a]
+                twin_twist[e, a], acc, inertia, damping, damping_quad, work, out.twin_wrench[e, a]
             )
+
+
+@kernel
+def consensus_batch(pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, out):
+    """:func:`consensus_kernel` for every episode, in one compiled call."""
+    for e in range(pose.shape[0]):
+        consensus_kernel(
+            pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, e, out
+        )

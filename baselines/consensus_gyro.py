@@ -28,105 +28,126 @@ from auv_env.world.obstacles import (
     NO_SECTION,
     PLANES,
     auv_gaps,
-    plane_sections,
+    plane_sections_batch,
     relative_velocity_component,
 )
 from auv_env.world.scenario import ControllerConfig, Scenario
 from auv_env.world.state import FleetState
-from baselines.consensus import consensus_kernel
+from baselines.consensus import (
+    ConsensusGains,
+    ConsensusOutputs,
+    FormationArrays,
+    ModelArrays,
+    consensus_batch,
+)
 from baselines.gyroscopic import gyro_rate_scalar, inter_agent_direction
 
-__all__ = ["ConsensusGyroPolicy", "ControllerMemory"]
+__all__ = ["ConsensusGyroPolicy", "ControllerMemory", "GyroOutputs", "GyroSettings", "gyroscopic_kernel"]
+
+
+class GyroSettings(NamedTuple):
+    """The gyroscopic law's settings (design section 7): the avoidance plane's body ``axes (2,)``,
+    ``detection_range`` (m), ``v_max`` (m/s), ``min_distance`` (m, the gain's floor on ``|d|``), the
+    ``hysteresis`` (m) and ``hysteresis_angle`` (rad) bands, and whether the velocity is taken
+    ``relative`` to the obstacle's."""
+
+    axes: np.ndarray
+    detection_range: float
+    v_max: float
+    min_distance: float
+    hysteresis: float
+    hysteresis_angle: float
+    relative: bool
+
+
+class GyroOutputs(NamedTuple):
+    """Per episode and AUV ``(E, N, ...)``: the body acceleration ``acc (E, N, 6)`` (translational part),
+    the rate ``w`` (rad/s), the acting obstacle (or -1), and whether any obstacle is within the (widened)
+    detection range."""
+
+    acc: np.ndarray
+    rate: np.ndarray
+    obstacle: np.ndarray
+    detected: np.ndarray
 
 
 @kernel
-def gyroscopic_kernel(
-    pose,
-    twist,
-    d_plane,
-    distance,
-    status,
-    obstacle_velocity,
-    axes,
-    detection_range,
-    v_max,
-    min_distance,
-    hysteresis,
-    hysteresis_angle,
-    relative,
-    was_active,
-    last_sign,
-    last_obstacle,
-    acc_out,
-    rate_out,
-    obstacle_out,
-    detected_out,
-):
-    """Gyroscopic body acceleration of each AUV from the nearest triggering obstacle (design section 7).
+def gyroscopic_kernel(pose, twist, sections, obstacle_velocity, settings, last_rate, last_obstacle, out):
+    """Gyroscopic body acceleration of each AUV of each episode from its nearest triggering obstacle
+    (design section 7). ``pose (E, N, 4, 4)``, ``twist (E, N, 6)``; ``sections`` a
+    :class:`~auv_env.world.obstacles.PlaneSection` of ``(E, N, K, ...)`` arrays; ``obstacle_velocity
+    (E, K, 3)``; ``last_rate`` and ``last_obstacle (E, N)`` the previous step's ``w`` and obstacle;
+    ``out`` a :class:`GyroOutputs`.
 
     An AUV that was avoiding keeps a detection range widened by ``hysteresis`` (m) and, against the same
     obstacle, its turning direction and an approach test relaxed by ``hysteresis_angle`` (rad): it turns
     until its velocity points that far away from the obstacle instead of switching off at the first step
-    that does not close in (the paper's law chatters there). ``acc_out (N, 6)`` gets the acceleration in
-    its translational part; ``rate_out`` is ``w``; ``obstacle_out`` the acting obstacle or -1;
-    ``detected_out`` whether any obstacle is within the (widened) detection range.
+    that does not close in (the paper's law chatters there).
     """
-    n = pose.shape[0]
+    axes, detection_range, v_max, min_distance, hysteresis, hysteresis_angle, relative = settings
+    d_plane = sections.d_plane
+    distance = sections.distance
+    status = sections.status
     a0 = axes[0]
     a1 = axes[1]
     banded = hysteresis > 0.0 or hysteresis_angle > 0.0
-    for i in range(n):
-        r_det = detection_range + (hysteresis if was_active[i] else 0.0)
-        for j in range(6):
-            acc_out[i, j] = 0.0
-        rate_out[i] = 0.0
-        obstacle_out[i] = -1
-        detected_out[i] = False
-        best = -1
-        best_dist = math.inf
-        best_q0 = 0.0
-        best_q1 = 0.0
-        best_d0 = 0.0
-        best_d1 = 0.0
-        best_margin = 0.0
-        for k in range(d_plane.shape[1]):
-            if status[i, k] == NO_SECTION:
-                continue
-            if distance[i, k] <= r_det:
-                detected_out[i] = True
-            if relative:  # velocity relative to the obstacle, in body coordinates
-                q0 = relative_velocity_component(pose[i], twist[i], obstacle_velocity[k], a0)
-                q1 = relative_velocity_component(pose[i], twist[i], obstacle_velocity[k], a1)
-            else:
-                q0 = twist[i, 3 + a0]
-                q1 = twist[i, 3 + a1]
-            margin = math.sin(hysteresis_angle) if (was_active[i] and last_obstacle[i] == k) else 0.0
-            # inside a section circle d points out to its nearest point; the obstacle lies the other way
-            flip = -1.0 if status[i, k] == INSIDE else 1.0
-            d0 = flip * d_plane[i, k, 0]
-            d1 = flip * d_plane[i, k, 1]
-            w = gyro_rate_scalar(d0, d1, q0, q1, r_det, v_max, 1.0, margin, min_distance)
-            if w != 0.0 and distance[i, k] < best_dist:  # triggers, and is the nearest so far
-                best = k
-                best_dist = distance[i, k]
-                best_q0 = q0
-                best_q1 = q1
-                best_d0 = d0
-                best_d1 = d1
-                best_margin = margin
-        if best >= 0:
-            keep = last_sign[i] if (banded and was_active[i] and last_obstacle[i] == best) else 0.0
-            w = gyro_rate_scalar(
-                best_d0, best_d1, best_q0, best_q1, r_det, v_max, keep, best_margin, min_distance
-            )
-            rate_out[i] = w
-            obstacle_out[i] = best
-            acc_out[i, 3 + a0] = -w * best_q1
-            acc_out[i, 3 + a1] = w * best_q0
+    for e in range(pose.shape[0]):
+        for i in range(pose.shape[1]):
+            was_active = last_rate[e, i] != 0.0
+            r_det = detection_range + (hysteresis if was_active else 0.0)
+            for j in range(6):
+                out.acc[e, i, j] = 0.0
+            out.rate[e, i] = 0.0
+            out.obstacle[e, i] = -1
+            out.detected[e, i] = False
+            best = -1
+            best_dist = math.inf
+            best_q0 = 0.0
+            best_q1 = 0.0
+            best_d0 = 0.0
+            best_d1 = 0.0
+            best_margin = 0.0
+            for k in range(d_plane.shape[2]):
+                if status[e, i, k] == NO_SECTION:
+                    continue
+                if distance[e, i, k] <= r_det:
+                    out.detected[e, i] = True
+                if relative:  # velocity relative to the obstacle, in body coordinates
+                    q0 = relative_velocity_component(pose[e, i], twist[e, i], obstacle_velocity[e, k], a0)
+                    q1 = relative_velocity_component(pose[e, i], twist[e, i], obstacle_velocity[e, k], a1)
+                else:
+                    q0 = twist[e, i, 3 + a0]
+                    q1 = twist[e, i, 3 + a1]
+                margin = math.sin(hysteresis_angle) if (was_active and last_obstacle[e, i] == k) else 0.0
+                # inside a section circle d points out to its nearest point; the obstacle lies the other way
+                flip = -1.0 if status[e, i, k] == INSIDE else 1.0
+                d0 = flip * d_plane[e, i, k, 0]
+                d1 = flip * d_plane[e, i, k, 1]
+                w = gyro_rate_scalar(d0, d1, q0, q1, r_det, v_max, 1.0, margin, min_distance)
+                if w != 0.0 and distance[e, i, k] < best_dist:  # triggers, and is the nearest so far
+                    best = k
+                    best_dist = distance[e, i, k]
+                    best_q0 = q0
+                    best_q1 = q1
+                    best_d0 = d0
+                    best_d1 = d1
+                    best_margin = margin
+            if best >= 0:
+                keep = 0.0
+                if banded and was_active and last_obstacle[e, i] == best:
+                    keep = 1.0 if last_rate[e, i] > 0.0 else -1.0
+                w = gyro_rate_scalar(
+                    best_d0, best_d1, best_q0, best_q1, r_det, v_max, keep, best_margin, min_distance
+                )
+                out.rate[e, i] = w
+                out.obstacle[e, i] = best
+                out.acc[e, i, 3 + a0] = -w * best_q1
+                out.acc[e, i, 3 + a1] = w * best_q0
 
 
 class ControllerMemory(NamedTuple):
-    """What the controller carries from one control step to the next (arrays over the ``N`` AUVs).
+    """What the controller carries from one control step to the next: arrays over the ``N`` AUVs, with
+    a leading episode axis ``E`` in a batch (:meth:`ConsensusGyroPolicy.act_batch`).
 
     Attributes:
         twin_active: ``(N,)`` whether AUV ``i`` has a virtual twin.
@@ -147,16 +168,25 @@ class ControllerMemory(NamedTuple):
     obstacle: np.ndarray
 
     @classmethod
-    def initial(cls, n: int) -> ControllerMemory:
-        """No twins, no avoidance."""
+    def initial(cls, n: int, episodes: int | None = None) -> ControllerMemory:
+        """No twins, no avoidance: for ``n`` AUVs, or a batch ``(episodes, n)``."""
+        lead = (n,) if episodes is None else (episodes, n)
         return cls(
-            np.zeros(n, dtype=bool),
-            np.broadcast_to(np.eye(4), (n, 4, 4)).copy(),
-            np.zeros((n, 6)),
-            np.zeros(n),
-            np.zeros(n),
-            np.full(n, -1, dtype=np.int64),
+            np.zeros(lead, dtype=bool),
+            np.broadcast_to(np.eye(4), lead + (4, 4)).copy(),
+            np.zeros(lead + (6,)),
+            np.zeros(lead),
+            np.zeros(lead),
+            np.full(lead, -1, dtype=np.int64),
         )
+
+    def restarted(self, episodes) -> ControllerMemory:
+        """A batch's memory with ``episodes`` back at :meth:`initial` (their episodes restarted)."""
+        fresh = ControllerMemory.initial(self.twin_active.shape[-1], len(episodes))
+        out = ControllerMemory(*(a.copy() for a in self))
+        for a, b in zip(out, fresh, strict=True):
+            a[episodes] = b
+        return out
 
 
 class ConsensusGyroPolicy:
@@ -198,6 +228,19 @@ class ConsensusGyroPolicy:
         self._slots_inv = lie.se3_inv(self._slots)
         self._weights = np.ascontiguousarray(formation.weights)
         self._axes = np.array(PLANES[self.config.avoidance_plane], dtype=np.int64)
+        cfg, m = self.config, self.model
+        self._formation = FormationArrays(self._slots, self._slots_inv, self._weights)
+        self._gains = ConsensusGains(float(cfg.k1), float(cfg.k2), float(cfg.bracket_weight))
+        self._model = ModelArrays(m.generalised_inertia, m.damping, m.damping_quadratic)
+        self._gyro_settings = GyroSettings(
+            self._axes,
+            float(cfg.detection_range),
+            float(cfg.v_max),
+            float(cfg.safety_radius),  # the gain's floor on |d| (binds only in a collision)
+            float(cfg.hysteresis),
+            float(cfg.hysteresis_angle),
+            cfg.obstacle_velocity == "relative",
+        )
         noise = scenario.disturbance
         margin = self.config.twin_noise_margin
         #: the twin-retirement tolerances in force (pose: m and rad, twist: rad/s and m/s)
@@ -237,96 +280,109 @@ class ConsensusGyroPolicy:
         wrench, memory, _ = self._act(state, memory)
         return wrench, memory
 
+    def act_batch(self, states: FleetState, memory: ControllerMemory) -> tuple[np.ndarray, ControllerMemory]:
+        """:meth:`act` for ``E`` episodes at once, bit for bit: ``states`` holds ``(E, ...)`` arrays
+        (``pose (E, N, 4, 4)``, ``twist (E, N, 6)``, obstacles ``(E, K, ...)``; ``t`` and ``current``
+        unused), ``memory`` a batch from ``ControllerMemory.initial(N, E)``. Returns ``(wrench (E, N,
+        6), next memory)``. Every episode shares this policy's scenario settings (formation, gains,
+        vehicle); only the states, the obstacles and the memories differ."""
+        obstacles = (states.obstacle_center, states.obstacle_velocity, states.obstacle_radius)
+        wrench, memory, _ = self._act_batch(states.pose, states.twist, *obstacles, memory)
+        return wrench, memory
+
     def _act(self, state: FleetState, memory: ControllerMemory):
-        cfg = self.config
-        pose = np.ascontiguousarray(state.pose, dtype=np.float64)
-        twist = np.ascontiguousarray(state.twist, dtype=np.float64)
+        """One episode: a batch of one."""
+        pose = np.asarray(state.pose)
+        twist = np.asarray(state.twist)
         if pose.shape != (self.n, 4, 4) or twist.shape != (self.n, 6):
             raise ValueError(
                 f"{self.name}: expected poses ({self.n}, 4, 4) and twists ({self.n}, 6), got {pose.shape} "
                 f"and {twist.shape}"
             )
-        n = self.n
-        extra = np.zeros((n, 6))
-        rate = np.zeros(n)
-        obstacle = np.full(n, -1, dtype=np.int64)
-        detected = np.zeros(n, dtype=bool)
-        if len(state.obstacle_radius):
-            sec = plane_sections(pose, state.obstacle_center, state.obstacle_radius, cfg.avoidance_plane)
+        one = [
+            np.asarray(a)[None]
+            for a in (state.obstacle_center, state.obstacle_velocity, state.obstacle_radius)
+        ]
+        wrench, memory, twins = self._act_batch(
+            pose[None], twist[None], *one, ControllerMemory(*(np.asarray(a)[None] for a in memory))
+        )
+        return wrench[0], ControllerMemory(*(a[0] for a in memory)), (twins[0][0], twins[1][0])
+
+    def _act_batch(self, pose, twist, centers, velocities, radii, memory: ControllerMemory):
+        cfg = self.config
+        pose = np.ascontiguousarray(pose, dtype=np.float64)
+        twist = np.ascontiguousarray(twist, dtype=np.float64)
+        e, n = pose.shape[:2]
+        if pose.shape[1:] != (self.n, 4, 4) or twist.shape != (e, self.n, 6):
+            raise ValueError(
+                f"{self.name}: expected poses (E, {self.n}, 4, 4) and twists (E, {self.n}, 6), got "
+                f"{pose.shape} and {twist.shape}"
+            )
+        gyro = GyroOutputs(
+            np.zeros((e, n, 6)),
+            np.zeros((e, n)),
+            np.full((e, n), -1, dtype=np.int64),
+            np.zeros((e, n), dtype=bool),
+        )
+        if np.shape(radii)[-1]:
+            sec = plane_sections_batch(pose, centers, radii, cfg.avoidance_plane)
             gyroscopic_kernel(
                 pose,
                 twist,
-                sec.d_plane,
-                sec.distance,
-                sec.status,
-                np.ascontiguousarray(state.obstacle_velocity, dtype=np.float64),
-                self._axes,
-                cfg.detection_range,
-                cfg.v_max,
-                cfg.safety_radius,  # the gain's floor on |d| (binds only in a collision)
-                cfg.hysteresis,
-                cfg.hysteresis_angle,
-                cfg.obstacle_velocity == "relative",
-                memory.gyro_rate != 0.0,
-                np.sign(memory.gyro_rate),
+                sec,
+                np.ascontiguousarray(velocities, dtype=np.float64),
+                self._gyro_settings,
+                memory.gyro_rate,
                 memory.obstacle,
-                extra,
-                rate,
-                obstacle,
-                detected,
+                gyro,
             )
+        extra, rate = gyro.acc, gyro.rate
         if cfg.inter_agent_avoidance:
-            agent_rate = self._inter_agent_rates(pose, twist)
-            rate = rate + agent_rate
             a0, a1 = 3 + self._axes[0], 3 + self._axes[1]
-            extra[:, a0] -= agent_rate * twist[:, a1]
-            extra[:, a1] += agent_rate * twist[:, a0]
+            for k in range(e):
+                agent_rate = self._inter_agent_rates(pose[k], twist[k])
+                rate[k] = rate[k] + agent_rate
+                extra[k, :, a0] -= agent_rate * twist[k, :, a1]
+                extra[k, :, a1] += agent_rate * twist[k, :, a0]
         twin_active = memory.twin_active.copy()
         twin_pose = memory.twin_pose.copy()
         twin_twist = memory.twin_twist.copy()
         clear_time = memory.twin_clear_time.copy()
         if cfg.virtual_twin:
-            self._update_twins(pose, twist, detected, twin_active, twin_pose, twin_twist, clear_time)
-        wrench = np.empty((n, 6))
-        twin_wrench = np.zeros((n, 6))
-        m = self.model
-        consensus_kernel(
+            self._update_twins(pose, twist, gyro.detected, twin_active, twin_pose, twin_twist, clear_time)
+        out = ConsensusOutputs(np.empty((e, n, 6)), np.zeros((e, n, 6)))
+        consensus_batch(
             pose,
             twist,
             twin_active,
             twin_pose,
             twin_twist,
-            self._slots,
-            self._slots_inv,
-            self._weights,
-            cfg.k1,
-            cfg.k2,
-            cfg.bracket_weight,
+            self._formation,
+            self._gains,
             extra,
-            m.generalised_inertia,
-            m.damping,
-            m.damping_quadratic,
-            wrench,
-            twin_wrench,
+            self._model,
+            out,
         )
         twins = (twin_pose.copy(), twin_twist.copy())
         if twin_active.any():  # the twins live in the controller: advance them on its model
             scn = self.scenario
-            applied = saturate(twin_wrench[twin_active], scn.vehicle)  # the vehicle's limits
+            applied = saturate(out.twin_wrench[twin_active], scn.vehicle)  # the vehicle's limits
             twin_pose[twin_active], twin_twist[twin_active] = rkmk4_step(
                 twin_pose[twin_active],
                 twin_twist[twin_active],
                 applied,
-                m,
+                self.model,
                 scn.physics_dt,
                 substeps=scn.substeps,
             )
-        return wrench, ControllerMemory(twin_active, twin_pose, twin_twist, clear_time, rate, obstacle), twins
+        memory = ControllerMemory(twin_active, twin_pose, twin_twist, clear_time, rate, gyro.obstacle)
+        return out.wrench, memory, twins
 
     # ---- the virtual twin (paper sec. 4.3) ------------------------------------------------------
     def _update_twins(self, pose, twist, detected, active, twin_pose, twin_twist, clear_time) -> None:
         """Create a twin on detection; retire it once clear of obstacles and back on the twin (within
-        the noise-aware tolerances), or ``twin_timeout`` s after clearing. Updates the arrays in place."""
+        the noise-aware tolerances), or ``twin_timeout`` s after clearing. Updates the arrays (``(E, N,
+        ...)``) in place."""
         new = detected & ~active
         twin_pose[new] = pose[new]
         twin_twist[new] = twist[new]
@@ -334,16 +390,16 @@ class ConsensusGyroPolicy:
         clear_time[detected | ~active] = 0.0
         ending = active & ~detected
         if ending.any():
-            idx = np.flatnonzero(ending)
-            clear_time[idx] += self.scenario.control_dt
-            pose_err = np.linalg.norm(lie.se3_log(lie.se3_inv(twin_pose[idx]) @ pose[idx]), axis=-1)
-            twist_err = np.linalg.norm(twist[idx] - twin_twist[idx], axis=-1)
+            clear_time[ending] += self.scenario.control_dt
+            pose_err = np.linalg.norm(lie.se3_log(lie.se3_inv(twin_pose[ending]) @ pose[ending]), axis=-1)
+            twist_err = np.linalg.norm(twist[ending] - twin_twist[ending], axis=-1)
             pose_tol, twist_tol = self.twin_tolerances
-            clear = clear_time[idx] + 1e-9  # whole control steps, summed with round-off
+            clear = clear_time[ending] + 1e-9  # whole control steps, summed with round-off
             back = (pose_err < pose_tol) & (twist_err < twist_tol) & (clear >= self.config.twin_dwell)
-            done = back | (clear >= self.config.twin_timeout)
-            active[idx[done]] = False
-            clear_time[idx[done]] = 0.0
+            done = np.zeros_like(ending)
+            done[ending] = back | (clear >= self.config.twin_timeout)
+            active[done] = False
+            clear_time[done] = 0.0
 
     # ---- inter-agent avoidance (paper sec. 4.2, off by default) ---------------------------------
     def _inter_agent_rates(self, pose: np.ndarray, twist: np.ndarray) -> np.ndarray:

@@ -261,3 +261,43 @@ def test_how_the_avoidance_depends_on_the_control_step():
     # the moving obstacle's clearance converges as the step shrinks; 0.1 s is the coarse outlier
     clearance = [run("moving_obstacle", dt, False)[1] for dt in (0.1, 0.02, 0.01)]
     assert abs(clearance[1] - clearance[2]) < 0.01 < abs(clearance[0] - clearance[2])
+
+
+def test_the_controller_batched_over_episodes_equals_it_episode_by_episode_bit_for_bit():
+    """act_batch over E episodes (their own obstacles, noise and twins) gives every episode exactly the
+    wrenches and memories that act gives it alone, step after step."""
+    from auv_env.env.batched import BatchedFleet
+    from baselines import ControllerMemory
+
+    fleet = BatchedFleet("random_field_disturbed", 6)
+    fleet.reset(seeds=11)
+    policy = ConsensusGyroPolicy(fleet.scenario)
+    batch = ControllerMemory.initial(fleet.n_auvs, fleet.n_episodes)
+    alone = [ControllerMemory.initial(fleet.n_auvs) for _ in range(fleet.n_episodes)]
+    twins_seen = 0
+    for _ in range(150):
+        wrench, batch = policy.act_batch(fleet.perceived_states(), batch)
+        for e in range(fleet.n_episodes):
+            one, alone[e] = policy.act(fleet.perceived_state(e), alone[e])
+            np.testing.assert_array_equal(wrench[e], one)
+            for got, want in zip(batch, alone[e], strict=True):
+                np.testing.assert_array_equal(got[e], want)
+        twins_seen += int(batch.twin_active.sum())
+        step = fleet.step(np.clip(wrench / fleet.action_scale, -1, 1))
+        ended = np.flatnonzero(step.terminated | step.truncated)
+        batch = batch.restarted(ended)
+        for e in ended:
+            alone[e] = ControllerMemory.initial(fleet.n_auvs)
+    assert twins_seen > 0  # the twins, their creation and retirement, were exercised
+
+
+def test_a_batch_of_memories_restarts_only_the_given_episodes():
+    from baselines import ControllerMemory
+
+    memory = ControllerMemory.initial(3, 4)
+    memory.twin_active[:] = True
+    memory.gyro_rate[:] = 0.5
+    restarted = memory.restarted(np.array([1, 3]))
+    assert restarted.twin_active.tolist() == [[True] * 3, [False] * 3, [True] * 3, [False] * 3]
+    assert restarted.gyro_rate[0].tolist() == [0.5] * 3 and restarted.gyro_rate[1].tolist() == [0.0] * 3
+    assert memory.twin_active.all()  # the original is untouched

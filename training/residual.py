@@ -1,7 +1,7 @@
 """Residual RL on top of the paper's controller (after Silver et al. 2018, "Residual policy learning").
 
 ``ResidualVecEnv`` wraps :class:`~training.vec_env.AUVFormationVecEnv`. Every step, the reference
-policy (one :class:`~baselines.ConsensusGyroPolicy` per episode, acting on what that episode perceives)
+policy (:class:`~baselines.ConsensusGyroPolicy`, batched over the episodes, each on what it perceives)
 proposes a normalised base action ``b`` for every AUV; the learner's action is a residual ``r`` and the
 applied action is ``clip(b + beta * r, -1, 1)``. The learner only ever sees and stores ``r``: its
 observation is the AUV's observation with ``b`` appended (6 more entries). With ``r = 0`` the fleet
@@ -16,7 +16,7 @@ from __future__ import annotations
 import gymnasium
 import numpy as np
 
-from baselines import ConsensusGyroPolicy
+from baselines import ConsensusGyroPolicy, ControllerMemory
 from training.vec_env import AUVFormationVecEnv, InProcessVecEnv
 
 __all__ = ["ResidualVecEnv"]
@@ -51,9 +51,9 @@ class ResidualVecEnv(InProcessVecEnv):
         self.render_mode = None
         super().__init__(self.inner.num_envs, obs_space, self.inner.action_space)
         fleet = self.inner.fleet
-        self._policies = (
-            [] if plain else [ConsensusGyroPolicy(fleet.scenario) for _ in range(fleet.n_episodes)]
-        )
+        # one controller for every episode (they share the scenario's settings), its memory batched
+        self._policy = None if plain else ConsensusGyroPolicy(fleet.scenario)
+        self._memory = ControllerMemory.initial(fleet.n_auvs, fleet.n_episodes)
         self._scale = fleet.action_scale
         self._base = np.zeros((fleet.n_episodes, fleet.n_auvs, 6))
         self._residual: np.ndarray | None = None
@@ -67,12 +67,13 @@ class ResidualVecEnv(InProcessVecEnv):
         """The batch's last :class:`~auv_env.env.batched.StepResult` (metrics for logging)."""
         return self.inner.last_step
 
-    def _base_actions(self, episodes) -> None:
-        """The reference policy's normalised actions for ``episodes``, from what each perceives."""
+    def _base_actions(self) -> None:
+        """The reference policy's normalised actions for every episode, from what each perceives: one
+        batched call that advances every episode's controller memory."""
         if self.plain:
             return
-        for e in episodes:
-            self._base[e] = self._normalised(self._policies[e](self.fleet.perceived_state(int(e))))
+        wrench, self._memory = self._policy.act_batch(self.fleet.perceived_states(), self._memory)
+        self._base = self._normalised(wrench)
 
     def _normalised(self, wrench: np.ndarray) -> np.ndarray:
         """A wrench ``(N, 6)`` as the env's normalised action, clipped to [-1, 1]."""
@@ -85,9 +86,8 @@ class ResidualVecEnv(InProcessVecEnv):
 
     def reset(self):
         obs = self.inner.reset()
-        for p in self._policies:
-            p.reset()
-        self._base_actions(range(self.fleet.n_episodes))
+        self._memory = ControllerMemory.initial(self.fleet.n_auvs, self.fleet.n_episodes)
+        self._base_actions()
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self._with_base(obs)
 
@@ -114,13 +114,20 @@ class ResidualVecEnv(InProcessVecEnv):
         n = self.fleet.n_auvs
         if not self.plain:
             final = self.inner.last_step.final_perceived
-            for e in sorted(final):
+            if len(final):
                 # PPO bootstraps truncated episodes from the terminal observation: its base is the
                 # controller's action for the final state, asked without advancing its twins
-                base = self._normalised(self._policies[e].peek(final[e])).astype(np.float32)
-                for i in range(n):
-                    info = infos[e * n + i]
-                    info["terminal_observation"] = np.concatenate([info["terminal_observation"], base[i]])
-                self._policies[e].reset()  # the episode restarted: so does its controller
-            self._base_actions(range(self.fleet.n_episodes))
+                ended = final.episodes
+                rows = ControllerMemory(*(a[ended] for a in self._memory))
+                base = self._normalised(self._policy.act_batch(final.batch(), rows)[0]).astype(np.float32)
+                for j, e in enumerate(ended):
+                    for i in range(n):
+                        info = infos[e * n + i]
+                        info["terminal_observation"] = np.concatenate(
+                            [info["terminal_observation"], base[j, i]]
+                        )
+                self._memory = self._memory.restarted(
+                    ended
+                )  # the episodes restarted: so do their controllers
+            self._base_actions()
         return self._with_base(obs), rewards, dones, infos

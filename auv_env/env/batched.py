@@ -52,6 +52,7 @@ class FinalStates(Mapping):
     built only when asked for, so a step pays nothing for consumers that never look."""
 
     def __init__(self, episodes: np.ndarray, t, pose, twist, center, velocity, radius, current) -> None:
+        self.episodes = np.asarray(episodes)
         self._row = {int(e): j for j, e in enumerate(episodes)}
         self._t = t[episodes]
         self._arrays = tuple(a[episodes] for a in (pose, twist, center, velocity, radius, current))
@@ -62,6 +63,10 @@ class FinalStates(Mapping):
 
     def __iter__(self):
         return iter(self._row)
+
+    def batch(self) -> FleetState:
+        """All of them as one ``FleetState`` of ``(D, ...)`` arrays, in the order of :attr:`episodes`."""
+        return FleetState(self._t, *self._arrays)
 
     def __len__(self) -> int:
         return len(self._row)
@@ -305,6 +310,26 @@ class BatchedFleet:
         return self.state(e)._replace(
             pose=self.perceived_pose[e].copy(), twist=self.perceived_twist[e].copy()
         )
+
+    def perceived_states(self) -> FleetState:
+        """Every episode's state as its last observation perceived it: one ``FleetState`` of ``(E,
+        ...)`` arrays (read-only views, valid until the next step or reset)."""
+        noisy = self.scenario.disturbance.noisy
+        arrays = (
+            self.t,
+            self.perceived_pose if noisy else self.pose,
+            self.perceived_twist if noisy else self.twist,
+            self.obstacle_center,
+            self.obstacle_velocity,
+            self.obstacle_radius,
+            self.current,
+        )
+        views = []
+        for a in arrays:
+            v = a.view()
+            v.setflags(write=False)
+            views.append(v)
+        return FleetState(*views)
 
     # ---- stepping ----------------------------------------------------------------------------------
     def _observe(self, idx: np.ndarray | None = None):

@@ -33,6 +33,7 @@ __all__ = [
     "auv_gaps",
     "clearance",
     "plane_sections",
+    "plane_sections_batch",
 ]
 
 #: Section status codes (``PlaneSection.status``).
@@ -148,6 +149,19 @@ def sections_kernel(pose, centers, radii, axes, d_world, d_plane, distance, stat
             dist, code = section_into(R, x, centers[k], radii[k], axes, d_world[a, k], d_plane[a, k])
             distance[a, k] = dist
             status[a, k] = code
+    return _OK
+
+
+@kernel
+def sections_batch_kernel(pose, centers, radii, axes, d_world, d_plane, distance, status):
+    """:func:`sections_kernel` per episode: ``pose (E, N, 4, 4)``, ``centers (E, K, 3)``, ``radii (E,
+    K)``; outputs ``(E, N, K, ...)``."""
+    for e in range(pose.shape[0]):
+        code = sections_kernel(
+            pose[e], centers[e], radii[e], axes, d_world[e], d_plane[e], distance[e], status[e]
+        )
+        if code != _OK:
+            return code
     return _OK
 
 
@@ -294,6 +308,38 @@ def plane_sections(pose, centers, radii, plane: str = "horizontal") -> PlaneSect
         distance.reshape(batch + (k,)),
         status.reshape(batch + (k,)),
     )
+
+
+def plane_sections_batch(pose, centers, radii, plane: str = "horizontal") -> PlaneSection:
+    """:func:`plane_sections` for ``E`` episodes with their own spheres: ``pose (E, N, 4, 4)``,
+    ``centers (E, K, 3)``, ``radii (E, K)``; fields ``(E, N, K, ...)``."""
+    axes = _PLANE_AXES.get(plane)
+    if axes is None:
+        raise ValueError(f"plane must be one of {sorted(PLANES)}, got {plane!r}")
+    pose = np.ascontiguousarray(pose, dtype=np.float64)
+    centers = np.ascontiguousarray(centers, dtype=np.float64)
+    radii = np.ascontiguousarray(radii, dtype=np.float64)
+    e, n = pose.shape[:2]
+    if (
+        pose.shape[2:] != (4, 4)
+        or centers.shape[0] != e
+        or centers.shape[2:] != (3,)
+        or radii.shape != centers.shape[:2]
+    ):
+        raise ValueError(
+            f"expected pose (E, N, 4, 4), centers (E, K, 3) and radii (E, K), got {pose.shape}, "
+            f"{centers.shape} and {radii.shape}"
+        )
+    k = centers.shape[1]
+    out = PlaneSection(
+        np.empty((e, n, k, 3)),
+        np.empty((e, n, k, 2)),
+        np.empty((e, n, k)),
+        np.empty((e, n, k), dtype=np.int8),
+    )
+    code = sections_batch_kernel(pose, centers, radii, axes, *out)
+    _raise_for(code, "pose")
+    return out
 
 
 @dataclass(frozen=True, eq=False)
