@@ -24,6 +24,7 @@ from contextlib import contextmanager
 
 __all__ = [
     "ENV_VAR",
+    "Governor",
     "acquire_parallel",
     "release_parallel",
     "TRAINING_THREADS",
@@ -144,14 +145,17 @@ def _after_fork_in_child() -> None:
 os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
+_local = threading.local()  # per thread: whether a Governor chose the serial kernels for this step
+
+
 def acquire_parallel() -> bool:
     """True if the caller may run a parallel kernel now: more than one thread, not in a child forked
-    after this process ran one, and no other thread inside one. Pair a True with
-    :func:`release_parallel`."""
+    after this process ran one, no other thread inside one, and no :class:`Governor` step that chose
+    the serial kernels. Pair a True with :func:`release_parallel`."""
     global _parallel_started
     import numba
 
-    if _forked_after_parallel or numba.get_num_threads() <= 1:
+    if _forked_after_parallel or getattr(_local, "serial", False) or numba.get_num_threads() <= 1:
         return False
     if not _parallel_lock.acquire(blocking=False):
         return False
@@ -161,3 +165,96 @@ def acquire_parallel() -> bool:
 
 def release_parallel() -> None:
     _parallel_lock.release()
+
+
+# ---- choosing between the parallel and the serial kernels by measuring both ----------------------
+class Governor:
+    """Per workload (one ``BatchedFleet``), picks the parallel or the serial kernels for each step by
+    timing both: the one with the lower median over its last :attr:`WINDOW` steps runs, and now and
+    then the other runs up to :attr:`PROBE_STEPS` steps to stay measured. A probe step that loses by
+    far (:attr:`FAR`) ends its probe at once, and a probe that loses doubles the wait before the next
+    one (from :attr:`PROBE_EVERY` up to :attr:`MAX_PROBE_EVERY` steps): a parallel probe under
+    contention is what costs. Idle, the parallel kernels win; when another process takes a core,
+    OpenMP's workers wait for it and the serial kernels win (README, "Threads"). Both give the same
+    numbers bit for bit, so the choice never changes a result. Active only when ``AUV_ENV_THREADS`` is
+    unset and numba has more than one thread: an explicit thread count is the user's choice.
+
+    ``with governor.step(): ...`` wraps one step.
+    """
+
+    WINDOW = 8
+    PROBE_EVERY = 64
+    MAX_PROBE_EVERY = 4096
+    PROBE_STEPS = 3
+    #: A probe slower than this many times the chosen kernels' median backs the probing off.
+    FAR = 1.5
+
+    def __init__(self) -> None:
+        self.times: dict[bool, list[float]] = {False: [], True: []}  # serial? -> recent step seconds
+        self.steps = 0
+        self.serial_steps = 0
+        self.every = self.PROBE_EVERY
+        self.next_probe = self.PROBE_EVERY
+        self.probing = 0  # probe steps left
+
+    @property
+    def active(self) -> bool:
+        import numba
+
+        return thread_count() is None and numba.get_num_threads() > 1 and not _forked_after_parallel
+
+    def _best(self) -> bool:
+        return _median(self.times[True]) < _median(self.times[False])
+
+    def choice(self) -> bool:
+        """Whether the next step runs the serial kernels."""
+        parallel, serial = self.times[False], self.times[True]
+        if len(parallel) < self.PROBE_STEPS:  # start measured: a few steps of each
+            return False
+        if len(serial) < self.PROBE_STEPS:
+            return True
+        if self.probing == 0 and self.steps >= self.next_probe:
+            self.probing = self.PROBE_STEPS
+            self.probed = not self._best()
+            self.probe_times: list[float] = []
+        return self.probed if self.probing else self._best()
+
+    @contextmanager
+    def step(self):
+        import time
+
+        if not self.active:
+            yield
+            return
+        serial = self.choice()
+        _local.serial = serial
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            _local.serial = False
+        seconds = time.perf_counter() - start
+        if self.probing:
+            self.probe_times.append(seconds)
+            other = _median(self.times[not serial])
+            self.probing = 0 if seconds > self.FAR * other else self.probing - 1  # far: stop at once
+            if self.probing == 0:  # a probe that lost waits twice as long for the next one
+                lost = _median(self.probe_times) > other
+                self.every = min(2 * self.every, self.MAX_PROBE_EVERY) if lost else self.PROBE_EVERY
+                self.next_probe = self.steps + self.every
+        window = self.times[serial]
+        window.append(seconds)
+        del window[: -self.WINDOW]
+        self.steps += 1
+        self.serial_steps += serial
+
+    def summary(self) -> str:
+        """What it chose so far, for benchmarks."""
+        if not self.steps:
+            return "governor: inactive (AUV_ENV_THREADS set, or one thread)"
+        return f"governor: {self.serial_steps} of {self.steps} steps on the serial kernels"
+
+
+def _median(values: list[float]) -> float:
+    ordered = sorted(values)
+    return ordered[len(ordered) // 2]

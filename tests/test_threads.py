@@ -57,3 +57,35 @@ def test_training_runs_one_thread_unless_the_option_says_otherwise(monkeypatch):
     with threads.for_training() as n:
         assert n == numba.config.NUMBA_NUM_THREADS == torch.get_num_threads()
     assert (numba.get_num_threads(), torch.get_num_threads()) == before
+
+
+@pytest.mark.parametrize("faster", ["parallel", "serial"])
+def test_the_governor_runs_the_kernels_it_measured_faster_and_keeps_probing(faster, monkeypatch):
+    import time
+
+    import numba
+
+    if numba.get_num_threads() < 2:
+        pytest.skip("needs two numba threads for parallel kernels")
+    monkeypatch.setattr(threads.Governor, "active", property(lambda self: True))
+    governor = threads.Governor()
+    modes = []
+    for _ in range(200):
+        with governor.step():
+            serial = not threads.acquire_parallel() or (threads.release_parallel() or False)
+            modes.append(serial)
+            time.sleep(0.0002 if serial == (faster == "serial") else 0.002)
+    assert not threads._local.serial  # the choice ends with the step
+    chosen = sum(modes[20:]) if faster == "serial" else len(modes[20:]) - sum(modes[20:])
+    probes = 180 // threads.Governor.PROBE_EVERY * threads.Governor.PROBE_STEPS
+    assert chosen >= 180 - probes - 3  # the faster one, but for the probes of the other
+    assert chosen < 180  # it kept measuring the other
+    assert governor.summary().startswith("governor: ")
+
+
+def test_the_governor_is_off_when_the_thread_count_is_set(monkeypatch):
+    monkeypatch.setenv(threads.ENV_VAR, "2")
+    governor = threads.Governor()
+    with governor.step():
+        pass
+    assert governor.steps == 0 and "inactive" in governor.summary()

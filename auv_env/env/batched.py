@@ -26,6 +26,7 @@ from auv_env.env.core import (
 from auv_env.env.settings import EnvSettings
 from auv_env.jit import kernel
 from auv_env.sim import advance, initial_state
+from auv_env.threads import Governor
 from auv_env.world.random_field import FieldSampler, initial_state_of
 from auv_env.world.scenario import ScenarioError
 from auv_env.world.state import FleetState
@@ -206,6 +207,7 @@ class BatchedFleet:
         self._started = False
         self._unrestarted_episodes = np.zeros(0, dtype=np.int64)
         self._unrestarted_cause: ScenarioError | None = None
+        self._governor = Governor()
 
     @property
     def action_scale(self) -> np.ndarray:
@@ -386,7 +388,14 @@ class BatchedFleet:
         )
 
     def step(self, actions) -> StepResult:
-        """Advance every episode by one control step under ``actions (E, N, 6)`` (normalised, clipped)."""
+        """Advance every episode by one control step under ``actions (E, N, 6)`` (normalised, clipped).
+
+        With ``AUV_ENV_THREADS`` unset, each step runs the parallel or the serial kernels, whichever
+        its :class:`~auv_env.threads.Governor` measured faster lately (the same numbers either way)."""
+        with self._governor.step():
+            return self._step(actions)
+
+    def _step(self, actions) -> StepResult:
         if not self._started:
             raise RuntimeError("step() before reset(): call reset() first")
         if self._unrestarted_episodes.size:  # before anything changes
