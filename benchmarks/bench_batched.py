@@ -190,18 +190,51 @@ def fleet_rate(n_episodes: int, n_auvs: int, steps: int, scenario: str = "random
     return fleet_runner(steps, scenario, n_episodes, n_auvs)()
 
 
+def profile(steps: int) -> None:
+    """Milliseconds per step of BatchedFleet multi_obstacle's parts, 1,024 episodes x 3 AUVs."""
+    import cProfile
+    import pstats
+
+    run = fleet_runner(steps, "multi_obstacle")
+    run()
+    t0 = time.perf_counter()
+    run()
+    plain = (time.perf_counter() - t0) / steps * 1e3
+    prof = cProfile.Profile()
+    prof.enable()
+    run()
+    prof.disable()
+    stats = pstats.Stats(prof).stats
+    print_thread_settings()
+    print(f"step, 1,024 episodes x 3 AUVs: {plain:.2f} ms (unprofiled); under cProfile:")
+    for label, name in (("observation kernels", "_observe_"), ("RKMK4 kernels", "rkmk4_kernel")):
+        cum = sum(
+            v[3]
+            for k, v in stats.items()
+            if k[2].startswith(name) or k[2] == "rkmk4_parallel" and name[0] == "r"
+        )
+        print(f"  {label}: {cum / steps * 1e3:.2f} ms")
+    total = (
+        sum(v[3] for k, v in stats.items() if k[0].endswith("batched.py") and k[2] == "step") / steps * 1e3
+    )
+    print(f"  the whole step: {total:.2f} ms")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100, help="steps per timing")
     parser.add_argument("--rounds", type=int, default=5, help="turns each simulator takes")
     parser.add_argument("--threads", type=int, choices=[1], default=None, help="1: one thread, one core each")
     parser.add_argument("--jax-python", default=None, help="the python of a venv with jaxmarl")
+    parser.add_argument("--profile", action="store_true", help="only our step's parts (cProfile)")
     parser.add_argument("--jaxmarl-worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.jaxmarl_worker:
         return jaxmarl_worker(args.steps, args.threads == 1)
     if args.threads == 1:
         pin_one_thread()
+    if args.profile:
+        return profile(args.steps)
     print_thread_settings()
     print(f"cores: {sorted(os.sched_getaffinity(0))}", file=sys.stderr)
     anchors = {

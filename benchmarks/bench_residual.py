@@ -53,13 +53,54 @@ def one_round(timesteps: int, out: str) -> dict[str, float]:
     return {"total": total, **timers, "steps": model.num_timesteps}
 
 
+def profile(steps: int = 500) -> None:
+    """Per-step milliseconds of the env side's parts (cProfile, one thread, zero residual)."""
+    import cProfile
+    import pstats
+
+    import numpy as np
+
+    from auv_env.threads import for_training
+    from training.residual import ResidualVecEnv
+
+    with for_training():
+        venv = ResidualVecEnv("multi_obstacle_disturbed", 16, beta=0.3)
+        venv.seed(0)
+        venv.reset()
+        zero = np.zeros((venv.num_envs, 6), np.float32)
+        for _ in range(600):  # past the first twins: every kernel compiled
+            venv.step(zero)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            venv.step(zero)
+        plain = (time.perf_counter() - t0) / steps * 1e3
+        prof = cProfile.Profile()
+        prof.enable()
+        for _ in range(steps):
+            venv.step(zero)
+        prof.disable()
+    stats = pstats.Stats(prof).stats
+    parts = {
+        "the controller (act_batch)": ("consensus_gyro.py", "_act_batch"),
+        "the batch step (BatchedFleet.step)": ("batched.py", "step"),
+        "its observation": ("batched.py", "_observe"),
+    }
+    print(f"env step, 16 episodes x 3 AUVs: {plain:.3f} ms (unprofiled); under cProfile:")
+    for label, name in parts.items():
+        cum = sum(v[3] for k, v in stats.items() if k[0].endswith(name[0]) and k[2] == name[1])
+        print(f"  {label}: {cum / steps * 1e3:.3f} ms")
+
+
 def main() -> None:
     from auv_env.threads import print_thread_settings
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--timesteps", type=int, default=98_304, help="timesteps per round (16 rollouts)")
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--profile", action="store_true", help="only the env side's parts, per step")
     args = parser.parse_args()
+    if args.profile:
+        return profile()
     from auv_env.threads import for_training
 
     with tempfile.TemporaryDirectory() as out:

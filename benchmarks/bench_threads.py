@@ -7,7 +7,8 @@ Workloads, each in a fresh process so that every setting starts its own pools:
 * ``batch``: ``BatchedFleet("multi_obstacle")``, 1,024 episodes x 3 AUVs, random actions (agent-steps/s);
 * ``train``: ``auv-env train`` with ``training/configs/residual.toml`` for 24,576 timesteps (timesteps/s).
 
-Settings: ``package default`` (``auv_env.threads``: the library on all cores, training on one thread);
+Settings: ``package default`` (``auv_env.threads``: the library's ``Governor`` choosing between the
+parallel and the serial kernels step by step, training on one thread);
 ``1 thread`` (``AUV_ENV_THREADS=1``); ``all cores, spinning`` (``AUV_ENV_THREADS`` = the core count,
 OpenMP's own wait policy, under which idle workers spin before they sleep); ``all cores, sleeping``
 (the same with ``OMP_WAIT_POLICY=PASSIVE``). Rounds interleave the settings; each row gives the median

@@ -55,6 +55,22 @@ def _scaling() -> str:
     return out.split("\nwrote")[0].strip()
 
 
+def _batched() -> str:
+    """Both thread settings: one thread on one core each (in a fresh process, since pinning cannot be
+    undone), then the default threads."""
+    import subprocess
+
+    one = subprocess.run(
+        [sys.executable, str(Path(__file__).with_name("bench_batched.py")), "--threads", "1"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    settings = [line for line in one.stderr.splitlines() if line.startswith(("threads:", "cores:"))]
+    default = captured(bench_batched.main)
+    return as_markdown(one.stdout) + "\n\n" + "; ".join(settings) + "\n\n" + as_markdown(default)
+
+
 def _threads() -> str:
     table, _, seen = captured(bench_threads.main).partition("\nthread settings seen by the workers:")
     lines = [f"- {line.strip()}" for line in seen.strip().splitlines()]
@@ -67,7 +83,7 @@ SECTIONS = {
     "bench_core": lambda: as_markdown(captured(bench_core.main)),
     "bench_sim": lambda: as_markdown(captured(bench_sim.main)),
     "bench_env": lambda: as_markdown(captured(bench_env.main)),
-    "bench_batched": lambda: as_markdown(captured(bench_batched.main)),
+    "bench_batched": _batched,
     "scaling": _scaling,
     "bench_threads": _threads,
 }

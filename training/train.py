@@ -398,6 +398,7 @@ class _CheckpointerMixin:
             k: self.config[k] for k in ("mode", "scenario", "beta", "n_episodes", "total_timesteps", "seed")
         }
         meta.update(threads=self.threads, timesteps=int(self.model.num_timesteps), complete=complete)
+        meta["torch_cpu"] = _torch_cpu()  # torch's kernels, so its round-off, depend on the instruction set
         meta["config"] = self.config
         return meta
 
@@ -420,6 +421,12 @@ class _CheckpointerMixin:
         flat = {k: v for k, v in meta.items() if k != "config"}  # a human-readable copy beside it
         write_text(path.with_suffix(".toml"), "".join(f"{k} = {_toml(v)}\n" for k, v in flat.items()))
         return path
+
+
+def _torch_cpu() -> str:
+    import torch
+
+    return str(torch.backends.cpu.get_cpu_capability())
 
 
 def _toml(value) -> str:
