@@ -104,7 +104,7 @@ def main() -> None:
     from auv_env.threads import for_training
 
     with tempfile.TemporaryDirectory() as out:
-        one_round(6144, out)  # warm-up: compiles the kernels
+        one_round(30_720, out)  # warm-up past the first episode ends: every kernel compiled
         rounds = [one_round(args.timesteps, out) for _ in range(args.rounds)]
     with for_training():
         print_thread_settings()  # as the rounds ran

@@ -47,6 +47,16 @@ def _clip_finite(actions, out):
     return finite
 
 
+@kernel
+def _draw_normals(rngs, episodes, out):
+    """``out[j] = rngs[episodes[j]].standard_normal(out.shape[1])``, episode after episode: the
+    numbers and the generators' states NumPy's per-episode calls give, in one compiled call."""
+    for j in range(episodes.shape[0]):
+        rng = rngs[episodes[j]]
+        for k in range(out.shape[1]):
+            out[j, k] = rng.standard_normal()
+
+
 class FinalStates(Mapping):
     """``{episode: FleetState}`` of the episodes that ended at a step, as they perceived their final
     state. The arrays are copied (one indexing each) before the episodes restart; a ``FleetState`` is
@@ -290,6 +300,12 @@ class BatchedFleet:
             self._typed_rngs = numba.typed.List(self._rngs)
         return self._typed_rngs
 
+    def _normals(self, episodes: np.ndarray, count: int) -> np.ndarray:
+        """``(len(episodes), count)`` standard normals, each row from its episode's generator."""
+        out = np.empty((len(episodes), count))
+        _draw_normals(self._generators(), np.asarray(episodes, dtype=np.int64), out)
+        return out
+
     def __getstate__(self):
         return {**self.__dict__, "_typed_rngs": None}  # rebuilt from _rngs when needed
 
@@ -343,7 +359,9 @@ class BatchedFleet:
         if self.scenario.disturbance.noisy:
             episodes = self._all if idx is None else idx
             dist = self.scenario.disturbance
-            normals = np.stack([dist.sensing_normals(self._rngs[e], (self.n_auvs,)) for e in episodes])
+            normals = self._normals(episodes, self.n_auvs * dist.SENSING_DRAWS).reshape(
+                len(episodes), self.n_auvs, dist.SENSING_DRAWS
+            )
             seen_pose, seen_twist = self.scenario.disturbance.perceive(pose, twist, normals)
             target = slice(None) if idx is None else idx
             self.perceived_pose[target], self.perceived_twist[target] = seen_pose, seen_twist
@@ -411,7 +429,7 @@ class BatchedFleet:
             self.obstacle_radius,
             self.current,
         )
-        normals = np.stack([dist.current_normals(rng) for rng in self._rngs]) if dist.current_sigma else None
+        normals = self._normals(self._all, dist.CURRENT_DRAWS) if dist.current_sigma else None
         new, finite = advance(
             state, action * self._scale, self.scenario, current_normals=normals, report_overflow=True
         )

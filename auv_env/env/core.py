@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -76,6 +78,14 @@ class ObservationContext:
     layout: ObservationLayout
     sensing_range: float
 
+    @cached_property
+    def arrays(self) -> ObservationArrays:
+        """The context as the compiled observation takes it."""
+        return ObservationArrays(
+            self.slots, self.slots_inv, self.weights, self.neighbours, self.pair_i, self.pair_j,
+            self.slot_rel_inv, self.axes, self.sensing_range, self.layout.n_obstacles, self.safety_radius,
+        )  # fmt: skip
+
     @classmethod
     def from_scenario(cls, scn: Scenario, n_obstacle_observations: int, sensing_range: float):
         f = scn.formation
@@ -113,74 +123,86 @@ class FleetObservation:
     collision: np.ndarray  # (E, N) bool
 
 
+class ObservationArrays(NamedTuple):
+    """An :class:`ObservationContext` as the compiled observation reads it."""
+
+    slots: np.ndarray
+    slots_inv: np.ndarray
+    weights: np.ndarray
+    neighbours: np.ndarray
+    pair_i: np.ndarray
+    pair_j: np.ndarray
+    slot_rel_inv: np.ndarray
+    axes: np.ndarray
+    sensing_range: float
+    n_obstacle_slots: int
+    safety_radius: float
+
+
+class ObservationBuffers(NamedTuple):
+    """Where the compiled observation writes, arrays ``(E, ...)``: the fields of
+    :class:`FleetObservation`."""
+
+    obs: np.ndarray
+    formation_term: np.ndarray
+    velocity_term: np.ndarray
+    errors: np.ndarray
+    clearance: np.ndarray
+    collision: np.ndarray
+
+
 @kernel
-def _observe_one(
-    e,
-    work,
-    pose,
-    twist,
-    centers,
-    velocities,
-    radii,
-    slots,
-    slots_inv,
-    weights,
-    neighbours,
-    pair_i,
-    pair_j,
-    slot_rel_inv,
-    axes,
-    sensing_range,
-    n_obstacle_slots,
-    safety_radius,
-    obs,
-    f_term,
-    v_term,
-    errors,
-    clearance,
-    collision,
-):
+def _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out):
+    """Episode ``e``: the observation from what the AUVs perceive (``seen_*``, when ``noisy``), the
+    reward terms, metrics and safety from the true state."""
+    obs_work, errors_work, spare_obs, spare_f, spare_v = work
+    if noisy:  # the observation from the perceived state; its reward terms are not used
+        build_observations(
+            seen_pose[e], seen_twist[e], ctx.slots, ctx.slots_inv, ctx.weights, ctx.neighbours, centers[e],
+            velocities[e], radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, out.obs[e], spare_f,
+            spare_v, obs_work,
+        )  # fmt: skip
     build_observations(
-        pose[e],
-        twist[e],
-        slots,
-        slots_inv,
-        weights,
-        neighbours,
-        centers[e],
-        velocities[e],
-        radii[e],
-        axes,
-        sensing_range,
-        n_obstacle_slots,
-        obs[e],
-        f_term[e],
-        v_term[e],
-        work[0],
+        pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.weights, ctx.neighbours, centers[e], velocities[e],
+        radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, spare_obs if noisy else out.obs[e],
+        out.formation_term[e], out.velocity_term[e], obs_work,
+    )  # fmt: skip
+    fleet_errors_into(pose[e], twist[e], ctx.pair_i, ctx.pair_j, ctx.slot_rel_inv, out.errors[e], errors_work)
+    fleet_safety_kernel(pose[e], centers[e], radii[e], ctx.safety_radius, out.clearance[e], out.collision[e])
+
+
+@kernel
+def _work(pose, centers, obs):
+    n = pose.shape[1]
+    return (
+        observation_work(n, centers.shape[1]),
+        fleet_errors_work(),
+        np.empty(
+            (n, obs.shape[2]), dtype=np.float32
+        ),  # the unused observation of a noisy episode's true pass
+        np.empty(n),  # the unused reward terms of its perceived pass
+        np.empty(n),
     )
-    fleet_errors_into(pose[e], twist[e], pair_i, pair_j, slot_rel_inv, errors[e], work[1])
-    fleet_safety_kernel(pose[e], centers[e], radii[e], safety_radius, clearance[e], collision[e])
 
 
 @kernel
-def _work(pose, centers):
-    return observation_work(pose.shape[1], centers.shape[1]), fleet_errors_work()
-
-
-@kernel
-def _observe_serial(*args):
-    work = _work(args[0], args[2])
-    for e in range(args[0].shape[0]):
-        _observe_one(e, work, *args)
+def _observe_serial(pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out):
+    work = _work(pose, centers, out.obs)
+    for e in range(pose.shape[0]):
+        _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out)
 
 
 @parallel_kernel
-def _observe_parallel(chunks, *args):
-    n = args[0].shape[0]
+def _observe_parallel(
+    chunks, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out
+):
+    n = pose.shape[0]
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
-        work = _work(args[0], args[2])
+        work = _work(pose, centers, out.obs)
         for e in range(c * n // chunks, (c + 1) * n // chunks):
-            _observe_one(e, work, *args)
+            _observe_one(
+                e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out
+            )
 
 
 #: Batches of at least this many episodes are observed on all cores.
@@ -202,15 +224,10 @@ def observe(
 
     With sensing noise, ``perceived_pose`` / ``perceived_twist`` are what the AUVs perceive: the
     observations come from them, while the rewards, the metrics and the collisions stay those of the
-    true state.
+    true state (one compiled pass over the episodes computes both).
     """
-    if perceived_pose is not None:
-        seen = observe(ctx, perceived_pose, perceived_twist, centers, velocities, radii)
-        true = observe(ctx, pose, twist, centers, velocities, radii)
-        true.obs = seen.obs
-        return true
     e, n = pose.shape[:2]
-    out = FleetObservation(
+    out = ObservationBuffers(
         np.empty((e, n, ctx.layout.size), dtype=np.float32),
         np.empty((e, n)),
         np.empty((e, n)),
@@ -218,37 +235,26 @@ def observe(
         np.empty((e, n)),
         np.empty((e, n), dtype=np.bool_),
     )
+    noisy = perceived_pose is not None
+    seen = (perceived_pose, perceived_twist) if noisy else (pose, twist)
     parallel = e >= PARALLEL_EPISODES and acquire_parallel()
     try:
         (_observe_parallel if parallel else _observe_serial)(
             *((4 * numba.get_num_threads(),) if parallel else ()),
             pose,
             twist,
+            *seen,
+            noisy,
             centers,
             velocities,
             radii,
-            ctx.slots,
-            ctx.slots_inv,
-            ctx.weights,
-            ctx.neighbours,
-            ctx.pair_i,
-            ctx.pair_j,
-            ctx.slot_rel_inv,
-            ctx.axes,
-            ctx.sensing_range,
-            ctx.layout.n_obstacles,
-            ctx.safety_radius,
-            out.obs,
-            out.formation_term,
-            out.velocity_term,
-            out.errors,
-            out.clearance,
-            out.collision,
+            ctx.arrays,
+            out,
         )
     finally:
         if parallel:
             release_parallel()
-    return out
+    return FleetObservation(*out)
 
 
 @kernel

@@ -121,13 +121,18 @@ class Disturbance:
 
     # The random draws of a step, in the order every simulator makes them (sim.py, the ParallelEnv and
     # BatchedFleet, episode by episode): the current's before the physics, the sensing noise's after.
-    def current_normals(self, rng: np.random.Generator, shape=(3,)) -> np.ndarray | None:
+    #: Standard normals a step draws: for the current (per episode), and for the sensing noise per AUV
+    #: (position, angular rate, linear velocity), in this order; a batch draws them episode by episode.
+    CURRENT_DRAWS = 3
+    SENSING_DRAWS = 9
+
+    def current_normals(self, rng: np.random.Generator, shape=(CURRENT_DRAWS,)) -> np.ndarray | None:
         """The step's draws for :meth:`next_current` (``None`` for a steady current)."""
         return rng.standard_normal(shape) if self.current_sigma else None
 
     def sensing_normals(self, rng: np.random.Generator, auvs: tuple[int, ...]) -> np.ndarray | None:
         """The draws for :meth:`perceive`, ``auvs + (9,)`` (``None`` without sensing noise)."""
-        return rng.standard_normal(tuple(auvs) + (9,)) if self.noisy else None
+        return rng.standard_normal(tuple(auvs) + (self.SENSING_DRAWS,)) if self.noisy else None
 
     def next_current(self, current: np.ndarray, dt: float, normals: np.ndarray | None) -> np.ndarray:
         """The current one control step later; ``normals (..., 3)`` are standard normal draws."""

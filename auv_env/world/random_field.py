@@ -68,6 +68,28 @@ def random_field(seed=None, **kwargs) -> Scenario:
     return scenario_from_dict(random_field_raw(seed, **kwargs))
 
 
+class FieldParameters(NamedTuple):
+    """A :class:`FieldSampler`'s validated parameters, as the compiled draw reads them: the formation's
+    ``slots (N, 3)`` and their ``centre``, ``spacing`` (m), ``cruise_speed`` (m/s), ``n_obstacles``,
+    the radii's range (m), the corridor's ``low`` and ``high`` corners (m), ``spawn_margin`` (m),
+    ``max_tries``, ``moving_fraction`` and the moving spheres' speed range (m/s)."""
+
+    slots: np.ndarray
+    centre: np.ndarray
+    spacing: float
+    cruise_speed: float
+    n_obstacles: int
+    radius_low: float
+    radius_high: float
+    low: np.ndarray
+    high: np.ndarray
+    spawn_margin: float
+    max_tries: int
+    moving_fraction: float
+    speed_low: float
+    speed_high: float
+
+
 class FieldDraw(NamedTuple):
     """Random fields as arrays (inertial frame, m, m/s), with any leading axes (one per field drawn)."""
 
@@ -83,8 +105,8 @@ def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
     """Draw one field from ``rng`` into ``start (N, 3)``, ``surge (N,)`` (before removing its mean),
     ``centers (K, 3)``, ``radii``, ``heading`` (nan for a fixed sphere) and ``speed (K,)``, in the order
     the vectorised NumPy version drew (the same numbers bit for bit). Returns the number of spheres
-    placed: fewer than ``K`` when one found no room in ``max_tries`` tries. ``args`` is
-    :class:`FieldSampler`'s parameter tuple."""
+    placed: fewer than ``K`` when one found no room in ``max_tries`` tries. ``args`` is a
+    :class:`FieldParameters`."""
     (
         slots,
         centre,
@@ -240,7 +262,7 @@ class FieldSampler:
         self.slots = formation_shape(shape, self.n_auvs, spacing)
         centre = self.slots.mean(axis=0)
         half_width = np.abs(self.slots[:, 1] - centre[1]).max() + spacing
-        self._args = (
+        self._args = FieldParameters(
             self.slots,
             centre,
             float(spacing),
