@@ -32,7 +32,7 @@ __all__ = [
 ]
 
 
-@element_kernel
+@kernel  # compiled once and called: inlined at its three call sites it tripled the compile time
 def _accumulate_pair(gt_i_inv, xit_i, gt_k, xit_k, weight, k1, k2, c_b, rel_pose, X, e, bracket, w_out):
     relative_state_into(gt_i_inv, xit_i, gt_k, xit_k, rel_pose, X, e)
     for j in range(6):
@@ -105,10 +105,9 @@ def consensus_kernel(pose, twist, twin_active, twin_pose, twin_twist, formation,
     gt = np.empty((n, 4, 4))  # representatives: twin if active, else the real AUV
     xit = np.empty((n, 6))
     for a in range(n):
-        if twin_active[e, a]:
-            transformed_into(twin_pose[e, a], twin_twist[e, a], slots[a], slots_inv[a], gt[a], xit[a])
-        else:
-            transformed_into(pose[e, a], twist[e, a], slots[a], slots_inv[a], gt[a], xit[a])
+        rep_pose = twin_pose[e, a] if twin_active[e, a] else pose[e, a]
+        rep_twist = twin_twist[e, a] if twin_active[e, a] else twist[e, a]
+        transformed_into(rep_pose, rep_twist, slots[a], slots_inv[a], gt[a], xit[a])
     gt_self = np.empty((4, 4))
     gt_self_inv = np.empty((4, 4))
     xit_self = np.empty(6)
@@ -120,28 +119,28 @@ def consensus_kernel(pose, twist, twin_active, twin_pose, twin_twist, formation,
     acc = np.empty(6)
     work = np.empty((3, 6))
     for a in range(n):
-        # the real AUV
-        w[:] = 0.0
-        if twin_active[e, a]:
-            transformed_into(pose[e, a], twist[e, a], slots[a], slots_inv[a], gt_self, xit_self)
-            lk.se3_inv_into(gt_self, gt_self_inv)
-            _accumulate_pair(
-                gt_self_inv, xit_self, gt[a], xit[a], 1.0, k1, k2, c_b, rel_pose, X, err, bracket, w
-            )
-        else:
-            _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, err, bracket, w)
-        lk.Ad_inv_apply_into(slots[a], w, acc)
-        for j in range(6):
-            acc[j] += extra[e, a, j]
-        inverse_dynamics_into(twist[e, a], acc, inertia, damping, damping_quad, work, out.wrench[e, a])
-        # its twin, if any: the consensus law over the neighbours' representatives, no avoidance
-        if twin_active[e, a]:
-            w[:] = 0.0
-            _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, err, bracket, w)
+        # role 0: the real AUV; role 1: its twin, if any (the consensus law over the neighbours'
+        # representatives, no avoidance). One loop body, so each formula is compiled once.
+        for role in range(2):
+            if role == 1 and not twin_active[e, a]:
+                break
+            for j in range(6):
+                w[j] = 0.0
+            if role == 0 and twin_active[e, a]:  # the real AUV tracks its twin alone
+                transformed_into(pose[e, a], twist[e, a], slots[a], slots_inv[a], gt_self, xit_self)
+                lk.se3_inv_into(gt_self, gt_self_inv)
+                _accumulate_pair(
+                    gt_self_inv, xit_self, gt[a], xit[a], 1.0, k1, k2, c_b, rel_pose, X, err, bracket, w
+                )
+            else:
+                _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, err, bracket, w)
             lk.Ad_inv_apply_into(slots[a], w, acc)
-            inverse_dynamics_into(
-                twin_twist[e, a], acc, inertia, damping, damping_quad, work, out.twin_wrench[e, a]
-            )
+            if role == 0:
+                for j in range(6):
+                    acc[j] += extra[e, a, j]
+            xi = twist[e, a] if role == 0 else twin_twist[e, a]
+            wrench = out.wrench[e, a] if role == 0 else out.twin_wrench[e, a]
+            inverse_dynamics_into(xi, acc, inertia, damping, damping_quad, work, wrench)
 
 
 @kernel

@@ -145,6 +145,13 @@ def _is_finite_state(g, xi):
     return True
 
 
+@element_kernel
+def _copy44(src, dst):
+    for i in range(4):
+        for j in range(4):
+            dst[i, j] = src[i, j]
+
+
 @kernel
 def _advance_range(
     pose,
@@ -184,24 +191,29 @@ def _advance_range(
             worst = max(worst, code)
             continue
         has_current = current[a, 0] != 0.0 or current[a, 1] != 0.0 or current[a, 2] != 0.0
-        g[:, :] = pose[a]
+        # element loops rather than slice assignments: those compile numba's shape-mismatch messages
+        _copy44(pose[a], g)
         xi0 = twist_out[a]
-        xi0[:] = twist[a]
+        for i in range(6):
+            xi0[i] = twist[a, i]
         for _ in range(substeps):
-            R[:, :] = g[0:3, 0:3]
-            for i in range(6):
-                k[0, i] = xi0[i]
-            body_acceleration_into(
-                R, xi0, wrench[a], current[a], inertia, inertia_inv, damping, damping_quad, work, b[0]
-            )
-            for s in range(1, 4):
-                h = half if s < 3 else dt
-                for i in range(6):
-                    u[i] = h * k[s - 1, i]
-                    xi[i] = xi0[i] + h * b[s - 1, i]
-                lk.dexp_inv_body_into(u, xi, scratch, k[s])
-                if has_current:
-                    _stage_rotation(g[0:3, 0:3], u, work33, R)
+            # one stage body for the four stages: each inlined copy of the dynamics costs compile time
+            for s in range(4):
+                if s == 0:
+                    for i in range(3):
+                        for j in range(3):
+                            R[i, j] = g[i, j]
+                    for i in range(6):
+                        k[0, i] = xi0[i]
+                        xi[i] = xi0[i]
+                else:
+                    h = half if s < 3 else dt
+                    for i in range(6):
+                        u[i] = h * k[s - 1, i]
+                        xi[i] = xi0[i] + h * b[s - 1, i]
+                    lk.dexp_inv_body_into(u, xi, scratch, k[s])
+                    if has_current:
+                        _stage_rotation(g[0:3, 0:3], u, work33, R)
                 body_acceleration_into(
                     R, xi, wrench[a], current[a], inertia, inertia_inv, damping, damping_quad, work, b[s]
                 )
@@ -211,7 +223,7 @@ def _advance_range(
             lk.se3_exp_into(u, step)
             lk.se3_compose_into(g, step, pose_out[a])
             lk.so3_retract_roundoff(pose_out[a, 0:3, 0:3])
-            g[:, :] = pose_out[a]
+            _copy44(pose_out[a], g)
         if not _is_finite_state(g, xi0):
             status_out[a] = STATUS_OVERFLOW
             worst = max(worst, STATUS_OVERFLOW)

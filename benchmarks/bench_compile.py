@@ -1,0 +1,66 @@
+"""The first run's compile time: the README's main job with an empty numba cache, then warm.
+
+    python benchmarks/bench_compile.py
+
+Runs ``auv-env simulate multi_obstacle`` (figures included) twice in fresh processes with a fresh
+``NUMBA_CACHE_DIR``: the first compiles every kernel the job uses, the second loads them. Their
+difference is the compile time (target, issue #12: at most 15 s here). Then lists the kernels that
+took longest to compile (numba's compile events, nested: a caller's time includes its callees').
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+PROBE = """
+import time
+from numba.core import event
+with event.install_recorder("numba:compile") as rec:
+    import auv_env
+    from auv_env.metrics import rollout_metrics
+    r = auv_env.simulate(auv_env.load_scenario("multi_obstacle"), policy="consensus_gyro", duration=1.0)
+    rollout_metrics(r)
+starts, spans = {}, []
+for ts, ev in rec.buffer:
+    d = ev.data["dispatcher"]
+    key = (id(d), str(ev.data.get("args")))
+    if ev.is_start:
+        starts[key] = ts
+    else:
+        spans.append((ts - starts.get(key, ts), d.py_func.__module__ + "." + d.py_func.__qualname__))
+for seconds, name in sorted(spans, reverse=True)[:8]:
+    print(f"| {name} | {seconds:.1f} |")
+"""
+
+
+def timed(args: list[str], env: dict) -> float:
+    start = time.perf_counter()
+    subprocess.run(args, env=env, check=True, capture_output=True)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        job = [sys.executable, "-m", "auv_env.cli", "simulate", "multi_obstacle", "--out", out, "--quiet"]
+        cold = timed(job, env)
+        warm = timed(job, env)
+    print("| main job (auv-env simulate multi_obstacle) | seconds |")
+    print("|---|---:|")
+    print(f"| cold (empty numba cache) | {cold:.1f} |")
+    print(f"| warm | {warm:.1f} |")
+    print(f"| compiling (cold - warm) | {cold - warm:.1f} |")
+    with tempfile.TemporaryDirectory() as cache:
+        listing = subprocess.run(
+            [sys.executable, "-c", PROBE], env={**os.environ, "NUMBA_CACHE_DIR": cache},
+            check=True, capture_output=True, text=True,
+        ).stdout  # fmt: skip
+    print("\n| kernel (compiled cold, nested) | seconds |\n|---|---:|\n" + listing.rstrip())
+
+
+if __name__ == "__main__":
+    main()
