@@ -196,6 +196,8 @@ class Governor:
         self.every = self.PROBE_EVERY
         self.next_probe = self.PROBE_EVERY
         self.probing = 0  # probe steps left
+        self.probed = False  # which kind the current probe runs (serial?)
+        self.probe_times: list[float] = []
 
     @property
     def active(self) -> bool:
@@ -216,7 +218,7 @@ class Governor:
         if self.probing == 0 and self.steps >= self.next_probe:
             self.probing = self.PROBE_STEPS
             self.probed = not self._best()
-            self.probe_times: list[float] = []
+            self.probe_times = []
         return self.probed if self.probing else self._best()
 
     @contextmanager

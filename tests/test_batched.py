@@ -189,3 +189,17 @@ def test_reseeding_some_episodes_later_draws_their_fields_from_the_new_seeds():
     env.reset()  # and its next field continues the new seed's stream
     fleet.reset(episodes=[1])
     assert np.array_equal(fleet.pose[1], env.fleet_state().pose)
+
+
+def test_perceived_states_are_every_episode_perceived_state_as_copies():
+    fleet = BatchedFleet("multi_obstacle_disturbed", 3)
+    fleet.reset(seeds=4)
+    fleet.step(np.zeros((3, fleet.n_auvs, 6)))
+    states = fleet.perceived_states()
+    for e in range(3):
+        one = fleet.perceived_state(e)
+        for got, want in zip(states, one, strict=True):
+            np.testing.assert_array_equal(np.asarray(got)[e], want)
+    before = fleet.perceived_pose.copy()
+    states.pose[:] = 0.0
+    np.testing.assert_array_equal(fleet.perceived_pose, before)

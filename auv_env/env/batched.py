@@ -331,23 +331,17 @@ class BatchedFleet:
 
     def perceived_states(self) -> FleetState:
         """Every episode's state as its last observation perceived it: one ``FleetState`` of ``(E,
-        ...)`` arrays (read-only views, valid until the next step or reset)."""
+        ...)`` arrays (copies: editing them cannot reach the batch)."""
         noisy = self.scenario.disturbance.noisy
-        arrays = (
-            self.t,
-            self.perceived_pose if noisy else self.pose,
-            self.perceived_twist if noisy else self.twist,
-            self.obstacle_center,
-            self.obstacle_velocity,
-            self.obstacle_radius,
-            self.current,
+        return FleetState(
+            self.t.copy(),
+            (self.perceived_pose if noisy else self.pose).copy(),
+            (self.perceived_twist if noisy else self.twist).copy(),
+            self.obstacle_center.copy(),
+            self.obstacle_velocity.copy(),
+            self.obstacle_radius.copy(),
+            self.current.copy(),
         )
-        views = []
-        for a in arrays:
-            v = a.view()
-            v.setflags(write=False)
-            views.append(v)
-        return FleetState(*views)
 
     # ---- stepping ----------------------------------------------------------------------------------
     def _observe(self, idx: np.ndarray | None = None):
