@@ -124,7 +124,8 @@ class FleetObservation:
 
 
 class ObservationArrays(NamedTuple):
-    """An :class:`ObservationContext` as the compiled observation reads it."""
+    """An :class:`ObservationContext` as the compiled observation reads it: flat, since numba's
+    parallel loops (``prange``) cannot take a tuple nested in a tuple (the context's ``layout``)."""
 
     slots: np.ndarray
     slots_inv: np.ndarray
