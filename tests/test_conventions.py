@@ -23,10 +23,16 @@ def zero(env):
 def test_pettingzoo_max_cycles_test():
     # The checker resets unseeded and acts at random, and assumes every agent lives max_cycles steps. On
     # the default random_field, random full thrust hits a sphere within 3 steps in about 3% of draws
-    # (spawns are 1.5 m from a surface), so the checker runs on the obstacle-free formation scenario.
+    # (spawns are 1.5 m from a surface), and on the formation scenario AUVs 2 and 3 (safety spheres
+    # 0.81 m apart) collide within 4 steps at the default 30 m/s^2 in 13 of 300 seeded draws. So the
+    # checker runs on the obstacle-free formation scenario with 1% of the default action scale: at
+    # most 0.3 m/s^2, 2.4 cm in its 4 steps, so no draw can end an episode early.
+    scale = 0.01 * auv_formation_v1.parallel_env(scenario="formation").action_scale
     module = types.SimpleNamespace(
-        parallel_env=functools.partial(auv_formation_v1.parallel_env, scenario="formation"),
-        env=functools.partial(auv_formation_v1.env, scenario="formation"),
+        parallel_env=functools.partial(
+            auv_formation_v1.parallel_env, scenario="formation", action_scale=scale
+        ),
+        env=functools.partial(auv_formation_v1.env, scenario="formation", action_scale=scale),
     )
     max_cycles_test(module)
 
