@@ -20,11 +20,14 @@ from auv_env.world.obstacles import clearance as _clearance
 __all__ = [
     "SETTLING_TIME",
     "chattering",
+    "charged_errors",
     "clearances",
     "control_effort",
+    "episode_metrics",
     "formation_error",
     "inertial_velocity",
     "pairs",
+    "rms_formation_error",
     "rollout_metrics",
     "time_to_formation",
     "velocity_consensus_error",
@@ -174,6 +177,58 @@ def control_effort(t, wrench, max_torque=None, max_force=None) -> dict:
         saturated |= (np.abs(w[..., 3:]) >= np.asarray(max_force) * (1 - 1e-12)).any(-1)
     out["saturated_fraction"] = float(saturated.mean()) if saturated.size else 0.0
     return out
+
+
+def charged_errors(t, error, dt: float, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, error)`` sampled every ``dt`` up to ``horizon`` (s): an episode that ended early (a collision,
+    a divergence) keeps its last error for every sample it did not fly. A failure is charged, never
+    dropped: it cannot score better than holding the error it ended with."""
+    t = np.asarray(t, dtype=np.float64)
+    error = np.asarray(error, dtype=np.float64)
+    missing = int(round((horizon - t[-1]) / dt))
+    if missing <= 0:
+        return t, error
+    tail = t[-1] + dt * np.arange(1, missing + 1)
+    return np.concatenate([t, tail]), np.concatenate([error, np.full(missing, error[-1])])
+
+
+def rms_formation_error(t, error) -> float:
+    """RMS of the formation error over the samples from :data:`SETTLING_TIME` on (``nan`` if none)."""
+    late = np.asarray(t) >= SETTLING_TIME - 1e-9
+    return float(np.sqrt(np.mean(np.asarray(error)[late] ** 2))) if late.any() else float("nan")
+
+
+def episode_metrics(t, error, force, clearance, collided: bool, dt: float, horizon: float) -> dict:
+    """The evaluation's per-episode figures, failures charged (:func:`charged_errors`).
+
+    Args:
+        t: ``(T,)`` sample times (s) from the reset on, one per control step.
+        error: ``(T,)`` formation error (:func:`formation_error`) at those times.
+        force: ``(T - 1, N, 3)`` the force each AUV applied over each step (N).
+        clearance: ``(T,)`` the fleet's smallest 3D clearance to an obstacle (m).
+        collided: whether an AUV collided. dt: control step (s). horizon: the episode's duration (s).
+
+    Returns ``rms_formation_error`` (:func:`rms_formation_error` of the charged series),
+    ``time_to_formation`` (:func:`time_to_formation` of it at :data:`FORMATION_TOLERANCE`, the horizon
+    when it never settles), ``effort`` (the force's squared integral summed over the AUVs, kN^2 s, as
+    :func:`control_effort`: what was flown), ``min_clearance``, ``collisions`` (1 or 0) and ``failed``
+    (1 if the episode ended before the horizon).
+    """
+    t = np.asarray(t, dtype=np.float64)
+    failed = t[-1] < horizon - dt / 2
+    t_full, e_full = charged_errors(t, error, dt, horizon)
+    settled = time_to_formation(t_full, e_full)
+    force = np.asarray(force, dtype=np.float64)
+    wrench = np.zeros((len(t),) + force.shape[1:-1] + (6,))  # the last sample's wrench is never applied
+    wrench[:-1, ..., 3:] = force
+    return {
+        "rms_formation_error": rms_formation_error(t_full, e_full),
+        "time_to_formation": float(horizon) if math.isnan(settled) else settled,
+        "effort": control_effort(t, wrench)["force_squared_integral"] / 1e6,
+        "min_clearance": float(np.min(clearance)),
+        "collisions": float(bool(collided)),
+        "failed": float(failed),
+    }
 
 
 def chattering(active) -> np.ndarray:

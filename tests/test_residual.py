@@ -193,7 +193,7 @@ def test_evaluation_is_deterministic_and_writes_its_table(tmp_path):
         assert ra.keys() == rb.keys()
         assert all(ra[k] == rb[k] or (ra[k] != ra[k] and rb[k] != rb[k]) for k in ra)
     ref, zero = a
-    assert ref["success"] == 1.0 and ref["rms_formation_error"] < zero["rms_formation_error"]
+    assert ref["failed"] == 0.0 and ref["rms_formation_error"] < zero["rms_formation_error"]
     written = write_table(a, tmp_path)
     assert all(p.exists() for p in written)
     assert "formation_disturbed" in (tmp_path / "evaluation.md").read_text()

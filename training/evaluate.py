@@ -1,57 +1,66 @@
 """Evaluation: policies x scenarios x held-out seeds -> a table with 95% confidence intervals.
 
-Policies: ``reference`` (the paper's controller), ``residual:PATH`` (reference + a trained residual),
-``ppo:PATH`` (plain PPO), ``zero`` (no action). Every episode runs through ``auv_formation_v1`` from
-``reset(seed=s)``; a policy acts on what the env's observation shows (the reference on the perceived
-state). Per episode:
+Policies: ``reference`` (the paper's controller), ``filtered`` (the reference on the
+:class:`~baselines.state_filter.KalmanStateFilter` estimate), ``residual:PATH`` (a base policy + a
+trained residual), ``ppo:PATH`` (plain PPO), ``zero`` (no action). Every episode runs through
+``auv_formation_v1`` from ``reset(seed=s)``; a policy acts on what the env's observation shows (the
+scripted ones on the perceived state), through the same :class:`~training.residual.ResidualAdapter`
+that trained it. The per-episode figures are :func:`auv_env.metrics.episode_metrics`'s, with failures
+charged (an episode that ends early holds its last formation error to the horizon): ``rms_formation_error``,
+``time_to_formation`` (s; the horizon if it never settles), ``effort`` (kN^2 s), ``min_clearance`` (m),
+``collisions`` and ``failed`` (0 or 1).
 
-* ``success``: reached the duration with no collision and a final formation error below 0.5;
-* ``rms_formation_error``: RMS of the formation error (design section 10) from t = 10 s on;
-* ``time_to_formation``: first time after which the formation error stays below 0.5 (s; NaN if never);
-* ``min_clearance``: smallest 3D clearance to any obstacle (m);
-* ``collisions``: 1 if the episode ended in a collision;
-* ``effort``: mean of ``|u|^2`` over the episode, in kN^2 (the applied force).
-
-The table gives the mean over seeds and the half-width of its 95% t-interval.
+The table gives the mean over seeds and the half-width of its 95% t-interval; ``training.study`` gives
+the interquartile means with bootstrap intervals over training and test seeds.
 """
 
 from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 import auv_env
 from auv_env.io import atomic_file, write_text
-from auv_env.metrics import SETTLING_TIME, time_to_formation
-from baselines import ConsensusGyroPolicy
+from auv_env.metrics import SETTLING_TIME, episode_metrics
+from auv_env.world.state import FleetState
+from training.residual import History, ResidualAdapter, ResidualSpec
 
 __all__ = ["EvalPolicy", "evaluate", "load_policies", "load_policy", "run_episode", "write_table"]
 
-SUCCESS_TOLERANCE = 0.5
-METRICS = ("success", "rms_formation_error", "time_to_formation", "min_clearance", "collisions", "effort")
+METRICS = ("rms_formation_error", "time_to_formation", "effort", "min_clearance", "collisions", "failed")
+SCRIPTED = {"reference": ResidualSpec(base="reference"), "filtered": ResidualSpec(base="filtered")}
 
 
 @dataclass
 class EvalPolicy:
-    """A policy for evaluation: ``kind`` in reference / residual / ppo / zero, and a loaded SB3 model."""
+    """A policy for evaluation: ``kind`` in reference / filtered / residual / ppo / zero, an SB3 model
+    for the learned ones, and the :class:`ResidualSpec` its input and output follow."""
 
     name: str
     kind: str
     model: object = None
-    beta: float = 0.5
+    spec: ResidualSpec = field(default_factory=ResidualSpec)
+
+    @property
+    def beta(self) -> float:
+        return self.spec.beta
 
 
 def load_policy(spec: str) -> EvalPolicy:
-    """``reference``, ``zero``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``."""
-    if spec in ("reference", "zero"):
+    """``reference``, ``filtered``, ``zero``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``."""
+    if spec in SCRIPTED:
+        return EvalPolicy(spec, spec, spec=SCRIPTED[spec])
+    if spec == "zero":
         return EvalPolicy(spec, spec)
     kind, _, path = spec.partition(":")
     if kind not in ("residual", "ppo") or not path:
-        raise ValueError(f"unknown policy {spec!r}; expected reference, zero, residual:PATH or ppo:PATH")
+        raise ValueError(
+            f"unknown policy {spec!r}; expected reference, filtered, zero, residual:PATH or ppo:PATH"
+        )
     from stable_baselines3 import PPO
 
     path = Path(path)
@@ -73,8 +82,13 @@ def load_policy(spec: str) -> EvalPolicy:
         raise ValueError(f"{path} was trained with mode = {mode!r}: evaluate it as {want}:{path}")
     if kind == "residual" and "beta" not in meta:
         raise ValueError(f"{path}: its metadata gives no beta (the residual's scale)")
-    beta = float(meta.get("beta", 1.0))
-    return EvalPolicy(f"{kind}:{path.stem}", kind, PPO.load(path, device="cpu"), beta)
+    return EvalPolicy(
+        f"{kind}:{path.stem}", kind, PPO.load(path, device="cpu"), ResidualSpec.from_metadata(meta)
+    )
+
+
+def _batch_of_one(state: FleetState) -> FleetState:
+    return FleetState(np.array([state.t]), *(np.asarray(a)[None] for a in state[1:]))
 
 
 def run_episode(policy: EvalPolicy, scenario: str, seed: int) -> dict:
@@ -83,54 +97,42 @@ def run_episode(policy: EvalPolicy, scenario: str, seed: int) -> dict:
     obs, infos = env.reset(seed=seed)
     agents = env.possible_agents
     scale = env.action_scale
-    reference = ConsensusGyroPolicy(env.scenario) if policy.kind in ("reference", "residual") else None
+    adapter = None if policy.kind == "zero" else ResidualAdapter(policy.spec, env.scenario, scale)
     if policy.model is not None:
-        size = env.observation_space(agents[0]).shape[0] + (6 if policy.kind == "residual" else 0)
+        size = (env.observation_space(agents[0]).shape[0] + adapter.base_size) * policy.spec.history
         if policy.model.observation_space.shape != (size,):
             raise ValueError(
                 f"{policy.name} takes observations of {policy.model.observation_space.shape[0]} entries, but "
                 f"{scenario!r} gives {size}: it was trained on another fleet or obstacle count"
             )
-    t, error, clearance, force2 = [], [], [], []
+    memory = None if adapter is None else adapter.initial_memory(1)
+    history = History(policy.spec.history)
+    first = infos[agents[0]]
+    t, error, clearance, force = [first["t"]], [first["formation_error"]], [first["min_clearance"]], []
     collided = False
     while env.agents:
-        if policy.kind == "zero":
+        if adapter is None:
             action = np.zeros((len(agents), 6))
         else:
-            base = np.zeros((len(agents), 6))
-            if reference is not None:
-                base = np.clip(reference(env.perceived_state()) / scale, -1, 1)
-            if policy.kind == "reference":
-                action = base
-            else:
-                o = np.stack([obs[a] for a in agents])
-                if policy.kind == "residual":
-                    o = np.concatenate([o, base.astype(np.float32)], axis=1)
-                residual, _ = policy.model.predict(o, deterministic=True)
-                action = (
-                    np.clip(base + policy.beta * residual, -1, 1) if policy.kind == "residual" else residual
-                )
+            base, memory = adapter.base_actions(_batch_of_one(env.perceived_state()), memory)
+            base = base[0]
+            residual = np.zeros((len(agents), 6))
+            if policy.model is not None:
+                frames = adapter.frames(np.stack([obs[a] for a in agents]), base)
+                x = history.start(frames) if history.frames is None else history.push(frames)
+                residual, _ = policy.model.predict(x, deterministic=True)
+            action = adapter.applied(base, residual)
         obs, _, terms, truncs, infos = env.step(
             {a: np.asarray(action[i], dtype=np.float64) for i, a in enumerate(agents)}
         )
         info = infos[agents[0]]
-        applied = np.clip(action, -1, 1) * scale
+        force.append(np.clip(action, -1, 1)[:, 3:] * scale[3:])
         t.append(info["t"])
         error.append(info["formation_error"])
         clearance.append(info["min_clearance"])
-        force2.append(float((applied[:, 3:] ** 2).sum(axis=1).mean()))
         collided |= any(infos[a]["collision"] for a in agents)
-    t, error = np.array(t), np.array(error)
-    late = t >= SETTLING_TIME
-    finished = not any(terms.values())
-    return {
-        "success": float(finished and not collided and error[-1] < SUCCESS_TOLERANCE),
-        "rms_formation_error": float(np.sqrt(np.mean(error[late] ** 2))) if late.any() else float("nan"),
-        "time_to_formation": time_to_formation(t, error, SUCCESS_TOLERANCE),
-        "min_clearance": float(np.min(clearance)),
-        "collisions": float(collided),
-        "effort": float(np.mean(force2) / 1e6),
-    }
+    dt = env.scenario.control_dt
+    return episode_metrics(t, error, np.array(force), clearance, collided, dt, env.max_cycles * dt)
 
 
 def _interval(values: np.ndarray) -> tuple[float, float]:
@@ -274,8 +276,8 @@ def write_table(rows: list[dict], out: str | Path) -> list[Path]:
         writer.writeheader()
         writer.writerows(rows)
     header = (
-        "| scenario | policy | success | RMS formation error | time to formation (s) | min clearance (m) | "
-        "collisions | effort (kN^2) |"
+        "| scenario | policy | RMS formation error | time to formation (s) | effort (kN^2 s) | "
+        "min clearance (m) | collisions | failed |"
     )
     lines = [header, "|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:

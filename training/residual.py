@@ -1,11 +1,25 @@
 """Residual RL on top of the paper's controller (after Silver et al. 2018, "Residual policy learning").
 
-``ResidualVecEnv`` wraps :class:`~training.vec_env.AUVFormationVecEnv`. Every step, the reference
-policy (:class:`~baselines.ConsensusGyroPolicy`, batched over the episodes, each on what it perceives)
-proposes a normalised base action ``b`` for every AUV; the learner's action is a residual ``r`` and the
-applied action is ``clip(b + beta * r, -1, 1)``. The learner only ever sees and stores ``r``: its
-observation is the AUV's observation with ``b`` appended (6 more entries). With ``r = 0`` the fleet
-flies exactly the reference policy (tested against ``auv_env.simulate``).
+``ResidualVecEnv`` wraps :class:`~training.vec_env.AUVFormationVecEnv`. Every step, a base policy (the
+reference :class:`~baselines.ConsensusGyroPolicy`, or it behind the :class:`~baselines.state_filter.
+KalmanStateFilter`; batched over the episodes, each on what it perceives) proposes a normalised action
+``b`` for every AUV; the learner's action is a residual ``r`` in ``[-1, 1]^6`` and the applied action is
+``clip(b + delta(r), -1, 1)``. The learner only ever sees and stores ``r``. With ``r = 0`` the fleet
+flies exactly the base policy (tested against ``auv_env.simulate``).
+
+How a model reads and acts is a :class:`ResidualSpec`, stored with the model, and
+:class:`ResidualAdapter` applies it; training and evaluation go through the same adapter:
+
+* ``units = "normalised"``: ``delta = beta r`` in the env's normalised action (a fraction of the
+  vehicle's wrench limit); the base enters the observation as ``b``.
+* ``units = "acceleration"``: ``delta = M (beta r) / scale``, a body acceleration of at most ``beta``
+  (rad/s^2 and m/s^2) through the controller's generalised inertia ``M``; the base enters the
+  observation as the acceleration ``M^-1 (b scale)`` it asks for. Both sides are in physical units, so
+  one model serves vehicles with and without thrust limits (whose normalised scales differ 20-30x).
+* ``history = k``: the model sees its last ``k`` frames (observation and base), the newest first; an
+  episode's first frame fills the stack. Lets a memoryless network average noise over time.
+* ``obs_mean`` / ``obs_std``: a fixed per-entry normalisation of a frame, measured once on the base
+  policy's own rollouts before training (:meth:`ResidualVecEnv.calibrate`).
 
 ``plain=True`` drops the base (applied action ``= r``, no ``b`` in the observation) so the same command
 line trains plain PPO for comparison.
@@ -13,22 +27,179 @@ line trains plain PPO for comparison.
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass, replace
+
 import gymnasium
 import numpy as np
 
 from baselines import ConsensusGyroPolicy, ControllerMemory
+from baselines.state_filter import FilteredPolicy, FilterMemory, KalmanStateFilter
 from training.vec_env import AUVFormationVecEnv, InProcessVecEnv
 
-__all__ = ["ResidualVecEnv"]
+__all__ = ["BASES", "UNITS", "History", "ResidualAdapter", "ResidualSpec", "ResidualVecEnv"]
+
+UNITS = ("normalised", "acceleration")
+BASES = ("reference", "filtered")
+#: a normalised frame entry is clipped to this many standard deviations
+CLIP_SIGMAS = 10.0
+
+
+@dataclass(frozen=True)
+class ResidualSpec:
+    """How a model's input is built and its output applied (stored in the model's metadata)."""
+
+    beta: float = 0.5
+    units: str = "normalised"
+    base: str = "reference"
+    history: int = 1
+    plain: bool = False
+    obs_mean: tuple | None = None
+    obs_std: tuple | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.beta, (int, float)) and np.isfinite(self.beta) and self.beta > 0):
+            raise ValueError(f"beta must be a positive number, got {self.beta!r}")
+        if self.units not in UNITS:
+            raise ValueError(f"units must be one of {UNITS}, got {self.units!r}")
+        if self.base not in BASES:
+            raise ValueError(f"base must be one of {BASES}, got {self.base!r}")
+        if not (isinstance(self.history, int) and not isinstance(self.history, bool) and self.history >= 1):
+            raise ValueError(f"history must be an integer >= 1, got {self.history!r}")
+        if (self.obs_mean is None) != (self.obs_std is None):
+            raise ValueError("obs_mean and obs_std come together")
+
+    def to_metadata(self) -> dict:
+        out = asdict(self)
+        for k in ("obs_mean", "obs_std"):
+            out[k] = None if out[k] is None else [float(v) for v in out[k]]
+        return out
+
+    @classmethod
+    def from_metadata(cls, meta: dict) -> ResidualSpec:
+        """The spec of a model's metadata; models from before 0.5 carry only ``mode`` and ``beta``."""
+        stored = meta.get("residual")
+        if stored is None:
+            return cls(beta=float(meta.get("beta", 1.0)), plain=meta.get("mode") == "plain")
+        stored = dict(stored)
+        for k in ("obs_mean", "obs_std"):
+            stored[k] = None if stored.get(k) is None else tuple(stored[k])
+        return cls(**stored)
+
+
+class History:
+    """The last ``k`` frames of ``rows`` environments, newest first, flattened: ``(rows, k * F)``."""
+
+    def __init__(self, k: int) -> None:
+        self.k = int(k)
+        self.frames: np.ndarray | None = None
+
+    def start(self, frames: np.ndarray) -> np.ndarray:
+        """Every row starts: its first frame fills the stack."""
+        self.frames = np.repeat(frames[:, None], self.k, axis=1)
+        return self.stacked()
+
+    def push(self, frames: np.ndarray) -> np.ndarray:
+        self.frames = np.concatenate([frames[:, None], self.frames[:, :-1]], axis=1)
+        return self.stacked()
+
+    def peek(self, rows, frames: np.ndarray) -> np.ndarray:
+        """What pushing ``frames`` onto ``rows`` would give, without pushing (a terminal observation)."""
+        return np.concatenate([frames[:, None], self.frames[rows, :-1]], axis=1).reshape(len(rows), -1)
+
+    def restart(self, rows, frames: np.ndarray) -> None:
+        """``rows`` start again from ``frames``."""
+        self.frames[rows] = frames[:, None]
+
+    def stacked(self) -> np.ndarray:
+        return self.frames.reshape(self.frames.shape[0], -1).copy()
+
+
+class ResidualAdapter:
+    """A :class:`ResidualSpec` bound to a scenario and the env's action scale.
+
+    Frames, actions and base memories are arrays over rows: ``(E, N, ...)`` for the batch, ``E = 1`` in
+    evaluation, so the two share every line.
+    """
+
+    def __init__(self, spec: ResidualSpec, scenario, action_scale: np.ndarray) -> None:
+        self.spec = spec
+        self.scenario = scenario
+        self.scale = np.asarray(action_scale, dtype=np.float64)
+        model = scenario.controller_model  # what the controller believes; a residual knows no better
+        self._inertia = np.asarray(model.generalised_inertia, dtype=np.float64)
+        self._inertia_inv = np.asarray(model.generalised_inertia_inv, dtype=np.float64)
+        self.n = scenario.n_auvs
+        if spec.plain:
+            self.policy = None
+        else:
+            reference = ConsensusGyroPolicy(scenario)
+            self.policy = (
+                reference
+                if spec.base == "reference"
+                else FilteredPolicy(reference, KalmanStateFilter.for_scenario(scenario))
+            )
+
+    # ---- the base policy --------------------------------------------------------------------------
+    def initial_memory(self, episodes: int):
+        controller = ControllerMemory.initial(self.n, episodes)
+        if self.spec.base == "filtered":
+            return controller, FilterMemory.initial((episodes, self.n))
+        return controller
+
+    def restarted(self, memory, episodes):
+        if self.spec.base == "filtered":
+            return memory[0].restarted(episodes), memory[1].restarted(episodes)
+        return memory.restarted(episodes)
+
+    def memory_rows(self, memory, episodes):
+        if self.spec.base == "filtered":
+            return ControllerMemory(*(a[episodes] for a in memory[0])), FilterMemory(
+                *(a[episodes] for a in memory[1])
+            )
+        return ControllerMemory(*(a[episodes] for a in memory))
+
+    def base_actions(self, states, memory):
+        """``(normalised base action (E, N, 6), next memory)`` from perceived ``states`` (``(E, ...)``)."""
+        if self.policy is None:
+            return np.zeros(states.twist.shape[:2] + (6,)), memory
+        wrench, memory = self.policy.act_batch(states, memory)
+        return np.clip(wrench / self.scale, -1.0, 1.0), memory
+
+    # ---- the model's input and output -------------------------------------------------------------
+    @property
+    def base_size(self) -> int:
+        return 0 if self.spec.plain else 6
+
+    def frames(self, obs: np.ndarray, base: np.ndarray) -> np.ndarray:
+        """One frame per row from observations ``(..., d)`` and normalised bases ``(..., 6)``: float32."""
+        if self.spec.plain:
+            frame = np.asarray(obs, dtype=np.float64)
+        else:
+            shown = base if self.spec.units == "normalised" else (base * self.scale) @ self._inertia_inv.T
+            frame = np.concatenate([obs, shown], axis=-1)
+        if self.spec.obs_mean is not None:
+            mean, std = np.asarray(self.spec.obs_mean), np.asarray(self.spec.obs_std)
+            frame = np.clip((frame - mean) / std, -CLIP_SIGMAS, CLIP_SIGMAS)
+        return frame.astype(np.float32)
+
+    def applied(self, base: np.ndarray, residual: np.ndarray) -> np.ndarray:
+        """The normalised action the env applies for a base and the model's residual (both ``(..., 6)``)."""
+        r = np.clip(residual, -1.0, 1.0)
+        if self.spec.plain:
+            return r
+        if self.spec.units == "normalised":
+            delta = self.spec.beta * r
+        else:
+            delta = ((self.spec.beta * r) @ self._inertia.T) / self.scale
+        return np.clip(base + delta, -1.0, 1.0)
 
 
 class ResidualVecEnv(InProcessVecEnv):
-    """``n_episodes * N`` AUV environments acting ``clip(base + beta * residual)``.
+    """``n_episodes * N`` AUV environments acting ``clip(base + delta(residual))``.
 
     Args:
         scenario, n_episodes, **kwargs: as for :class:`AUVFormationVecEnv`.
-        beta: scale of the residual (0 < beta); 1 lets the residual span the whole action range.
-        plain: no base policy (plain RL on the same environments).
+        spec: the :class:`ResidualSpec` (``beta`` and ``plain`` build one for the default spec).
     """
 
     def __init__(
@@ -38,25 +209,33 @@ class ResidualVecEnv(InProcessVecEnv):
         *,
         beta: float = 0.5,
         plain: bool = False,
+        spec: ResidualSpec | None = None,
         **kwargs,
     ) -> None:
-        if not (isinstance(beta, (int, float)) and np.isfinite(beta) and beta > 0):
-            raise ValueError(f"beta must be a positive number, got {beta!r}")
+        spec = ResidualSpec(beta=beta, plain=plain) if spec is None else spec
         self.inner = AUVFormationVecEnv(scenario, n_episodes, **kwargs)
-        self.beta = float(beta)
-        self.plain = bool(plain)
-        space = self.inner.observation_space
-        extra = 0 if plain else 6
-        obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (space.shape[0] + extra,), np.float32)
-        self.render_mode = None
-        super().__init__(self.inner.num_envs, obs_space, self.inner.action_space)
         fleet = self.inner.fleet
-        # one controller for every episode (they share the scenario's settings), its memory batched
-        self._policy = None if plain else ConsensusGyroPolicy(fleet.scenario)
-        self._memory = ControllerMemory.initial(fleet.n_auvs, fleet.n_episodes)
-        self._scale = fleet.action_scale
+        self.adapter = ResidualAdapter(spec, fleet.scenario, fleet.action_scale)
+        self.render_mode = None
+        frame = self.inner.observation_space.shape[0] + self.adapter.base_size
+        obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (frame * spec.history,), np.float32)
+        super().__init__(self.inner.num_envs, obs_space, self.inner.action_space)
+        self._memory = self.adapter.initial_memory(fleet.n_episodes)
         self._base = np.zeros((fleet.n_episodes, fleet.n_auvs, 6))
+        self._history = History(spec.history)
         self._residual: np.ndarray | None = None
+
+    @property
+    def residual_spec(self) -> ResidualSpec:
+        return self.adapter.spec
+
+    @property
+    def beta(self) -> float:
+        return self.residual_spec.beta
+
+    @property
+    def plain(self) -> bool:
+        return self.residual_spec.plain
 
     @property
     def fleet(self):
@@ -68,31 +247,55 @@ class ResidualVecEnv(InProcessVecEnv):
         return self.inner.last_step
 
     def _base_actions(self) -> None:
-        """The reference policy's normalised actions for every episode, from what each perceives: one
-        batched call that advances every episode's controller memory."""
-        if self.plain:
-            return
-        wrench, self._memory = self._policy.act_batch(self.fleet.perceived_states(), self._memory)
-        self._base = self._normalised(wrench)
+        """The base policy's normalised actions for every episode, from what each perceives: one
+        batched call that advances every episode's memory."""
+        self._base, self._memory = self.adapter.base_actions(self.fleet.perceived_states(), self._memory)
 
-    def _normalised(self, wrench: np.ndarray) -> np.ndarray:
-        """A wrench ``(N, 6)`` as the env's normalised action, clipped to [-1, 1]."""
-        return np.clip(wrench / self._scale, -1.0, 1.0)
-
-    def _with_base(self, obs: np.ndarray) -> np.ndarray:
-        if self.plain:
-            return obs
-        return np.concatenate([obs, self._base.reshape(self.num_envs, 6).astype(np.float32)], axis=1)
+    def _frames(self, obs: np.ndarray) -> np.ndarray:
+        return self.adapter.frames(obs, self._base.reshape(self.num_envs, 6))
 
     def reset(self):
         obs = self.inner.reset()
-        self._memory = ControllerMemory.initial(self.fleet.n_auvs, self.fleet.n_episodes)
+        self._memory = self.adapter.initial_memory(self.fleet.n_episodes)
         self._base_actions()
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return self._with_base(obs)
+        return self._history.start(self._frames(obs))
 
     def seed(self, seed=None):
         return self.inner.seed(seed)
+
+    def calibrate(self, steps: int) -> ResidualSpec:
+        """Normalise frames by their per-entry mean and standard deviation over ``steps`` steps of the
+        base policy (:meth:`base_frames`); returns the spec, which this env now uses (the next
+        ``reset()`` starts training afresh)."""
+        return self.normalise_with(self.base_frames(steps))
+
+    def base_frames(self, steps: int) -> np.ndarray:
+        """The raw frames ``((steps + 1) * num_envs, F)`` of ``steps`` steps of the base policy (zero
+        residual) from a reset."""
+        if self.residual_spec.obs_mean is not None:
+            raise RuntimeError("calibration on an env that already normalises")
+        if not (isinstance(steps, int) and steps >= 1):
+            raise ValueError(f"calibration steps must be an integer >= 1, got {steps!r}")
+        frames = [self.reset()[:, : self._frame_size]]
+        zero = np.zeros((self.num_envs, 6), dtype=np.float32)
+        for _ in range(steps):
+            self.step_async(zero)
+            frames.append(self.step_wait()[0][:, : self._frame_size])
+        return np.concatenate(frames).astype(np.float64)
+
+    def normalise_with(self, frames: np.ndarray) -> ResidualSpec:
+        """Use the normalisation of raw ``frames``: a constant entry (a flag never set) keeps scale 1."""
+        std = frames.std(axis=0)
+        std = np.where(std > 1e-6, std, 1.0)
+        self.adapter.spec = replace(
+            self.residual_spec, obs_mean=tuple(frames.mean(axis=0)), obs_std=tuple(std)
+        )
+        return self.residual_spec
+
+    @property
+    def _frame_size(self) -> int:
+        return self.observation_space.shape[0] // self.residual_spec.history
 
     def step_async(self, actions) -> None:
         a = np.asarray(actions)
@@ -106,28 +309,27 @@ class ResidualVecEnv(InProcessVecEnv):
     def step_wait(self):
         if self._residual is None:
             raise RuntimeError("step_wait() without step_async(): call step_async(actions) first")
-        residual = np.clip(self._residual.reshape(self._base.shape), -1.0, 1.0)
+        applied = self.adapter.applied(self._base, self._residual.reshape(self._base.shape))
         self._residual = None
-        applied = residual if self.plain else np.clip(self._base + self.beta * residual, -1.0, 1.0)
         self.inner.step_async(applied.reshape(self.num_envs, 6))
         obs, rewards, dones, infos = self.inner.step_wait()
         n = self.fleet.n_auvs
-        if not self.plain:
-            final = self.inner.last_step.final_perceived
-            if len(final):
-                # PPO bootstraps truncated episodes from the terminal observation: its base is the
-                # controller's action for the final state, asked without advancing its twins
-                ended = final.episodes
-                rows = ControllerMemory(*(a[ended] for a in self._memory))
-                base = self._normalised(self._policy.act_batch(final.batch(), rows)[0]).astype(np.float32)
-                for j, e in enumerate(ended):
-                    for i in range(n):
-                        info = infos[e * n + i]
-                        info["terminal_observation"] = np.concatenate(
-                            [info["terminal_observation"], base[j, i]]
-                        )
-                self._memory = self._memory.restarted(
-                    ended
-                )  # the episodes restarted: so do their controllers
-            self._base_actions()
-        return self._with_base(obs), rewards, dones, infos
+        final = self.inner.last_step.final_perceived
+        ended = final.episodes if len(final) else np.zeros(0, dtype=np.int64)
+        rows = (ended[:, None] * n + np.arange(n)).reshape(-1)
+        if len(ended):
+            # PPO bootstraps truncated episodes from the terminal observation: its base is the base
+            # policy's action for the final state, asked without advancing its memory
+            base = self.adapter.base_actions(final.batch(), self.adapter.memory_rows(self._memory, ended))[0]
+            terminal = np.stack([infos[r]["terminal_observation"] for r in rows])
+            stacked = self._history.peek(rows, self.adapter.frames(terminal, base.reshape(-1, 6)))
+            for k, r in enumerate(rows):
+                infos[r]["terminal_observation"] = stacked[k]
+            self._memory = self.adapter.restarted(self._memory, ended)  # the episodes restarted
+        self._base_actions()
+        frames = self._frames(obs)
+        out = self._history.push(frames)
+        if len(ended):
+            self._history.restart(rows, frames[rows])
+            out[rows] = self._history.stacked()[rows]
+        return out, rewards, dones, infos

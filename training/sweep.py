@@ -63,7 +63,7 @@ RESOURCES = {"cpus_per_trial": 1, "max_concurrent": 0, "max_failures": 1}
 #: Keys a sweep sets itself in every trial's training config.
 OWNED = ("name", "out", "seed")
 #: Whether a larger value of an evaluation metric is better (chooses the best seed).
-HIGHER_IS_BETTER = {"success": True, "min_clearance": True}
+HIGHER_IS_BETTER = {"min_clearance": True}
 SWEEP_FILE = "sweep.json"
 
 

@@ -8,10 +8,16 @@
     n_episodes = 16              # parallel episodes (x N AUVs environments)
     total_timesteps = 1_000_000  # AUV-environment steps
     seed = 0
-    beta = 0.5                   # residual scale
+    beta = 0.5                   # residual scale (a fraction of the limits, or rad/s^2 and m/s^2)
+    units = "normalised"         # or "acceleration": the residual as a body acceleration (transfers)
+    base = "reference"           # or "filtered": the reference on the Kalman filter's estimate
+    history = 1                  # frames (observation + base) the policy sees, newest first
+    calibrate = 0                # steps of the base policy that fix the observation normalisation (0: none)
     out = "runs/train"           # models, checkpoints, TensorBoard logs
     checkpoint_every = 200_000   # timesteps between checkpoints (0: none)
     [random_field]               # generator arguments, with a generated scenario (random_field...)
+    [[mix]]                      # more scenarios trained at once (domain randomisation), each with
+                                 # scenario, n_episodes and optionally [mix.random_field]
     [ppo]                        # PPO arguments: learning_rate, n_steps, batch_size, n_epochs, gamma, ...
     [policy]                     # net_arch = [64, 64], log_std_init = -2.5
 
@@ -24,6 +30,7 @@ from __future__ import annotations
 import json
 import re
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -42,9 +49,14 @@ DEFAULTS = {
     "total_timesteps": 1_000_000,
     "seed": 0,
     "beta": 0.5,
+    "units": "normalised",
+    "base": "reference",
+    "history": 1,
+    "calibrate": 0,
     "out": "runs/train",
     "checkpoint_every": 200_000,
     "random_field": {},
+    "mix": [],
     "ppo": {
         "learning_rate": 3e-4,
         "n_steps": 128,
@@ -89,6 +101,16 @@ CHECKS = {
     "beta": ("a number > 0", lambda v: _real(v) and v > 0),
     "out": ("a directory path", lambda v: isinstance(v, str) and v != ""),
     "checkpoint_every": ("an integer >= 0 (0: no checkpoints)", lambda v: _integer(v) and v >= 0),
+    "units": ("'normalised' or 'acceleration'", lambda v: v in ("normalised", "acceleration")),
+    "base": ("'reference' or 'filtered'", lambda v: v in ("reference", "filtered")),
+    "history": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
+    "calibrate": ("an integer >= 0 (0: no normalisation)", lambda v: _integer(v) and v >= 0),
+}
+#: The keys of a ``[[mix]]`` entry.
+MIX_KEYS = {
+    "scenario": ("a scenario name or a .toml path", lambda v: isinstance(v, str) and v != ""),
+    "n_episodes": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
+    "random_field": ("a table of generator arguments", lambda v: isinstance(v, dict)),
 }
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 
@@ -115,31 +137,57 @@ def _validate(config: dict) -> None:
         )
     if not _real(policy["log_std_init"]):
         raise ValueError(f"policy.log_std_init: expected a finite number, got {policy['log_std_init']!r}")
+    if not isinstance(config["mix"], list):
+        raise ValueError("mix: expected a list of tables ([[mix]] entries)")
+    for k, part in enumerate(config["mix"]):
+        if not isinstance(part, dict) or "scenario" not in part:
+            raise ValueError(f"mix[{k}]: expected a table with at least a scenario")
+        check_values(part, MIX_KEYS, f"mix[{k}].", unknown="not a key of a mix entry")
 
 
-def make_venv(config: dict):
-    """The training VecEnv of a config (wrapped in ``VecMonitor`` for episode statistics)."""
+def make_venv(config: dict, *, calibrate: bool = True):
+    """The training VecEnv of a config (wrapped in ``VecMonitor`` for episode statistics): one
+    :class:`~training.residual.ResidualVecEnv`, or a :class:`~training.mixed.MixedVecEnv` of it and the
+    ``[[mix]]`` parts; with ``calibrate`` and ``calibrate > 0`` its observation normalisation is
+    measured on the base policy first (a resumed run restores it instead)."""
     from stable_baselines3.common.vec_env import VecMonitor
 
+    from training.mixed import MixedVecEnv
+    from training.residual import ResidualSpec
+
+    spec = ResidualSpec(
+        beta=float(config["beta"]),
+        units=config["units"],
+        base=config["base"],
+        history=int(config["history"]),
+        plain=config["mode"] == "plain",
+    )
+    main = {"scenario": config["scenario"], "n_episodes": config["n_episodes"],
+            "random_field": config["random_field"]}  # fmt: skip
+    parts = [
+        _part(p, spec, "" if k == 0 else f"mix[{k - 1}]: ") for k, p in enumerate([main, *config["mix"]])
+    ]
+    venv = parts[0] if len(parts) == 1 else MixedVecEnv(parts)
+    venv.seed(config["seed"])
+    if calibrate and config["calibrate"]:
+        venv.calibrate(int(config["calibrate"]))
+        venv.seed(config["seed"])  # training starts from the same episodes with or without calibration
+    return VecMonitor(venv)
+
+
+def _part(part: dict, spec, where: str):
     from auv_env.world.registry import is_generated
     from training.residual import ResidualVecEnv
 
-    generated = is_generated(config["scenario"])
-    if config["random_field"] and not generated:
+    generated = is_generated(part["scenario"])
+    field = part.get("random_field") or {}
+    if field and not generated:
         raise ValueError(
-            f"[random_field] arguments need a generated scenario, not {config['scenario']!r} "
+            f"{where}[random_field] arguments need a generated scenario, not {part['scenario']!r} "
             "(random_field or random_field_disturbed)"
         )
-    kwargs = {"random_field": config["random_field"]} if generated else {}
-    venv = ResidualVecEnv(
-        config["scenario"],
-        config["n_episodes"],
-        beta=config["beta"],
-        plain=config["mode"] == "plain",
-        **kwargs,
-    )
-    venv.seed(config["seed"])
-    return VecMonitor(venv)
+    kwargs = {"random_field": field} if generated else {}
+    return ResidualVecEnv(part["scenario"], part["n_episodes"], spec=spec, **kwargs)
 
 
 def make_model(config: dict, venv, tensorboard_log: str | None = None):
@@ -273,12 +321,13 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
     from training.checkpoint import latest_checkpoint, read_metadata, read_state, restore_training_state
 
     resume = config is None
+    started = time.perf_counter()
     if resume:
         model_path, state_path = latest_checkpoint(out / "checkpoints", name)
         config = read_metadata(model_path)["config"]
         config["out"] = str(out)
         _validate(config)
-        venv = make_venv(config)
+        venv = make_venv(config, calibrate=False)  # the checkpoint's env carries its normalisation
         model = PPO.load(model_path, env=venv, device="cpu", tensorboard_log=str(out / "tensorboard"))
         restore_training_state(model, venv, read_state(state_path))
     else:
@@ -286,6 +335,9 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
         model = make_model(config, venv, tensorboard_log=str(out / "tensorboard"))
     total = int(config["total_timesteps"])
     checkpointer = _checkpointer(config, out, threads)
+    checkpointer._started = started
+    if resume:  # the wall time before the interruption counts too
+        checkpointer.earlier_seconds = float(read_metadata(model_path).get("train_seconds", 0.0))
     callbacks = [checkpointer, _env_metrics(), *extra]
     if progress:
         callbacks.insert(0, _progress_bar(total))
@@ -370,6 +422,8 @@ class _CheckpointerMixin:
         self.every = int(config["checkpoint_every"])
         self.stop_requested = False
         self._last = None
+        self.earlier_seconds = 0.0
+        self._started = time.perf_counter()
 
     def request_stop(self, signum, frame) -> None:
         import signal
@@ -398,6 +452,12 @@ class _CheckpointerMixin:
             k: self.config[k] for k in ("mode", "scenario", "beta", "n_episodes", "total_timesteps", "seed")
         }
         meta.update(threads=self.threads, timesteps=int(self.model.num_timesteps), complete=complete)
+        # wall time from building the env (with its calibration) on, over every session of the run
+        seconds = self.earlier_seconds + time.perf_counter() - self._started
+        meta.update(
+            train_seconds=round(seconds, 1), timesteps_per_second=round(self.model.num_timesteps / seconds)
+        )
+        meta["residual"] = self.model.get_env().venv.residual_spec.to_metadata()
         meta["torch_cpu"] = _torch_cpu()  # torch's kernels, so its round-off, depend on the instruction set
         meta["config"] = self.config
         return meta
@@ -418,7 +478,7 @@ class _CheckpointerMixin:
         path = self.out / f"{self.config['name']}.zip"
         meta = self.metadata(complete)
         save_model(model, path, meta)
-        flat = {k: v for k, v in meta.items() if k != "config"}  # a human-readable copy beside it
+        flat = {k: v for k, v in meta.items() if k not in ("config", "residual")}  # a readable copy beside it
         write_text(path.with_suffix(".toml"), "".join(f"{k} = {_toml(v)}\n" for k, v in flat.items()))
         return path
 
