@@ -218,3 +218,119 @@ def test_the_shipped_models_load_are_small_and_evaluate_deterministically():
     assert a["rms_formation_error"] != reference["rms_formation_error"]  # the residual acts
     plain = load_policy(f"ppo:{models / 'plain.zip'}")
     assert plain.kind == "ppo" and run_episode(plain, "moving_obstacle_disturbed", 1000) != a
+
+
+# ---- the residual's spec: base, units, history, gate, normalisation ----------------------------------
+def test_a_zero_residual_on_the_filtered_base_flies_the_filtered_reference():
+    from baselines import ConsensusGyroPolicy
+    from baselines.state_filter import FilteredPolicy, KalmanStateFilter
+    from training.residual import ResidualSpec, ResidualVecEnv
+
+    venv = ResidualVecEnv("formation_disturbed", 1, spec=ResidualSpec(base="filtered", history=3))
+    venv.seed(4)
+    obs = venv.reset()
+    scn = venv.fleet.scenario
+    mirror = FilteredPolicy(ConsensusGyroPolicy(scn), KalmanStateFilter.for_scenario(scn))
+    scale = venv.fleet.action_scale
+    frame = venv.fleet.layout.size + 6
+    assert obs.shape == (3, 3 * frame)
+    for step in range(20):
+        base = np.clip(mirror(venv.fleet.perceived_state(0)) / scale, -1, 1)
+        np.testing.assert_allclose(obs[:, frame - 6 : frame], base.astype(np.float32), atol=1e-6)
+        if step == 0:  # the first frame fills the history
+            assert np.array_equal(obs[:, :frame], obs[:, frame : 2 * frame])
+        newest = obs[:, :frame].copy()
+        obs, _, _, _ = venv.step(np.zeros((3, 6), np.float32))
+        assert np.array_equal(obs[:, frame : 2 * frame], newest)  # the history shifts by one frame
+
+
+def test_an_acceleration_residual_is_the_same_physical_correction_on_any_vehicle():
+    from training.residual import ResidualAdapter, ResidualSpec
+
+    spec = ResidualSpec(beta=0.2, units="acceleration")
+    r = np.linspace(-1, 1, 18).reshape(3, 6)
+    for name in ("multi_obstacle", "multi_obstacle_disturbed"):  # unlimited (30 m/s^2 scale) and limited
+        scn = load_scenario(name)
+        env = auv_env.parallel_env(name)
+        adapter = ResidualAdapter(spec, scn, env.action_scale)
+        wrench = (adapter.applied(np.zeros((3, 6)), r) - 0.0) * env.action_scale
+        accel = wrench @ np.linalg.inv(scn.controller_model.generalised_inertia).T
+        np.testing.assert_allclose(accel, 0.2 * r, atol=1e-9)  # beta r in rad/s^2 and m/s^2, clipped never
+        base = np.full((3, 6), 0.1)
+        shown = adapter.frames(np.zeros((3, 4)), base)[:, 4:]  # the base as the acceleration it asks for
+        np.testing.assert_allclose(
+            shown, (base * env.action_scale) @ scn.controller_model.generalised_inertia_inv.T, rtol=1e-6
+        )
+
+
+def test_the_obstacle_gate_leaves_open_water_to_the_base_exactly():
+    from training.residual import ResidualSpec, ResidualVecEnv
+
+    spec = ResidualSpec(gate="obstacles")
+    with_gate = ResidualVecEnv("formation_disturbed", 1, spec=spec)  # no obstacles anywhere
+    without = ResidualVecEnv("formation_disturbed", 1)
+    for v in (with_gate, without):
+        v.seed(5)
+        v.reset()
+    loud = np.full((3, 6), 0.9, np.float32)
+    for _ in range(10):
+        a, _, _, _ = with_gate.step(loud)
+        b, _, _, _ = without.step(np.zeros((3, 6), np.float32))
+    assert np.array_equal(with_gate.fleet.pose, without.fleet.pose)
+    assert np.all(a[:, -1] == 0.0)  # the gate, shown to the policy
+    near = ResidualVecEnv("moving_obstacle", 1, spec=spec)  # its sphere is sensed from 5.4 s to 45 s
+    near.seed(0)
+    near.reset()
+    gates = []
+    for _ in range(499):
+        near.step(np.zeros((3, 6), np.float32))
+        gates.append(near._gate[0].copy())
+    gates = np.array(gates)
+    assert gates.any() and not gates.all() and np.all(gates == gates[:, :1])  # the fleet gates as one
+
+
+def test_calibration_normalises_frames_and_is_stored_with_the_model(tmp_path):
+    from training.checkpoint import read_metadata
+    from training.evaluate import load_policy
+    from training.residual import ResidualSpec
+    from training.train import load_config, make_venv, train
+
+    overrides = {
+        "scenario": "random_field_disturbed", "n_episodes": 2, "total_timesteps": 512, "out": str(tmp_path),
+        "checkpoint_every": 0, "calibrate": 20, "history": 2, "units": "acceleration", "base": "filtered",
+        "gate": "obstacles", "ppo": {"n_steps": 64, "batch_size": 192},
+        "mix": [{"scenario": "random_field", "n_episodes": 1}],
+    }  # fmt: skip
+    config = load_config(overrides=overrides)
+    venv = make_venv(config)
+    spec = venv.venv.residual_spec
+    assert spec.obs_mean is not None and len(spec.obs_std) == venv.observation_space.shape[0] // 2
+    frames = venv.reset()[:, : len(spec.obs_std)]
+    assert np.abs(frames).max() <= 10.0
+    path = train(config, progress=False)
+    meta = read_metadata(path)
+    stored = ResidualSpec.from_metadata(meta)
+    assert stored == spec  # the same measured normalisation, the same settings
+    assert meta["train_seconds"] > 0 and meta["timesteps_per_second"] > 0
+    policy = load_policy(f"residual:{path}")
+    assert policy.spec == spec
+    bad_values = [
+        (dict(units="newtons"), "units"),
+        (dict(history=0), "history"),
+        (dict(gate="x"), "gate"),
+        (dict(mix=[{"n_episodes": 2}]), "mix"),
+        (dict(residual_weight=-1), "residual_weight"),
+    ]
+    for bad, match in bad_values:
+        with pytest.raises(ValueError, match=match):
+            load_config(overrides={**overrides, **bad})
+
+
+def test_mixed_parts_must_agree_on_the_observation():
+    from training.mixed import MixedVecEnv
+    from training.residual import ResidualVecEnv
+
+    with pytest.raises(ValueError, match="observes"):
+        MixedVecEnv(
+            [ResidualVecEnv("multi_obstacle", 1), ResidualVecEnv("formation", 1, n_obstacle_observations=1)]
+        )

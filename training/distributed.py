@@ -126,22 +126,23 @@ def worker_threads(cpus: int):
             os.environ[ENV_VAR] = before
 
 
-def _episode_chunk(items: list[tuple[str, str, int]]) -> list[dict]:
-    """A task's episodes ``(policy spec, scenario, seed)``, each as the serial evaluation runs it."""
+def _episode_chunk(items: list[tuple]) -> list[dict]:
+    """A task's episodes ``(policy spec, scenario, seed[, random_field])``, each as the serial
+    evaluation runs it."""
     from training.evaluate import load_policy, run_episode
 
     policies: dict = {}
     out = []
     with worker_threads(1):
-        for spec, scenario, seed in items:
+        for spec, scenario, seed, *field in items:
             if spec not in policies:
                 policies[spec] = load_policy(spec)
-            out.append(run_episode(policies[spec], scenario, seed))
+            out.append(run_episode(policies[spec], scenario, seed, *field))
     return out
 
 
 def run_episodes(
-    episodes: list[tuple[str, str, int]],
+    episodes: list[tuple],
     workers: int = 0,
     address: str | None = None,
     progress: bool = True,

@@ -91,13 +91,14 @@ def _batch_of_one(state: FleetState) -> FleetState:
     return FleetState(np.array([state.t]), *(np.asarray(a)[None] for a in state[1:]))
 
 
-def run_episode(policy: EvalPolicy, scenario: str, seed: int) -> dict:
-    """One episode from ``reset(seed=seed)``; returns the per-episode metrics above."""
-    env = auv_env.parallel_env(scenario)
+def run_episode(policy: EvalPolicy, scenario: str, seed: int, random_field: dict | None = None) -> dict:
+    """One episode from ``reset(seed=seed)``; returns the per-episode metrics above. ``random_field``:
+    generator arguments of a generated scenario (the study's held-out layouts)."""
+    env = auv_env.parallel_env(scenario, **({"random_field": random_field} if random_field else {}))
     obs, infos = env.reset(seed=seed)
     agents = env.possible_agents
     scale = env.action_scale
-    adapter = None if policy.kind == "zero" else ResidualAdapter(policy.spec, env.scenario, scale)
+    adapter = None if policy.kind == "zero" else ResidualAdapter(policy.spec, env.scenario, scale, env.layout)
     if policy.model is not None:
         size = (env.observation_space(agents[0]).shape[0] + adapter.base_size) * policy.spec.history
         if policy.model.observation_space.shape != (size,):
@@ -114,14 +115,15 @@ def run_episode(policy: EvalPolicy, scenario: str, seed: int) -> dict:
         if adapter is None:
             action = np.zeros((len(agents), 6))
         else:
+            seen = np.stack([obs[a] for a in agents])
             base, memory = adapter.base_actions(_batch_of_one(env.perceived_state()), memory)
-            base = base[0]
+            base, gate = base[0], adapter.gate(memory, seen[None])[0]
             residual = np.zeros((len(agents), 6))
             if policy.model is not None:
-                frames = adapter.frames(np.stack([obs[a] for a in agents]), base)
+                frames = adapter.frames(seen, base, gate)
                 x = history.start(frames) if history.frames is None else history.push(frames)
                 residual, _ = policy.model.predict(x, deterministic=True)
-            action = adapter.applied(base, residual)
+            action = adapter.applied(base, residual, gate)
         obs, _, terms, truncs, infos = env.step(
             {a: np.asarray(action[i], dtype=np.float64) for i, a in enumerate(agents)}
         )

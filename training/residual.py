@@ -18,6 +18,12 @@ How a model reads and acts is a :class:`ResidualSpec`, stored with the model, an
   one model serves vehicles with and without thrust limits (whose normalised scales differ 20-30x).
 * ``history = k``: the model sees its last ``k`` frames (observation and base), the newest first; an
   episode's first frame fills the stack. Lets a memoryless network average noise over time.
+* ``gate``: where the residual may act; elsewhere the base acts alone, exactly. ``"none"``: everywhere;
+  ``"avoidance"``: on an AUV whose controller flies a virtual twin (from meeting an obstacle until the
+  twin retires); ``"obstacles"``: on every AUV of a fleet while any of its AUVs senses an obstacle (in
+  its observation's sensing range) or flies a twin. The frame then carries the gate (1 or 0) as one
+  more entry. Where the paper's law is right (open water, steady formation) a learned correction can
+  only do harm; measured in the README.
 * ``obs_mean`` / ``obs_std``: a fixed per-entry normalisation of a frame, measured once on the base
   policy's own rollouts before training (:meth:`ResidualVecEnv.calibrate`).
 
@@ -32,6 +38,7 @@ from dataclasses import asdict, dataclass, replace
 import gymnasium
 import numpy as np
 
+from auv_env.env.observation import unpack_observation
 from baselines import ConsensusGyroPolicy, ControllerMemory
 from baselines.state_filter import FilteredPolicy, FilterMemory, KalmanStateFilter
 from training.vec_env import AUVFormationVecEnv, InProcessVecEnv
@@ -40,6 +47,7 @@ __all__ = ["BASES", "UNITS", "History", "ResidualAdapter", "ResidualSpec", "Resi
 
 UNITS = ("normalised", "acceleration")
 BASES = ("reference", "filtered")
+GATES = ("none", "avoidance", "obstacles")
 #: a normalised frame entry is clipped to this many standard deviations
 CLIP_SIGMAS = 10.0
 
@@ -52,6 +60,7 @@ class ResidualSpec:
     units: str = "normalised"
     base: str = "reference"
     history: int = 1
+    gate: str = "none"
     plain: bool = False
     obs_mean: tuple | None = None
     obs_std: tuple | None = None
@@ -63,6 +72,8 @@ class ResidualSpec:
             raise ValueError(f"units must be one of {UNITS}, got {self.units!r}")
         if self.base not in BASES:
             raise ValueError(f"base must be one of {BASES}, got {self.base!r}")
+        if self.gate not in GATES:
+            raise ValueError(f"gate must be one of {GATES}, got {self.gate!r}")
         if not (isinstance(self.history, int) and not isinstance(self.history, bool) and self.history >= 1):
             raise ValueError(f"history must be an integer >= 1, got {self.history!r}")
         if (self.obs_mean is None) != (self.obs_std is None):
@@ -121,8 +132,11 @@ class ResidualAdapter:
     evaluation, so the two share every line.
     """
 
-    def __init__(self, spec: ResidualSpec, scenario, action_scale: np.ndarray) -> None:
+    def __init__(self, spec: ResidualSpec, scenario, action_scale: np.ndarray, layout=None) -> None:
+        if spec.gate == "obstacles" and layout is None:
+            raise ValueError("gate = 'obstacles' reads the observation: give its layout")
         self.spec = spec
+        self.layout = layout
         self.scenario = scenario
         self.scale = np.asarray(action_scale, dtype=np.float64)
         model = scenario.controller_model  # what the controller believes; a residual knows no better
@@ -165,26 +179,45 @@ class ResidualAdapter:
         wrench, memory = self.policy.act_batch(states, memory)
         return np.clip(wrench / self.scale, -1.0, 1.0), memory
 
+    def gate(self, memory, obs: np.ndarray) -> np.ndarray:
+        """``(E, N)``: 1 where the residual acts (see the module docstring), from the base's memory
+        after this step's action and the observations ``obs (E, N, d)``."""
+        controller = memory[0] if self.spec.base == "filtered" else memory
+        if self.spec.gate == "none" or self.policy is None:
+            return np.ones(controller.twin_active.shape)
+        twins = controller.twin_active
+        if self.spec.gate == "avoidance":
+            return twins.astype(np.float64)
+        sensed = unpack_observation(obs, self.layout)["obstacle_present"].any(axis=-1)
+        fleet = (sensed | twins).any(axis=-1, keepdims=True)
+        return np.broadcast_to(fleet, twins.shape).astype(np.float64)
+
     # ---- the model's input and output -------------------------------------------------------------
     @property
     def base_size(self) -> int:
-        return 0 if self.spec.plain else 6
+        """Entries a frame adds to the env's observation: the base (6) and the gate (1)."""
+        return 0 if self.spec.plain else 6 + (self.spec.gate != "none")
 
-    def frames(self, obs: np.ndarray, base: np.ndarray) -> np.ndarray:
-        """One frame per row from observations ``(..., d)`` and normalised bases ``(..., 6)``: float32."""
+    def frames(self, obs: np.ndarray, base: np.ndarray, gate: np.ndarray | None = None) -> np.ndarray:
+        """One frame per row from observations ``(..., d)``, normalised bases ``(..., 6)`` and, with a
+        gate, the gate ``(...)``: float32."""
         if self.spec.plain:
             frame = np.asarray(obs, dtype=np.float64)
         else:
             shown = base if self.spec.units == "normalised" else (base * self.scale) @ self._inertia_inv.T
-            frame = np.concatenate([obs, shown], axis=-1)
+            parts = [obs, shown] if self.spec.gate == "none" else [obs, shown, np.asarray(gate)[..., None]]
+            frame = np.concatenate(parts, axis=-1)
         if self.spec.obs_mean is not None:
             mean, std = np.asarray(self.spec.obs_mean), np.asarray(self.spec.obs_std)
             frame = np.clip((frame - mean) / std, -CLIP_SIGMAS, CLIP_SIGMAS)
         return frame.astype(np.float32)
 
-    def applied(self, base: np.ndarray, residual: np.ndarray) -> np.ndarray:
-        """The normalised action the env applies for a base and the model's residual (both ``(..., 6)``)."""
+    def applied(self, base: np.ndarray, residual: np.ndarray, gate: np.ndarray | None = None) -> np.ndarray:
+        """The normalised action the env applies for a base and the model's residual (both ``(..., 6)``),
+        the residual where ``gate (...)`` is 1 (everywhere without one)."""
         r = np.clip(residual, -1.0, 1.0)
+        if gate is not None and not self.spec.plain:
+            r = r * np.asarray(gate)[..., None]
         if self.spec.plain:
             return r
         if self.spec.units == "normalised":
@@ -200,6 +233,9 @@ class ResidualVecEnv(InProcessVecEnv):
     Args:
         scenario, n_episodes, **kwargs: as for :class:`AUVFormationVecEnv`.
         spec: the :class:`ResidualSpec` (``beta`` and ``plain`` build one for the default spec).
+        residual_weight: training only: every step also costs ``residual_weight * |r|^2 / 6`` (the
+            residual's own size, on top of the env's reward), so the learner leaves the base alone
+            where correcting it does not pay. 0 keeps the env's reward.
     """
 
     def __init__(
@@ -210,18 +246,23 @@ class ResidualVecEnv(InProcessVecEnv):
         beta: float = 0.5,
         plain: bool = False,
         spec: ResidualSpec | None = None,
+        residual_weight: float = 0.0,
         **kwargs,
     ) -> None:
         spec = ResidualSpec(beta=beta, plain=plain) if spec is None else spec
+        if not (isinstance(residual_weight, (int, float)) and 0 <= residual_weight < np.inf):
+            raise ValueError(f"residual_weight must be a finite number >= 0, got {residual_weight!r}")
+        self.residual_weight = float(residual_weight)
         self.inner = AUVFormationVecEnv(scenario, n_episodes, **kwargs)
         fleet = self.inner.fleet
-        self.adapter = ResidualAdapter(spec, fleet.scenario, fleet.action_scale)
+        self.adapter = ResidualAdapter(spec, fleet.scenario, fleet.action_scale, fleet.layout)
         self.render_mode = None
         frame = self.inner.observation_space.shape[0] + self.adapter.base_size
         obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (frame * spec.history,), np.float32)
         super().__init__(self.inner.num_envs, obs_space, self.inner.action_space)
         self._memory = self.adapter.initial_memory(fleet.n_episodes)
         self._base = np.zeros((fleet.n_episodes, fleet.n_auvs, 6))
+        self._gate = np.ones((fleet.n_episodes, fleet.n_auvs))
         self._history = History(spec.history)
         self._residual: np.ndarray | None = None
 
@@ -246,18 +287,19 @@ class ResidualVecEnv(InProcessVecEnv):
         """The batch's last :class:`~auv_env.env.batched.StepResult` (metrics for logging)."""
         return self.inner.last_step
 
-    def _base_actions(self) -> None:
+    def _base_actions(self, obs: np.ndarray) -> None:
         """The base policy's normalised actions for every episode, from what each perceives: one
-        batched call that advances every episode's memory."""
+        batched call that advances every episode's memory; and where the residual acts."""
         self._base, self._memory = self.adapter.base_actions(self.fleet.perceived_states(), self._memory)
+        self._gate = self.adapter.gate(self._memory, obs.reshape(self._base.shape[:2] + (-1,)))
 
     def _frames(self, obs: np.ndarray) -> np.ndarray:
-        return self.adapter.frames(obs, self._base.reshape(self.num_envs, 6))
+        return self.adapter.frames(obs, self._base.reshape(self.num_envs, 6), self._gate.reshape(-1))
 
     def reset(self):
         obs = self.inner.reset()
         self._memory = self.adapter.initial_memory(self.fleet.n_episodes)
-        self._base_actions()
+        self._base_actions(obs)
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self._history.start(self._frames(obs))
 
@@ -309,10 +351,13 @@ class ResidualVecEnv(InProcessVecEnv):
     def step_wait(self):
         if self._residual is None:
             raise RuntimeError("step_wait() without step_async(): call step_async(actions) first")
-        applied = self.adapter.applied(self._base, self._residual.reshape(self._base.shape))
+        applied = self.adapter.applied(self._base, self._residual.reshape(self._base.shape), self._gate)
+        size = (np.clip(self._residual, -1.0, 1.0) ** 2).mean(axis=1) * self._gate.reshape(-1)
         self._residual = None
         self.inner.step_async(applied.reshape(self.num_envs, 6))
         obs, rewards, dones, infos = self.inner.step_wait()
+        if self.residual_weight:
+            rewards = (rewards - self.residual_weight * size).astype(np.float32)
         n = self.fleet.n_auvs
         final = self.inner.last_step.final_perceived
         ended = final.episodes if len(final) else np.zeros(0, dtype=np.int64)
@@ -320,13 +365,17 @@ class ResidualVecEnv(InProcessVecEnv):
         if len(ended):
             # PPO bootstraps truncated episodes from the terminal observation: its base is the base
             # policy's action for the final state, asked without advancing its memory
-            base = self.adapter.base_actions(final.batch(), self.adapter.memory_rows(self._memory, ended))[0]
+            base, after = self.adapter.base_actions(
+                final.batch(), self.adapter.memory_rows(self._memory, ended)
+            )
             terminal = np.stack([infos[r]["terminal_observation"] for r in rows])
-            stacked = self._history.peek(rows, self.adapter.frames(terminal, base.reshape(-1, 6)))
+            gate = self.adapter.gate(after, terminal.reshape(base.shape[:2] + (-1,)))
+            frames = self.adapter.frames(terminal, base.reshape(-1, 6), gate.reshape(-1))
+            stacked = self._history.peek(rows, frames)
             for k, r in enumerate(rows):
                 infos[r]["terminal_observation"] = stacked[k]
             self._memory = self.adapter.restarted(self._memory, ended)  # the episodes restarted
-        self._base_actions()
+        self._base_actions(obs)
         frames = self._frames(obs)
         out = self._history.push(frames)
         if len(ended):

@@ -19,7 +19,11 @@ validation seeds, gathered into one table that names the best model of each conf
     [validation]                      # how a trial is scored, and so which seed is "best"
     scenarios = ["multi_obstacle_disturbed"]
     seeds = [5000, 5001, 5002, 5003]  # evaluation seeds (env.reset(seed=...))
-    metric = "rms_formation_error"    # any of training.evaluate.METRICS
+    metric = "rms_formation_error"    # any of training.evaluate.METRICS, or relative_rms_formation_error
+                                      # (the mean over scenarios of RMS / the reference's RMS)
+    select = "final"                  # or "checkpoint": every checkpoint and the final model are
+                                      # scored, the trial keeps the one with the fewest collisions, then
+                                      # the best metric
 
     [resources]
     cpus_per_trial = 1                # numba's and torch's threads in a trial, and Ray's CPU request
@@ -58,7 +62,10 @@ else:  # pragma: no cover
 __all__ = ["Sweep", "Trial", "load_sweep", "run_sweep", "run_trial"]
 
 KEYS = ("name", "base", "seeds", "out", "set", "grid", "configs", "validation", "resources")
-VALIDATION = {"scenarios": None, "seeds": None, "metric": "rms_formation_error"}
+VALIDATION = {"scenarios": None, "seeds": None, "metric": "rms_formation_error", "select": "final"}
+#: A metric of the sweep alone: per scenario, the trial's mean RMS formation error over the mean RMS of
+#: the reference policy on the same seeds; averaged over the scenarios (scales differ 100x between them).
+RELATIVE = "relative_rms_formation_error"
 RESOURCES = {"cpus_per_trial": 1, "max_concurrent": 0, "max_failures": 1}
 #: Keys a sweep sets itself in every trial's training config.
 OWNED = ("name", "out", "seed")
@@ -89,6 +96,7 @@ class Sweep:
     scenarios: list[str]
     validation_seeds: list[int]
     metric: str
+    select: str
     cpus_per_trial: int
     max_concurrent: int
     max_failures: int
@@ -102,6 +110,7 @@ class Sweep:
                 "scenarios": self.scenarios,
                 "seeds": self.validation_seeds,
                 "metric": self.metric,
+                "select": self.select,
             },
         }
 
@@ -217,8 +226,12 @@ def load_sweep(path: str | Path) -> Sweep:
     if not isinstance(scenarios, list) or not scenarios or not all(isinstance(s, str) for s in scenarios):
         raise ValueError(f"validation.scenarios: expected a non-empty list of scenarios, got {scenarios!r}")
     validation_seeds = _seed_list(validation["seeds"], "validation.seeds")
-    if validation["metric"] not in METRICS:
-        raise ValueError(f"validation.metric: expected one of {list(METRICS)}, got {validation['metric']!r}")
+    if validation["metric"] not in (*METRICS, RELATIVE):
+        raise ValueError(
+            f"validation.metric: expected one of {[*METRICS, RELATIVE]}, got {validation['metric']!r}"
+        )
+    if validation["select"] not in ("final", "checkpoint"):
+        raise ValueError(f"validation.select: expected 'final' or 'checkpoint', got {validation['select']!r}")
     resources = _table(raw, "resources", RESOURCES)
     for key, low in (("cpus_per_trial", 1), ("max_concurrent", 0), ("max_failures", 0)):
         if not (is_integer(resources[key]) and resources[key] >= low):
@@ -249,6 +262,7 @@ def load_sweep(path: str | Path) -> Sweep:
         scenarios=[absolute_scenario(s) for s in scenarios],
         validation_seeds=validation_seeds,
         metric=validation["metric"],
+        select=validation["select"],
         cpus_per_trial=int(resources["cpus_per_trial"]),
         max_concurrent=int(resources["max_concurrent"]),
         max_failures=int(resources["max_failures"]),
@@ -262,7 +276,7 @@ def run_trial(spec: dict) -> dict:
     """Train ``spec["config"]`` (or continue it from its checkpoint), evaluate the model on the
     validation seeds and write ``result.json``; a trial that already has one returns it."""
     from auv_env.io import write_json, write_text
-    from training.checkpoint import latest_checkpoint
+    from training.checkpoint import checkpoint_files, latest_checkpoint
     from training.distributed import worker_threads
     from training.evaluate import evaluate
     from training.train import train
@@ -285,22 +299,73 @@ def run_trial(spec: dict) -> dict:
             model = train(copy.deepcopy(config), progress=False, overwrite=True)
         trained = time.perf_counter() - start
         kind = "residual" if config["mode"] == "residual" else "ppo"
-        rows = evaluate([f"{kind}:{model}"], spec["scenarios"], spec["seeds"], progress=False)
+        candidates = [model]
+        if spec.get("select") == "checkpoint":
+            candidates = sorted(
+                (
+                    p
+                    for p in checkpoint_files(directory / "checkpoints", config["name"])
+                    if p.suffix == ".zip"
+                ),
+                key=_steps,
+            ) + [model]
+        reference = None
+        if spec["metric"] == RELATIVE:
+            reference = _by_scenario(
+                evaluate(["reference"], spec["scenarios"], spec["seeds"], progress=False)
+            )
+        scored = []
+        for candidate in candidates:
+            rows = evaluate([f"{kind}:{candidate}"], spec["scenarios"], spec["seeds"], progress=False)
+            validation = _by_scenario(rows)
+            if reference is not None:
+                for scenario, values in validation.items():
+                    values[RELATIVE] = (
+                        values["rms_formation_error"] / reference[scenario]["rms_formation_error"]
+                    )
+            collisions = sum(v["collisions"] for v in validation.values())
+            scored.append(
+                (
+                    collisions,
+                    _ranked(_mean(validation, spec["metric"]), spec["metric"]),
+                    candidate,
+                    validation,
+                )
+            )
+        collisions, _, chosen, validation = min(scored, key=lambda c: (c[0], c[1]))
     result = {
         "trial": spec["trial"],
         "status": "ok",
         "attempts": attempts,
         "node": _node(),
         "threads": threads,
-        "model": str(model),
+        "model": str(chosen),
+        "final_model": str(model),
         "train_seconds": trained,
         "timesteps_per_second": config["total_timesteps"] / trained,
-        "validation": {
-            r["scenario"]: {k: v for k, v in r.items() if k not in ("scenario", "policy")} for r in rows
-        },
+        "validation": validation,
+        "candidates": {str(c[2]): _mean(c[3], spec["metric"]) for c in scored},
     }
     write_json(done, result)
     return result
+
+
+def _by_scenario(rows: list[dict]) -> dict:
+    return {r["scenario"]: {k: v for k, v in r.items() if k not in ("scenario", "policy")} for r in rows}
+
+
+def _mean(validation: dict, metric: str) -> float:
+    values = [v[metric] for v in validation.values()]
+    return float(np.mean(values)) if values else math.nan
+
+
+def _ranked(value: float, metric: str) -> float:
+    """A value where lower is better."""
+    return -value if HIGHER_IS_BETTER.get(metric, False) else value
+
+
+def _steps(path: Path) -> int:
+    return int(path.stem.rsplit("_", 2)[-2])
 
 
 def _node() -> str:
@@ -324,8 +389,7 @@ def _trainable(params: dict) -> None:
 
 def _score(result: dict, metric: str) -> float:
     """The trial's validation value: the metric's mean over the validation scenarios."""
-    values = [v[metric] for v in result["validation"].values()]
-    return float(np.mean(values)) if values else math.nan
+    return _mean(result["validation"], metric)
 
 
 # ---- the sweep (runs on the driver) -------------------------------------------------------------
@@ -427,6 +491,7 @@ def _fit(sweep: Sweep, progress: bool) -> dict[str, str]:
             "scenarios": sweep.scenarios,
             "seeds": sweep.validation_seeds,
             "metric": sweep.metric,
+            "select": sweep.select,
             "cpus": sweep.cpus_per_trial,
         }
         for t in sweep.trials
@@ -495,7 +560,7 @@ def _rows(sweep: Sweep, errors: dict) -> list[dict]:
             row["timesteps_per_second"] = result["timesteps_per_second"]
         for scenario in sweep.scenarios:
             values = (result or {}).get("validation", {}).get(scenario, {})
-            for m in METRICS:
+            for m in (*METRICS, RELATIVE) if sweep.metric == RELATIVE else METRICS:
                 row[f"{Path(scenario).stem}:{m}"] = values.get(m, math.nan)
         rows.append(row)
     return rows

@@ -12,7 +12,9 @@
     units = "normalised"         # or "acceleration": the residual as a body acceleration (transfers)
     base = "reference"           # or "filtered": the reference on the Kalman filter's estimate
     history = 1                  # frames (observation + base) the policy sees, newest first
+    gate = "none"                # "avoidance" / "obstacles": where the residual acts (training/residual.py)
     calibrate = 0                # steps of the base policy that fix the observation normalisation (0: none)
+    residual_weight = 0.0        # a training cost on the residual's size, w |r|^2 / 6 per step
     out = "runs/train"           # models, checkpoints, TensorBoard logs
     checkpoint_every = 200_000   # timesteps between checkpoints (0: none)
     [random_field]               # generator arguments, with a generated scenario (random_field...)
@@ -52,7 +54,9 @@ DEFAULTS = {
     "units": "normalised",
     "base": "reference",
     "history": 1,
+    "gate": "none",
     "calibrate": 0,
+    "residual_weight": 0.0,
     "out": "runs/train",
     "checkpoint_every": 200_000,
     "random_field": {},
@@ -104,7 +108,9 @@ CHECKS = {
     "units": ("'normalised' or 'acceleration'", lambda v: v in ("normalised", "acceleration")),
     "base": ("'reference' or 'filtered'", lambda v: v in ("reference", "filtered")),
     "history": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
+    "gate": ("'none', 'avoidance' or 'obstacles'", lambda v: v in ("none", "avoidance", "obstacles")),
     "calibrate": ("an integer >= 0 (0: no normalisation)", lambda v: _integer(v) and v >= 0),
+    "residual_weight": ("a number >= 0", lambda v: _real(v) and v >= 0),
 }
 #: The keys of a ``[[mix]]`` entry.
 MIX_KEYS = {
@@ -160,12 +166,14 @@ def make_venv(config: dict, *, calibrate: bool = True):
         units=config["units"],
         base=config["base"],
         history=int(config["history"]),
+        gate=config["gate"],
         plain=config["mode"] == "plain",
     )
     main = {"scenario": config["scenario"], "n_episodes": config["n_episodes"],
             "random_field": config["random_field"]}  # fmt: skip
     parts = [
-        _part(p, spec, "" if k == 0 else f"mix[{k - 1}]: ") for k, p in enumerate([main, *config["mix"]])
+        _part(p, spec, config["residual_weight"], "" if k == 0 else f"mix[{k - 1}]: ")
+        for k, p in enumerate([main, *config["mix"]])
     ]
     venv = parts[0] if len(parts) == 1 else MixedVecEnv(parts)
     venv.seed(config["seed"])
@@ -175,7 +183,7 @@ def make_venv(config: dict, *, calibrate: bool = True):
     return VecMonitor(venv)
 
 
-def _part(part: dict, spec, where: str):
+def _part(part: dict, spec, weight: float, where: str):
     from auv_env.world.registry import is_generated
     from training.residual import ResidualVecEnv
 
@@ -187,7 +195,7 @@ def _part(part: dict, spec, where: str):
             "(random_field or random_field_disturbed)"
         )
     kwargs = {"random_field": field} if generated else {}
-    return ResidualVecEnv(part["scenario"], part["n_episodes"], spec=spec, **kwargs)
+    return ResidualVecEnv(part["scenario"], part["n_episodes"], spec=spec, residual_weight=weight, **kwargs)
 
 
 def make_model(config: dict, venv, tensorboard_log: str | None = None):

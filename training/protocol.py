@@ -1,0 +1,112 @@
+"""The evaluation protocol of the residual study: which seeds train, which choose, which test, and on
+what.
+
+* **Training seeds** (:data:`TRAINING_SEEDS`): every learned configuration is trained once per seed.
+  A run seeds its episodes with integers of its own (:func:`training_episode_seeds`), never one of the
+  validation or test seeds.
+* **Validation seeds** (:data:`VALIDATION_SEEDS`) choose: the configuration, the checkpoint, the
+  filter's noise model. Nothing in the final table is chosen on it.
+* **Test seeds** (:data:`TEST_SEEDS`) and the **held-out layouts** (:data:`HELD_OUT`, random fields drawn
+  from parameter ranges no training run ever sees) are used only for the final table.
+
+An evaluation scenario is a :class:`TestScenario`: a registered scenario, or a generated family with
+generator arguments, and the group it is reported in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = [
+    "HELD_OUT",
+    "SCENARIOS",
+    "TEST_SEEDS",
+    "TRAINING_SEEDS",
+    "VALIDATION_SEEDS",
+    "TestScenario",
+    "check_disjoint",
+    "training_episode_seeds",
+]
+
+TRAINING_SEEDS = (0, 1, 2, 3, 4)
+VALIDATION_SEEDS = tuple(range(5000, 5016))
+TEST_SEEDS = tuple(range(7100, 7120))
+
+
+@dataclass(frozen=True)
+class TestScenario:
+    """One row group of the final table.
+
+    Attributes:
+        name: the name shown in the table.
+        scenario: a registered scenario (``auv-env scenarios``).
+        group: ``"disturbed"`` (where the paper's assumptions break), ``"noise floor"``
+            (``formation_disturbed``), ``"undisturbed"`` (do no harm), ``"held-out disturbed"`` or
+            ``"held-out undisturbed"``.
+        random_field: generator arguments of a generated ``scenario`` (the held-out layouts).
+    """
+
+    name: str
+    scenario: str
+    group: str
+    random_field: dict = field(default_factory=dict)
+
+    def env_kwargs(self) -> dict:
+        return {"random_field": dict(self.random_field)} if self.random_field else {}
+
+
+#: Random fields from ranges no training config uses (training: 5 spheres of radius 1-2.5 m, 30% of them
+#: moving at up to 0.3 m/s): 7 spheres of 2.6-3.5 m, half of them moving at 0.3-0.5 m/s.
+HELD_OUT_FIELD = {
+    "n_obstacles": 7,
+    "radius_range": [2.6, 3.5],
+    "speed_range": [0.3, 0.5],
+    "moving_fraction": 0.5,
+}
+
+HELD_OUT = (
+    TestScenario("held_out_field_disturbed", "random_field_disturbed", "held-out disturbed", HELD_OUT_FIELD),
+    TestScenario("held_out_field", "random_field", "held-out undisturbed", HELD_OUT_FIELD),
+)
+
+SCENARIOS = (
+    TestScenario("multi_obstacle_disturbed", "multi_obstacle_disturbed", "disturbed"),
+    TestScenario("moving_obstacle_disturbed", "moving_obstacle_disturbed", "disturbed"),
+    TestScenario("random_field_disturbed", "random_field_disturbed", "disturbed"),
+    TestScenario("formation_disturbed", "formation_disturbed", "noise floor"),
+    TestScenario("formation", "formation", "undisturbed"),
+    TestScenario("multi_obstacle", "multi_obstacle", "undisturbed"),
+    TestScenario("moving_obstacle", "moving_obstacle", "undisturbed"),
+    TestScenario("random_field", "random_field", "undisturbed"),
+    *HELD_OUT,
+)
+
+
+def training_episode_seeds(config: dict) -> set[int]:
+    """Every integer a training run of ``config`` seeds an episode generator with: episode ``e`` of
+    part ``k`` (the main scenario, then the ``[[mix]]`` entries) gets ``seed + k * 100000 + e`` (see
+    :class:`~training.vec_env.AUVFormationVecEnv` and :mod:`training.mixed`). Restarted episodes go on
+    drawing from their own generator, so these are all of them."""
+    from training.mixed import PART_SEED_STRIDE
+
+    parts = [config["n_episodes"], *(p["n_episodes"] for p in config.get("mix", []))]
+    return {
+        int(config["seed"]) + k * PART_SEED_STRIDE + e for k, n in enumerate(parts) for e in range(int(n))
+    }
+
+
+def check_disjoint(configs: list[dict], validation=VALIDATION_SEEDS, test=TEST_SEEDS) -> None:
+    """Raise ``ValueError`` if a training run would draw an episode from a validation or test seed, or
+    the validation and test seeds overlap."""
+    overlap = set(validation) & set(test)
+    if overlap:
+        raise ValueError(f"validation and test seeds overlap: {sorted(overlap)}")
+    for config in configs:
+        used = training_episode_seeds(config)
+        for name, seeds in (("validation", validation), ("test", test)):
+            hit = used & set(seeds)
+            if hit:
+                raise ValueError(
+                    f"training run {config['name']!r} (seed {config['seed']}) seeds episodes with "
+                    f"{name} seeds {sorted(hit)[:5]}"
+                )
