@@ -169,6 +169,51 @@ def _cmd_sweep(args) -> int:
     return 1 if "failed" in statuses else 0
 
 
+def _cmd_study(args) -> int:
+    from training import study
+    from training.protocol import TEST_SEEDS, VALIDATION_SEEDS
+
+    if args.action == "ship":
+        shipped = study.ship(args.sweep, args.models)
+        print(f"shipped {len(shipped)} seeds to {args.models} ({Path(args.models) / 'selection.md'})")
+        return 0
+    if args.action == "select-filter":
+        if not 1 <= args.seeds <= len(VALIDATION_SEEDS):
+            raise ValueError(f"--seeds must be in [1, {len(VALIDATION_SEEDS)}], got {args.seeds}")
+        from auv_env.io import write_text
+
+        seeds = VALIDATION_SEEDS[: args.seeds]
+        text = study.filter_markdown(study.select_filter(seeds, progress=not args.quiet), seeds)
+        path = Path(args.out) / "filter_selection.md"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text(path, text)
+        print(text + f"wrote {path}")
+        return 0
+    if not 1 <= args.test_seeds <= len(TEST_SEEDS):
+        raise ValueError(f"--test-seeds must be in [1, {len(TEST_SEEDS)}], got {args.test_seeds}")
+    if args.workers < 0:
+        raise ValueError(f"--workers must be >= 0 (0 with no --address: serial), got {args.workers}")
+    known = {c.name: c for c in study.CONTENDERS}
+    unknown = sorted(set(args.contenders) - set(known))
+    if unknown:
+        raise ValueError(f"unknown contender(s) {unknown}; expected some of {sorted(known)}")
+    if "reference" not in args.contenders:
+        raise ValueError("the study compares against the reference: keep it among --contenders")
+    result = study.run_study(
+        args.out,
+        contenders=[known[c] for c in args.contenders],
+        test_seeds=TEST_SEEDS[: args.test_seeds],
+        episodes_csv=args.episodes,
+        workers=args.workers,
+        address=args.address,
+        progress=not args.quiet,
+    )
+    out = Path(args.out)
+    print((out / "targets.md").read_text())
+    print("wrote " + ", ".join(str(p) for p in [out / "table.md", out / "targets.md", *result["paths"]]))
+    return 0
+
+
 def _cmd_rllib(args) -> int:
     from training.rllib import load_config, require_rllib, train_rllib
 
@@ -333,6 +378,50 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)
+    p = sub.add_parser(
+        "study",
+        parents=[common],
+        formatter_class=_Help,
+        help="the residual study: every contender x test scenario x seed -> IQM table, targets, figures",
+    )
+    actions = p.add_subparsers(dest="action", metavar="ACTION")
+    p.set_defaults(func=_cmd_study, action="run")
+    run = actions.add_parser(
+        "run", parents=[common], formatter_class=_Help, help="run the study (the default)"
+    )
+    for q in (p, run):
+        q.add_argument("--out", default="docs/study", help="output directory")
+        q.add_argument("--test-seeds", type=int, default=20, help="use the first N of the 20 test seeds")
+        q.add_argument(
+            "--contenders",
+            nargs="+",
+            default=["reference", "filtered", "plain_field", "residual", "residual_robust"],
+            help="which contenders (training/study.py: CONTENDERS); the reference is required",
+        )
+        q.add_argument("--episodes", default=None, help="redo the tables and figures from this episodes.csv")
+        q.add_argument("--workers", type=int, default=0, help="spread the episodes over N Ray workers")
+        _add_address(q)
+        q.add_argument("--quiet", action="store_true", help="no progress bar")
+        q.set_defaults(func=_cmd_study, action="run")
+    q = actions.add_parser(
+        "ship",
+        parents=[common],
+        formatter_class=_Help,
+        help="copy a study sweep's chosen models (one per seed) into a models directory",
+    )
+    q.add_argument("sweep", help="the sweep's out directory (runs/study/NAME)")
+    q.add_argument("models", help="the models directory (training/models/NAME)")
+    q.set_defaults(func=_cmd_study, action="ship")
+    q = actions.add_parser(
+        "select-filter",
+        parents=[common],
+        formatter_class=_Help,
+        help="choose the Kalman filter's process noise on validation seeds",
+    )
+    q.add_argument("--seeds", type=int, default=8, help="the first N validation seeds")
+    q.add_argument("--out", default="docs/study", help="where filter_selection.md goes")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_cmd_study, action="select-filter")
     p = sub.add_parser(
         "rllib",
         parents=[common],

@@ -187,7 +187,7 @@ cli(
     "evaluate plain model as residual",
     "evaluate",
     "--policies",
-    f"residual:{ROOT / 'training/models/plain.zip'}",
+    f"residual:{ROOT / 'training/models/plain_field/seed0.zip'}",
     "--scenarios",
     "formation",
     "--seeds",

@@ -191,7 +191,7 @@ def test_models_carry_their_metadata_and_refuse_the_wrong_kind(tmp_path):
     from training.checkpoint import read_metadata
     from training.evaluate import load_policy
 
-    plain = ROOT / "training" / "models" / "plain.zip"
+    plain = ROOT / "training" / "models" / "plain_field" / "seed0.zip"
     with pytest.raises(ValueError, match="trained with mode = 'plain': evaluate it as ppo:"):
         load_policy(f"residual:{plain}")
     bare = tmp_path / "bare.zip"  # SB3's members only, no .toml beside: no silent default beta
@@ -201,7 +201,7 @@ def test_models_carry_their_metadata_and_refuse_the_wrong_kind(tmp_path):
                 dst.writestr(member, src.read(member))
     with pytest.raises(ValueError, match="carries no training metadata"):
         load_policy(f"ppo:{bare}")
-    assert read_metadata(ROOT / "training" / "models" / "residual.zip")["beta"] == 0.3
+    assert read_metadata(ROOT / "training" / "models" / "residual_robust" / "seed0.zip")["beta"] == 0.3
     broken = tmp_path / "broken.zip"
     broken.write_bytes(b"")  # what a kill during an in-place write used to leave
     with pytest.raises(ValueError, match="not a model file"):

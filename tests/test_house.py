@@ -167,7 +167,10 @@ def test_two_models_of_one_file_name_are_told_apart(tmp_path):
     for d in ("a", "b"):
         (tmp_path / d).mkdir()
         for suffix in (".zip", ".toml"):
-            shutil.copy(ROOT / "training" / "models" / f"plain{suffix}", tmp_path / d / f"plain{suffix}")
+            shutil.copy(
+                ROOT / "training" / "models" / "plain_field" / f"seed0{suffix}",
+                tmp_path / d / f"plain{suffix}",
+            )
     specs = [f"ppo:{tmp_path / 'a' / 'plain'}", f"ppo:{tmp_path / 'b' / 'plain.zip'}"]
     rows = evaluate(specs, ["multi_obstacle_disturbed"], [0], progress=False)
     assert [r["policy"] for r in rows] == [specs[0], specs[1].removesuffix(".zip")]

@@ -207,16 +207,17 @@ def test_the_shipped_models_load_are_small_and_evaluate_deterministically():
     from training.evaluate import load_policy, run_episode
 
     models = Path(__file__).resolve().parent.parent / "training" / "models"
-    for name in ("residual", "plain"):
-        assert (models / f"{name}.zip").stat().st_size < 1_000_000
-    residual = load_policy(f"residual:{models / 'residual'}")  # the .zip suffix is optional
-    assert residual.beta == 0.3 and residual.kind == "residual"
+    for name in ("residual", "residual_robust", "plain_field"):
+        shipped = sorted((models / name).glob("seed*.zip"))
+        assert len(shipped) == 5 and all(p.stat().st_size < 1_000_000 for p in shipped)
+    residual = load_policy(f"residual:{models / 'residual_robust' / 'seed0'}")  # the .zip suffix is optional
+    assert residual.beta == 0.3 and residual.kind == "residual" and residual.spec.gate == "obstacles"
     a = run_episode(residual, "moving_obstacle_disturbed", 1000)
     b = run_episode(residual, "moving_obstacle_disturbed", 1000)
     assert a == b and a["collisions"] == 0.0  # deterministic
     reference = run_episode(load_policy("reference"), "moving_obstacle_disturbed", 1000)
     assert a["rms_formation_error"] != reference["rms_formation_error"]  # the residual acts
-    plain = load_policy(f"ppo:{models / 'plain.zip'}")
+    plain = load_policy(f"ppo:{models / 'plain_field' / 'seed0.zip'}")
     assert plain.kind == "ppo" and run_episode(plain, "moving_obstacle_disturbed", 1000) != a
 
 

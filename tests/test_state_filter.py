@@ -118,3 +118,18 @@ def test_the_filtered_reference_beats_the_reference_on_the_noise_floor():
         for s in (5000, 5001)
     ]
     assert np.mean(fil) < 0.8 * np.mean(ref)
+
+
+def test_the_filters_defaults_are_the_validation_choice_on_record():
+    """docs/study/filter_selection.md (auv-env study select-filter) ranks the settings on validation
+    seeds; the defaults must be its first row, or the table is stale."""
+    import re
+    from pathlib import Path
+
+    from baselines import state_filter
+
+    table = (Path(__file__).resolve().parent.parent / "docs" / "study" / "filter_selection.md").read_text()
+    first = re.search(r"^\| ([0-9.e-]+) \| ([0-9.e-]+) \| [0-9.]+ \| \d+ \|$", table, re.M)
+    assert first is not None
+    assert float(first.group(1)) == state_filter.ACCELERATION_NOISE
+    assert float(first.group(2)) == state_filter.ANGULAR_ACCELERATION_NOISE

@@ -20,7 +20,7 @@ from training.sweep import load_sweep, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 RESIDUAL = ROOT / "training" / "configs" / "residual.toml"
-MODEL = ROOT / "training" / "models" / "residual.zip"
+MODEL = ROOT / "training" / "models" / "residual_robust" / "seed0.zip"
 
 TINY = f"""
 name = "tiny"
@@ -299,3 +299,28 @@ def test_the_shipped_sweep_config_loads():
     assert {t.config["beta"] for t in sweep.trials} == {0.15, 0.3}
     assert all(t.config["scenario"] == "multi_obstacle_disturbed" for t in sweep.trials)
     assert not set(sweep.validation_seeds) & {t.seed for t in sweep.trials}
+
+
+def test_a_trial_can_keep_its_best_checkpoint_on_validation(tmp_path):
+    """select = "checkpoint": every checkpoint and the final model are scored on the validation seeds;
+    the trial keeps the one with the fewest collisions, then the lowest error relative to the
+    reference's (computed against the reference on the same seeds)."""
+    from training.evaluate import evaluate
+    from training.sweep import RELATIVE, run_trial
+    from training.train import load_config
+
+    config = load_config(RESIDUAL, {"total_timesteps": 3072, "n_episodes": 2, "checkpoint_every": 1024,
+                                    "ppo": {"n_steps": 64, "batch_size": 128, "n_epochs": 1}, "name": "model",
+                                    "out": str(tmp_path / "trial")})  # fmt: skip
+    spec = {"trial": "t", "config": config, "scenarios": ["multi_obstacle_disturbed"], "seeds": [5000, 5001],
+            "metric": RELATIVE, "select": "checkpoint", "cpus": 1}  # fmt: skip
+    result = run_trial(spec)
+    candidates = result["candidates"]
+    assert len(candidates) == 3 and result["final_model"] in candidates  # 2 checkpoints + the final model
+    ranked = min(candidates, key=lambda c: (candidates[c]["collisions"], candidates[c]["score"]))
+    assert result["model"] == ranked
+    reference = evaluate(["reference"], spec["scenarios"], spec["seeds"], progress=False)[0]
+    chosen = evaluate([f"residual:{ranked}"], spec["scenarios"], spec["seeds"], progress=False)[0]
+    assert candidates[ranked]["score"] == pytest.approx(
+        chosen["rms_formation_error"] / reference["rms_formation_error"], rel=1e-12
+    )

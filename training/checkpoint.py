@@ -48,6 +48,25 @@ def save_model(model, path: str | Path, metadata: dict) -> Path:
     return Path(path)
 
 
+def write_summary(model_path: str | Path, metadata: dict) -> Path:
+    """A human-readable copy of a model's flat metadata beside it, ``NAME.toml`` (the config and the
+    residual spec stay inside the model)."""
+    from auv_env.io import write_text
+
+    path = Path(model_path).with_suffix(".toml")
+    flat = {k: v for k, v in metadata.items() if k not in ("config", "residual")}
+    write_text(path, "".join(f"{k} = {_toml(v)}\n" for k, v in flat.items()))
+    return path
+
+
+def _toml(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    return repr(value)
+
+
 def read_metadata(path: str | Path) -> dict | None:
     """The metadata inside a model, else its ``.toml`` beside it (models from before 0.3), else ``None``."""
     path = Path(path)

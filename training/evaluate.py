@@ -32,7 +32,22 @@ from training.residual import History, ResidualAdapter, ResidualSpec
 __all__ = ["EvalPolicy", "evaluate", "load_policies", "load_policy", "run_episode", "write_table"]
 
 METRICS = ("rms_formation_error", "time_to_formation", "effort", "min_clearance", "collisions", "failed")
-SCRIPTED = {"reference": ResidualSpec(base="reference"), "filtered": ResidualSpec(base="filtered")}
+
+
+def _scripted(name: str) -> ResidualSpec:
+    """The spec that flies a scripted policy: a zero residual on the reference or on the filter with
+    its validated defaults (read when asked for: ``study select-filter`` varies them)."""
+    if name == "reference":
+        return ResidualSpec(base="reference")
+    from baselines import state_filter
+
+    noise = state_filter.process_noise_defaults()
+    return ResidualSpec(
+        base="filtered", filter_noise=(noise["acceleration_noise"], noise["angular_acceleration_noise"])
+    )
+
+
+SCRIPTED = ("reference", "filtered")
 
 
 @dataclass
@@ -53,7 +68,7 @@ class EvalPolicy:
 def load_policy(spec: str) -> EvalPolicy:
     """``reference``, ``filtered``, ``zero``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``."""
     if spec in SCRIPTED:
-        return EvalPolicy(spec, spec, spec=SCRIPTED[spec])
+        return EvalPolicy(spec, spec, spec=_scripted(spec))
     if spec == "zero":
         return EvalPolicy(spec, spec)
     kind, _, path = spec.partition(":")

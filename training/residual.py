@@ -48,6 +48,10 @@ __all__ = ["BASES", "UNITS", "History", "ResidualAdapter", "ResidualSpec", "Resi
 UNITS = ("normalised", "acceleration")
 BASES = ("reference", "filtered")
 GATES = ("none", "avoidance", "obstacles")
+#: The process noise (m^2/s^3, rad^2/s^3) of a residual's filtered base unless its spec says otherwise:
+#: what the shipped residuals were trained with, from a first grid on formation_disturbed's validation
+#: seeds 5000-5003. The ``filtered`` baseline uses the validated defaults of ``baselines.state_filter``.
+RESIDUAL_FILTER_NOISE = (0.1, 1e-5)
 #: a normalised frame entry is clipped to this many standard deviations
 CLIP_SIGMAS = 10.0
 
@@ -61,6 +65,7 @@ class ResidualSpec:
     base: str = "reference"
     history: int = 1
     gate: str = "none"
+    filter_noise: tuple = RESIDUAL_FILTER_NOISE
     plain: bool = False
     obs_mean: tuple | None = None
     obs_std: tuple | None = None
@@ -76,6 +81,11 @@ class ResidualSpec:
             raise ValueError(f"gate must be one of {GATES}, got {self.gate!r}")
         if not (isinstance(self.history, int) and not isinstance(self.history, bool) and self.history >= 1):
             raise ValueError(f"history must be an integer >= 1, got {self.history!r}")
+        noise = self.filter_noise
+        if not (
+            len(noise) == 2 and all(isinstance(v, (int, float)) and np.isfinite(v) and v > 0 for v in noise)
+        ):
+            raise ValueError(f"filter_noise must be two positive numbers, got {noise!r}")
         if (self.obs_mean is None) != (self.obs_std is None):
             raise ValueError("obs_mean and obs_std come together")
 
@@ -83,6 +93,7 @@ class ResidualSpec:
         out = asdict(self)
         for k in ("obs_mean", "obs_std"):
             out[k] = None if out[k] is None else [float(v) for v in out[k]]
+        out["filter_noise"] = [float(v) for v in self.filter_noise]
         return out
 
     @classmethod
@@ -94,6 +105,7 @@ class ResidualSpec:
         stored = dict(stored)
         for k in ("obs_mean", "obs_std"):
             stored[k] = None if stored.get(k) is None else tuple(stored[k])
+        stored["filter_noise"] = tuple(stored.get("filter_noise", RESIDUAL_FILTER_NOISE))
         return cls(**stored)
 
 
@@ -148,10 +160,12 @@ class ResidualAdapter:
         else:
             reference = ConsensusGyroPolicy(scenario)
             self.policy = (
-                reference
-                if spec.base == "reference"
-                else FilteredPolicy(reference, KalmanStateFilter.for_scenario(scenario))
+                reference if spec.base == "reference" else FilteredPolicy(reference, self._filter(scenario))
             )
+
+    def _filter(self, scenario) -> KalmanStateFilter:
+        q, q_w = self.spec.filter_noise
+        return KalmanStateFilter.for_scenario(scenario, acceleration_noise=q, angular_acceleration_noise=q_w)
 
     # ---- the base policy --------------------------------------------------------------------------
     def initial_memory(self, episodes: int):

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,7 +90,7 @@ class Contender:
 CONTENDERS = (
     Contender("reference", "reference", label="the paper's controller"),
     Contender("filtered", "filtered", label="reference on the Kalman filter's estimate"),
-    Contender("plain_ppo", "ppo", MODELS / "plain", "plain PPO (no base policy)"),
+    Contender("plain_field", "ppo", MODELS / "plain_field", "plain PPO (no base policy)"),
     Contender("residual", "residual", MODELS / "residual", "residual, first design"),
     Contender("residual_robust", "residual", MODELS / "residual_robust", "residual, robust design"),
 )
@@ -172,9 +173,14 @@ def _stratified(scores: np.ndarray, statistic, reps: int, seed: int):
 
     point = statistic(scores.T.reshape(-1))
     result = stats.bootstrap(
-        samples, pooled, n_resamples=reps, method="percentile", confidence_level=0.95,
-        vectorized=True, rng=np.random.default_rng(seed),
-    )  # fmt: skip
+        samples,
+        pooled,
+        n_resamples=reps,
+        method="percentile",
+        confidence_level=0.95,
+        vectorized=True,
+        rng=np.random.default_rng(seed),
+    )
     return point, result.confidence_interval.low, result.confidence_interval.high
 
 
@@ -632,3 +638,133 @@ def _identity(contenders, scenarios, test_seeds) -> dict:
         "bootstrap": {"reps": REPS, "seed": BOOTSTRAP_SEED},
         "versions": {p: version(p) for p in ("auv-env", "scipy", "stable-baselines3", "torch", "numpy")},
     }
+
+
+# ---- shipping the models a sweep chose ----------------------------------------------------------
+
+
+def ship(sweep_out: str | Path, models: str | Path) -> list[dict]:
+    """Copy every seed's chosen model of a finished one-configuration study sweep to
+    ``models/seed{k}.zip`` (with its ``.toml`` summary) and write ``models/selection.json`` and
+    ``selection.md``: per seed, the validation figures of every candidate and the one kept, and the
+    training cost of the whole run (wall time, timesteps/s). A seed that did not finish is an error:
+    a shipped configuration has every seed or none."""
+    import shutil
+
+    from auv_env.io import write_json, write_text
+    from training.checkpoint import read_metadata, write_summary
+
+    sweep_out, models = Path(sweep_out), Path(models)
+    results = sweep_out / "results.csv"
+    if not results.is_file():
+        raise ValueError(f"{sweep_out}: no results.csv; run the sweep first (auv-env sweep --config ...)")
+    with open(results, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if len({r["configuration"] for r in rows}) != 1:
+        raise ValueError(f"{sweep_out} holds several configurations; a study sweep trains one")
+    unfinished = [r["trial"] for r in rows if r["status"] != "ok"]
+    if unfinished:
+        raise ValueError(f"{sweep_out}: trials {unfinished} did not finish; resume the sweep (--resume)")
+    models.mkdir(parents=True, exist_ok=True)
+    for old in models.glob("seed*.*"):
+        old.unlink()
+    shipped = []
+    for r in rows:
+        result = json.loads((sweep_out / "trials" / r["trial"] / "result.json").read_text())
+        chosen, final = Path(result["model"]), Path(result["final_model"])
+        meta, final_meta = read_metadata(chosen), read_metadata(final)
+        target = models / f"seed{int(r['seed'])}.zip"
+        shutil.copyfile(chosen, target)
+        write_summary(target, meta)
+        shipped.append(
+            {
+                "seed": int(r["seed"]),
+                "model": target.name,
+                "timesteps": int(meta["timesteps"]),
+                "run_timesteps": int(final_meta["timesteps"]),
+                "run_train_seconds": float(final_meta["train_seconds"]),
+                "run_timesteps_per_second": float(final_meta["timesteps_per_second"]),
+                "validation": result["validation"],
+                "candidates": {
+                    str(read_metadata(Path(c))["timesteps"]): v for c, v in result["candidates"].items()
+                },
+                "sha256": _sha256(target),
+            }
+        )
+    write_json(models / "selection.json", {"sweep": sweep_out.name, "seeds": shipped})
+    lines = [
+        "| seed | kept (timesteps) | each candidate (timesteps): validation collision rate summed over the "
+        "scenarios / error relative to the reference's | run: wall time, timesteps/s |",
+        "|---:|---:|---|---|",
+    ]
+    for s in shipped:
+        cands = ", ".join(f"{k}: {v['collisions']:g} / {v['score']:.3g}" for k, v in s["candidates"].items())
+        lines.append(
+            f"| {s['seed']} | {s['timesteps']:,} | {cands} | {s['run_train_seconds']:.0f} s, "
+            f"{s['run_timesteps_per_second']:,.0f} |"
+        )
+    write_text(models / "selection.md", "\n".join(lines) + "\n")
+    return shipped
+
+
+# ---- choosing the filter's noise model on validation seeds --------------------------------------
+
+FILTER_GRID = {"acceleration_noise": (0.01, 0.1, 1.0), "angular_acceleration_noise": (1e-6, 1e-5, 1e-4, 1e-3)}
+FILTER_SCENARIOS = ("formation_disturbed", "multi_obstacle_disturbed", "random_field_disturbed")
+
+
+def select_filter(
+    seeds=None, scenarios=FILTER_SCENARIOS, grid=FILTER_GRID, progress: bool = True
+) -> list[dict]:
+    """Every (acceleration_noise, angular_acceleration_noise) of ``grid`` for the filtered reference on
+    the validation ``seeds``: rows with the mean over ``scenarios`` of its RMS error relative to the
+    reference's and its collisions, best first (fewest collisions, then the lowest error)."""
+    import itertools
+
+    from baselines import state_filter
+    from training.evaluate import load_policy, run_episode
+    from training.protocol import VALIDATION_SEEDS
+
+    seeds = VALIDATION_SEEDS[:8] if seeds is None else seeds
+    reference = load_policy("reference")
+    ref = {
+        s: np.mean([run_episode(reference, s, k)["rms_formation_error"] for k in seeds]) for s in scenarios
+    }
+    combos = list(itertools.product(*grid.values()))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(combos), unit="setting", desc="filter settings")
+    rows = []
+    for combo in combos:
+        settings = dict(zip(grid, combo, strict=True))
+        with state_filter.process_noise(**settings):
+            filtered = load_policy("filtered")
+            runs = {s: [run_episode(filtered, s, k) for k in seeds] for s in scenarios}
+        ratio = np.mean([np.mean([r["rms_formation_error"] for r in runs[s]]) / ref[s] for s in scenarios])
+        collisions = sum(r["collisions"] for s in scenarios for r in runs[s])
+        rows.append({**settings, "relative_error": float(ratio), "collisions": int(collisions)})
+        if bar is not None:
+            bar.update()
+    if bar is not None:
+        bar.close()
+    return sorted(rows, key=lambda r: (r["collisions"], r["relative_error"]))
+
+
+def filter_markdown(rows: list[dict], seeds) -> str:
+    lines = [
+        f"Filtered reference on validation seeds {seeds[0]}-{seeds[-1]} of {', '.join(FILTER_SCENARIOS)}: "
+        "mean RMS formation error relative to the reference's, and collisions; best first (`auv-env study "
+        "select-filter`). The first row is the default of `baselines/state_filter.py`.",
+        "",
+        "| acceleration_noise (m^2/s^3) | angular_acceleration_noise (rad^2/s^3) | relative error "
+        "| collisions |",
+        "|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['acceleration_noise']:g} | {r['angular_acceleration_noise']:g} | "
+            f"{r['relative_error']:.3f} | {r['collisions']} |"
+        )
+    return "\n".join(lines) + "\n"

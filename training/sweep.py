@@ -344,7 +344,7 @@ def run_trial(spec: dict) -> dict:
         "train_seconds": trained,
         "timesteps_per_second": config["total_timesteps"] / trained,
         "validation": validation,
-        "candidates": {str(c[2]): _mean(c[3], spec["metric"]) for c in scored},
+        "candidates": {str(c[2]): {"collisions": c[0], "score": _mean(c[3], spec["metric"])} for c in scored},
     }
     write_json(done, result)
     return result

@@ -11,6 +11,7 @@
     beta = 0.5                   # residual scale (a fraction of the limits, or rad/s^2 and m/s^2)
     units = "normalised"         # or "acceleration": the residual as a body acceleration (transfers)
     base = "reference"           # or "filtered": the reference on the Kalman filter's estimate
+    filter_noise = [0.1, 1e-5]   # that filter's process noise (m^2/s^3, rad^2/s^3)
     history = 1                  # frames (observation + base) the policy sees, newest first
     gate = "none"                # "avoidance" / "obstacles": where the residual acts (training/residual.py)
     calibrate = 0                # steps of the base policy that fix the observation normalisation (0: none)
@@ -29,7 +30,6 @@ its log-std low, so the first rollouts fly the paper's controller with small exp
 
 from __future__ import annotations
 
-import json
 import re
 import sys
 import time
@@ -53,6 +53,7 @@ DEFAULTS = {
     "beta": 0.5,
     "units": "normalised",
     "base": "reference",
+    "filter_noise": [0.1, 1e-5],
     "history": 1,
     "gate": "none",
     "calibrate": 0,
@@ -108,6 +109,10 @@ CHECKS = {
     "units": ("'normalised' or 'acceleration'", lambda v: v in ("normalised", "acceleration")),
     "base": ("'reference' or 'filtered'", lambda v: v in ("reference", "filtered")),
     "history": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
+    "filter_noise": (
+        "two numbers > 0 (m^2/s^3, rad^2/s^3)",
+        lambda v: isinstance(v, list) and len(v) == 2 and all(_real(x) and x > 0 for x in v),
+    ),
     "gate": ("'none', 'avoidance' or 'obstacles'", lambda v: v in ("none", "avoidance", "obstacles")),
     "calibrate": ("an integer >= 0 (0: no normalisation)", lambda v: _integer(v) and v >= 0),
     "residual_weight": ("a number >= 0", lambda v: _real(v) and v >= 0),
@@ -165,6 +170,7 @@ def make_venv(config: dict, *, calibrate: bool = True):
         beta=float(config["beta"]),
         units=config["units"],
         base=config["base"],
+        filter_noise=tuple(float(v) for v in config.get("filter_noise", DEFAULTS["filter_noise"])),
         history=int(config["history"]),
         gate=config["gate"],
         plain=config["mode"] == "plain",
@@ -480,14 +486,12 @@ class _CheckpointerMixin:
         write_state(state_path, training_state(self.model, self.model.get_env()))  # last: marks it complete
 
     def save_model(self, model, complete: bool) -> Path:
-        from auv_env.io import write_text
-        from training.checkpoint import save_model
+        from training.checkpoint import save_model, write_summary
 
         path = self.out / f"{self.config['name']}.zip"
         meta = self.metadata(complete)
         save_model(model, path, meta)
-        flat = {k: v for k, v in meta.items() if k not in ("config", "residual")}  # a readable copy beside it
-        write_text(path.with_suffix(".toml"), "".join(f"{k} = {_toml(v)}\n" for k, v in flat.items()))
+        write_summary(path, meta)
         return path
 
 
@@ -495,11 +499,3 @@ def _torch_cpu() -> str:
     import torch
 
     return str(torch.backends.cpu.get_cpu_capability())
-
-
-def _toml(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value)
-    return repr(value)
