@@ -200,3 +200,12 @@ def test_a_tiny_study_writes_its_table_targets_and_figures_and_rereads_them(tmp_
                       learned="filtered", progress=False)  # fmt: skip
     assert (tmp_path / "again" / "table.md").read_text() == (tmp_path / "table.md").read_text()
     assert again["targets"] == result["targets"]
+
+
+def test_the_fast_deterministic_actor_equals_sb3_predict():
+    from training.evaluate import deterministic_actor, load_policy
+
+    for kind, path in (("residual", "residual_robust/seed0"), ("ppo", "plain_field/seed0")):
+        model = load_policy(f"{kind}:{ROOT / 'training' / 'models' / path}").model
+        x = np.random.default_rng(0).normal(size=(7,) + model.observation_space.shape).astype(np.float32) * 3
+        assert np.array_equal(deterministic_actor(model)(x), model.predict(x, deterministic=True)[0])

@@ -335,3 +335,39 @@ def test_mixed_parts_must_agree_on_the_observation():
         MixedVecEnv(
             [ResidualVecEnv("multi_obstacle", 1), ResidualVecEnv("formation", 1, n_obstacle_observations=1)]
         )
+
+
+def test_critic_warmup_fits_the_critic_only_and_layer_norm_models_reload(tmp_path):
+    import torch
+    from stable_baselines3 import PPO
+
+    from training.train import load_config, make_model, make_venv, warm_up_critic
+
+    config = load_config(
+        overrides={
+            "scenario": "multi_obstacle_disturbed",
+            "n_episodes": 2,
+            "total_timesteps": 4096,
+            "out": str(tmp_path),
+            "ppo": {"n_steps": 64, "batch_size": 128, "n_epochs": 2},
+            "policy": {"net_arch": [16, 16], "log_std_init": -2.5, "layer_norm": True},
+        }
+    )
+    model = make_model(config, make_venv(config))
+    assert any(isinstance(m, torch.nn.LayerNorm) for m in model.policy.mlp_extractor.policy_net)
+    actor = [p.detach().clone() for p in model.policy.mlp_extractor.policy_net.parameters()]
+    critic = [p.detach().clone() for p in model.policy.value_net.parameters()]
+    warm_up_critic(model, 1024)
+    assert model.num_timesteps >= 1024
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(actor, model.policy.mlp_extractor.policy_net.parameters(), strict=True)
+    )
+    assert not model.policy.action_net.weight.any()  # still the base policy
+    assert not all(
+        torch.equal(a, b) for a, b in zip(critic, model.policy.value_net.parameters(), strict=True)
+    )
+    model.save(tmp_path / "ln.zip")
+    again = PPO.load(tmp_path / "ln.zip", device="cpu")
+    x = np.random.default_rng(0).normal(size=(4,) + model.observation_space.shape).astype(np.float32)
+    assert np.array_equal(again.predict(x, deterministic=True)[0], model.predict(x, deterministic=True)[0])

@@ -102,6 +102,26 @@ def load_policy(spec: str) -> EvalPolicy:
     )
 
 
+def deterministic_actor(model):
+    """``x (rows, F) -> actions (rows, 6)``: ``model.predict(x, deterministic=True)`` without its
+    per-call overhead (mode switches, checks): the same operations, so the same numbers
+    (``tests/test_protocol.py``), in a third of the time."""
+    import torch
+
+    policy = model.policy
+    policy.set_training_mode(False)
+    low, high = model.action_space.low, model.action_space.high
+
+    def act(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            obs = torch.as_tensor(np.asarray(x, dtype=np.float32))
+            features = policy.extract_features(obs, policy.pi_features_extractor)
+            mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
+        return np.clip(mean.numpy(), low, high)
+
+    return act
+
+
 def _batch_of_one(state: FleetState) -> FleetState:
     return FleetState(np.array([state.t]), *(np.asarray(a)[None] for a in state[1:]))
 
@@ -122,6 +142,7 @@ def run_episode(policy: EvalPolicy, scenario: str, seed: int, random_field: dict
                 f"{scenario!r} gives {size}: it was trained on another fleet or obstacle count"
             )
     memory = None if adapter is None else adapter.initial_memory(1)
+    actor = None if policy.model is None else deterministic_actor(policy.model)
     history = History(policy.spec.history)
     first = infos[agents[0]]
     t, error, clearance, force = [first["t"]], [first["formation_error"]], [first["min_clearance"]], []
@@ -137,7 +158,7 @@ def run_episode(policy: EvalPolicy, scenario: str, seed: int, random_field: dict
             if policy.model is not None:
                 frames = adapter.frames(seen, base, gate)
                 x = history.start(frames) if history.frames is None else history.push(frames)
-                residual, _ = policy.model.predict(x, deterministic=True)
+                residual = actor(x)
             action = adapter.applied(base, residual, gate)
         obs, _, terms, truncs, infos = env.step(
             {a: np.asarray(action[i], dtype=np.float64) for i, a in enumerate(agents)}

@@ -22,7 +22,8 @@
     [[mix]]                      # more scenarios trained at once (domain randomisation), each with
                                  # scenario, n_episodes and optionally [mix.random_field]
     [ppo]                        # PPO arguments: learning_rate, n_steps, batch_size, n_epochs, gamma, ...
-    [policy]                     # net_arch = [64, 64], log_std_init = -2.5
+    critic_warmup = 0            # timesteps of base-policy rollouts that fit only the critic first
+    [policy]                     # net_arch = [64, 64], log_std_init = -2.5, layer_norm = false
 
 The residual policy starts exactly at the reference: its action head is zero at initialisation and
 its log-std low, so the first rollouts fly the paper's controller with small exploration around it.
@@ -58,6 +59,7 @@ DEFAULTS = {
     "gate": "none",
     "calibrate": 0,
     "residual_weight": 0.0,
+    "critic_warmup": 0,
     "out": "runs/train",
     "checkpoint_every": 200_000,
     "random_field": {},
@@ -116,6 +118,7 @@ CHECKS = {
     "gate": ("'none', 'avoidance' or 'obstacles'", lambda v: v in ("none", "avoidance", "obstacles")),
     "calibrate": ("an integer >= 0 (0: no normalisation)", lambda v: _integer(v) and v >= 0),
     "residual_weight": ("a number >= 0", lambda v: _real(v) and v >= 0),
+    "critic_warmup": ("an integer >= 0 (0: none)", lambda v: _integer(v) and v >= 0),
 }
 #: The keys of a ``[[mix]]`` entry.
 MIX_KEYS = {
@@ -138,9 +141,11 @@ def _validate(config: dict) -> None:
     check_values(config, CHECKS)
     check_values(config["ppo"], PPO_KEYS, "ppo.", unknown="not a PPO argument this project passes")
     policy = config["policy"]
-    unknown = sorted(set(policy) - {"net_arch", "log_std_init"})
+    unknown = sorted(set(policy) - {"net_arch", "log_std_init", "layer_norm"})
     if unknown:
-        raise ValueError(f"policy: unknown key(s) {unknown}; expected net_arch and log_std_init")
+        raise ValueError(f"policy: unknown key(s) {unknown}; expected net_arch, log_std_init and layer_norm")
+    if not isinstance(policy.get("layer_norm", False), bool):
+        raise ValueError(f"policy.layer_norm: expected true or false, got {policy['layer_norm']!r}")
     arch = policy["net_arch"]
     if not isinstance(arch, list) or not all(_integer(w) and w >= 1 for w in arch):
         raise ValueError(
@@ -212,8 +217,13 @@ def make_model(config: dict, venv, tensorboard_log: str | None = None):
         "net_arch": list(config["policy"]["net_arch"]),
         "log_std_init": float(config["policy"]["log_std_init"]),
     }
+    policy_class = "MlpPolicy"
+    if config["policy"].get("layer_norm", False):
+        from training.policies import LayerNormPolicy
+
+        policy_class = LayerNormPolicy
     model = PPO(
-        "MlpPolicy",
+        policy_class,
         venv,
         seed=config["seed"],
         policy_kwargs=policy_kwargs,
@@ -348,6 +358,9 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
         venv = make_venv(config)
         model = make_model(config, venv, tensorboard_log=str(out / "tensorboard"))
     total = int(config["total_timesteps"])
+    warmed = not resume and bool(config.get("critic_warmup", 0))
+    if warmed:
+        warm_up_critic(model, min(int(config["critic_warmup"]), total))
     checkpointer = _checkpointer(config, out, threads)
     checkpointer._started = started
     if resume:  # the wall time before the interruption counts too
@@ -366,7 +379,7 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
             total - model.num_timesteps,
             callback=CallbackList(callbacks),
             tb_log_name=config["name"],
-            reset_num_timesteps=not resume,
+            reset_num_timesteps=not (resume or warmed),
         )
     except _Stop:
         path = checkpointer.save_model(model, complete=False)
@@ -375,6 +388,39 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
         if handle_sigint:
             signal.signal(signal.SIGINT, previous)
     return checkpointer.save_model(model, complete=True)
+
+
+def warm_up_critic(model, timesteps: int) -> None:
+    """Fit only the value function on ``timesteps`` of rollouts of the initial policy (for a residual,
+    the base policy with PPO's small exploration around it), so the first policy updates are driven by
+    advantages of a trained critic rather than a random one. The actor is not updated; the timesteps
+    count towards the run's total."""
+    import torch
+    from torch.nn import functional
+
+    total, callback = model._setup_learn(
+        timesteps, callback=None, reset_num_timesteps=True, tb_log_name="warmup"
+    )
+    callback.on_training_start(locals(), globals())
+    policy = model.policy
+    critic = [*policy.mlp_extractor.value_net.parameters(), *policy.value_net.parameters()]
+    optimizer = torch.optim.Adam(
+        critic,
+        lr=float(model.learning_rate) if not callable(model.learning_rate) else model.learning_rate(1.0),
+    )
+    while model.num_timesteps < total:
+        model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
+        policy.set_training_mode(True)
+        for _ in range(model.n_epochs):
+            for batch in model.rollout_buffer.get(model.batch_size):
+                values = policy.predict_values(batch.observations).flatten()
+                loss = functional.mse_loss(batch.returns, values)
+                optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(critic, model.max_grad_norm)
+                optimizer.step()
+        policy.set_training_mode(False)
+    callback.on_training_end()
 
 
 class _Stop(Exception):
