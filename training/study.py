@@ -435,16 +435,53 @@ def _ratios(episodes: list[dict], contender: str, scenario: str) -> np.ndarray:
 
 
 def figures(episodes: list[dict], summary: list[dict], out: Path) -> list[Path]:
-    from matplotlib.figure import Figure
-
+    """``intervals.png``, ``profiles.png`` and ``seeds.png`` in ``out`` (see the module docstring)."""
     from auv_env.io import atomic_file
 
     contenders = [c for c in dict.fromkeys(r["contender"] for r in summary) if c != "reference"]
-    scenarios = list(dict.fromkeys(r["scenario"] for r in summary))
     colors = {c: f"C{k}" for k, c in enumerate(contenders)}
-    written = []
+    by = {(r["scenario"], r["contender"]): r for r in summary}
 
-    # intervals: the IQM of the paired ratio to the reference, per scenario
+    def interval(ax, scenario, k, c):
+        r = by.get((scenario, c))
+        if r is not None and "error_ratio" in r:
+            below, above = r["error_ratio"] - r["error_ratio_low"], r["error_ratio_high"] - r["error_ratio"]
+            ax.errorbar(r["error_ratio"], k, xerr=[[below], [above]], fmt="o", color=colors[c], capsize=3)
+
+    def seeds(ax, scenario, k, c):
+        r = by.get((scenario, c))
+        if r is not None and "seed_error_change" in r:
+            change = np.asarray(r["seed_error_change"])
+            ax.plot(1 + change, np.full(change.size, k), "o", color=colors[c], ms=4, alpha=0.8)
+
+    panels = [
+        (
+            "intervals.png",
+            interval,
+            "RMS formation error / the reference's on the same test seed: IQM and 95% "
+            "stratified-bootstrap interval (1: level with the reference; dotted: 30% below)",
+        ),
+        (
+            "seeds.png",
+            seeds,
+            "each training seed: its mean RMS formation error over the test seeds / the "
+            "reference's (dotted: the 30% target)",
+        ),
+    ]
+    written = []
+    for name, draw, label in panels:
+        fig = _scenario_panels(summary, contenders, draw, label)
+        written.append(_save(fig, out / name, atomic_file))
+    written.append(_save(_profiles(episodes, summary, contenders, colors), out / "profiles.png", atomic_file))
+    return written
+
+
+def _scenario_panels(summary, contenders, draw, label: str):
+    """One log-x panel per scenario, a row per contender, ``draw(ax, scenario, row, contender)`` drawing
+    it, with the reference's level (1) and the 30% target (0.7) marked."""
+    from matplotlib.figure import Figure
+
+    scenarios = list(dict.fromkeys(r["scenario"] for r in summary))
     cols = 5
     lines = -(-len(scenarios) // cols)
     fig = Figure(figsize=(3.0 * cols, 0.6 + (0.32 * len(contenders) + 0.8) * lines), layout="constrained")
@@ -452,19 +489,8 @@ def figures(episodes: list[dict], summary: list[dict], out: Path) -> list[Path]:
     for ax in axes.flat[len(scenarios) :]:
         ax.set_visible(False)
     for ax, scenario in zip(axes.flat, scenarios, strict=False):
-        rows = {r["contender"]: r for r in summary if r["scenario"] == scenario}
         for k, c in enumerate(contenders):
-            r = rows.get(c)
-            if r is None or "error_ratio" not in r:
-                continue
-            ax.errorbar(
-                r["error_ratio"],
-                k,
-                xerr=[[r["error_ratio"] - r["error_ratio_low"]], [r["error_ratio_high"] - r["error_ratio"]]],
-                fmt="o",
-                color=colors[c],
-                capsize=3,
-            )
+            draw(ax, scenario, k, c)
         ax.axvline(1.0, color="k", lw=0.8)
         ax.axvline(0.7, color="k", lw=0.6, ls=":")
         ax.set_xscale("log")
@@ -472,14 +498,15 @@ def figures(episodes: list[dict], summary: list[dict], out: Path) -> list[Path]:
         ax.set_ylim(len(contenders) - 0.5, -0.5)
         ax.set_title(scenario, fontsize=8)
         ax.tick_params(axis="x", labelsize=7)
-    fig.supxlabel(
-        "RMS formation error / the reference's on the same test seed: IQM and 95% stratified-bootstrap "
-        "interval (1: level with the reference; dotted: 30% below)",
-        fontsize=8,
-    )
-    written.append(_save(fig, out / "intervals.png", atomic_file))
+    fig.supxlabel(label, fontsize=8)
+    return fig
 
-    # performance profiles per group
+
+def _profiles(episodes, summary, contenders, colors):
+    """Performance profiles of the ratio to the reference, one panel per scenario group."""
+    from matplotlib.figure import Figure
+
+    scenarios = list(dict.fromkeys(r["scenario"] for r in summary))
     groups = list(dict.fromkeys(r["group"] for r in summary))
     fig = Figure(figsize=(3.2 * len(groups), 3.0), layout="constrained")
     axes = fig.subplots(1, len(groups), squeeze=False)[0]
@@ -500,35 +527,7 @@ def figures(episodes: list[dict], summary: list[dict], out: Path) -> list[Path]:
         ax.tick_params(labelsize=7)
     axes[0].set_ylabel("fraction of runs with ratio <= tau", fontsize=7)
     axes[0].legend(fontsize=6, loc="lower right")
-    written.append(_save(fig, out / "profiles.png", atomic_file))
-
-    # every training seed's change of the mean against the reference
-    fig = Figure(figsize=(3.0 * cols, 0.6 + (0.32 * len(contenders) + 0.8) * lines), layout="constrained")
-    axes = fig.subplots(lines, cols, squeeze=False)
-    for ax in axes.flat[len(scenarios) :]:
-        ax.set_visible(False)
-    for ax, scenario in zip(axes.flat, scenarios, strict=False):
-        rows = {r["contender"]: r for r in summary if r["scenario"] == scenario}
-        for k, c in enumerate(contenders):
-            r = rows.get(c)
-            if r is None or "seed_error_change" not in r:
-                continue
-            change = np.asarray(r["seed_error_change"])
-            ax.plot(1 + change, np.full(change.size, k), "o", color=colors[c], ms=4, alpha=0.8)
-        ax.axvline(1.0, color="k", lw=0.8)
-        ax.axvline(0.7, color="k", lw=0.6, ls=":")
-        ax.set_xscale("log")
-        ax.set_yticks(range(len(contenders)), contenders, fontsize=7)
-        ax.set_ylim(len(contenders) - 0.5, -0.5)
-        ax.set_title(scenario, fontsize=8)
-        ax.tick_params(axis="x", labelsize=7)
-    fig.supxlabel(
-        "each training seed: its mean RMS formation error over the test seeds / the reference's "
-        "(dotted: the 30% target)",
-        fontsize=8,
-    )
-    written.append(_save(fig, out / "seeds.png", atomic_file))
-    return written
+    return fig
 
 
 def _save(fig, path: Path, atomic_file) -> Path:
