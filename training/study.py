@@ -7,6 +7,7 @@ episodes of :mod:`training.protocol` from the shipped models and writes into ``O
 
 * ``episodes.csv``: one row per (contender, training seed, scenario, test seed): the per-episode
   figures of :func:`auv_env.metrics.episode_metrics` (failures charged);
+* ``overview.md``: per scenario, each contender's IQM ratio to the reference and its collisions;
 * ``summary.csv`` / ``table.md``: per scenario and contender, the interquartile mean (IQM) of each
   figure with its 95% stratified-bootstrap interval over all (training seed, test seed) runs, the IQM
   of the paired ratio to the reference on the same test seed, and per training seed the change of
@@ -54,8 +55,8 @@ FIGURES = ("rms_formation_error", "effort", "collisions", "failed", "min_clearan
 #: keeps the table's ~200 intervals to seconds).
 REPS = 2000
 BOOTSTRAP_SEED = 0
-#: Performance-profile thresholds on the ratio to the reference (log-spaced, 0.05x to 20x).
-TAUS = np.geomspace(0.05, 20.0, 81)
+#: Performance-profile thresholds on the ratio to the reference (log-spaced, 0.01x to 100x).
+TAUS = np.geomspace(0.01, 100.0, 81)
 
 
 @dataclass(frozen=True)
@@ -410,6 +411,34 @@ def table_markdown(summary: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def overview_markdown(summary: list[dict]) -> str:
+    """One row per scenario: the reference's IQM error and, per contender, the IQM of its paired ratio
+    to the reference with the 95% interval, and its collisions over all runs."""
+    contenders = [c for c in dict.fromkeys(r["contender"] for r in summary) if c != "reference"]
+    head = "| scenario | reference: RMS error (collisions) | " + " | ".join(
+        f"{c}: ratio (collisions)" for c in contenders
+    )
+    lines = [head + " |", "|---|---:|" + "---:|" * len(contenders)]
+    by = {(r["scenario"], r["contender"]): r for r in summary}
+    for scenario in dict.fromkeys(r["scenario"] for r in summary):
+        ref = by.get((scenario, "reference"))
+        if ref is None:
+            continue
+        cells = [f"{_fmt(ref['rms_formation_error'])} ({ref['reference_collisions']}/{ref['test_seeds']})"]
+        for c in contenders:
+            r = by.get((scenario, c))
+            if r is None:
+                cells.append("-")
+                continue
+            runs = r["training_seeds"] * r["test_seeds"]
+            cells.append(
+                f"{_fmt(r['error_ratio'])} [{_fmt(r['error_ratio_low'])}, {_fmt(r['error_ratio_high'])}] "
+                f"({sum(r['seed_collisions'])}/{runs})"
+            )
+        lines.append(f"| {scenario} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def targets_markdown(rows: list[dict], learned: str) -> str:
     met = sum(r["met"] for r in rows)
     lines = [
@@ -601,6 +630,7 @@ def run_study(
         writer.writeheader()
         writer.writerows(summary)
     write_text(out / "table.md", table_markdown(summary))
+    write_text(out / "overview.md", overview_markdown(summary))
     write_text(out / "targets.md", targets_markdown(verdicts, learned))
     written = figures(episodes, summary, out)
     if identity is not None:
