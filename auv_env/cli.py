@@ -177,6 +177,13 @@ def _cmd_study(args) -> int:
         shipped = study.ship(args.sweep, args.models)
         print(f"shipped {len(shipped)} seeds to {args.models} ({Path(args.models) / 'selection.md'})")
         return 0
+    if args.action == "ablation":
+        from auv_env.io import write_text
+
+        text = study.ablation(args.sweeps, args.full, seeds=args.seeds)
+        write_text(Path(args.out), text)
+        print(text + f"wrote {args.out}")
+        return 0
     if args.action == "select-filter":
         if not 1 <= args.seeds <= len(VALIDATION_SEEDS):
             raise ValueError(f"--seeds must be in [1, {len(VALIDATION_SEEDS)}], got {args.seeds}")
@@ -412,6 +419,17 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("sweep", help="the sweep's out directory (runs/study/NAME)")
     q.add_argument("models", help="the models directory (training/models/NAME)")
     q.set_defaults(func=_cmd_study, action="ship")
+    q = actions.add_parser(
+        "ablation",
+        parents=[common],
+        formatter_class=_Help,
+        help="the table of what each change did, from one-change-at-a-time sweeps",
+    )
+    q.add_argument("sweeps", nargs="+", help="the ablation sweeps' out directories")
+    q.add_argument("--full", required=True, help="the full configuration's study sweep (runs/study/NAME)")
+    q.add_argument("--seeds", type=int, default=3, help="its first N training seeds, as in the ablation")
+    q.add_argument("--out", default="docs/study/ablation.md", help="the markdown table")
+    q.set_defaults(func=_cmd_study, action="ablation")
     q = actions.add_parser(
         "select-filter",
         parents=[common],

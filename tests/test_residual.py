@@ -227,11 +227,13 @@ def test_a_zero_residual_on_the_filtered_base_flies_the_filtered_reference():
     from baselines.state_filter import FilteredPolicy, KalmanStateFilter
     from training.residual import ResidualSpec, ResidualVecEnv
 
-    venv = ResidualVecEnv("formation_disturbed", 1, spec=ResidualSpec(base="filtered", history=3))
+    spec = ResidualSpec(base="filtered", history=3, filter_noise=(0.3, 2e-5))
+    venv = ResidualVecEnv("formation_disturbed", 1, spec=spec)
     venv.seed(4)
     obs = venv.reset()
     scn = venv.fleet.scenario
-    mirror = FilteredPolicy(ConsensusGyroPolicy(scn), KalmanStateFilter.for_scenario(scn))
+    noise = {"acceleration_noise": 0.3, "angular_acceleration_noise": 2e-5}  # the spec's, not the defaults
+    mirror = FilteredPolicy(ConsensusGyroPolicy(scn), KalmanStateFilter.for_scenario(scn, **noise))
     scale = venv.fleet.action_scale
     frame = venv.fleet.layout.size + 6
     assert obs.shape == (3, 3 * frame)
