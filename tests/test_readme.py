@@ -22,5 +22,5 @@ def test_the_readme_shows_the_study_as_written():
     """The study's overview and targets in the README are the files `auv-env study` wrote."""
     study = README.parent / "docs" / "study"
     text = README.read_text()
-    for name in ("overview.md", "targets.md"):
+    for name in ("overview.md", "targets.md", "ablation.md"):
         assert (study / name).read_text().strip() in text, f"README's copy of docs/study/{name} is stale"

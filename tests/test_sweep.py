@@ -324,3 +324,60 @@ def test_a_trial_can_keep_its_best_checkpoint_on_validation(tmp_path):
     assert candidates[ranked]["score"] == pytest.approx(
         chosen["rms_formation_error"] / reference["rms_formation_error"], rel=1e-12
     )
+
+
+def test_ship_copies_every_seeds_kept_checkpoint_with_its_record(tmp_path):
+    import csv
+
+    from training.checkpoint import read_metadata
+    from training.study import ship
+    from training.sweep import RELATIVE, run_trial
+    from training.train import load_config
+
+    sweep = tmp_path / "sweep"
+    rows = []
+    for seed in (0, 1):
+        config = load_config(
+            RESIDUAL,
+            {
+                "total_timesteps": 2048,
+                "n_episodes": 2,
+                "checkpoint_every": 1024,
+                "ppo": {"n_steps": 64, "batch_size": 128, "n_epochs": 1},
+                "name": "model",
+                "seed": seed,
+                "out": str(sweep / "trials" / f"c0-seed{seed}"),
+            },
+        )
+        run_trial(
+            {
+                "trial": f"c0-seed{seed}",
+                "config": config,
+                "scenarios": ["formation_disturbed"],
+                "seeds": [5000],
+                "metric": RELATIVE,
+                "select": "checkpoint",
+                "cpus": 1,
+            }
+        )
+        rows.append({"trial": f"c0-seed{seed}", "configuration": "base", "seed": seed, "status": "ok"})
+    with open(sweep / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    shipped = ship(sweep, tmp_path / "models")
+    assert [s["seed"] for s in shipped] == [0, 1]
+    for s in shipped:
+        model = tmp_path / "models" / s["model"]
+        kept = json.loads((sweep / "trials" / f"c0-seed{s['seed']}" / "result.json").read_text())["model"]
+        assert model.read_bytes() == Path(kept).read_bytes() and model.with_suffix(".toml").is_file()
+        assert s["timesteps"] == read_metadata(model)["timesteps"] and s["run_train_seconds"] > 0
+        assert len(s["candidates"]) == 2 and str(s["timesteps"]) in s["candidates"]
+    assert (tmp_path / "models" / "selection.md").read_text().count("\n") == 4
+    rows[1]["status"] = "failed"
+    with open(sweep / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    with pytest.raises(ValueError, match="did not finish"):
+        ship(sweep, tmp_path / "models")

@@ -825,7 +825,7 @@ def ablation(sweeps: list[str | Path], full: str | Path, seeds: int = 3) -> str:
                 runs.append((float(r["score"]), round(rate * n_seeds)))
             rows.append((label, runs))
     lines = [
-        "| change undone | median validation error / reference's | per seed "
+        "| change from the shipped configuration | median validation error / reference's | per seed "
         "| validation episodes with a collision |",
         "|---|---:|---|---:|",
     ]
