@@ -131,3 +131,23 @@ def test_version(capsys):
         main(["--version"])
     assert exit_.value.code == 0
     assert capsys.readouterr().out.strip() == f"auv-env {auv_env.__version__}"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["study", "--test-seeds", "0"], "--test-seeds must be in"),
+        (["study", "--test-seeds", "21"], "--test-seeds must be in"),
+        (["study", "--contenders", "reference", "oracle"], "unknown contender"),
+        (["study", "--contenders", "filtered"], "keep it among --contenders"),
+        (["study", "--workers", "-1"], "--workers must be >= 0"),
+        (["study", "select-filter", "--seeds", "0"], "--seeds must be in"),
+        (["study", "ship", "nowhere", "models"], "no results.csv"),
+    ],
+)
+def test_study_refuses_bad_arguments_with_one_line(tmp_path, capsys, args, message):
+    before = sorted(tmp_path.iterdir())
+    assert main([*args, *(["--out", str(tmp_path / "out")] if args[1:2] != ["ship"] else [])]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert sorted(tmp_path.iterdir()) == before  # nothing written
