@@ -26,7 +26,6 @@ acting on the filtered state.
 
 from __future__ import annotations
 
-from contextlib import contextmanager
 from typing import NamedTuple
 
 import numpy as np
@@ -36,37 +35,12 @@ from auv_env import lie
 from auv_env.checks import is_real
 from auv_env.world.state import FleetState
 
-__all__ = ["FilterMemory", "FilteredPolicy", "KalmanStateFilter", "process_noise", "process_noise_defaults"]
+__all__ = ["FilterMemory", "FilteredPolicy", "KalmanStateFilter"]
 
 #: The motion models' process noise (m^2/s^3, rad^2/s^3), chosen on validation seeds by ``auv-env
 #: study select-filter`` (its table: docs/study/filter_selection.md).
 ACCELERATION_NOISE = 1.0
 ANGULAR_ACCELERATION_NOISE = 1e-5
-_process = {
-    "acceleration_noise": ACCELERATION_NOISE,
-    "angular_acceleration_noise": ANGULAR_ACCELERATION_NOISE,
-}
-
-
-def process_noise_defaults() -> dict:
-    """The process noise a filter built without explicit values uses now."""
-    return dict(_process)
-
-
-@contextmanager
-def process_noise(**settings):
-    """Within the block, filters built without explicit process noise use ``settings`` (the filter
-    selection's grid search); the defaults come back after."""
-    unknown = set(settings) - set(_process)
-    if unknown:
-        raise ValueError(f"unknown process-noise setting(s) {sorted(unknown)}; expected {sorted(_process)}")
-    before = dict(_process)
-    _process.update(settings)
-    try:
-        yield
-    finally:
-        _process.clear()
-        _process.update(before)
 
 
 class FilterMemory(NamedTuple):
@@ -125,13 +99,9 @@ class KalmanStateFilter:
         velocity_noise: float,
         angular_rate_noise: float,
         *,
-        acceleration_noise: float | None = None,
-        angular_acceleration_noise: float | None = None,
+        acceleration_noise: float = ACCELERATION_NOISE,
+        angular_acceleration_noise: float = ANGULAR_ACCELERATION_NOISE,
     ) -> None:
-        if acceleration_noise is None:
-            acceleration_noise = _process["acceleration_noise"]
-        if angular_acceleration_noise is None:
-            angular_acceleration_noise = _process["angular_acceleration_noise"]
         for name, value in (("dt", dt), ("acceleration_noise", acceleration_noise),
                             ("angular_acceleration_noise", angular_acceleration_noise)):  # fmt: skip
             if not (is_real(value) and value > 0):

@@ -148,6 +148,13 @@ def checkpoint_files(directory: str | Path, name: str) -> list[Path]:
     return sorted(p for p in Path(directory).glob(f"{glob.escape(name)}_*") if pattern.fullmatch(p.name))
 
 
+def checkpoint_models(directory: str | Path, name: str) -> list[Path]:
+    """Run ``name``'s checkpoint models in ``directory``, the earliest first."""
+    pattern = re.compile(rf"{re.escape(name)}_(\d+)_steps\.zip")
+    found = [(pattern.fullmatch(p.name), p) for p in Path(directory).glob(f"{glob.escape(name)}_*_steps.zip")]
+    return [p for _, p in sorted((int(m.group(1)), p) for m, p in found if m)]
+
+
 def latest_checkpoint(directory: str | Path, name: str) -> tuple[Path, Path] | None:
     """The (model, state) pair of run ``name``'s most advanced complete checkpoint in ``directory``."""
     found = []

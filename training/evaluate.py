@@ -27,6 +27,7 @@ import auv_env
 from auv_env.io import atomic_file, write_text
 from auv_env.metrics import SETTLING_TIME, episode_metrics
 from auv_env.world.state import FleetState
+from baselines.state_filter import ACCELERATION_NOISE, ANGULAR_ACCELERATION_NOISE
 from training.residual import History, ResidualAdapter, ResidualSpec
 
 __all__ = ["EvalPolicy", "evaluate", "load_policies", "load_policy", "run_episode", "write_table"]
@@ -35,16 +36,11 @@ METRICS = ("rms_formation_error", "time_to_formation", "effort", "min_clearance"
 
 
 def _scripted(name: str) -> ResidualSpec:
-    """The spec that flies a scripted policy: a zero residual on the reference or on the filter with
-    its validated defaults (read when asked for: ``study select-filter`` varies them)."""
+    """The spec that flies a scripted policy: a zero residual on the reference, or on the filter with
+    its validated process noise."""
     if name == "reference":
         return ResidualSpec(base="reference")
-    from baselines import state_filter
-
-    noise = state_filter.process_noise_defaults()
-    return ResidualSpec(
-        base="filtered", filter_noise=(noise["acceleration_noise"], noise["angular_acceleration_noise"])
-    )
+    return ResidualSpec(base="filtered", filter_noise=(ACCELERATION_NOISE, ANGULAR_ACCELERATION_NOISE))
 
 
 SCRIPTED = ("reference", "filtered")
@@ -153,7 +149,8 @@ def run_episode(policy: EvalPolicy, scenario: str, seed: int, random_field: dict
         else:
             seen = np.stack([obs[a] for a in agents])
             base, memory = adapter.base_actions(_batch_of_one(env.perceived_state()), memory)
-            base, gate = base[0], adapter.gate(memory, seen[None])[0]
+            gate = adapter.gate(memory, seen[None])
+            base, gate = base[0], None if gate is None else gate[0]
             residual = np.zeros((len(agents), 6))
             if policy.model is not None:
                 frames = adapter.frames(seen, base, gate)

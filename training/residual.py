@@ -129,9 +129,10 @@ class History:
         """What pushing ``frames`` onto ``rows`` would give, without pushing (a terminal observation)."""
         return np.concatenate([frames[:, None], self.frames[rows, :-1]], axis=1).reshape(len(rows), -1)
 
-    def restart(self, rows, frames: np.ndarray) -> None:
-        """``rows`` start again from ``frames``."""
+    def restart(self, rows, frames: np.ndarray) -> np.ndarray:
+        """``rows`` start again from ``frames``; returns their stacks ``(len(rows), k * F)``."""
         self.frames[rows] = frames[:, None]
+        return self.frames[rows].reshape(len(rows), -1)
 
     def stacked(self) -> np.ndarray:
         return self.frames.reshape(self.frames.shape[0], -1).copy()
@@ -193,13 +194,13 @@ class ResidualAdapter:
         wrench, memory = self.policy.act_batch(states, memory)
         return np.clip(wrench / self.scale, -1.0, 1.0), memory
 
-    def gate(self, memory, obs: np.ndarray) -> np.ndarray:
+    def gate(self, memory, obs: np.ndarray) -> np.ndarray | None:
         """``(E, N)``: 1 where the residual acts (see the module docstring), from the base's memory
-        after this step's action and the observations ``obs (E, N, d)``."""
-        controller = memory[0] if self.spec.base == "filtered" else memory
+        after this step's action and the observations ``obs (E, N, d)``; ``None`` without a gate (it
+        acts everywhere)."""
         if self.spec.gate == "none" or self.policy is None:
-            return np.ones(controller.twin_active.shape)
-        twins = controller.twin_active
+            return None
+        twins = (memory[0] if self.spec.base == "filtered" else memory).twin_active
         if self.spec.gate == "avoidance":
             return twins.astype(np.float64)
         sensed = unpack_observation(obs, self.layout)["obstacle_present"].any(axis=-1)
@@ -229,7 +230,9 @@ class ResidualAdapter:
     def applied(self, base: np.ndarray, residual: np.ndarray, gate: np.ndarray | None = None) -> np.ndarray:
         """The normalised action the env applies for a base and the model's residual (both ``(..., 6)``),
         the residual where ``gate (...)`` is 1 (everywhere without one)."""
-        r = np.clip(residual, -1.0, 1.0)
+        r = np.clip(
+            np.asarray(residual, dtype=np.float64), -1.0, 1.0
+        )  # in float64, whatever the network gives
         if gate is not None and not self.spec.plain:
             r = r * np.asarray(gate)[..., None]
         if self.spec.plain:
@@ -276,7 +279,7 @@ class ResidualVecEnv(InProcessVecEnv):
         super().__init__(self.inner.num_envs, obs_space, self.inner.action_space)
         self._memory = self.adapter.initial_memory(fleet.n_episodes)
         self._base = np.zeros((fleet.n_episodes, fleet.n_auvs, 6))
-        self._gate = np.ones((fleet.n_episodes, fleet.n_auvs))
+        self._gate: np.ndarray | None = None  # (E, N) where the residual acts; None: everywhere
         self._history = History(spec.history)
         self._residual: np.ndarray | None = None
 
@@ -303,12 +306,15 @@ class ResidualVecEnv(InProcessVecEnv):
 
     def _base_actions(self, obs: np.ndarray) -> None:
         """The base policy's normalised actions for every episode, from what each perceives: one
-        batched call that advances every episode's memory; and where the residual acts."""
+        batched call that advances every episode's memory; and where the residual acts. Plain RL has
+        no base: its zero base stays."""
+        if self.plain:
+            return
         self._base, self._memory = self.adapter.base_actions(self.fleet.perceived_states(), self._memory)
         self._gate = self.adapter.gate(self._memory, obs.reshape(self._base.shape[:2] + (-1,)))
 
     def _frames(self, obs: np.ndarray) -> np.ndarray:
-        return self.adapter.frames(obs, self._base.reshape(self.num_envs, 6), self._gate.reshape(-1))
+        return self.adapter.frames(obs, self._base.reshape(self.num_envs, 6), _per_row(self._gate))
 
     def reset(self):
         obs = self.inner.reset()
@@ -366,12 +372,16 @@ class ResidualVecEnv(InProcessVecEnv):
         if self._residual is None:
             raise RuntimeError("step_wait() without step_async(): call step_async(actions) first")
         applied = self.adapter.applied(self._base, self._residual.reshape(self._base.shape), self._gate)
-        size = (np.clip(self._residual, -1.0, 1.0) ** 2).mean(axis=1) * self._gate.reshape(-1)
+        cost = None
+        if self.residual_weight:
+            cost = self.residual_weight * (np.clip(self._residual, -1.0, 1.0) ** 2).mean(axis=1)
+            if self._gate is not None:
+                cost *= self._gate.reshape(-1)
         self._residual = None
         self.inner.step_async(applied.reshape(self.num_envs, 6))
         obs, rewards, dones, infos = self.inner.step_wait()
-        if self.residual_weight:
-            rewards = (rewards - self.residual_weight * size).astype(np.float32)
+        if cost is not None:
+            rewards = (rewards - cost).astype(np.float32)
         n = self.fleet.n_auvs
         final = self.inner.last_step.final_perceived
         ended = final.episodes if len(final) else np.zeros(0, dtype=np.int64)
@@ -384,7 +394,7 @@ class ResidualVecEnv(InProcessVecEnv):
             )
             terminal = np.stack([infos[r]["terminal_observation"] for r in rows])
             gate = self.adapter.gate(after, terminal.reshape(base.shape[:2] + (-1,)))
-            frames = self.adapter.frames(terminal, base.reshape(-1, 6), gate.reshape(-1))
+            frames = self.adapter.frames(terminal, base.reshape(-1, 6), _per_row(gate))
             stacked = self._history.peek(rows, frames)
             for k, r in enumerate(rows):
                 infos[r]["terminal_observation"] = stacked[k]
@@ -393,6 +403,10 @@ class ResidualVecEnv(InProcessVecEnv):
         frames = self._frames(obs)
         out = self._history.push(frames)
         if len(ended):
-            self._history.restart(rows, frames[rows])
-            out[rows] = self._history.stacked()[rows]
+            out[rows] = self._history.restart(rows, frames[rows])
         return out, rewards, dones, infos
+
+
+def _per_row(gate: np.ndarray | None) -> np.ndarray | None:
+    """An ``(E, N)`` gate as one entry per environment row (``None`` stays ``None``)."""
+    return None if gate is None else gate.reshape(-1)

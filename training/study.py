@@ -750,9 +750,9 @@ def select_filter(
     reference's and its collisions, best first (fewest collisions, then the lowest error)."""
     import itertools
 
-    from baselines import state_filter
-    from training.evaluate import load_policy, run_episode
+    from training.evaluate import EvalPolicy, load_policy, run_episode
     from training.protocol import VALIDATION_SEEDS
+    from training.residual import ResidualSpec
 
     seeds = VALIDATION_SEEDS[:8] if seeds is None else seeds
     reference = load_policy("reference")
@@ -768,9 +768,8 @@ def select_filter(
     rows = []
     for combo in combos:
         settings = dict(zip(grid, combo, strict=True))
-        with state_filter.process_noise(**settings):
-            filtered = load_policy("filtered")
-            runs = {s: [run_episode(filtered, s, k) for k in seeds] for s in scenarios}
+        filtered = EvalPolicy("filtered", "filtered", spec=ResidualSpec(base="filtered", filter_noise=combo))
+        runs = {s: [run_episode(filtered, s, k) for k in seeds] for s in scenarios}
         ratio = np.mean([np.mean([r["rms_formation_error"] for r in runs[s]]) / ref[s] for s in scenarios])
         collisions = sum(r["collisions"] for s in scenarios for r in runs[s])
         rows.append({**settings, "relative_error": float(ratio), "collisions": int(collisions)})

@@ -276,7 +276,7 @@ def run_trial(spec: dict) -> dict:
     """Train ``spec["config"]`` (or continue it from its checkpoint), evaluate the model on the
     validation seeds and write ``result.json``; a trial that already has one returns it."""
     from auv_env.io import write_json, write_text
-    from training.checkpoint import checkpoint_files, latest_checkpoint
+    from training.checkpoint import checkpoint_models, latest_checkpoint
     from training.distributed import worker_threads
     from training.evaluate import evaluate
     from training.train import train
@@ -301,14 +301,7 @@ def run_trial(spec: dict) -> dict:
         kind = "residual" if config["mode"] == "residual" else "ppo"
         candidates = [model]
         if spec.get("select") == "checkpoint":
-            candidates = sorted(
-                (
-                    p
-                    for p in checkpoint_files(directory / "checkpoints", config["name"])
-                    if p.suffix == ".zip"
-                ),
-                key=_steps,
-            ) + [model]
+            candidates = [*checkpoint_models(directory / "checkpoints", config["name"]), model]
         reference = None
         if spec["metric"] == RELATIVE:
             reference = _by_scenario(
@@ -362,10 +355,6 @@ def _mean(validation: dict, metric: str) -> float:
 def _ranked(value: float, metric: str) -> float:
     """A value where lower is better."""
     return -value if HIGHER_IS_BETTER.get(metric, False) else value
-
-
-def _steps(path: Path) -> int:
-    return int(path.stem.rsplit("_", 2)[-2])
 
 
 def _node() -> str:

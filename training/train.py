@@ -16,13 +16,13 @@
     gate = "none"                # "avoidance" / "obstacles": where the residual acts (training/residual.py)
     calibrate = 0                # steps of the base policy that fix the observation normalisation (0: none)
     residual_weight = 0.0        # a training cost on the residual's size, w |r|^2 / 6 per step
+    critic_warmup = 0            # timesteps of base-policy rollouts that fit only the critic first
     out = "runs/train"           # models, checkpoints, TensorBoard logs
     checkpoint_every = 200_000   # timesteps between checkpoints (0: none)
     [random_field]               # generator arguments, with a generated scenario (random_field...)
     [[mix]]                      # more scenarios trained at once (domain randomisation), each with
                                  # scenario, n_episodes and optionally [mix.random_field]
     [ppo]                        # PPO arguments: learning_rate, n_steps, batch_size, n_epochs, gamma, ...
-    critic_warmup = 0            # timesteps of base-policy rollouts that fit only the critic first
     [policy]                     # net_arch = [64, 64], log_std_init = -2.5, layer_norm = false
 
 The residual policy starts exactly at the reference: its action head is zero at initialisation and
@@ -361,8 +361,7 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
     warmed = not resume and bool(config.get("critic_warmup", 0))
     if warmed:
         warm_up_critic(model, min(int(config["critic_warmup"]), total))
-    checkpointer = _checkpointer(config, out, threads)
-    checkpointer._started = started
+    checkpointer = _checkpointer(config, out, threads, started)
     if resume:  # the wall time before the interruption counts too
         checkpointer.earlier_seconds = float(read_metadata(model_path).get("train_seconds", 0.0))
     callbacks = [checkpointer, _env_metrics(), *extra]
@@ -427,13 +426,13 @@ class _Stop(Exception):
     pass
 
 
-def _checkpointer(config: dict, out: Path, threads: int):
+def _checkpointer(config: dict, out: Path, threads: int, started: float):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Checkpointer(_CheckpointerMixin, BaseCallback):
         pass
 
-    return Checkpointer(config, out, threads)
+    return Checkpointer(config, out, threads, started)
 
 
 def _env_metrics():
@@ -476,14 +475,14 @@ class _CheckpointerMixin:
     """Checkpoints between rollouts (the one point where the whole state is on hand), every
     ``checkpoint_every`` timesteps and on SIGINT; writes the final model with its metadata."""
 
-    def __init__(self, config: dict, out: Path, threads: int) -> None:
+    def __init__(self, config: dict, out: Path, threads: int, started: float) -> None:
         super().__init__()
         self.config, self.out, self.threads = config, out, threads
         self.every = int(config["checkpoint_every"])
         self.stop_requested = False
         self._last = None
         self.earlier_seconds = 0.0
-        self._started = time.perf_counter()
+        self._started = started  # from building the env on (time.perf_counter)
 
     def request_stop(self, signum, frame) -> None:
         import signal
