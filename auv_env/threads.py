@@ -19,6 +19,7 @@ cores, idle and with one busy process; the policy follows its figures (README, "
 from __future__ import annotations
 
 import os
+import sys
 import threading
 from contextlib import contextmanager
 
@@ -59,7 +60,10 @@ def configure() -> None:
     """Apply ``AUV_ENV_THREADS``; called by ``import auv_env`` before anything imports numba."""
     n = thread_count()
     if n is not None:
-        os.environ.setdefault("NUMBA_NUM_THREADS", str(n))
+        if "numba" not in sys.modules:
+            # numba reads this once, at import; set later, its next compile would find it changed and
+            # refuse ("cannot set NUMBA_NUM_THREADS ... once the threads have been launched")
+            os.environ.setdefault("NUMBA_NUM_THREADS", str(n))
         os.environ.setdefault("OMP_NUM_THREADS", str(n))  # torch's pool, if torch starts after us
         import numba
 

@@ -89,3 +89,17 @@ def test_the_governor_is_off_when_the_thread_count_is_set(monkeypatch):
     with governor.step():
         pass
     assert governor.steps == 0 and "inactive" in governor.summary()
+
+
+def test_the_option_works_when_numba_was_imported_first():
+    # numba reads NUMBA_NUM_THREADS at import: setting it afterwards made its next compile refuse to run
+    code = (
+        "import numba, auv_env, numpy as np; from auv_env.threads import settings; "
+        "f = numba.njit(lambda x: x + 1); f(1); print(settings()['numba threads'])"
+    )
+    base = {k: v for k, v in os.environ.items() if k not in ("AUV_ENV_THREADS", "NUMBA_NUM_THREADS")}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env={**base, "AUV_ENV_THREADS": "1"}, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "1"
