@@ -1,16 +1,20 @@
 """How this package compiles its numba code.
 
-Two decorators, so that every compiled function says which kind it is:
+Four decorators, so that every compiled function says which kind it is:
 
 * :data:`kernel`: a compiled function with its own machine code (loops over vehicles, episodes,
   pairs), cached on disk.
+* :data:`noalloc_kernel`: a :data:`kernel` that allocates nothing and pays nothing for array views,
+  for the hot loops (below).
 * :data:`element_kernel`: a one-element building block (a Lie-group formula, one vehicle's
   acceleration, one sphere's section) that numba inlines into each compiled caller at its IR level.
   Called as a separate function, every array view passed to it (``pose[a]``, ``out[0:3, 3]``) costs an
   atomic reference-count increment and decrement; inlined, numba's reference-count pruning removes
-  those pairs. The atomics were about half of the integrator's time, and on shared arrays they also
-  stopped the threads of a parallel loop from scaling (measured on 2 cores: RKMK4 for 3,072 vehicles
-  went from 1.15 to 0.48 ms). They stay callable from Python.
+  most of those pairs (not all: in loops with branches many survive, which is what
+  :data:`noalloc_kernel` is for). The atomics were about half of the integrator's time, and on shared
+  arrays they also stopped the threads of a parallel loop from scaling (measured on 2 cores: RKMK4 for
+  3,072 vehicles went from 1.15 to 0.48 ms). They stay callable from Python.
+* :data:`parallel_kernel`: a :data:`kernel` whose ``numba.prange`` loops run on all cores.
 
 **The disk cache cannot outlive a source change.** numba stamps a cached function with a hash of its
 own file only, so a caller compiled with an inlined kernel from another file kept running the old
@@ -40,6 +44,7 @@ __all__ = [
     "element_kernel",
     "kernel",
     "kernel_sources",
+    "noalloc_kernel",
     "parallel_kernel",
 ]
 
@@ -173,6 +178,12 @@ kernel = _compiled(error_model="numpy")
 parallel_kernel = _compiled(error_model="numpy", parallel=True)
 #: A one-element building block, inlined into its compiled callers (see the module docstring).
 element_kernel = _compiled(error_model="numpy", inline="always")
+#: A :data:`kernel` compiled without numba's reference counting (its runtime, "NRT"): it cannot
+#: allocate (its caller passes the scratch arrays), and in exchange the array views of its loops
+#: (``pose[e]``, ``R[0:3, 0:3]``) cost nothing. With reference counting each view costs two atomic
+#: operations that numba's pruning leaves in loops with branches; in the observation of 1,024
+#: episodes they were 57% of the time (``perf``). The same numbers either way.
+noalloc_kernel = _compiled(error_model="numpy", _nrt=False)
 
 
 def on_disk(dispatcher) -> bool:

@@ -16,6 +16,7 @@ from auv_env.jit import element_kernel, kernel
 from auv_env.lie import kernels as lk
 from auv_env.world.obstacles import auv_gaps
 from auv_env.world.obstacles import clearance as _clearance
+from auv_env.world.relative import pair_states_into
 
 __all__ = [
     "SETTLING_TIME",
@@ -47,17 +48,18 @@ def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @element_kernel
-def fleet_errors_into(pose, twist, pair_i, pair_j, slot_rel_inv, out, work):
-    """``out = (formation error, its position part in m, velocity-consensus error)`` for one instant.
+def pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out, work):
+    """``out = (formation error, its position part in m, velocity-consensus error)`` for one instant,
+    from the pairs' relative states ``rel``, ``X`` of :func:`~auv_env.world.relative.pair_states_into`.
 
-    ``pose (N, 4, 4)``, ``twist (N, 6)``; ``pair_i, pair_j (P,)`` index the pairs ``i < j`` and
-    ``slot_rel_inv (P, 4, 4)`` holds ``gbar_ij^-1``. Formation: ``sum |log(gbar_ij^-1 g_i^-1 g_j)|``;
-    velocity: ``sum |xi_j - Ad(g_ij^-1) xi_i|`` (design section 10). ``work`` is scratch from
-    :func:`fleet_errors_work`.
+    Formation: ``sum |log(gbar_ij^-1 g_i^-1 g_j)|`` over the pairs ``i < j``, with ``gbar_ij = gbar_i^-1
+    gbar_j``; velocity: ``sum |xi_j - Ad(g_ij^-1) xi_i|`` (design section 10). The formation term
+    needs no logarithm of its own: ``gbar_ij^-1 g_i^-1 g_j = gbar_j^-1 (gt_i^-1 gt_j) gbar_j``, so its
+    log is ``Ad(gbar_j^-1) X_ij``. ``work`` is scratch from :func:`fleet_errors_work`.
     """
-    mats, vecs = work
-    g_inv = mats[0]
-    g_ij = mats[1]
+    mats, vecs = work[0], work[1]
+    g_ij = mats[0]
+    tmp = mats[1]
     err = mats[2]
     log = vecs[0]
     moved = vecs[1]
@@ -67,15 +69,16 @@ def fleet_errors_into(pose, twist, pair_i, pair_j, slot_rel_inv, out, work):
     for p in range(pair_i.shape[0]):
         i = pair_i[p]
         j = pair_j[p]
-        lk.se3_inv_into(pose[i], g_inv)
-        lk.se3_compose_into(g_inv, pose[j], g_ij)
-        lk.se3_compose_into(slot_rel_inv[p], g_ij, err)
-        lk.se3_log_into(err, log)
+        lk.Ad_inv_apply_into(slots[j], X[p], log)
         s = 0.0
         for k in range(6):
             s += log[k] * log[k]
         out[0] += math.sqrt(s)
+        lk.se3_compose_into(rel[p], slots[j], tmp)
+        lk.se3_compose_into(slots_inv[j], tmp, err)
         out[1] += math.sqrt(err[0, 3] ** 2 + err[1, 3] ** 2 + err[2, 3] ** 2)
+        lk.se3_inv_into(pose[i], tmp)
+        lk.se3_compose_into(tmp, pose[j], g_ij)
         lk.Ad_inv_apply_into(g_ij, twist[i], moved)
         s = 0.0
         for k in range(6):
@@ -83,17 +86,35 @@ def fleet_errors_into(pose, twist, pair_i, pair_j, slot_rel_inv, out, work):
         out[2] += math.sqrt(s)
 
 
-@kernel
-def fleet_errors_work():
-    """Scratch arrays of :func:`fleet_errors_into` (allocated once per batch, not per instant)."""
-    return np.empty((3, 4, 4)), np.empty((2, 6))
+@element_kernel
+def fleet_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, out, work):
+    """:func:`pair_errors_into` from the poses ``(N, 4, 4)`` and twists ``(N, 6)`` alone; ``slots`` and
+    ``slots_inv (N, 4, 4)`` are the formation's ``gbar_i`` and their inverses."""
+    _, _, gt, xit, rel, X = work
+    pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, work[0][0])
+    pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out, work)
 
 
 @kernel
-def _fleet_errors_loop(pose, twist, pair_i, pair_j, slot_rel_inv, out):
-    work = fleet_errors_work()
+def fleet_errors_work(n_auvs):
+    """Scratch arrays of :func:`pair_errors_into` and :func:`fleet_errors_into` for ``n_auvs`` AUVs
+    (allocated once per batch, not per instant)."""
+    n_pairs = n_auvs * (n_auvs - 1) // 2
+    return (
+        np.empty((3, 4, 4)),
+        np.empty((2, 6)),
+        np.empty((n_auvs, 4, 4)),
+        np.empty((n_auvs, 6)),
+        np.empty((n_pairs, 4, 4)),
+        np.empty((n_pairs, 6)),
+    )
+
+
+@kernel
+def _fleet_errors_loop(pose, twist, slots, slots_inv, pair_i, pair_j, out):
+    work = fleet_errors_work(pose.shape[1])
     for s in range(pose.shape[0]):
-        fleet_errors_into(pose[s], twist[s], pair_i, pair_j, slot_rel_inv, out[s], work)
+        fleet_errors_into(pose[s], twist[s], slots, slots_inv, pair_i, pair_j, out[s], work)
 
 
 def pair_slots_inverse(slots) -> np.ndarray:
@@ -109,13 +130,12 @@ def _fleet_errors(pose, twist, slots) -> np.ndarray:
     n = pose.shape[-3]
     twist = np.zeros(pose.shape[:-2] + (6,)) if twist is None else np.asarray(twist, dtype=np.float64)
     i, j = pairs(n)
-    rel_inv = (
-        pair_slots_inverse(slots) if slots is not None else np.broadcast_to(np.eye(4), (len(i), 4, 4)).copy()
-    )
+    slots = np.broadcast_to(np.eye(4), (n, 4, 4)) if slots is None else np.asarray(slots, dtype=np.float64)
+    slots = np.ascontiguousarray(slots)
     flat_pose = np.ascontiguousarray(pose.reshape(-1, n, 4, 4))
     flat_twist = np.ascontiguousarray(twist.reshape(-1, n, 6))
     out = np.empty((flat_pose.shape[0], 3))
-    _fleet_errors_loop(flat_pose, flat_twist, i, j, rel_inv, out)
+    _fleet_errors_loop(flat_pose, flat_twist, slots, np.ascontiguousarray(lie.se3_inv(slots)), i, j, out)
     return out.reshape(pose.shape[:-3] + (3,))
 
 

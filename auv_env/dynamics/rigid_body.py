@@ -23,7 +23,7 @@ import numpy as np
 
 from auv_env import lie
 from auv_env.dynamics.params import VehicleParams
-from auv_env.jit import element_kernel, kernel, parallel_kernel
+from auv_env.jit import element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.lie import kernels as lk
 from auv_env.threads import acquire_parallel, release_parallel
 
@@ -153,7 +153,26 @@ def _copy44(src, dst):
 
 
 @kernel
+def _rkmk4_work():
+    """Scratch of :func:`_advance_range`: stage slopes of ``u`` (dexp^-1 of the stage twists), stage
+    accelerations of ``xi``, ``u``, ``xi``, a 6-vector, the dynamics' (3, 6), two 3x3, two 4x4."""
+    return (
+        np.empty((4, 6)),
+        np.empty((4, 6)),
+        np.empty(6),
+        np.empty(6),
+        np.empty(6),
+        np.empty((3, 6)),
+        np.empty((3, 3)),
+        np.empty((3, 3)),
+        np.empty((4, 4)),
+        np.empty((4, 4)),
+    )
+
+
+@noalloc_kernel
 def _advance_range(
+    scratch_arrays,
     pose,
     twist,
     wrench,
@@ -170,17 +189,9 @@ def _advance_range(
     lo,
     hi,
 ):
-    """RKMK4 for vehicles ``lo <= a < hi``, each vehicle's status in ``status_out``; returns the worst."""
-    k = np.empty((4, 6))  # stage slopes of u (dexp^-1 of the stage twists)
-    b = np.empty((4, 6))  # stage accelerations of xi
-    u = np.empty(6)
-    xi = np.empty(6)
-    scratch = np.empty(6)
-    work = np.empty((3, 6))
-    R = np.empty((3, 3))
-    work33 = np.empty((3, 3))
-    g = np.empty((4, 4))
-    step = np.empty((4, 4))
+    """RKMK4 for vehicles ``lo <= a < hi``, each vehicle's status in ``status_out``; returns the worst.
+    ``scratch_arrays`` comes from :func:`_rkmk4_work`; no reference counts (see :mod:`auv_env.jit`)."""
+    k, b, u, xi, scratch, work, R, work33, g, step = scratch_arrays
     half = 0.5 * dt
     sixth = dt / 6.0
     worst = STATUS_OK
@@ -252,6 +263,7 @@ def rkmk4_kernel(
     outputs are then garbage) or ``STATUS_OVERFLOW`` (a non-finite result); the worst is returned.
     """
     return _advance_range(
+        _rkmk4_work(),
         pose,
         twist,
         wrench,
@@ -292,6 +304,7 @@ def rkmk4_kernel_parallel(
     status = np.zeros(chunks, dtype=np.int64)
     for c in numba.prange(chunks):
         status[c] = _advance_range(
+            _rkmk4_work(),
             pose,
             twist,
             wrench,

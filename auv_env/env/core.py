@@ -15,10 +15,10 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from auv_env.env.observation import ObservationLayout, build_observations, observation_work
-from auv_env.jit import kernel, parallel_kernel
+from auv_env.env.observation import ObservationLayout, build_observations, observation_work, relative_states
+from auv_env.jit import element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.lie import se3_inv
-from auv_env.metrics import fleet_errors_into, fleet_errors_work, pair_slots_inverse, pairs
+from auv_env.metrics import fleet_errors_work, pair_errors_into, pairs
 from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.obstacles import PLANES, fleet_safety_kernel
 from auv_env.world.scenario import Scenario
@@ -72,7 +72,7 @@ class ObservationContext:
     neighbours: np.ndarray
     pair_i: np.ndarray
     pair_j: np.ndarray
-    slot_rel_inv: np.ndarray
+    pair_index: np.ndarray
     axes: np.ndarray
     safety_radius: float
     layout: ObservationLayout
@@ -83,7 +83,7 @@ class ObservationContext:
         """The context as the compiled observation takes it."""
         return ObservationArrays(
             self.slots, self.slots_inv, self.weights, self.neighbours, self.pair_i, self.pair_j,
-            self.slot_rel_inv, self.axes, self.sensing_range, self.layout.n_obstacles, self.safety_radius,
+            self.pair_index, self.axes, self.sensing_range, self.layout.n_obstacles, self.safety_radius,
         )  # fmt: skip
 
     @classmethod
@@ -95,6 +95,8 @@ class ObservationContext:
         for i, k in enumerate(nbrs):
             neighbours[i, : len(k)] = k
         pair_i, pair_j = pairs(scn.n_auvs)
+        pair_index = np.full((scn.n_auvs, scn.n_auvs), -1, dtype=np.int64)
+        pair_index[pair_i, pair_j] = pair_index[pair_j, pair_i] = np.arange(len(pair_i))
         slots = np.ascontiguousarray(f.slots)
         return cls(
             slots,
@@ -103,7 +105,7 @@ class ObservationContext:
             neighbours,
             pair_i,
             pair_j,
-            pair_slots_inverse(slots),
+            pair_index,
             np.array(PLANES[scn.controller.avoidance_plane], dtype=np.int64),
             scn.controller.safety_radius,
             ObservationLayout(width, int(n_obstacle_observations)),
@@ -133,7 +135,7 @@ class ObservationArrays(NamedTuple):
     neighbours: np.ndarray
     pair_i: np.ndarray
     pair_j: np.ndarray
-    slot_rel_inv: np.ndarray
+    pair_index: np.ndarray
     axes: np.ndarray
     sensing_range: float
     n_obstacle_slots: int
@@ -152,23 +154,29 @@ class ObservationBuffers(NamedTuple):
     collision: np.ndarray
 
 
-@kernel
+@element_kernel
 def _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out):
     """Episode ``e``: the observation from what the AUVs perceive (``seen_*``, when ``noisy``), the
     reward terms, metrics and safety from the true state."""
     obs_work, errors_work, spare_obs, spare_f, spare_v = work
     if noisy:  # the observation from the perceived state; its reward terms are not used
+        seen_pose_e, seen_twist_e = seen_pose[e], seen_twist[e]
+        relative_states(seen_pose_e, seen_twist_e, ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work)
         build_observations(
-            seen_pose[e], seen_twist[e], ctx.slots, ctx.slots_inv, ctx.weights, ctx.neighbours, centers[e],
-            velocities[e], radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, out.obs[e], spare_f,
-            spare_v, obs_work,
+            seen_pose_e, seen_twist_e, ctx.weights, ctx.neighbours, ctx.pair_index, centers[e], velocities[e],
+            radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, out.obs[e], spare_f, spare_v,
+            obs_work,
         )  # fmt: skip
+    relative_states(pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work)
     build_observations(
-        pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.weights, ctx.neighbours, centers[e], velocities[e],
-        radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, spare_obs if noisy else out.obs[e],
+        pose[e], twist[e], ctx.weights, ctx.neighbours, ctx.pair_index, centers[e], velocities[e], radii[e],
+        ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, spare_obs if noisy else out.obs[e],
         out.formation_term[e], out.velocity_term[e], obs_work,
     )  # fmt: skip
-    fleet_errors_into(pose[e], twist[e], ctx.pair_i, ctx.pair_j, ctx.slot_rel_inv, out.errors[e], errors_work)
+    pair_errors_into(
+        pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work[2], obs_work[3],
+        out.errors[e], errors_work,
+    )  # fmt: skip
     fleet_safety_kernel(pose[e], centers[e], radii[e], ctx.safety_radius, out.clearance[e], out.collision[e])
 
 
@@ -177,7 +185,7 @@ def _work(pose, centers, obs):
     n = pose.shape[1]
     return (
         observation_work(n, centers.shape[1]),
-        fleet_errors_work(),
+        fleet_errors_work(n),
         np.empty(
             (n, obs.shape[2]), dtype=np.float32
         ),  # the unused observation of a noisy episode's true pass
@@ -186,11 +194,22 @@ def _work(pose, centers, obs):
     )
 
 
+@noalloc_kernel
+def _observe_range(
+    lo, hi, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out
+):
+    """Episodes ``lo <= e < hi`` with the scratch ``work`` (from :func:`_work`), without reference
+    counts: they were more than half of the observation's time."""
+    for e in range(lo, hi):
+        _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out)
+
+
 @kernel
 def _observe_serial(pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out):
     work = _work(pose, centers, out.obs)
-    for e in range(pose.shape[0]):
-        _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out)
+    n = pose.shape[0]
+    seen = (seen_pose, seen_twist)
+    _observe_range(0, n, work, pose, twist, *seen, noisy, centers, velocities, radii, ctx, out)
 
 
 @parallel_kernel
@@ -200,10 +219,10 @@ def _observe_parallel(
     n = pose.shape[0]
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
         work = _work(pose, centers, out.obs)
-        for e in range(c * n // chunks, (c + 1) * n // chunks):
-            _observe_one(
-                e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out
-            )
+        _observe_range(
+            c * n // chunks, (c + 1) * n // chunks, work, pose, twist, seen_pose, seen_twist, noisy, centers,
+            velocities, radii, ctx, out,
+        )  # fmt: skip
 
 
 #: Batches of at least this many episodes are observed on all cores.

@@ -25,11 +25,16 @@ from typing import NamedTuple
 import numpy as np
 
 from auv_env.jit import element_kernel, kernel
-from auv_env.lie import kernels as lk
 from auv_env.world.obstacles import NO_SECTION, distance3, relative_velocity_component, section_into
-from auv_env.world.relative import relative_state_into, transformed_into
+from auv_env.world.relative import pair_states_into, seen_from_into
 
-__all__ = ["ObservationLayout", "build_observations", "observation_work", "unpack_observation"]
+__all__ = [
+    "ObservationLayout",
+    "build_observations",
+    "observation_work",
+    "relative_states",
+    "unpack_observation",
+]
 
 NEIGHBOUR_SIZE = 13
 OBSTACLE_SIZE = 5
@@ -92,10 +97,13 @@ def observation_work(n_auvs, n_obstacles):
     Allocated once per batch (per thread) rather than per call: the allocations cost as much as the
     arithmetic of a 3-AUV observation.
     """
+    n_pairs = n_auvs * (n_auvs - 1) // 2
     return (
         np.empty((n_auvs, 4, 4)),  # gt: transformed poses
         np.empty((n_auvs, 6)),  # xit: transformed twists
-        np.empty((2, 4, 4)),  # gt_i^-1, relative pose
+        np.empty((n_pairs, 4, 4)),  # rel: gt_i^-1 gt_j per pair i < j
+        np.empty((n_pairs, 6)),  # X: its log
+        np.empty((1, 4, 4)),  # scratch pose
         np.empty((3, 6)),  # X_ik, e_ik, slot error
         np.empty((2, 3)),  # d in world coordinates, d in the plane
         np.empty(n_obstacles),  # in-plane distances
@@ -104,13 +112,20 @@ def observation_work(n_auvs, n_obstacles):
 
 
 @element_kernel
+def relative_states(pose, twist, slots, slots_inv, pair_i, pair_j, work):
+    """Fill ``work``'s transformed system and per-pair relative states (:func:`pair_states_into`);
+    :func:`build_observations` and the fleet metrics read them."""
+    gt, xit, rel, X, mats, _, _, _, _ = work
+    pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, mats[0])
+
+
+@element_kernel
 def build_observations(
     pose,
     twist,
-    slots,
-    slots_inv,
     weights,
     neighbours,
+    pair_index,
     centers,
     velocities,
     radii,
@@ -124,18 +139,15 @@ def build_observations(
 ):
     """Fill ``out (N, size)`` (float32) and the per-agent reward inputs.
 
-    ``neighbours (N, D)`` lists each agent's neighbours (-1 pads). ``formation_term[i]`` gets
-    ``sum_k abar_ik |X_ik|`` and ``velocity_term[i]`` ``sum_k abar_ik |e_ik|``. ``work`` comes from
-    :func:`observation_work` ``(N, K)``.
+    ``neighbours (N, D)`` lists each agent's neighbours (-1 pads); ``pair_index (N, N)`` numbers the
+    pairs. ``formation_term[i]`` gets ``sum_k abar_ik |X_ik|`` and ``velocity_term[i]``
+    ``sum_k abar_ik |e_ik|``. ``work`` comes from :func:`observation_work` ``(N, K)``, filled by
+    :func:`relative_states` for this ``pose`` and ``twist``.
     """
     n = pose.shape[0]
     n_slots = neighbours.shape[1]
     k_count = centers.shape[0]
-    gt, xit, mats, vecs, points, dist, d_all = work
-    for a in range(n):
-        transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt[a], xit[a])
-    gt_inv = mats[0]
-    rel = mats[1]
+    _, xit, rel, X_pairs, _, vecs, points, dist, d_all = work
     X = vecs[0]
     e = vecs[1]
     slot_err = vecs[2]
@@ -148,14 +160,13 @@ def build_observations(
         for j in range(6):
             row[j] = twist[i, j]
             slot_err[j] = 0.0
-        lk.se3_inv_into(gt[i], gt_inv)
         f_term = 0.0
         v_term = 0.0
         for s in range(n_slots):
             k = neighbours[i, s]
             if k < 0:
                 continue
-            relative_state_into(gt_inv, xit[i], gt[k], xit[k], rel, X, e)
+            seen_from_into(i, k, pair_index, xit, rel, X_pairs, X, e)
             base = 6 + 13 * s
             nx = 0.0
             ne = 0.0

@@ -3,6 +3,10 @@
 Transformed system: ``gt_i = g_i gbar_i^-1``, ``xit_i = Ad(gbar_i) xi_i``. Seen from ``i``, agent ``k`` is
 at ``X_ik = log(gt_i^-1 gt_k)`` with relative twist ``e_ik = Ad(gt_ik) xit_k - xit_i``; the formation is
 reached exactly when every ``X_ik`` and ``e_ik`` vanishes.
+
+A fleet's relative poses are taken once per pair ``i < j`` (:func:`pair_states_into`): since
+``gt_k^-1 gt_i = (gt_i^-1 gt_k)^-1``, ``X_ki = -X_ik`` and ``Ad(gt_ki) = Ad(gt_ik)^-1``, so the other
+direction costs no logarithm, which is most of the arithmetic of an observation.
 """
 
 from __future__ import annotations
@@ -10,7 +14,7 @@ from __future__ import annotations
 from auv_env.jit import element_kernel
 from auv_env.lie import kernels as lk
 
-__all__ = ["relative_state_into", "transformed_into"]
+__all__ = ["pair_states_into", "relative_state_into", "seen_from_into", "transformed_into"]
 
 
 @element_kernel
@@ -28,3 +32,36 @@ def relative_state_into(gt_i_inv, xit_i, gt_k, xit_k, rel_pose, X_out, e_out):
     lk.Ad_apply_into(rel_pose, xit_k, e_out)
     for j in range(6):
         e_out[j] -= xit_i[j]
+
+
+@element_kernel
+def pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, work):
+    """The transformed system of a fleet and its relative poses, once per pair.
+
+    ``pose (N, 4, 4)``, ``twist (N, 6)``, ``slots``/``slots_inv`` ``(N, 4, 4)``; ``pair_i, pair_j (P,)``
+    list the pairs ``i < j``. Writes ``gt (N, 4, 4)``, ``xit (N, 6)``, ``rel[p] = gt_i^-1 gt_j (P, 4, 4)``
+    and ``X[p] = log(rel[p]) (P, 6)``; ``work`` is a 4x4 scratch.
+    """
+    for a in range(pose.shape[0]):
+        transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt[a], xit[a])
+    for p in range(pair_i.shape[0]):
+        lk.se3_inv_into(gt[pair_i[p]], work)
+        lk.se3_compose_into(work, gt[pair_j[p]], rel[p])
+        lk.se3_log_into(rel[p], X[p])
+
+
+@element_kernel
+def seen_from_into(i, k, pair_index, xit, rel, X, X_out, e_out):
+    """``X_ik`` and ``e_ik = Ad(gt_i^-1 gt_k) xit_k - xit_i`` from :func:`pair_states_into`'s pairs;
+    ``pair_index (N, N)`` holds the pair of ``{i, k}``."""
+    p = pair_index[i, k]
+    if i < k:
+        for j in range(6):
+            X_out[j] = X[p, j]
+        lk.Ad_apply_into(rel[p], xit[k], e_out)
+    else:  # rel[p] = gt_k^-1 gt_i, the inverse of the pose seen from i
+        for j in range(6):
+            X_out[j] = -X[p, j]
+        lk.Ad_inv_apply_into(rel[p], xit[k], e_out)
+    for j in range(6):
+        e_out[j] -= xit[i, j]
