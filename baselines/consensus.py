@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from auv_env.dynamics.rigid_body import inverse_dynamics_into
-from auv_env.jit import element_kernel, kernel
+from auv_env.jit import element_kernel, kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
 from auv_env.world.relative import relative_state_into, transformed_into
 
@@ -28,11 +28,11 @@ __all__ = [
     "FormationArrays",
     "ModelArrays",
     "consensus_batch",
-    "consensus_kernel",
+    "consensus_work",
 ]
 
 
-@kernel  # compiled once and called: inlined at its three call sites it tripled the compile time
+@noalloc_kernel  # compiled once and called: inlined at its three call sites it tripled the compile time
 def _accumulate_pair(gt_i_inv, xit_i, gt_k, xit_k, weight, k1, k2, c_b, rel_pose, X, e, bracket, w_out):
     relative_state_into(gt_i_inv, xit_i, gt_k, xit_k, rel_pose, X, e)
     for j in range(6):
@@ -88,10 +88,20 @@ class ConsensusOutputs(NamedTuple):
 
 
 @kernel
-def consensus_kernel(pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, e, out):
+def consensus_work(n):
+    """Scratch of :func:`consensus_batch` for ``N = n`` AUVs: the representatives' transformed poses
+    ``(N, 4, 4)`` and twists ``(N, 6)``, three 4x4 and six 6-vectors, the dynamics' ``(3, 6)``."""
+    return np.empty((n, 4, 4)), np.empty((n, 6)), np.empty((3, 4, 4)), np.empty((6, 6)), np.empty((3, 6))
+
+
+@element_kernel
+def _consensus_episode(
+    pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, e, work, out
+):
     """Wrenches of episode ``e``'s real AUVs and of their virtual twins (design sections 6 and 8);
     every array has a leading episode axis: ``pose (E, N, 4, 4)``, ``twist (E, N, 6)``, the twins'
-    ``(E, N, ...)``, ``extra (E, N, 6)``; ``out`` is :class:`ConsensusOutputs`.
+    ``(E, N, ...)``, ``extra (E, N, 6)``; ``out`` is :class:`ConsensusOutputs`, ``work`` from
+    :func:`consensus_work`.
 
     Agent ``k`` is represented to its neighbours by its twin while ``twin_active[e, k]``. A real AUV
     with an active twin tracks the twin alone (weight 1, same slot); every other real AUV and every
@@ -102,22 +112,20 @@ def consensus_kernel(pose, twist, twin_active, twin_pose, twin_twist, formation,
     k1, k2, c_b = gains
     inertia, damping, damping_quad = model
     n = pose.shape[1]
-    gt = np.empty((n, 4, 4))  # representatives: twin if active, else the real AUV
-    xit = np.empty((n, 6))
+    gt, xit, mats, vecs, dynamics_work = work  # gt, xit: representatives (twin if active, else real)
     for a in range(n):
         rep_pose = twin_pose[e, a] if twin_active[e, a] else pose[e, a]
         rep_twist = twin_twist[e, a] if twin_active[e, a] else twist[e, a]
         transformed_into(rep_pose, rep_twist, slots[a], slots_inv[a], gt[a], xit[a])
-    gt_self = np.empty((4, 4))
-    gt_self_inv = np.empty((4, 4))
-    xit_self = np.empty(6)
-    rel_pose = np.empty((4, 4))
-    X = np.empty(6)
-    err = np.empty(6)
-    bracket = np.empty(6)
-    w = np.empty(6)
-    acc = np.empty(6)
-    work = np.empty((3, 6))
+    gt_self = mats[0]
+    gt_self_inv = mats[1]
+    rel_pose = mats[2]
+    xit_self = vecs[0]
+    X = vecs[1]
+    err = vecs[2]
+    bracket = vecs[3]
+    w = vecs[4]
+    acc = vecs[5]
     for a in range(n):
         # role 0: the real AUV; role 1: its twin, if any (the consensus law over the neighbours'
         # representatives, no avoidance). One loop body, so each formula is compiled once.
@@ -140,13 +148,23 @@ def consensus_kernel(pose, twist, twin_active, twin_pose, twin_twist, formation,
                     acc[j] += extra[e, a, j]
             xi = twist[e, a] if role == 0 else twin_twist[e, a]
             wrench = out.wrench[e, a] if role == 0 else out.twin_wrench[e, a]
-            inverse_dynamics_into(xi, acc, inertia, damping, damping_quad, work, wrench)
+            inverse_dynamics_into(xi, acc, inertia, damping, damping_quad, dynamics_work, wrench)
+
+
+@noalloc_kernel
+def _consensus_range(
+    pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, work, out
+):
+    for e in range(pose.shape[0]):
+        _consensus_episode(
+            pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, e, work, out
+        )
 
 
 @kernel
 def consensus_batch(pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, out):
-    """:func:`consensus_kernel` for every episode, in one compiled call."""
-    for e in range(pose.shape[0]):
-        consensus_kernel(
-            pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, e, out
-        )
+    """The consensus law's wrenches (:func:`_consensus_episode`) for every episode, in one compiled
+    call with one scratch and no reference counts (see :mod:`auv_env.jit`)."""
+    work = consensus_work(pose.shape[1])
+    twins = (twin_active, twin_pose, twin_twist)
+    _consensus_range(pose, twist, *twins, formation, gains, extra, model, work, out)

@@ -21,7 +21,7 @@ import numpy as np
 
 from auv_env import lie
 from auv_env.dynamics import VehicleParams, rkmk4_step
-from auv_env.jit import kernel
+from auv_env.jit import noalloc_kernel
 from auv_env.sim import saturate
 from auv_env.world.obstacles import (
     INSIDE,
@@ -71,7 +71,7 @@ class GyroOutputs(NamedTuple):
     detected: np.ndarray
 
 
-@kernel
+@noalloc_kernel
 def gyroscopic_kernel(pose, twist, sections, obstacle_velocity, settings, last_rate, last_obstacle, out):
     """Gyroscopic body acceleration of each AUV of each episode from its nearest triggering obstacle
     (design section 7). ``pose (E, N, 4, 4)``, ``twist (E, N, 6)``; ``sections`` a
