@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from auv_env import lie
-from auv_env.jit import element_kernel, kernel
+from auv_env.jit import element_kernel, kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
 from auv_env.world.obstacles import auv_gaps
 from auv_env.world.obstacles import clearance as _clearance
@@ -47,7 +47,7 @@ def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(n, k=1)
 
 
-@element_kernel
+@noalloc_kernel  # called, not inlined: one compiled copy for the metrics and the envs
 def pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out, work):
     """``out = (formation error, its position part in m, velocity-consensus error)`` for one instant,
     from the pairs' relative states ``rel``, ``X`` of :func:`~auv_env.world.relative.pair_states_into`.
@@ -130,8 +130,8 @@ def _fleet_errors(pose, twist, slots) -> np.ndarray:
     n = pose.shape[-3]
     twist = np.zeros(pose.shape[:-2] + (6,)) if twist is None else np.asarray(twist, dtype=np.float64)
     i, j = pairs(n)
-    slots = np.broadcast_to(np.eye(4), (n, 4, 4)) if slots is None else np.asarray(slots, dtype=np.float64)
-    slots = np.ascontiguousarray(slots)
+    # a writable copy: a read-only array (a scenario's) is another signature, compiled again
+    slots = np.tile(np.eye(4), (n, 1, 1)) if slots is None else np.array(slots, dtype=np.float64)
     flat_pose = np.ascontiguousarray(pose.reshape(-1, n, 4, 4))
     flat_twist = np.ascontiguousarray(twist.reshape(-1, n, 6))
     out = np.empty((flat_pose.shape[0], 3))

@@ -3,7 +3,8 @@
 Transformed ("formation-frame") system: ``gt_i = g_i gbar_i^-1``, ``xit_i = Ad(gbar_i) xi_i``. For each
 neighbour ``k`` of ``i``:
 
-    gt_ik = gt_i^-1 gt_k,   X_ik = log(gt_ik),   e_ik = Ad(gt_ik) xit_k - xit_i
+    gt_ik = gt_i^-1 gt_k,   X_ik = log(gt_ik),   e_ik = Ad(gt_ik) xit_k - xit_i   (once per pair:
+                                                           X_ki = -X_ik, Ad(gt_ki) = Ad(gt_ik)^-1)
     w_i   = sum_k abar_ik (k1 X_ik + k2 e_ik + c_b [xit_i, -e_ik])      transformed acceleration
     a_i   = Ad(gbar_i^-1) w_i                                            body acceleration
     phi_i = I a_i - ad(xi_i)^T I xi_i + D(xi_i) xi_i                      feedback-linearising wrench
@@ -18,9 +19,9 @@ from typing import NamedTuple
 import numpy as np
 
 from auv_env.dynamics.rigid_body import inverse_dynamics_into
-from auv_env.jit import element_kernel, kernel, noalloc_kernel
+from auv_env.jit import element_kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
-from auv_env.world.relative import relative_state_into, transformed_into
+from auv_env.world.relative import pair_states_into, pair_table, seen_from_into
 
 __all__ = [
     "ConsensusGains",
@@ -32,9 +33,9 @@ __all__ = [
 ]
 
 
-@noalloc_kernel  # compiled once and called: inlined at its three call sites it tripled the compile time
-def _accumulate_pair(gt_i_inv, xit_i, gt_k, xit_k, weight, k1, k2, c_b, rel_pose, X, e, bracket, w_out):
-    relative_state_into(gt_i_inv, xit_i, gt_k, xit_k, rel_pose, X, e)
+@element_kernel
+def _accumulate_pair(X, e, xit_i, weight, k1, k2, c_b, bracket, w_out):
+    """``w += abar_ik (k1 X_ik + k2 e_ik + c_b [xit_i, -e_ik])``; negates ``e`` in place."""
     for j in range(6):
         e[j] = -e[j]
     lk.bracket_into(xit_i, e, bracket)  # [xit_i, -e_ik]
@@ -42,24 +43,17 @@ def _accumulate_pair(gt_i_inv, xit_i, gt_k, xit_k, weight, k1, k2, c_b, rel_pose
         w_out[j] += weight * (k1 * X[j] - k2 * e[j] + c_b * bracket[j])
 
 
-@element_kernel
-def _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, e, bracket, w):
-    """``w += sum_k abar_ak (k1 X_ak + k2 e_ak + c_b [xit_a, -e_ak])`` over the representatives."""
-    lk.se3_inv_into(gt[a], gt_self_inv)
-    for k in range(gt.shape[0]):
-        if weights[a, k] > 0.0:
-            _accumulate_pair(
-                gt_self_inv, xit[a], gt[k], xit[k], weights[a, k], k1, k2, c_b, rel_pose, X, e, bracket, w
-            )
-
-
 class FormationArrays(NamedTuple):
-    """The formation as the law reads it: ``slots (N, 4, 4)`` (``gbar_i``), their inverses, and the
-    normalised adjacency ``weights (N, N)`` (``abar_ik``)."""
+    """The formation as the law reads it: ``slots (N, 4, 4)`` (``gbar_i``), their inverses, the
+    normalised adjacency ``weights (N, N)`` (``abar_ik``), and the pairs ``i < j`` (``pair_i``,
+    ``pair_j (P,)``, numbered by ``pair_index (N, N)``) whose relative states are taken once each."""
 
     slots: np.ndarray
     slots_inv: np.ndarray
     weights: np.ndarray
+    pair_i: np.ndarray
+    pair_j: np.ndarray
+    pair_index: np.ndarray
 
 
 class ConsensusGains(NamedTuple):
@@ -87,11 +81,20 @@ class ConsensusOutputs(NamedTuple):
     twin_wrench: np.ndarray
 
 
-@kernel
-def consensus_work(n):
-    """Scratch of :func:`consensus_batch` for ``N = n`` AUVs: the representatives' transformed poses
-    ``(N, 4, 4)`` and twists ``(N, 6)``, three 4x4 and six 6-vectors, the dynamics' ``(3, 6)``."""
-    return np.empty((n, 4, 4)), np.empty((n, 6)), np.empty((3, 4, 4)), np.empty((6, 6)), np.empty((3, 6))
+def consensus_work(n: int) -> tuple:
+    """Scratch of :func:`consensus_batch` for ``N = n`` AUVs, allocated once by its caller and reused:
+    the representatives' poses and twists, their transformed system and pair states, the same for one
+    AUV and its twin (a system of two), and vectors for the law and the dynamics."""
+    n_pairs = n * (n - 1) // 2
+    return (
+        (np.empty((n, 4, 4)), np.empty((n, 6)), np.empty((n, 4, 4)), np.empty((n, 6))),
+        (np.empty((n_pairs, 4, 4)), np.empty((n_pairs, 6)), np.empty((4, 4))),
+        (np.empty((2, 4, 4)), np.empty((2, 6)), np.empty((2, 4, 4)), np.empty((2, 4, 4))),
+        (np.empty((2, 4, 4)), np.empty((2, 6)), np.empty((1, 4, 4)), np.empty((1, 6))),
+        pair_table(2),
+        np.empty((5, 6)),
+        np.empty((3, 6)),
+    )
 
 
 @element_kernel
@@ -108,24 +111,27 @@ def _consensus_episode(
     twin follows the consensus law over its neighbours' representatives. ``extra`` (the gyroscopic
     term) is added to the real AUVs' body accelerations only.
     """
-    slots, slots_inv, weights = formation
+    slots, slots_inv, weights, pair_i, pair_j, pair_index = formation
     k1, k2, c_b = gains
     inertia, damping, damping_quad = model
     n = pose.shape[1]
-    gt, xit, mats, vecs, dynamics_work = work  # gt, xit: representatives (twin if active, else real)
-    for a in range(n):
-        rep_pose = twin_pose[e, a] if twin_active[e, a] else pose[e, a]
-        rep_twist = twin_twist[e, a] if twin_active[e, a] else twist[e, a]
-        transformed_into(rep_pose, rep_twist, slots[a], slots_inv[a], gt[a], xit[a])
-    gt_self = mats[0]
-    gt_self_inv = mats[1]
-    rel_pose = mats[2]
-    xit_self = vecs[0]
-    X = vecs[1]
-    err = vecs[2]
-    bracket = vecs[3]
-    w = vecs[4]
-    acc = vecs[5]
+    (rep_pose, rep_twist, gt, xit), (rel, X_pairs, scratch), duo, duo_states, duo_pairs, vecs, dyn_work = work
+    duo_pose, duo_twist, duo_slots, duo_slots_inv = duo
+    duo_gt, duo_xit, duo_rel, duo_X = duo_states
+    duo_i, duo_j, duo_index = duo_pairs  # the pair (0, 1)
+    for a in range(n):  # the representatives: the twin if active, else the real AUV
+        twin = twin_active[e, a]
+        for r in range(4):
+            for c in range(4):
+                rep_pose[a, r, c] = twin_pose[e, a, r, c] if twin else pose[e, a, r, c]
+        for j in range(6):
+            rep_twist[a, j] = twin_twist[e, a, j] if twin else twist[e, a, j]
+    pair_states_into(rep_pose, rep_twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X_pairs, scratch)
+    X = vecs[0]
+    err = vecs[1]
+    bracket = vecs[2]
+    w = vecs[3]
+    acc = vecs[4]
     for a in range(n):
         # role 0: the real AUV; role 1: its twin, if any (the consensus law over the neighbours'
         # representatives, no avoidance). One loop body, so each formula is compiled once.
@@ -134,37 +140,44 @@ def _consensus_episode(
                 break
             for j in range(6):
                 w[j] = 0.0
-            if role == 0 and twin_active[e, a]:  # the real AUV tracks its twin alone
-                transformed_into(pose[e, a], twist[e, a], slots[a], slots_inv[a], gt_self, xit_self)
-                lk.se3_inv_into(gt_self, gt_self_inv)
-                _accumulate_pair(
-                    gt_self_inv, xit_self, gt[a], xit[a], 1.0, k1, k2, c_b, rel_pose, X, err, bracket, w
-                )
+            if role == 0 and twin_active[e, a]:  # the real AUV tracks its twin alone: a system of two
+                for r in range(4):
+                    for c in range(4):
+                        duo_pose[0, r, c] = pose[e, a, r, c]
+                        duo_pose[1, r, c] = twin_pose[e, a, r, c]
+                        duo_slots[0, r, c] = duo_slots[1, r, c] = slots[a, r, c]
+                        duo_slots_inv[0, r, c] = duo_slots_inv[1, r, c] = slots_inv[a, r, c]
+                for j in range(6):
+                    duo_twist[0, j] = twist[e, a, j]
+                    duo_twist[1, j] = twin_twist[e, a, j]
+                pair_states_into(
+                    duo_pose, duo_twist, duo_slots, duo_slots_inv, duo_i, duo_j, duo_gt, duo_xit, duo_rel,
+                    duo_X, scratch,
+                )  # fmt: skip
+                seen_from_into(0, 1, duo_index, duo_xit, duo_rel, duo_X, X, err)
+                _accumulate_pair(X, err, duo_xit[0], 1.0, k1, k2, c_b, bracket, w)
             else:
-                _neighbour_sum(a, gt, xit, weights, k1, k2, c_b, gt_self_inv, rel_pose, X, err, bracket, w)
+                for k in range(n):
+                    if weights[a, k] > 0.0:
+                        seen_from_into(a, k, pair_index, xit, rel, X_pairs, X, err)
+                        _accumulate_pair(X, err, xit[a], weights[a, k], k1, k2, c_b, bracket, w)
             lk.Ad_inv_apply_into(slots[a], w, acc)
             if role == 0:
                 for j in range(6):
                     acc[j] += extra[e, a, j]
             xi = twist[e, a] if role == 0 else twin_twist[e, a]
             wrench = out.wrench[e, a] if role == 0 else out.twin_wrench[e, a]
-            inverse_dynamics_into(xi, acc, inertia, damping, damping_quad, dynamics_work, wrench)
+            inverse_dynamics_into(xi, acc, inertia, damping, damping_quad, dyn_work, wrench)
 
 
 @noalloc_kernel
-def _consensus_range(
+def consensus_batch(
     pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, work, out
 ):
+    """The consensus law's wrenches (:func:`_consensus_episode`) for every episode, in one compiled
+    call; ``work`` from :func:`consensus_work`, reused across calls (no reference counts or
+    allocations: see :mod:`auv_env.jit`)."""
     for e in range(pose.shape[0]):
         _consensus_episode(
             pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, e, work, out
         )
-
-
-@kernel
-def consensus_batch(pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, out):
-    """The consensus law's wrenches (:func:`_consensus_episode`) for every episode, in one compiled
-    call with one scratch and no reference counts (see :mod:`auv_env.jit`)."""
-    work = consensus_work(pose.shape[1])
-    twins = (twin_active, twin_pose, twin_twist)
-    _consensus_range(pose, twist, *twins, formation, gains, extra, model, work, out)

@@ -31,6 +31,7 @@ from auv_env.world.obstacles import (
     plane_sections_batch,
     relative_velocity_component,
 )
+from auv_env.world.relative import pair_table
 from auv_env.world.scenario import ControllerConfig, Scenario
 from auv_env.world.state import FleetState
 from baselines.consensus import (
@@ -39,6 +40,7 @@ from baselines.consensus import (
     FormationArrays,
     ModelArrays,
     consensus_batch,
+    consensus_work,
 )
 from baselines.gyroscopic import gyro_rate_scalar, inter_agent_direction
 
@@ -224,12 +226,14 @@ class ConsensusGyroPolicy:
         self.model = scenario.controller_model if model is None else model
         formation = scenario.formation
         self.n = formation.n
-        self._slots = np.ascontiguousarray(formation.slots)
+        # writable copies: read-only arrays are another signature of the shared compiled pair states
+        self._slots = np.array(formation.slots, dtype=np.float64)
         self._slots_inv = lie.se3_inv(self._slots)
-        self._weights = np.ascontiguousarray(formation.weights)
+        self._weights = np.array(formation.weights, dtype=np.float64)
         self._axes = np.array(PLANES[self.config.avoidance_plane], dtype=np.int64)
         cfg, m = self.config, self.model
-        self._formation = FormationArrays(self._slots, self._slots_inv, self._weights)
+        self._formation = FormationArrays(self._slots, self._slots_inv, self._weights, *pair_table(self.n))
+        self._consensus_work = consensus_work(self.n)  # one scratch, reused by every call
         self._gains = ConsensusGains(float(cfg.k1), float(cfg.k2), float(cfg.bracket_weight))
         self._model = ModelArrays(m.generalised_inertia, m.damping, m.damping_quadratic)
         self._gyro_settings = GyroSettings(
@@ -361,6 +365,7 @@ class ConsensusGyroPolicy:
             self._gains,
             extra,
             self._model,
+            self._consensus_work,
             out,
         )
         twins = (twin_pose.copy(), twin_twist.copy())

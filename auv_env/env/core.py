@@ -18,9 +18,10 @@ import numpy as np
 from auv_env.env.observation import ObservationLayout, build_observations, observation_work, relative_states
 from auv_env.jit import element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.lie import se3_inv
-from auv_env.metrics import fleet_errors_work, pair_errors_into, pairs
+from auv_env.metrics import fleet_errors_work, pair_errors_into
 from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.obstacles import PLANES, fleet_safety_kernel
+from auv_env.world.relative import pair_table
 from auv_env.world.scenario import Scenario
 
 __all__ = [
@@ -94,10 +95,8 @@ class ObservationContext:
         neighbours = np.full((scn.n_auvs, width), -1, dtype=np.int64)
         for i, k in enumerate(nbrs):
             neighbours[i, : len(k)] = k
-        pair_i, pair_j = pairs(scn.n_auvs)
-        pair_index = np.full((scn.n_auvs, scn.n_auvs), -1, dtype=np.int64)
-        pair_index[pair_i, pair_j] = pair_index[pair_j, pair_i] = np.arange(len(pair_i))
-        slots = np.ascontiguousarray(f.slots)
+        pair_i, pair_j, pair_index = pair_table(scn.n_auvs)
+        slots = np.array(f.slots, dtype=np.float64)  # writable: read-only is another compiled signature
         return cls(
             slots,
             se3_inv(slots),

@@ -11,10 +11,21 @@ direction costs no logarithm, which is most of the arithmetic of an observation.
 
 from __future__ import annotations
 
-from auv_env.jit import element_kernel
+import numpy as np
+
+from auv_env.jit import element_kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
 
-__all__ = ["pair_states_into", "relative_state_into", "seen_from_into", "transformed_into"]
+__all__ = ["pair_states_into", "pair_table", "relative_state_into", "seen_from_into", "transformed_into"]
+
+
+def pair_table(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(pair_i, pair_j, pair_index)`` of ``n`` agents: the pairs ``i < j`` in row order (``(P,)``
+    each) and ``pair_index (n, n)`` holding the pair of ``{i, k}`` (-1 on the diagonal)."""
+    pair_i, pair_j = np.triu_indices(n, k=1)
+    pair_index = np.full((n, n), -1, dtype=np.int64)
+    pair_index[pair_i, pair_j] = pair_index[pair_j, pair_i] = np.arange(len(pair_i))
+    return pair_i.astype(np.int64), pair_j.astype(np.int64), pair_index
 
 
 @element_kernel
@@ -34,7 +45,7 @@ def relative_state_into(gt_i_inv, xit_i, gt_k, xit_k, rel_pose, X_out, e_out):
         e_out[j] -= xit_i[j]
 
 
-@element_kernel
+@noalloc_kernel  # called, not inlined: the metrics and the observation share one compiled copy
 def pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, work):
     """The transformed system of a fleet and its relative poses, once per pair.
 
@@ -50,7 +61,7 @@ def pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel
         lk.se3_log_into(rel[p], X[p])
 
 
-@element_kernel
+@noalloc_kernel  # called, not inlined: one compiled copy for the observation and the controller
 def seen_from_into(i, k, pair_index, xit, rel, X, X_out, e_out):
     """``X_ik`` and ``e_ik = Ad(gt_i^-1 gt_k) xit_k - xit_i`` from :func:`pair_states_into`'s pairs;
     ``pair_index (N, N)`` holds the pair of ``{i, k}``."""
