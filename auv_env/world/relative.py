@@ -61,7 +61,7 @@ def pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel
         lk.se3_log_into(rel[p], X[p])
 
 
-@noalloc_kernel  # called, not inlined: one compiled copy for the observation and the controller
+@element_kernel
 def seen_from_into(i, k, pair_index, xit, rel, X, X_out, e_out):
     """``X_ik`` and ``e_ik = Ad(gt_i^-1 gt_k) xit_k - xit_i`` from :func:`pair_states_into`'s pairs;
     ``pair_index (N, N)`` holds the pair of ``{i, k}``."""
