@@ -74,8 +74,19 @@ def pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out,
         for k in range(6):
             s += log[k] * log[k]
         out[0] += math.sqrt(s)
-        lk.se3_compose_into(rel[p], slots[j], tmp)
-        lk.se3_compose_into(slots_inv[j], tmp, err)
+        # the position of gbar_j^-1 rel gbar_j: the translation columns of the two products alone
+        for r in range(3):
+            tmp[r, 3] = (
+                rel[p, r, 0] * slots[j, 0, 3] + rel[p, r, 1] * slots[j, 1, 3] + rel[p, r, 2] * slots[j, 2, 3]
+            )
+            tmp[r, 3] += rel[p, r, 3]
+        for r in range(3):
+            err[r, 3] = (
+                slots_inv[j, r, 0] * tmp[0, 3]
+                + slots_inv[j, r, 1] * tmp[1, 3]
+                + slots_inv[j, r, 2] * tmp[2, 3]
+            )
+            err[r, 3] += slots_inv[j, r, 3]
         out[1] += math.sqrt(err[0, 3] ** 2 + err[1, 3] ** 2 + err[2, 3] ** 2)
         lk.se3_inv_into(pose[i], tmp)
         lk.se3_compose_into(tmp, pose[j], g_ij)

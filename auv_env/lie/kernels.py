@@ -122,12 +122,13 @@ def so3_exp_into(w, out):
 
 
 @element_kernel
-def so3_log_into(R, out):
-    """Rotation vector of ``R`` with angle in ``[0, pi]``, accurate at every angle.
+def _so3_log_parts(R):
+    """``(factor, qx, qy, qz, qw, n)``: the unit quaternion of ``R`` with ``qw >= 0``, ``n = |q_v|``
+    (the sine of half the angle) and ``factor`` with ``log(R) = factor q_v`` (``2 atan2(n, qw) / n``).
 
-    Goes through the unit quaternion by Shepperd's method (largest of trace and diagonal first, so no
-    square root of a small number), then ``angle = 2 atan2(|q_v|, q_w)``. The textbook
-    ``acos((tr R - 1) / 2)`` loses half the digits near 0 and all of them near pi.
+    Shepperd's method (largest of trace and diagonal first, so no square root of a small number), then
+    ``angle = 2 atan2(|q_v|, q_w)``. The textbook ``acos((tr R - 1) / 2)`` loses half the digits near 0
+    and all of them near pi.
     """
     tr = R[0, 0] + R[1, 1] + R[2, 2]
     if tr >= R[0, 0] and tr >= R[1, 1] and tr >= R[2, 2]:
@@ -162,6 +163,14 @@ def so3_log_into(R, out):
         factor = 2.0 / qw * (1.0 - n * n / (3.0 * qw * qw))
     else:
         factor = 2.0 * math.atan2(n, qw) / n
+    return factor, qx, qy, qz, qw, n
+
+
+@element_kernel
+def so3_log_into(R, out):
+    """Rotation vector of ``R`` with angle in ``[0, pi]``, accurate at every angle (through the unit
+    quaternion: :func:`_so3_log_parts`)."""
+    factor, qx, qy, qz, _, _ = _so3_log_parts(R)
     out[0] = factor * qx
     out[1] = factor * qy
     out[2] = factor * qz
@@ -208,26 +217,31 @@ def se3_log_into(g, out):
     """Inverse of :func:`se3_exp_into`: ``Omega = log(R)``, ``v = V^-1(Omega) x``.
 
     ``V^-1 = I - W / 2 + D W^2`` with ``D = (1 - (t / 2) cot(t / 2)) / t^2`` (Barfoot eq. 7.86),
-    finite for every ``t`` in ``[0, pi]``.
+    finite for every ``t`` in ``[0, pi]``. ``cot(t / 2)`` is ``q_w / |q_v|`` of the quaternion the
+    rotation's log already has, so the log takes no sine or cosine.
     """
-    w = out[0:3]
-    so3_log_into(g[0:3, 0:3], w)
-    t = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    factor, qx, qy, qz, qw, n = _so3_log_parts(g[0:3, 0:3])
+    w0 = factor * qx
+    w1 = factor * qy
+    w2 = factor * qz
+    out[0] = w0
+    out[1] = w1
+    out[2] = w2
+    t = factor * n  # the angle, 2 atan2(n, qw)
     if t < SMALL_ANGLE:
         t2 = t * t
         d = 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0
     else:
-        half = 0.5 * t
-        d = (1.0 - half * math.cos(half) / math.sin(half)) / (t * t)
+        d = (1.0 - 0.5 * t * qw / n) / (t * t)
     x0 = g[0, 3]
     x1 = g[1, 3]
     x2 = g[2, 3]
-    wx0 = w[1] * x2 - w[2] * x1
-    wx1 = w[2] * x0 - w[0] * x2
-    wx2 = w[0] * x1 - w[1] * x0
-    out[3] = x0 - 0.5 * wx0 + d * (w[1] * wx2 - w[2] * wx1)
-    out[4] = x1 - 0.5 * wx1 + d * (w[2] * wx0 - w[0] * wx2)
-    out[5] = x2 - 0.5 * wx2 + d * (w[0] * wx1 - w[1] * wx0)
+    wx0 = w1 * x2 - w2 * x1
+    wx1 = w2 * x0 - w0 * x2
+    wx2 = w0 * x1 - w1 * x0
+    out[3] = x0 - 0.5 * wx0 + d * (w1 * wx2 - w2 * wx1)
+    out[4] = x1 - 0.5 * wx1 + d * (w2 * wx0 - w0 * wx2)
+    out[5] = x2 - 0.5 * wx2 + d * (w0 * wx1 - w1 * wx0)
 
 
 @element_kernel
