@@ -153,10 +153,11 @@ def perceive(
 
 
 def saturate(wrench: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
-    """The wrench clipped per axis at the vehicle's limits; unchanged where a limit is absent."""
-    out = np.array(wrench, dtype=np.float64)
+    """The wrench clipped per axis at the vehicle's limits; unchanged where a limit is absent (a new
+    array only when something is clipped)."""
     if vehicle.max_torque is None and vehicle.max_force is None:
-        return out
+        return np.asarray(wrench, dtype=np.float64)
+    out = np.array(wrench, dtype=np.float64)
     if vehicle.max_torque is not None:
         np.clip(out[..., :3], -vehicle.max_torque, vehicle.max_torque, out=out[..., :3])
     if vehicle.max_force is not None:

@@ -31,7 +31,7 @@ from auv_env.world.random_field import FieldSampler, initial_state_of
 from auv_env.world.scenario import ScenarioError
 from auv_env.world.state import FleetState
 
-__all__ = ["BatchedFleet", "FinalStates", "StepResult"]
+__all__ = ["BatchedFleet", "FinalObservations", "FinalStates", "StepResult"]
 
 
 @kernel
@@ -83,6 +83,24 @@ class FinalStates(Mapping):
         return len(self._row)
 
 
+class FinalObservations(Mapping):
+    """``{episode: (N, size) observation}`` of the episodes that ended at a step, copied in one
+    indexing before they restart."""
+
+    def __init__(self, episodes: np.ndarray, obs: np.ndarray) -> None:
+        self._row = {int(e): j for j, e in enumerate(episodes)}
+        self._obs = obs[episodes]
+
+    def __getitem__(self, e: int) -> np.ndarray:
+        return self._obs[self._row[e]]
+
+    def __iter__(self):
+        return iter(self._row)
+
+    def __len__(self) -> int:
+        return len(self._row)
+
+
 class StepResult:
     """One batched step: arrays with leading axes ``(E, N)`` (``(E,)`` for episode flags)."""
 
@@ -117,7 +135,8 @@ class StepResult:
         self.obs, self.reward, self.terms = obs, reward, terms
         self.terminated, self.truncated = terminated, truncated
         self.errors, self.clearance, self.collision = errors, clearance, collision
-        #: ``{episode: (N, size) observation}`` of the episodes that ended at this step, before restarting
+        #: :class:`FinalObservations`, ``{episode: (N, size) observation}`` of the episodes that ended at
+        #: this step, before restarting
         self.final_obs = final_obs
         #: :class:`FinalStates`: what those episodes' AUVs perceived in their final state (the state their
         #: final observation came from), for policies that must act on it (residual bootstrapping)
@@ -212,6 +231,7 @@ class BatchedFleet:
         self._all = np.arange(e)
         self._initial = initial_state(base)
         self._last_obs: np.ndarray | None = None
+        self._initial_obs: np.ndarray | None = None  # see _first_observations
         self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
         self._typed_rngs = None  # the same generators as a numba typed list, built when first needed
         self._started = False
@@ -370,6 +390,15 @@ class BatchedFleet:
             seen_twist,
         )
 
+    def _first_observations(self, idx: np.ndarray) -> np.ndarray:
+        """The observations of episodes ``idx`` just restarted. One scenario without sensing noise
+        starts every episode in the same state, so its first observation is computed once."""
+        if self._random_field is not None or self.scenario.disturbance.noisy:
+            return self._observe(idx).obs
+        if self._initial_obs is None:
+            self._initial_obs = self._observe(idx[:1]).obs[0]
+        return self._initial_obs
+
     def _validated(self, actions) -> np.ndarray:
         a = np.asarray(actions)
         if a.dtype.kind != "f":
@@ -431,7 +460,8 @@ class BatchedFleet:
             blew_up = ~finite.all(axis=1)
             new.pose[blew_up], new.twist[blew_up] = self.pose[blew_up], self.twist[blew_up]
         self.t, self.pose, self.twist, self.obstacle_center = new.t, new.pose, new.twist, new.obstacle_center
-        self.current = np.array(np.broadcast_to(new.current, self.current.shape))
+        if new.current is not self.current:  # a current that evolves
+            self.current = np.array(np.broadcast_to(new.current, self.current.shape))
         self.steps += 1
         seen = self._observe()
         collided, diverged = episode_endings(seen.collision, finite, self.twist)
@@ -442,7 +472,7 @@ class BatchedFleet:
         )
         done = np.flatnonzero(terminated | truncated)
         obs = seen.obs
-        final = {int(e): obs[e].copy() for e in done}
+        final = FinalObservations(done, obs)
         noisy = self.scenario.disturbance.noisy
         final_perceived = FinalStates(
             done,
@@ -461,7 +491,7 @@ class BatchedFleet:
             except ScenarioError as err:  # no field for them: this step stands, the next one refuses
                 reset_error = self._unrestarted(done, err)
             else:
-                obs[done] = self._observe(done).obs
+                obs[done] = self._first_observations(done)
         obs.setflags(write=False)  # shared with the caller without a copy: editing it is an error
         self._last_obs = obs
         return StepResult(
