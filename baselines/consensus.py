@@ -127,6 +127,7 @@ def _consensus_episode(
         for j in range(6):
             rep_twist[a, j] = twin_twist[e, a, j] if twin else twist[e, a, j]
     pair_states_into(rep_pose, rep_twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X_pairs, scratch)
+    tables = (pair_index, xit, rel, X_pairs)
     X = vecs[0]
     err = vecs[1]
     bracket = vecs[2]
@@ -140,7 +141,8 @@ def _consensus_episode(
                 break
             for j in range(6):
                 w[j] = 0.0
-            if role == 0 and twin_active[e, a]:  # the real AUV tracks its twin alone: a system of two
+            tracking = role == 0 and twin_active[e, a]
+            if tracking:  # the real AUV tracks its twin alone: a system of two
                 for r in range(4):
                     for c in range(4):
                         duo_pose[0, r, c] = pose[e, a, r, c]
@@ -154,13 +156,16 @@ def _consensus_episode(
                     duo_pose, duo_twist, duo_slots, duo_slots_inv, duo_i, duo_j, duo_gt, duo_xit, duo_rel,
                     duo_X, scratch,
                 )  # fmt: skip
-                seen_from_into(0, 1, duo_index, duo_xit, duo_rel, duo_X, X, err)
-                _accumulate_pair(X, err, duo_xit[0], 1.0, k1, k2, c_b, bracket, w)
-            else:
-                for k in range(n):
-                    if weights[a, k] > 0.0:
-                        seen_from_into(a, k, pair_index, xit, rel, X_pairs, X, err)
-                        _accumulate_pair(X, err, xit[a], weights[a, k], k1, k2, c_b, bracket, w)
+            # one site for both cases (each inlined copy costs compile time): the AUV against its twin,
+            # agent 1 of the system of two, or against every neighbour's representative
+            index, reps, rels, logs = (duo_index, duo_xit, duo_rel, duo_X) if tracking else tables
+            me = 0 if tracking else a
+            for k in range(1 if tracking else n):
+                other = 1 if tracking else k
+                weight = 1.0 if tracking else weights[a, k]
+                if weight > 0.0:
+                    seen_from_into(me, other, index, reps, rels, logs, X, err)
+                    _accumulate_pair(X, err, reps[me], weight, k1, k2, c_b, bracket, w)
             lk.Ad_inv_apply_into(slots[a], w, acc)
             if role == 0:
                 for j in range(6):
