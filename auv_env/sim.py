@@ -17,6 +17,7 @@ import numpy as np
 
 from auv_env.checks import is_integer, is_real
 from auv_env.dynamics import VehicleParams, rkmk4_step
+from auv_env.jit import kernel
 from auv_env.world.registry import load_scenario
 from auv_env.world.scenario import Scenario
 from auv_env.world.state import FleetState
@@ -152,16 +153,26 @@ def perceive(
     return state._replace(pose=pose, twist=twist)
 
 
+@kernel
+def _saturate_kernel(wrench, limit, out):
+    for a in range(wrench.shape[0]):
+        for j in range(6):
+            x = wrench[a, j]  # np.clip's result, NaN included
+            if x < -limit[j]:
+                x = -limit[j]
+            elif x > limit[j]:
+                x = limit[j]
+            out[a, j] = x
+
+
 def saturate(wrench: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
-    """The wrench clipped per axis at the vehicle's limits; unchanged where a limit is absent (a new
-    array only when something is clipped)."""
+    """The wrench ``(..., 6)`` clipped per axis at the vehicle's limits; unchanged where a limit is
+    absent (a new array only when the vehicle has a limit)."""
     if vehicle.max_torque is None and vehicle.max_force is None:
         return np.asarray(wrench, dtype=np.float64)
-    out = np.array(wrench, dtype=np.float64)
-    if vehicle.max_torque is not None:
-        np.clip(out[..., :3], -vehicle.max_torque, vehicle.max_torque, out=out[..., :3])
-    if vehicle.max_force is not None:
-        np.clip(out[..., 3:], -vehicle.max_force, vehicle.max_force, out=out[..., 3:])
+    w = np.ascontiguousarray(wrench, dtype=np.float64)
+    out = np.empty(w.shape)
+    _saturate_kernel(w.reshape(-1, 6), vehicle.saturation, out.reshape(-1, 6))
     return out
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from auv_env import lie
 from auv_env.dynamics import VehicleParams, rkmk4_step
 from auv_env.jit import noalloc_kernel
+from auv_env.lie import kernels as lk
 from auv_env.sim import saturate
 from auv_env.world.obstacles import (
     INSIDE,
@@ -147,6 +148,54 @@ def gyroscopic_kernel(pose, twist, sections, obstacle_velocity, settings, last_r
                 out.acc[e, i, 3 + a1] = w * best_q0
 
 
+class TwinSettings(NamedTuple):
+    """When a virtual twin retires (paper sec. 4.3): the control step ``dt`` (s), the pose (m, rad) and
+    twist (rad/s, m/s) tolerances between the AUV and its twin, the ``dwell`` (s) out of detection
+    range before it may retire, and the ``timeout`` (s) after which it retires whatever the errors."""
+
+    dt: float
+    pose_tolerance: float
+    twist_tolerance: float
+    dwell: float
+    timeout: float
+
+
+@noalloc_kernel
+def update_twins_kernel(pose, twist, detected, active, twin_pose, twin_twist, clear_time, settings, work):
+    """The twins' life cycle for ``(E, N)`` AUVs, in place: a twin starts where its AUV is when an
+    obstacle is detected; once nothing is detected it counts the time clear, and retires when back on
+    its AUV (pose error ``|log(g_twin^-1 g)|`` and twist error within the tolerances) after the dwell,
+    or at the timeout. ``work`` is a ``(2, 4, 4)`` and a ``(6,)`` scratch."""
+    dt, pose_tol, twist_tol, dwell, timeout = settings
+    mats, log = work
+    for e in range(pose.shape[0]):
+        for i in range(pose.shape[1]):
+            if detected[e, i] and not active[e, i]:
+                for r in range(4):
+                    for c in range(4):
+                        twin_pose[e, i, r, c] = pose[e, i, r, c]
+                for j in range(6):
+                    twin_twist[e, i, j] = twist[e, i, j]
+                active[e, i] = True
+            if detected[e, i] or not active[e, i]:
+                clear_time[e, i] = 0.0
+                continue
+            clear_time[e, i] += dt
+            lk.se3_inv_into(twin_pose[e, i], mats[0])
+            lk.se3_compose_into(mats[0], pose[e, i], mats[1])
+            lk.se3_log_into(mats[1], log)
+            pose_err = 0.0
+            twist_err = 0.0
+            for j in range(6):
+                pose_err += log[j] * log[j]
+                twist_err += (twist[e, i, j] - twin_twist[e, i, j]) ** 2
+            clear = clear_time[e, i] + 1e-9  # whole control steps, summed with round-off
+            back = math.sqrt(pose_err) < pose_tol and math.sqrt(twist_err) < twist_tol and clear >= dwell
+            if back or clear >= timeout:
+                active[e, i] = False
+                clear_time[e, i] = 0.0
+
+
 class ControllerMemory(NamedTuple):
     """What the controller carries from one control step to the next: arrays over the ``N`` AUVs, with
     a leading episode axis ``E`` in a batch (:meth:`ConsensusGyroPolicy.act_batch`).
@@ -233,7 +282,8 @@ class ConsensusGyroPolicy:
         self._axes = np.array(PLANES[self.config.avoidance_plane], dtype=np.int64)
         cfg, m = self.config, self.model
         self._formation = FormationArrays(self._slots, self._slots_inv, self._weights, *pair_table(self.n))
-        self._consensus_work = consensus_work(self.n)  # one scratch, reused by every call
+        self._consensus_work = consensus_work(self.n)  # scratch, reused by every call
+        self._twin_work = (np.empty((2, 4, 4)), np.empty(6))
         self._gains = ConsensusGains(float(cfg.k1), float(cfg.k2), float(cfg.bracket_weight))
         self._model = ModelArrays(m.generalised_inertia, m.damping, m.damping_quadratic)
         self._gyro_settings = GyroSettings(
@@ -308,11 +358,17 @@ class ConsensusGyroPolicy:
             for a in (state.obstacle_center, state.obstacle_velocity, state.obstacle_radius)
         ]
         wrench, memory, twins = self._act_batch(
-            pose[None], twist[None], *one, ControllerMemory(*(np.asarray(a)[None] for a in memory))
+            pose[None],
+            twist[None],
+            *one,
+            ControllerMemory(*(np.asarray(a)[None] for a in memory)),
+            twins=True,
         )
         return wrench[0], ControllerMemory(*(a[0] for a in memory)), (twins[0][0], twins[1][0])
 
-    def _act_batch(self, pose, twist, centers, velocities, radii, memory: ControllerMemory):
+    def _act_batch(self, pose, twist, centers, velocities, radii, memory: ControllerMemory, twins=False):
+        """``(wrench, next memory, twins)``; ``twins`` (the twins' poses and twists this step, before
+        they advance) only if asked for, else None."""
         cfg = self.config
         pose = np.ascontiguousarray(pose, dtype=np.float64)
         twist = np.ascontiguousarray(twist, dtype=np.float64)
@@ -368,7 +424,7 @@ class ConsensusGyroPolicy:
             self._consensus_work,
             out,
         )
-        twins = (twin_pose.copy(), twin_twist.copy())
+        twins = (twin_pose.copy(), twin_twist.copy()) if twins else None
         if twin_active.any():  # the twins live in the controller: advance them on its model
             scn = self.scenario
             applied = saturate(out.twin_wrench[twin_active], scn.vehicle)  # the vehicle's limits
@@ -387,24 +443,14 @@ class ConsensusGyroPolicy:
     def _update_twins(self, pose, twist, detected, active, twin_pose, twin_twist, clear_time) -> None:
         """Create a twin on detection; retire it once clear of obstacles and back on the twin (within
         the noise-aware tolerances), or ``twin_timeout`` s after clearing. Updates the arrays (``(E, N,
-        ...)``) in place."""
-        new = detected & ~active
-        twin_pose[new] = pose[new]
-        twin_twist[new] = twist[new]
-        active |= new
-        clear_time[detected | ~active] = 0.0
-        ending = active & ~detected
-        if ending.any():
-            clear_time[ending] += self.scenario.control_dt
-            pose_err = np.linalg.norm(lie.se3_log(lie.se3_inv(twin_pose[ending]) @ pose[ending]), axis=-1)
-            twist_err = np.linalg.norm(twist[ending] - twin_twist[ending], axis=-1)
-            pose_tol, twist_tol = self.twin_tolerances
-            clear = clear_time[ending] + 1e-9  # whole control steps, summed with round-off
-            back = (pose_err < pose_tol) & (twist_err < twist_tol) & (clear >= self.config.twin_dwell)
-            done = np.zeros_like(ending)
-            done[ending] = back | (clear >= self.config.twin_timeout)
-            active[done] = False
-            clear_time[done] = 0.0
+        ...)``) in place, in one compiled call (:func:`update_twins_kernel`)."""
+        pose_tol, twist_tol = self.twin_tolerances
+        settings = TwinSettings(
+            self.scenario.control_dt, pose_tol, twist_tol, self.config.twin_dwell, self.config.twin_timeout
+        )
+        update_twins_kernel(
+            pose, twist, detected, active, twin_pose, twin_twist, clear_time, settings, self._twin_work
+        )
 
     # ---- inter-agent avoidance (paper sec. 4.2, off by default) ---------------------------------
     def _inter_agent_rates(self, pose: np.ndarray, twist: np.ndarray) -> np.ndarray:

@@ -249,3 +249,19 @@ def test_rkmk4_step_rejects_bad_dt(dt):
 def test_overflow_is_reported_not_returned_as_nan():
     with pytest.raises(FloatingPointError):
         rkmk4_step(np.eye(4), np.full(6, 1e150), np.zeros(6), FREE, 1.0)
+
+
+def test_saturate_is_a_per_axis_clip_and_leaves_unlimited_axes_alone():
+    from auv_env.sim import saturate
+
+    vehicle = VehicleParams.paper(max_force=[100.0, 50.0, 50.0])  # torques unlimited
+    rng = np.random.default_rng(3)
+    wrench = rng.normal(scale=200.0, size=(4, 3, 6))
+    wrench[0, 0, 4] = np.nan
+    expected = wrench.copy()
+    expected[..., 3:] = np.clip(wrench[..., 3:], -vehicle.max_force, vehicle.max_force)
+    out = saturate(wrench, vehicle)
+    np.testing.assert_array_equal(out, expected)  # NaN propagates as in np.clip
+    assert out is not wrench and np.isnan(wrench[0, 0, 4])  # the input is untouched
+    free = VehicleParams.paper()
+    assert saturate(wrench, free) is wrench  # nothing to clip: no copy

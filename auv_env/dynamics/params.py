@@ -118,6 +118,10 @@ class VehicleParams:
         set_(self, "damping_quadratic", _frozen(quad))
         set_(self, "max_torque", _as_limit("max_torque", self.max_torque))
         set_(self, "max_force", _as_limit("max_force", self.max_force))
+        unlimited = np.full(3, np.inf)
+        limit = [unlimited if x is None else x for x in (self.max_torque, self.max_force)]
+        #: ``(max_torque, max_force)`` with ``inf`` where a limit is absent, for the saturation kernel
+        set_(self, "saturation", _frozen(np.concatenate(limit)))
         set_(self, "generalised_inertia", _frozen(generalised))
         set_(self, "generalised_inertia_inv", _frozen(np.linalg.inv(generalised)))
 
