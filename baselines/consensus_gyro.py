@@ -20,10 +20,9 @@ from typing import NamedTuple
 import numpy as np
 
 from auv_env import lie
-from auv_env.dynamics import VehicleParams, rkmk4_step
+from auv_env.dynamics import VehicleParams, rkmk4_step_where
 from auv_env.jit import noalloc_kernel
 from auv_env.lie import kernels as lk
-from auv_env.sim import saturate
 from auv_env.world.obstacles import (
     INSIDE,
     NO_SECTION,
@@ -426,16 +425,11 @@ class ConsensusGyroPolicy:
         )
         twins = (twin_pose.copy(), twin_twist.copy()) if twins else None
         if twin_active.any():  # the twins live in the controller: advance them on its model
-            scn = self.scenario
-            applied = saturate(out.twin_wrench[twin_active], scn.vehicle)  # the vehicle's limits
-            twin_pose[twin_active], twin_twist[twin_active] = rkmk4_step(
-                twin_pose[twin_active],
-                twin_twist[twin_active],
-                applied,
-                self.model,
-                scn.physics_dt,
-                substeps=scn.substeps,
-            )
+            scn = self.scenario  # at the vehicle's limits
+            rkmk4_step_where(
+                twin_active, twin_pose, twin_twist, out.twin_wrench, self.model, scn.physics_dt,
+                substeps=scn.substeps, limit=scn.vehicle.saturation,
+            )  # fmt: skip
         memory = ControllerMemory(twin_active, twin_pose, twin_twist, clear_time, rate, gyro.obstacle)
         return out.wrench, memory, twins
 

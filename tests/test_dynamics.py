@@ -265,3 +265,26 @@ def test_saturate_is_a_per_axis_clip_and_leaves_unlimited_axes_alone():
     assert out is not wrench and np.isnan(wrench[0, 0, 4])  # the input is untouched
     free = VehicleParams.paper()
     assert saturate(wrench, free) is wrench  # nothing to clip: no copy
+
+
+def test_rkmk4_step_where_matches_rkmk4_step_on_the_masked_vehicles_and_leaves_the_others():
+    from auv_env.dynamics import rkmk4_step_where
+    from auv_env.sim import saturate
+
+    vehicle = VehicleParams.paper(max_force=[300.0, 300.0, 300.0], max_torque=[50.0, 50.0, 50.0])
+    rng = np.random.default_rng(5)
+    pose = lie.se3_exp(rng.normal(size=(4, 3, 6)))
+    twist = rng.normal(scale=0.3, size=(4, 3, 6))
+    wrench = rng.normal(scale=500.0, size=(4, 3, 6))
+    mask = rng.random((4, 3)) < 0.5
+    expected = rkmk4_step(pose[mask], twist[mask], saturate(wrench[mask], vehicle), vehicle, 0.05, substeps=2)
+    new_pose, new_twist = pose.copy(), twist.copy()
+    rkmk4_step_where(mask, new_pose, new_twist, wrench, vehicle, 0.05, substeps=2, limit=vehicle.saturation)
+    np.testing.assert_array_equal(new_pose[mask], expected[0])  # bit for bit
+    np.testing.assert_array_equal(new_twist[mask], expected[1])
+    np.testing.assert_array_equal(new_pose[~mask], pose[~mask])
+    np.testing.assert_array_equal(new_twist[~mask], twist[~mask])
+    bad = twist.copy()
+    bad[mask.nonzero()[0][0], mask.nonzero()[1][0], 2] = np.nan
+    with pytest.raises(ValueError, match="must be finite"):
+        rkmk4_step_where(mask, pose.copy(), bad, wrench, vehicle, 0.05)

@@ -31,6 +31,7 @@ __all__ = [
     "body_acceleration",
     "kinetic_energy",
     "rkmk4_step",
+    "rkmk4_step_where",
     "spatial_momentum",
 ]
 
@@ -322,6 +323,78 @@ def rkmk4_kernel_parallel(
             (c + 1) * n // chunks,
         )
     return status.max()
+
+
+@noalloc_kernel
+def _rkmk4_where(
+    mask, pose, twist, wrench, limit, inertia, inertia_inv, damping, damping_quad, dt, substeps, work
+):
+    """:func:`_advance_range` for the vehicles where ``mask (E, N)`` holds, in place, the wrench first
+    clipped at ``limit (6,)``: gathered into ``work``'s arrays, stepped, scattered back."""
+    scratch, pose_in, twist_in, wrench_in, current, pose_out, twist_out, status = work
+    count = 0
+    for e in range(mask.shape[0]):
+        for i in range(mask.shape[1]):
+            if mask[e, i]:
+                _copy44(pose[e, i], pose_in[count])
+                for j in range(6):
+                    twist_in[count, j] = twist[e, i, j]
+                    x = wrench[e, i, j]  # np.clip's result, as saturate gives it
+                    if x < -limit[j]:
+                        x = -limit[j]
+                    elif x > limit[j]:
+                        x = limit[j]
+                    wrench_in[count, j] = x
+                for j in range(3):
+                    current[count, j] = 0.0
+                count += 1
+    worst = _advance_range(
+        scratch, pose_in, twist_in, wrench_in, current, inertia, inertia_inv, damping, damping_quad, dt,
+        substeps, pose_out, twist_out, status, 0, count,
+    )  # fmt: skip
+    count = 0
+    for e in range(mask.shape[0]):
+        for i in range(mask.shape[1]):
+            if mask[e, i]:
+                _copy44(pose_out[count], pose[e, i])
+                for j in range(6):
+                    twist[e, i, j] = twist_out[count, j]
+                count += 1
+    return worst
+
+
+def rkmk4_step_where(
+    mask, pose, twist, wrench, params: VehicleParams, dt: float, *, substeps: int = 1, limit=None
+):
+    """:func:`rkmk4_step` in still water for the vehicles where ``mask (E, N)`` holds, updating ``pose
+    (E, N, 4, 4)`` and ``twist (E, N, 6)`` in place, under ``wrench (E, N, 6)`` clipped at ``limit``
+    (``VehicleParams.saturation`` of the vehicle whose limits apply; none by default). The same numbers
+    as ``rkmk4_step`` on ``pose[mask]``, in one compiled call.
+
+    Raises:
+        ValueError: non-finite inputs where ``mask`` holds.
+        FloatingPointError: the integration overflowed.
+    """
+    n = int(np.count_nonzero(mask))
+    limit = np.full(6, np.inf) if limit is None else limit
+    work = (
+        _rkmk4_work(),
+        np.empty((n, 4, 4)),
+        np.empty((n, 6)),
+        np.empty((n, 6)),
+        np.empty((n, 3)),
+        np.empty((n, 4, 4)),
+        np.empty((n, 6)),
+        np.empty(n, dtype=np.int8),
+    )
+    status = _rkmk4_where(
+        mask, pose, twist, wrench, limit, params.generalised_inertia, params.generalised_inertia_inv,
+        params.damping, params.damping_quadratic, float(dt), int(substeps), work,
+    )  # fmt: skip
+    if status == STATUS_BAD_INPUT:
+        raise ValueError("rkmk4_step: pose, twist, wrench, disturbance and current must be finite")
+    if status == STATUS_OVERFLOW:
+        raise FloatingPointError(f"rkmk4_step: the state overflowed in a step of dt={dt}")
 
 
 #: Fleets at least this large are stepped on all cores (below it, thread start-up costs more).
