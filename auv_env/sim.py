@@ -199,7 +199,9 @@ def advance(
     applied = saturate(wrench, scenario.vehicle)
     current = None
     if dist.has_current:
-        current = np.broadcast_to(np.asarray(state.current)[..., None, :], state.twist.shape[:-1] + (3,))
+        current = np.repeat(
+            np.asarray(state.current, dtype=np.float64)[..., None, :], state.twist.shape[-2], axis=-2
+        )
     result = rkmk4_step(
         state.pose,
         state.twist,

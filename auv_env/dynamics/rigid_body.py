@@ -462,7 +462,10 @@ def rkmk4_step(
     if current is None:
         current = _still_water(n)
     else:
-        current = np.broadcast_to(_float_array("current", current, (3,)), batch + (3,)).reshape(n, 3)
+        current = _float_array("current", current, (3,))
+        if current.shape != batch + (3,):  # one per vehicle, contiguous (a copy only when broadcast)
+            current = np.broadcast_to(current, batch + (3,))
+        current = np.ascontiguousarray(current).reshape(n, 3)
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
     if int(substeps) != substeps or substeps < 1:

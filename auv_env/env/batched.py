@@ -376,9 +376,12 @@ class BatchedFleet:
             normals = self._normals(episodes, self.n_auvs * dist.SENSING_DRAWS).reshape(
                 len(episodes), self.n_auvs, dist.SENSING_DRAWS
             )
-            seen_pose, seen_twist = self.scenario.disturbance.perceive(pose, twist, normals)
-            target = slice(None) if idx is None else idx
-            self.perceived_pose[target], self.perceived_twist[target] = seen_pose, seen_twist
+            if idx is None:  # every episode: straight into the perceived-state arrays
+                seen_pose, seen_twist = self.perceived_pose, self.perceived_twist
+                dist.perceive_into(pose, twist, normals, seen_pose, seen_twist)
+            else:
+                seen_pose, seen_twist = dist.perceive(pose, twist, normals)
+                self.perceived_pose[idx], self.perceived_twist[idx] = seen_pose, seen_twist
         return observe(
             self._ctx,
             pose,

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from auv_env.checks import is_real
+from auv_env.jit import kernel
 
 __all__ = ["Disturbance"]
 
@@ -46,6 +47,20 @@ def _vector3(path: str, value) -> np.ndarray:
     if np.abs(out).max() > MAX_MAGNITUDE:
         raise ValueError(f"{path}: expected magnitudes of at most {MAX_MAGNITUDE:g}, got {value!r}")
     return out
+
+
+@kernel
+def _perceive_kernel(pose, twist, normals, scales, out_pose, out_twist):
+    """``out = true + noise``: position ``scales[0] normals[0:3]``, angular rate ``scales[1]
+    normals[3:6]``, linear velocity ``scales[2] normals[6:9]`` (the arithmetic of the numpy form)."""
+    for a in range(pose.shape[0]):
+        for r in range(4):
+            for c in range(4):
+                out_pose[a, r, c] = pose[a, r, c]
+        for j in range(3):
+            out_pose[a, j, 3] = pose[a, j, 3] + scales[0] * normals[a, j]
+            out_twist[a, j] = twist[a, j] + scales[1] * normals[a, 3 + j]
+            out_twist[a, 3 + j] = twist[a, 3 + j] + scales[2] * normals[a, 6 + j]
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,12 +163,25 @@ class Disturbance:
         noise scaled from ``normals (..., 9)`` (position, angular rate, linear velocity)."""
         if not self.noisy:
             return pose, twist
-        pose = pose.copy()
-        twist = twist.copy()
-        pose[..., :3, 3] += self.position_noise * normals[..., 0:3]
-        twist[..., :3] += self.angular_rate_noise * normals[..., 3:6]
-        twist[..., 3:] += self.velocity_noise * normals[..., 6:9]
-        return pose, twist
+        pose = np.asarray(pose, dtype=np.float64)
+        twist = np.asarray(twist, dtype=np.float64)
+        seen_pose, seen_twist = np.empty(pose.shape), np.empty(twist.shape)
+        self.perceive_into(pose, twist, normals, seen_pose, seen_twist)
+        return seen_pose, seen_twist
+
+    def perceive_into(self, pose, twist, normals, out_pose, out_twist) -> None:
+        """:meth:`perceive` written into ``out_pose``, ``out_twist`` (arrays of ``pose``'s and ``twist``'s
+        shapes, float64), in one compiled call."""
+        n = int(np.prod(np.shape(twist)[:-1]))
+        scales = np.array([self.position_noise, self.angular_rate_noise, self.velocity_noise])
+        _perceive_kernel(
+            np.ascontiguousarray(pose).reshape(n, 4, 4),
+            np.ascontiguousarray(twist).reshape(n, 6),
+            np.ascontiguousarray(normals, dtype=np.float64).reshape(n, self.SENSING_DRAWS),
+            scales,
+            out_pose.reshape(n, 4, 4),
+            out_twist.reshape(n, 6),
+        )
 
     def controller_model(self, vehicle):
         """The vehicle model the paper's controller inverts: linear damping only, with the model errors."""
