@@ -192,7 +192,7 @@ class ResidualAdapter:
         if self.policy is None:
             return np.zeros(states.twist.shape[:2] + (6,)), memory
         wrench, memory = self.policy.act_batch(states, memory)
-        return np.clip(wrench / self.scale, -1.0, 1.0), memory
+        return _clip_unit(wrench / self.scale), memory
 
     def gate(self, memory, obs: np.ndarray) -> np.ndarray | None:
         """``(E, N)``: 1 where the residual acts (see the module docstring), from the base's memory
@@ -230,9 +230,7 @@ class ResidualAdapter:
     def applied(self, base: np.ndarray, residual: np.ndarray, gate: np.ndarray | None = None) -> np.ndarray:
         """The normalised action the env applies for a base and the model's residual (both ``(..., 6)``),
         the residual where ``gate (...)`` is 1 (everywhere without one)."""
-        r = np.clip(
-            np.asarray(residual, dtype=np.float64), -1.0, 1.0
-        )  # in float64, whatever the network gives
+        r = _clip_unit(np.array(residual, dtype=np.float64))  # in float64, whatever the network gives
         if gate is not None and not self.spec.plain:
             r = r * np.asarray(gate)[..., None]
         if self.spec.plain:
@@ -241,7 +239,7 @@ class ResidualAdapter:
             delta = self.spec.beta * r
         else:
             delta = ((self.spec.beta * r) @ self._inertia.T) / self.scale
-        return np.clip(base + delta, -1.0, 1.0)
+        return _clip_unit(base + delta)
 
 
 class ResidualVecEnv(InProcessVecEnv):
@@ -405,6 +403,12 @@ class ResidualVecEnv(InProcessVecEnv):
         if len(ended):
             out[rows] = self._history.restart(rows, frames[rows])
         return out, rewards, dones, infos
+
+
+def _clip_unit(x: np.ndarray) -> np.ndarray:
+    """``np.clip(x, -1, 1)`` in place (NaN kept), without ``np.clip``'s Python layers (on every step)."""
+    np.maximum(x, -1.0, out=x)
+    return np.minimum(x, 1.0, out=x)
 
 
 def _per_row(gate: np.ndarray | None) -> np.ndarray | None:

@@ -36,6 +36,9 @@ __all__ = [
 ]
 
 
+#: The first index of a range, as a typed value: a literal 0 makes numba compile the range function a
+#: second time (for ``Literal[int](0)``) next to its parallel callers' ``int64``, 4 s each.
+FIRST = np.int64(0)
 STATUS_OK = 0
 STATUS_OVERFLOW = 1  # ordered by severity: a batch reports its worst vehicle
 STATUS_BAD_INPUT = 2
@@ -278,7 +281,7 @@ def rkmk4_kernel(
         pose_out,
         twist_out,
         status_out,
-        0,
+        FIRST,
         pose.shape[0],
     )
 
@@ -350,7 +353,7 @@ def _rkmk4_where(
                 count += 1
     worst = _advance_range(
         scratch, pose_in, twist_in, wrench_in, current, inertia, inertia_inv, damping, damping_quad, dt,
-        substeps, pose_out, twist_out, status, 0, count,
+        substeps, pose_out, twist_out, status, FIRST, np.int64(count),
     )  # fmt: skip
     count = 0
     for e in range(mask.shape[0]):

@@ -364,18 +364,18 @@ class BatchedFleet:
         )
 
     # ---- stepping ----------------------------------------------------------------------------------
-    def _observe(self, idx: np.ndarray | None = None):
+    def _observe(self, idx: np.ndarray | None = None, sensing: np.ndarray | None = None):
         """Observe episodes ``idx`` (all by default) as they perceive themselves (per-episode noise, drawn
-        in the env's order)."""
+        in the env's order, or ``sensing``: the episodes' sensing draws, already drawn)."""
         pick = (lambda a: a) if idx is None else (lambda a: a[idx])  # all: no copies on the hot path
         pose, twist = pick(self.pose), pick(self.twist)
         seen_pose = seen_twist = None
         if self.scenario.disturbance.noisy:
             episodes = self._all if idx is None else idx
             dist = self.scenario.disturbance
-            normals = self._normals(episodes, self.n_auvs * dist.SENSING_DRAWS).reshape(
-                len(episodes), self.n_auvs, dist.SENSING_DRAWS
-            )
+            if sensing is None:
+                sensing = self._normals(episodes, self.n_auvs * dist.SENSING_DRAWS)
+            normals = sensing.reshape(len(episodes), self.n_auvs, dist.SENSING_DRAWS)
             if idx is None:  # every episode: straight into the perceived-state arrays
                 seen_pose, seen_twist = self.perceived_pose, self.perceived_twist
                 dist.perceive_into(pose, twist, normals, seen_pose, seen_twist)
@@ -455,7 +455,12 @@ class BatchedFleet:
             self.obstacle_radius,
             self.current,
         )
-        normals = self._normals(self._all, dist.CURRENT_DRAWS) if dist.current_sigma else None
+        # a step's draws, per episode: the current's, then the sensing noise's (drawn together: one call)
+        n_current = dist.CURRENT_DRAWS if dist.current_sigma else 0
+        n_sensing = self.n_auvs * dist.SENSING_DRAWS if dist.noisy else 0
+        draws = self._normals(self._all, n_current + n_sensing) if n_current + n_sensing else None
+        normals = draws[:, :n_current] if n_current else None
+        sensing = draws[:, n_current:] if n_sensing else None
         new, finite = advance(
             state, action * self._scale, self.scenario, current_normals=normals, report_overflow=True
         )
@@ -466,7 +471,7 @@ class BatchedFleet:
         if new.current is not self.current:  # a current that evolves
             self.current = np.array(np.broadcast_to(new.current, self.current.shape))
         self.steps += 1
-        seen = self._observe()
+        seen = self._observe(sensing=sensing)
         collided, diverged = episode_endings(seen.collision, finite, self.twist)
         terminated = collided | diverged
         truncated = ~terminated & (self.steps >= self.max_cycles)

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from auv_env.dynamics.rigid_body import FIRST
 from auv_env.env.observation import ObservationLayout, build_observations, observation_work, relative_states
 from auv_env.jit import element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.lie import se3_inv
@@ -208,7 +209,7 @@ def _observe_serial(pose, twist, seen_pose, seen_twist, noisy, centers, velociti
     work = _work(pose, centers, out.obs)
     n = pose.shape[0]
     seen = (seen_pose, seen_twist)
-    _observe_range(0, n, work, pose, twist, *seen, noisy, centers, velocities, radii, ctx, out)
+    _observe_range(FIRST, n, work, pose, twist, *seen, noisy, centers, velocities, radii, ctx, out)
 
 
 @parallel_kernel
