@@ -330,10 +330,10 @@ def simulate(
     if progress:
         from tqdm import tqdm
 
-        from auv_env.dynamics.rigid_body import rkmk4_kernel
+        from auv_env.dynamics.rigid_body import _advance_range as rkmk4
         from auv_env.jit import on_disk
 
-        if not on_disk(rkmk4_kernel):
+        if not on_disk(rkmk4):
             print(
                 "compiling kernels (first run only; cached for later runs) ...", file=sys.stderr, flush=True
             )

@@ -22,7 +22,6 @@ import numpy as np
 from auv_env import lie
 from auv_env.dynamics import VehicleParams, rkmk4_step_where
 from auv_env.jit import noalloc_kernel
-from auv_env.lie import kernels as lk
 from auv_env.world.obstacles import (
     INSIDE,
     NO_SECTION,
@@ -31,7 +30,7 @@ from auv_env.world.obstacles import (
     plane_sections_batch,
     relative_velocity_component,
 )
-from auv_env.world.relative import pair_table
+from auv_env.world.relative import pair_states_into, pair_table
 from auv_env.world.scenario import ControllerConfig, Scenario
 from auv_env.world.state import FleetState
 from baselines.consensus import (
@@ -159,14 +158,24 @@ class TwinSettings(NamedTuple):
     timeout: float
 
 
+def twin_work() -> tuple:
+    """Scratch of :func:`update_twins_kernel`: a system of two (twin, AUV) for the pair kernel."""
+    pair_i, pair_j, _ = pair_table(2)
+    eye = np.tile(np.eye(4), (2, 1, 1))
+    return (
+        np.empty((2, 4, 4)), np.zeros((2, 6)), eye, pair_i, pair_j, np.empty((2, 4, 4)), np.empty((2, 6)),
+        np.empty((1, 4, 4)), np.empty((1, 6)), np.empty((4, 4)),
+    )  # fmt: skip
+
+
 @noalloc_kernel
 def update_twins_kernel(pose, twist, detected, active, twin_pose, twin_twist, clear_time, settings, work):
     """The twins' life cycle for ``(E, N)`` AUVs, in place: a twin starts where its AUV is when an
     obstacle is detected; once nothing is detected it counts the time clear, and retires when back on
     its AUV (pose error ``|log(g_twin^-1 g)|`` and twist error within the tolerances) after the dwell,
-    or at the timeout. ``work`` is a ``(2, 4, 4)`` and a ``(6,)`` scratch."""
+    or at the timeout. ``work`` is :func:`twin_work`."""
     dt, pose_tol, twist_tol, dwell, timeout = settings
-    mats, log = work
+    duo_pose, duo_twist, eye, duo_i, duo_j, gt, xit, rel, X, scratch = work
     for e in range(pose.shape[0]):
         for i in range(pose.shape[1]):
             if detected[e, i] and not active[e, i]:
@@ -180,13 +189,16 @@ def update_twins_kernel(pose, twist, detected, active, twin_pose, twin_twist, cl
                 clear_time[e, i] = 0.0
                 continue
             clear_time[e, i] += dt
-            lk.se3_inv_into(twin_pose[e, i], mats[0])
-            lk.se3_compose_into(mats[0], pose[e, i], mats[1])
-            lk.se3_log_into(mats[1], log)
+            # log(g_twin^-1 g): the shared pair kernel on the system (twin, AUV) with identity slots
+            for r in range(4):
+                for c in range(4):
+                    duo_pose[0, r, c] = twin_pose[e, i, r, c]
+                    duo_pose[1, r, c] = pose[e, i, r, c]
+            pair_states_into(duo_pose, duo_twist, eye, eye, duo_i, duo_j, gt, xit, rel, X, scratch)
             pose_err = 0.0
             twist_err = 0.0
             for j in range(6):
-                pose_err += log[j] * log[j]
+                pose_err += X[0, j] * X[0, j]
                 twist_err += (twist[e, i, j] - twin_twist[e, i, j]) ** 2
             clear = clear_time[e, i] + 1e-9  # whole control steps, summed with round-off
             back = math.sqrt(pose_err) < pose_tol and math.sqrt(twist_err) < twist_tol and clear >= dwell
@@ -282,7 +294,7 @@ class ConsensusGyroPolicy:
         cfg, m = self.config, self.model
         self._formation = FormationArrays(self._slots, self._slots_inv, self._weights, *pair_table(self.n))
         self._consensus_work = consensus_work(self.n)  # scratch, reused by every call
-        self._twin_work = (np.empty((2, 4, 4)), np.empty(6))
+        self._twin_work = twin_work()
         self._gains = ConsensusGains(float(cfg.k1), float(cfg.k2), float(cfg.bracket_weight))
         self._model = ModelArrays(m.generalised_inertia, m.damping, m.damping_quadratic)
         self._gyro_settings = GyroSettings(

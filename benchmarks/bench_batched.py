@@ -207,11 +207,11 @@ def profile(steps: int) -> None:
     stats = pstats.Stats(prof).stats
     print_thread_settings()
     print(f"step, 1,024 episodes x 3 AUVs: {plain:.2f} ms (unprofiled); under cProfile:")
-    for label, name in (("observation kernels", "_observe_"), ("RKMK4 kernels", "rkmk4_kernel")):
+    for label, name in (("observation kernels", "_observe_"), ("RKMK4 kernels", "_advance_range")):
         cum = sum(
             v[3]
             for k, v in stats.items()
-            if k[2].startswith(name) or k[2] == "rkmk4_parallel" and name[0] == "r"
+            if k[2].startswith(name) or (k[2] == "rkmk4_kernel_parallel" and name == "_advance_range")
         )
         print(f"  {label}: {cum / steps * 1e3:.2f} ms")
     total = (

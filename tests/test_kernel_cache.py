@@ -85,8 +85,8 @@ def test_on_disk_tells_whether_a_call_will_compile():
     import numpy as np
 
     from auv_env.dynamics import VehicleParams, rkmk4_step
-    from auv_env.dynamics.rigid_body import rkmk4_kernel
+    from auv_env.dynamics.rigid_body import _advance_range
 
     rkmk4_step(np.eye(4)[None], np.zeros((1, 6)), np.zeros((1, 6)), VehicleParams.paper(), 0.1)
-    assert jit.on_disk(rkmk4_kernel)  # compiled in this process
+    assert jit.on_disk(_advance_range)  # compiled in this process
     assert not jit.on_disk(object())  # not a cached kernel: assume a compile

@@ -17,6 +17,7 @@ wrench, disturbance and current are held constant over a step.
 from __future__ import annotations
 
 import math
+import threading
 
 import numba
 import numpy as np
@@ -245,45 +246,16 @@ def _advance_range(
     return worst
 
 
-@kernel
-def rkmk4_kernel(
-    pose,
-    twist,
-    wrench,
-    current,
-    inertia,
-    inertia_inv,
-    damping,
-    damping_quad,
-    dt,
-    substeps,
-    pose_out,
-    twist_out,
-    status_out,
-):
-    """Advance every vehicle ``substeps`` RKMK4 steps of ``dt``; arrays ``(n, 4, 4)``, ``(n, 6)``, ``(n, 3)``.
+_serial = threading.local()  # per thread: the serial integrator's scratch, reused by every call
 
-    ``status_out (n,)`` gets each vehicle's ``STATUS_OK``, ``STATUS_BAD_INPUT`` (a non-finite input; its
-    outputs are then garbage) or ``STATUS_OVERFLOW`` (a non-finite result); the worst is returned.
-    """
-    return _advance_range(
-        _rkmk4_work(),
-        pose,
-        twist,
-        wrench,
-        current,
-        inertia,
-        inertia_inv,
-        damping,
-        damping_quad,
-        dt,
-        substeps,
-        pose_out,
-        twist_out,
-        status_out,
-        FIRST,
-        pose.shape[0],
-    )
+
+def _serial_scratch() -> tuple:
+    """The scratch of :func:`_advance_range` for serial calls from Python (allocated once per thread):
+    the compiled function is called directly, without a compiled wrapper (its compile alone was 0.9 s)."""
+    arrays = getattr(_serial, "arrays", None)
+    if arrays is None:
+        arrays = _serial.arrays = _rkmk4_work.py_func()  # the same shapes, built by NumPy
+    return arrays
 
 
 @parallel_kernel
@@ -303,7 +275,8 @@ def rkmk4_kernel_parallel(
     status_out,
     chunks,
 ):
-    """:func:`rkmk4_kernel` over all cores in ``chunks`` blocks of vehicles; the same numbers bit for bit."""
+    """:func:`_advance_range` over all cores in ``chunks`` blocks of vehicles; the same numbers bit for
+    bit as one serial call."""
     n = pose.shape[0]
     status = np.zeros(chunks, dtype=np.int64)
     for c in numba.prange(chunks):
@@ -348,8 +321,6 @@ def _rkmk4_where(
                     elif x > limit[j]:
                         x = limit[j]
                     wrench_in[count, j] = x
-                for j in range(3):
-                    current[count, j] = 0.0
                 count += 1
     worst = _advance_range(
         scratch, pose_in, twist_in, wrench_in, current, inertia, inertia_inv, damping, damping_quad, dt,
@@ -381,11 +352,11 @@ def rkmk4_step_where(
     n = int(np.count_nonzero(mask))
     limit = np.full(6, np.inf) if limit is None else limit
     work = (
-        _rkmk4_work(),
+        _serial_scratch(),
         np.empty((n, 4, 4)),
         np.empty((n, 6)),
         np.empty((n, 6)),
-        np.empty((n, 3)),
+        _still_water(n),  # read-only, as rkmk4_step passes it: one compiled signature for both
         np.empty((n, 4, 4)),
         np.empty((n, 6)),
         np.empty(n, dtype=np.int8),
@@ -478,7 +449,7 @@ def rkmk4_step(
     status_out = np.empty(n, dtype=np.int8)
     parallel = n >= PARALLEL_THRESHOLD and acquire_parallel()
     try:
-        status = (rkmk4_kernel_parallel if parallel else rkmk4_kernel)(
+        args = (
             pose.reshape(n, 4, 4),
             twist.reshape(n, 6),
             wrench.reshape(n, 6),
@@ -492,8 +463,11 @@ def rkmk4_step(
             pose_out,
             twist_out,
             status_out,
-            *((4 * numba.get_num_threads(),) if parallel else ()),
         )
+        if parallel:
+            status = rkmk4_kernel_parallel(*args, 4 * numba.get_num_threads())
+        else:
+            status = _advance_range(_serial_scratch(), *args, FIRST, np.int64(n))
     finally:
         if parallel:
             release_parallel()
