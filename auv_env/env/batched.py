@@ -65,6 +65,10 @@ class FinalStates(Mapping):
     def __init__(self, episodes: np.ndarray, t, pose, twist, center, velocity, radius, current) -> None:
         self.episodes = np.asarray(episodes)
         self._row = {int(e): j for j, e in enumerate(episodes)}
+        if not len(episodes):  # most steps: no copies, empty arrays of the right shapes
+            self._t = t[:0]
+            self._arrays = tuple(a[:0] for a in (pose, twist, center, velocity, radius, current))
+            return
         self._t = t[episodes]
         self._arrays = tuple(a[episodes] for a in (pose, twist, center, velocity, radius, current))
 
@@ -468,8 +472,10 @@ class BatchedFleet:
             blew_up = ~finite.all(axis=1)
             new.pose[blew_up], new.twist[blew_up] = self.pose[blew_up], self.twist[blew_up]
         self.t, self.pose, self.twist, self.obstacle_center = new.t, new.pose, new.twist, new.obstacle_center
-        if new.current is not self.current:  # a current that evolves
-            self.current = np.array(np.broadcast_to(new.current, self.current.shape))
+        if new.current is not self.current:  # a current that evolves: a fresh (E, 3) array, or one to widen
+            c = new.current
+            fresh = type(c) is np.ndarray and c.shape == self.current.shape and c.flags.writeable
+            self.current = c if fresh else np.array(np.broadcast_to(c, self.current.shape))
         self.steps += 1
         seen = self._observe(sensing=sensing)
         collided, diverged = episode_endings(seen.collision, finite, self.twist)
