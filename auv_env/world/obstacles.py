@@ -253,8 +253,9 @@ def _shaped(name: str, value, core: tuple[int, ...]) -> np.ndarray:
 
 
 def _spheres(centers, radii) -> tuple[np.ndarray, np.ndarray]:
-    centers = np.asarray(centers, dtype=np.float64)
-    radii = np.asarray(radii, dtype=np.float64)
+    # writable contiguous copies (K is small): a scenario's read-only arrays are another compiled signature
+    centers = np.array(centers, dtype=np.float64, order="C")
+    radii = np.array(radii, dtype=np.float64, order="C")
     if centers.ndim != 2 or centers.shape[1] != 3 or radii.shape != (centers.shape[0],):
         raise ValueError(f"centers must be (K, 3) and radii (K,), got {centers.shape} and {radii.shape}")
     return centers, radii
