@@ -34,10 +34,12 @@ import pickle
 import warnings
 from pathlib import Path
 
+import numpy as np
 from numba import njit
 from numba.core import caching
 
 __all__ = [
+    "FIRST",
     "on_disk",
     "SOURCE_STAMP",
     "KernelCacheLocator",
@@ -184,6 +186,12 @@ element_kernel = _compiled(error_model="numpy", inline="always")
 #: operations that numba's pruning leaves in loops with branches; in the observation of 1,024
 #: episodes they were 57% of the time (``perf``). The same numbers either way.
 noalloc_kernel = _compiled(error_model="numpy", _nrt=False)
+
+
+#: The first index of a range passed to a compiled range function, as a typed value: a literal ``0``
+#: makes numba compile the function a second time (for ``Literal[int](0)``) next to callers that pass
+#: an ``int64`` (4 s for RKMK4's range).
+FIRST = np.int64(0)
 
 
 def on_disk(dispatcher) -> bool:

@@ -16,7 +16,7 @@ from auv_env.jit import element_kernel, kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
 from auv_env.world.obstacles import auv_gaps
 from auv_env.world.obstacles import clearance as _clearance
-from auv_env.world.relative import pair_states_into
+from auv_env.world.relative import pair_states_into, pair_table
 
 __all__ = [
     "SETTLING_TIME",
@@ -43,8 +43,8 @@ FORMATION_TOLERANCE = 0.05
 
 
 def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Index arrays ``(i, j)`` of the pairs ``i < j``."""
-    return np.triu_indices(n, k=1)
+    """Index arrays ``(i, j)`` of the pairs ``i < j`` (:func:`~auv_env.world.relative.pair_table`'s)."""
+    return pair_table(n)[:2]
 
 
 @noalloc_kernel  # called, not inlined: one compiled copy for the metrics and the envs
@@ -55,9 +55,9 @@ def pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out,
     Formation: ``sum |log(gbar_ij^-1 g_i^-1 g_j)|`` over the pairs ``i < j``, with ``gbar_ij = gbar_i^-1
     gbar_j``; velocity: ``sum |xi_j - Ad(g_ij^-1) xi_i|`` (design section 10). The formation term
     needs no logarithm of its own: ``gbar_ij^-1 g_i^-1 g_j = gbar_j^-1 (gt_i^-1 gt_j) gbar_j``, so its
-    log is ``Ad(gbar_j^-1) X_ij``. ``work`` is scratch from :func:`fleet_errors_work`.
+    log is ``Ad(gbar_j^-1) X_ij``. ``work`` is scratch from :func:`pair_errors_work`.
     """
-    mats, vecs = work[0], work[1]
+    mats, vecs = work
     g_ij = mats[0]
     tmp = mats[1]
     err = mats[2]
@@ -100,20 +100,26 @@ def pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out,
 @element_kernel
 def fleet_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, out, work):
     """:func:`pair_errors_into` from the poses ``(N, 4, 4)`` and twists ``(N, 6)`` alone; ``slots`` and
-    ``slots_inv (N, 4, 4)`` are the formation's ``gbar_i`` and their inverses."""
-    _, _, gt, xit, rel, X = work
-    pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, work[0][0])
-    pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out, work)
+    ``slots_inv (N, 4, 4)`` are the formation's ``gbar_i`` and their inverses; ``work`` from
+    :func:`fleet_errors_work`."""
+    errors_work, gt, xit, rel, X = work
+    pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, errors_work[0][0])
+    pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out, errors_work)
+
+
+@kernel
+def pair_errors_work():
+    """Scratch of :func:`pair_errors_into` (allocated once per batch, not per instant)."""
+    return np.empty((3, 4, 4)), np.empty((2, 6))
 
 
 @kernel
 def fleet_errors_work(n_auvs):
-    """Scratch arrays of :func:`pair_errors_into` and :func:`fleet_errors_into` for ``n_auvs`` AUVs
-    (allocated once per batch, not per instant)."""
+    """Scratch of :func:`fleet_errors_into` for ``n_auvs`` AUVs: :func:`pair_errors_work` and the
+    pair states."""
     n_pairs = n_auvs * (n_auvs - 1) // 2
     return (
-        np.empty((3, 4, 4)),
-        np.empty((2, 6)),
+        pair_errors_work(),
         np.empty((n_auvs, 4, 4)),
         np.empty((n_auvs, 6)),
         np.empty((n_pairs, 4, 4)),

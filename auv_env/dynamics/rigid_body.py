@@ -24,7 +24,7 @@ import numpy as np
 
 from auv_env import lie
 from auv_env.dynamics.params import VehicleParams
-from auv_env.jit import element_kernel, kernel, noalloc_kernel, parallel_kernel
+from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.lie import kernels as lk
 from auv_env.threads import acquire_parallel, release_parallel
 
@@ -37,9 +37,6 @@ __all__ = [
 ]
 
 
-#: The first index of a range, as a typed value: a literal 0 makes numba compile the range function a
-#: second time (for ``Literal[int](0)``) next to its parallel callers' ``int64``, 4 s each.
-FIRST = np.int64(0)
 STATUS_OK = 0
 STATUS_OVERFLOW = 1  # ordered by severity: a batch reports its worst vehicle
 STATUS_BAD_INPUT = 2

@@ -15,11 +15,10 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from auv_env.dynamics.rigid_body import FIRST
 from auv_env.env.observation import ObservationLayout, build_observations, observation_work, relative_states
-from auv_env.jit import element_kernel, kernel, noalloc_kernel, parallel_kernel
+from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.lie import se3_inv
-from auv_env.metrics import fleet_errors_work, pair_errors_into
+from auv_env.metrics import pair_errors_into, pair_errors_work
 from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.obstacles import PLANES, fleet_safety_kernel
 from auv_env.world.relative import pair_table
@@ -185,7 +184,7 @@ def _work(pose, centers, obs):
     n = pose.shape[1]
     return (
         observation_work(n, centers.shape[1]),
-        fleet_errors_work(n),
+        pair_errors_work(),
         np.empty(
             (n, obs.shape[2]), dtype=np.float32
         ),  # the unused observation of a noisy episode's true pass

@@ -16,7 +16,7 @@ import numpy as np
 from auv_env.jit import element_kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
 
-__all__ = ["pair_states_into", "pair_table", "relative_state_into", "seen_from_into", "transformed_into"]
+__all__ = ["pair_states_into", "pair_table", "seen_from_into", "transformed_into"]
 
 
 def pair_table(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -33,16 +33,6 @@ def transformed_into(pose, twist, slot, slot_inv, gt_out, xit_out):
     """``gt = g gbar^-1`` and ``xit = Ad(gbar) xi`` for one agent."""
     lk.se3_compose_into(pose, slot_inv, gt_out)
     lk.Ad_apply_into(slot, twist, xit_out)
-
-
-@element_kernel
-def relative_state_into(gt_i_inv, xit_i, gt_k, xit_k, rel_pose, X_out, e_out):
-    """``X_ik = log(gt_i^-1 gt_k)`` and ``e_ik = Ad(gt_ik) xit_k - xit_i``; ``rel_pose`` is scratch (4x4)."""
-    lk.se3_compose_into(gt_i_inv, gt_k, rel_pose)
-    lk.se3_log_into(rel_pose, X_out)
-    lk.Ad_apply_into(rel_pose, xit_k, e_out)
-    for j in range(6):
-        e_out[j] -= xit_i[j]
 
 
 @noalloc_kernel  # called, not inlined: the metrics and the observation share one compiled copy
