@@ -23,19 +23,25 @@ def _cmd_scenarios(args) -> int:
 def _cmd_simulate(args) -> int:
     from auv_env.io import write_json
     from auv_env.metrics import rollout_metrics
+    from auv_env.precompile import start_helper
     from auv_env.sim import simulate
 
     out = Path(args.out if args.out is not None else Path("runs") / Path(args.scenario).stem)
-    rollout = simulate(
-        args.scenario,
-        policy=args.policy,
-        duration=args.duration,
-        progress=not args.quiet,
-        overrides=args.set,
-        seed=args.seed,
-    )
-    rollout.save(out)
-    metrics = rollout_metrics(rollout)
+    helper = start_helper(args.scenario, args.set, args.seed)  # a first run: compile on a second core
+    try:
+        rollout = simulate(
+            args.scenario,
+            policy=args.policy,
+            duration=args.duration,
+            progress=not args.quiet,
+            overrides=args.set,
+            seed=args.seed,
+        )
+        rollout.save(out)
+        metrics = rollout_metrics(rollout)
+    finally:
+        if helper is not None:
+            helper.stop()
     write_json(out / "metrics.json", metrics)
     written = [out / "rollout.npz", out / "metrics.json"]
     if not args.no_figures:

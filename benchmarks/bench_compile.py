@@ -2,10 +2,12 @@
 
     python benchmarks/bench_compile.py
 
-Runs ``auv-env simulate multi_obstacle`` (figures included) twice in fresh processes with a fresh
-``NUMBA_CACHE_DIR``: the first compiles every kernel the job uses, the second loads them. Their
-difference is the compile time (target, issue #12: at most 15 s here). Then lists the kernels that
-took longest to compile (numba's compile events, nested: a caller's time includes its callees').
+Runs ``auv-env simulate multi_obstacle`` (figures included) in fresh processes with a fresh
+``NUMBA_CACHE_DIR``: cold as a user runs it (with the helper process of :mod:`auv_env.precompile`
+compiling the dynamics and metrics on a second core), cold serially (``AUV_ENV_COMPILE_HELPER=0``),
+then warm (loading every kernel). A cold run minus the warm one is its compile time (target, issue
+#12: at most 15 s here). Then lists the kernels that
+took longest to compile serially (numba's compile events, nested: a caller's time includes its callees').
 """
 
 from __future__ import annotations
@@ -44,19 +46,23 @@ def timed(args: list[str], env: dict) -> float:
 
 
 def main() -> None:
-    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+    env = {k: v for k, v in os.environ.items() if k not in ("AUV_ENV_THREADS", "AUV_ENV_COMPILE_HELPER")}
+    cold = {}
+    with tempfile.TemporaryDirectory() as out:
         job = [sys.executable, "-m", "auv_env.cli", "simulate", "multi_obstacle", "--out", out, "--quiet"]
-        cold = timed(job, env)
-        warm = timed(job, env)
-    print("| main job (auv-env simulate multi_obstacle) | seconds |")
-    print("|---|---:|")
-    print(f"| cold (empty numba cache) | {cold:.1f} |")
-    print(f"| warm | {warm:.1f} |")
-    print(f"| compiling (cold - warm) | {cold - warm:.1f} |")
+        for name, extra in (("with the helper (default)", {}), ("serial", {"AUV_ENV_COMPILE_HELPER": "0"})):
+            with tempfile.TemporaryDirectory() as cache:
+                cold[name] = timed(job, {**env, **extra, "NUMBA_CACHE_DIR": cache})
+                if not extra:
+                    warm = timed(job, {**env, "NUMBA_CACHE_DIR": cache})
+    print(f"cores: {len(os.sched_getaffinity(0))}\n")
+    print("| main job (auv-env simulate multi_obstacle) | cold (s) | warm (s) | compiling: cold - warm (s) |")
+    print("|---|---:|---:|---:|")
+    for name, seconds in cold.items():
+        print(f"| {name} | {seconds:.1f} | {warm:.1f} | {seconds - warm:.1f} |")
     with tempfile.TemporaryDirectory() as cache:
         listing = subprocess.run(
-            [sys.executable, "-c", PROBE], env={**os.environ, "NUMBA_CACHE_DIR": cache},
+            [sys.executable, "-c", PROBE], env={**env, "NUMBA_CACHE_DIR": cache},
             check=True, capture_output=True, text=True,
         ).stdout  # fmt: skip
     print("\n| kernel (compiled cold, nested) | seconds |\n|---|---:|\n" + listing.rstrip())

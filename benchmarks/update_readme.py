@@ -16,6 +16,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import ablation  # noqa: E402
 import bench_batched  # noqa: E402
+import bench_compile  # noqa: E402
 import bench_core  # noqa: E402
 import bench_env  # noqa: E402
 import bench_sim  # noqa: E402
@@ -86,6 +87,7 @@ SECTIONS = {
     "bench_batched": _batched,
     "scaling": _scaling,
     "bench_threads": _threads,
+    "bench_compile": lambda: captured(lambda argv: bench_compile.main()),
 }
 
 
