@@ -84,7 +84,7 @@ class ConsensusOutputs(NamedTuple):
 def consensus_work(n: int) -> tuple:
     """Scratch of :func:`consensus_batch` for ``N = n`` AUVs, allocated once by its caller and reused:
     the representatives' poses and twists, their transformed system and pair states, the same for one
-    AUV and its twin (a system of two), and vectors for the law and the dynamics."""
+    AUV and its twin (a system of two), and vectors for the law."""
     n_pairs = n * (n - 1) // 2
     return (
         (np.empty((n, 4, 4)), np.empty((n, 6)), np.empty((n, 4, 4)), np.empty((n, 6))),
@@ -93,7 +93,6 @@ def consensus_work(n: int) -> tuple:
         (np.empty((2, 4, 4)), np.empty((2, 6)), np.empty((1, 4, 4)), np.empty((1, 6))),
         pair_table(2),
         np.empty((5, 6)),
-        np.empty((3, 6)),
     )
 
 
@@ -115,7 +114,7 @@ def _consensus_episode(
     k1, k2, c_b = gains
     inertia, damping, damping_quad = model
     n = pose.shape[1]
-    (rep_pose, rep_twist, gt, xit), (rel, X_pairs, scratch), duo, duo_states, duo_pairs, vecs, dyn_work = work
+    (rep_pose, rep_twist, gt, xit), (rel, X_pairs, scratch), duo, duo_states, duo_pairs, vecs = work
     duo_pose, duo_twist, duo_slots, duo_slots_inv = duo
     duo_gt, duo_xit, duo_rel, duo_X = duo_states
     duo_i, duo_j, duo_index = duo_pairs  # the pair (0, 1)
@@ -172,7 +171,7 @@ def _consensus_episode(
                     acc[j] += extra[e, a, j]
             xi = twist[e, a] if role == 0 else twin_twist[e, a]
             wrench = out.wrench[e, a] if role == 0 else out.twin_wrench[e, a]
-            inverse_dynamics_into(xi, acc, inertia, damping, damping_quad, dyn_work, wrench)
+            inverse_dynamics_into(xi, acc, inertia, damping, damping_quad, wrench)
 
 
 @noalloc_kernel

@@ -13,7 +13,7 @@ from auv_env import jit
 
 ROOT = Path(auv_env.__file__).resolve().parent.parent
 
-# rkmk4_step (dynamics/rigid_body.py) inlines coad_into (lie/kernels.py) in every stage
+# rkmk4_step (dynamics/rigid_body.py) inlines coad_t (lie/kernels.py) in every stage
 SCRIPT = """
 import numpy as np, auv_env
 assert auv_env.__file__.startswith({root!r}), auv_env.__file__
@@ -47,11 +47,9 @@ def test_editing_an_inlined_kernel_recompiles_its_callers(tmp_path):
     assert run(tmp_path) == first  # from the cache
     kernels = tmp_path / "auv_env" / "lie" / "kernels.py"
     text = kernels.read_text()
-    body = '    """Co-adjoint ``ad(xi)^T mu = (mu_w x Omega + mu_v x v, mu_v x Omega)``; no aliasing."""\n'
+    body = '    """Co-adjoint ``ad(xi)^T mu = (mu_w x Omega + mu_v x v, mu_v x Omega)`` of tuples."""\n'
     assert body in text
-    kernels.write_text(
-        text.replace(body, body + "    for j in range(6):\n        out[j] = 0.0\n    return\n")
-    )
+    kernels.write_text(text.replace(body, body + "    return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)\n"))
     edited = run(tmp_path)
     assert edited != first  # numba alone would have kept the cached rkmk4_step here
 

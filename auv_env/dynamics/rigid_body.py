@@ -17,7 +17,6 @@ wrench, disturbance and current are held constant over a step.
 from __future__ import annotations
 
 import math
-import threading
 
 import numba
 import numpy as np
@@ -26,6 +25,7 @@ from auv_env import lie
 from auv_env.dynamics.params import VehicleParams
 from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.lie import kernels as lk
+from auv_env.lie.kernels import load6
 from auv_env.threads import acquire_parallel, release_parallel
 
 __all__ = [
@@ -54,71 +54,102 @@ def _still_water(n: int) -> np.ndarray:
 
 
 @element_kernel
-def _block_apply(A, x, out):
-    """``out = blockdiag(A[:3, :3], A[3:, 3:]) x`` for the block-diagonal generalised inertia."""
-    for i in range(3):
-        out[i] = A[i, 0] * x[0] + A[i, 1] * x[1] + A[i, 2] * x[2]
-        out[i + 3] = A[i + 3, 3] * x[3] + A[i + 3, 4] * x[4] + A[i + 3, 5] * x[5]
+def load66(A):
+    """A 6x6 array as a tuple of its rows (tuples), loaded once per batch."""
+    return (
+        load6(A[0]), load6(A[1]), load6(A[2]), load6(A[3]), load6(A[4]), load6(A[5])
+    )  # fmt: skip
 
 
 @element_kernel
-def _damping_into(rel, damping, damping_quad, out):
-    """``out = D(rel) rel = D rel + diag(D_q) |rel| rel``, the dissipative wrench's magnitude."""
-    for i in range(6):
-        s = damping_quad[i] * abs(rel[i]) * rel[i]
-        for j in range(6):
-            s += damping[i, j] * rel[j]
-        out[i] = s
+def _block_apply_t(A, x):
+    """``blockdiag(A[:3, :3], A[3:, 3:]) x`` for the block-diagonal generalised inertia: ``A`` a 6x6
+    array or its rows as tuples (:func:`load66`), ``x`` a tuple."""
+    return (
+        A[0][0] * x[0] + A[0][1] * x[1] + A[0][2] * x[2],
+        A[1][0] * x[0] + A[1][1] * x[1] + A[1][2] * x[2],
+        A[2][0] * x[0] + A[2][1] * x[1] + A[2][2] * x[2],
+        A[3][3] * x[3] + A[3][4] * x[4] + A[3][5] * x[5],
+        A[4][3] * x[3] + A[4][4] * x[4] + A[4][5] * x[5],
+        A[5][3] * x[3] + A[5][4] * x[4] + A[5][5] * x[5],
+    )
 
 
 @element_kernel
-def body_acceleration_into(R, xi, wrench, current, inertia, inertia_inv, damping, damping_quad, work, out):
-    """``out = I^-1 (ad(xi)^T I xi - D(xi_r) xi_r + wrench)`` for one vehicle.
+def _damping_row(i, rel, damping, damping_quad):
+    s = damping_quad[i] * abs(rel[i]) * rel[i]
+    row = damping[i]
+    for j in range(6):
+        s += row[j] * rel[j]
+    return s
 
-    ``inertia`` is ``blockdiag(J, M)`` (6x6) and ``inertia_inv`` its inverse; ``current`` is the
-    inertial water velocity (3,), used only when non-zero (``R`` then brings it into the body frame).
-    ``work`` is a (3, 6) scratch array.
+
+@element_kernel
+def _damping_t(rel, damping, damping_quad):
+    """``D(rel) rel = D rel + diag(D_q) |rel| rel``, the dissipative wrench's magnitude (tuples)."""
+    return (
+        _damping_row(0, rel, damping, damping_quad),
+        _damping_row(1, rel, damping, damping_quad),
+        _damping_row(2, rel, damping, damping_quad),
+        _damping_row(3, rel, damping, damping_quad),
+        _damping_row(4, rel, damping, damping_quad),
+        _damping_row(5, rel, damping, damping_quad),
+    )
+
+
+@element_kernel
+def body_acceleration_t(R, xi, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad):
+    """``I^-1 (ad(xi)^T I xi - D(xi_r) xi_r + wrench)`` for one vehicle, on tuples.
+
+    ``inertia`` and ``inertia_inv`` are ``blockdiag(J, M)`` and its inverse, ``damping`` is ``D``:
+    6x6 arrays, or their rows as tuples (:func:`load66`: RKMK4 loads them once per batch);
+    ``current`` is the inertial water velocity (3-tuple), used only
+    when ``has_current`` (``R``, the 9-tuple attitude, then brings it into the body frame).
     """
-    mu = work[0]
-    force = work[1]
-    rel = work[2]
-    _block_apply(inertia, xi, mu)
-    for i in range(6):
-        rel[i] = xi[i]
-    if current[0] != 0.0 or current[1] != 0.0 or current[2] != 0.0:
-        for i in range(3):
-            rel[3 + i] -= R[0, i] * current[0] + R[1, i] * current[1] + R[2, i] * current[2]
-    lk.coad_into(xi, mu, force)
-    _damping_into(rel, damping, damping_quad, mu)  # mu is free again
-    for i in range(6):
-        force[i] += wrench[i] - mu[i]
-    _block_apply(inertia_inv, force, out)
+    mu = _block_apply_t(inertia, xi)
+    rel = xi
+    if has_current:
+        c0, c1, c2 = current
+        rel = (
+            xi[0], xi[1], xi[2],
+            xi[3] - (R[0] * c0 + R[3] * c1 + R[6] * c2),
+            xi[4] - (R[1] * c0 + R[4] * c1 + R[7] * c2),
+            xi[5] - (R[2] * c0 + R[5] * c1 + R[8] * c2),
+        )  # fmt: skip
+    f = lk.coad_t(xi, mu)
+    d = _damping_t(rel, damping, damping_quad)
+    force = (
+        f[0] + (wrench[0] - d[0]), f[1] + (wrench[1] - d[1]), f[2] + (wrench[2] - d[2]),
+        f[3] + (wrench[3] - d[3]), f[4] + (wrench[4] - d[4]), f[5] + (wrench[5] - d[5]),
+    )  # fmt: skip
+    return _block_apply_t(inertia_inv, force)
 
 
 @element_kernel
-def inverse_dynamics_into(xi, acceleration, inertia, damping, damping_quad, work, out):
+def body_acceleration_into(R, xi, wrench, current, inertia, inertia_inv, damping, damping_quad, out):
+    """:func:`body_acceleration_t` of arrays: ``R (3, 3)``, ``xi``, ``wrench (6,)``, ``current (3,)``
+    (used only when non-zero), ``inertia``, ``inertia_inv``, ``damping (6, 6)``, ``damping_quad (6,)``."""
+    has_current = current[0] != 0.0 or current[1] != 0.0 or current[2] != 0.0
+    acc = body_acceleration_t(
+        lk.load_rotation(R), load6(xi), load6(wrench), lk.load3(current), has_current, inertia, inertia_inv,
+        damping, damping_quad,
+    )  # fmt: skip
+    lk.store6(acc, out)
+
+
+@element_kernel
+def inverse_dynamics_into(xi, acceleration, inertia, damping, damping_quad, out):
     """The wrench that gives body acceleration ``acceleration`` in still water (design section 6):
 
     ``out = I a - ad(xi)^T I xi + D(xi) xi``, the exact inverse of :func:`body_acceleration_into`
-    with no current. ``work`` is a (3, 6) scratch array.
+    with no current.
     """
-    mu = work[0]
-    coad = work[1]
-    _block_apply(inertia, xi, mu)
-    lk.coad_into(xi, mu, coad)
-    _damping_into(xi, damping, damping_quad, mu)
-    _block_apply(inertia, acceleration, out)
+    x = load6(xi)
+    coad = lk.coad_t(x, _block_apply_t(inertia, x))
+    d = _damping_t(x, damping, damping_quad)
+    ia = _block_apply_t(inertia, load6(acceleration))
     for i in range(6):
-        out[i] += mu[i] - coad[i]
-
-
-@element_kernel
-def _stage_rotation(R0, u, work33, out):
-    """``out = R0 exp(hat u_Omega)``: the stage attitude, needed only for the current."""
-    lk.so3_exp_into(u[0:3], work33)
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = R0[i, 0] * work33[0, j] + R0[i, 1] * work33[1, j] + R0[i, 2] * work33[2, j]
+        out[i] = ia[i] + (d[i] - coad[i])
 
 
 @element_kernel
@@ -137,13 +168,13 @@ def _check_inputs(pose, twist, wrench, current, a):
 
 @element_kernel
 def _is_finite_state(g, xi):
+    """Whether a 12-tuple pose and a twist tuple are finite."""
     for i in range(6):
         if not np.isfinite(xi[i]):
             return False
-    for i in range(3):
-        for j in range(4):
-            if not np.isfinite(g[i, j]):
-                return False
+    for i in range(12):
+        if not np.isfinite(g[i]):
+            return False
     return True
 
 
@@ -154,27 +185,63 @@ def _copy44(src, dst):
             dst[i, j] = src[i, j]
 
 
-@kernel
-def _rkmk4_work():
-    """Scratch of :func:`_advance_range`: stage slopes of ``u`` (dexp^-1 of the stage twists), stage
-    accelerations of ``xi``, ``u``, ``xi``, a 6-vector, the dynamics' (3, 6), two 3x3, two 4x4."""
-    return (
-        np.empty((4, 6)),
-        np.empty((4, 6)),
-        np.empty(6),
-        np.empty(6),
-        np.empty(6),
-        np.empty((3, 6)),
-        np.empty((3, 3)),
-        np.empty((3, 3)),
-        np.empty((4, 4)),
-        np.empty((4, 4)),
-    )
+@element_kernel
+def _rkmk4_t(g, xi0, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad, dt):
+    """One RKMK4 step of a 12-tuple pose ``g`` and twist tuple ``xi0``: the new ``(g, xi)``.
+
+    The four stages share one body (each inlined copy of the dynamics costs compile time) and carry
+    the tableau's weighted sums ``k0 + 2 k1 + 2 k2 + k3`` as they go, in that order of additions.
+    """
+    half = 0.5 * dt
+    sixth = dt / 6.0
+    g_rotation = (g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8])
+    R = g_rotation
+    k = xi0
+    b = xi0
+    sum_k = xi0
+    sum_b = xi0
+    for s in range(4):
+        if s == 0:
+            xi = xi0
+        else:
+            h = half if s < 3 else dt
+            u = (h * k[0], h * k[1], h * k[2], h * k[3], h * k[4], h * k[5])
+            xi = (
+                xi0[0] + h * b[0], xi0[1] + h * b[1], xi0[2] + h * b[2],
+                xi0[3] + h * b[3], xi0[4] + h * b[4], xi0[5] + h * b[5],
+            )  # fmt: skip
+            k = lk.dexp_inv_body_t(u, xi)
+            if has_current:  # the stage attitude g0 exp(u) matters only for the current
+                R = lk.rotation_compose_t(g_rotation, lk.so3_exp_t(u[0], u[1], u[2]))
+        b = body_acceleration_t(
+            R, xi, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad
+        )
+        if s == 0:
+            sum_k = k
+            sum_b = b
+        else:
+            w = 1.0 if s == 3 else 2.0
+            sum_k = (
+                sum_k[0] + w * k[0], sum_k[1] + w * k[1], sum_k[2] + w * k[2],
+                sum_k[3] + w * k[3], sum_k[4] + w * k[4], sum_k[5] + w * k[5],
+            )  # fmt: skip
+            sum_b = (
+                sum_b[0] + w * b[0], sum_b[1] + w * b[1], sum_b[2] + w * b[2],
+                sum_b[3] + w * b[3], sum_b[4] + w * b[4], sum_b[5] + w * b[5],
+            )  # fmt: skip
+    u = (
+        sixth * sum_k[0], sixth * sum_k[1], sixth * sum_k[2],
+        sixth * sum_k[3], sixth * sum_k[4], sixth * sum_k[5],
+    )  # fmt: skip
+    xi = (
+        xi0[0] + sixth * sum_b[0], xi0[1] + sixth * sum_b[1], xi0[2] + sixth * sum_b[2],
+        xi0[3] + sixth * sum_b[3], xi0[4] + sixth * sum_b[4], xi0[5] + sixth * sum_b[5],
+    )  # fmt: skip
+    return lk.se3_retract_t(lk.se3_compose_t(g, lk.se3_exp_t(u))), xi
 
 
 @noalloc_kernel
 def _advance_range(
-    scratch_arrays,
     pose,
     twist,
     wrench,
@@ -192,10 +259,11 @@ def _advance_range(
     hi,
 ):
     """RKMK4 for vehicles ``lo <= a < hi``, each vehicle's status in ``status_out``; returns the worst.
-    ``scratch_arrays`` comes from :func:`_rkmk4_work`; no reference counts (see :mod:`auv_env.jit`)."""
-    k, b, u, xi, scratch, work, R, work33, g, step = scratch_arrays
-    half = 0.5 * dt
-    sixth = dt / 6.0
+    The state stays in registers (tuples) over the substeps; no reference counts (:mod:`auv_env.jit`)."""
+    rows_inertia = load66(inertia)
+    rows_inertia_inv = load66(inertia_inv)
+    rows_damping = load66(damping)
+    quad = load6(damping_quad)
     worst = STATUS_OK
     for a in range(lo, hi):
         code = _check_inputs(pose, twist, wrench, current, a)
@@ -203,56 +271,19 @@ def _advance_range(
         if code != STATUS_OK:
             worst = max(worst, code)
             continue
-        has_current = current[a, 0] != 0.0 or current[a, 1] != 0.0 or current[a, 2] != 0.0
-        # element loops rather than slice assignments: those compile numba's shape-mismatch messages
-        _copy44(pose[a], g)
-        xi0 = twist_out[a]
-        for i in range(6):
-            xi0[i] = twist[a, i]
+        c = lk.load3(current[a])
+        has_current = c[0] != 0.0 or c[1] != 0.0 or c[2] != 0.0
+        w = load6(wrench[a])
+        g = lk.load_pose(pose[a])
+        xi = load6(twist[a])
         for _ in range(substeps):
-            # one stage body for the four stages: each inlined copy of the dynamics costs compile time
-            for s in range(4):
-                if s == 0:
-                    for i in range(3):
-                        for j in range(3):
-                            R[i, j] = g[i, j]
-                    for i in range(6):
-                        k[0, i] = xi0[i]
-                        xi[i] = xi0[i]
-                else:
-                    h = half if s < 3 else dt
-                    for i in range(6):
-                        u[i] = h * k[s - 1, i]
-                        xi[i] = xi0[i] + h * b[s - 1, i]
-                    lk.dexp_inv_body_into(u, xi, scratch, k[s])
-                    if has_current:
-                        _stage_rotation(g[0:3, 0:3], u, work33, R)
-                body_acceleration_into(
-                    R, xi, wrench[a], current[a], inertia, inertia_inv, damping, damping_quad, work, b[s]
-                )
-            for i in range(6):
-                u[i] = sixth * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
-                xi0[i] += sixth * (b[0, i] + 2.0 * b[1, i] + 2.0 * b[2, i] + b[3, i])
-            lk.se3_exp_into(u, step)
-            lk.se3_compose_into(g, step, pose_out[a])
-            lk.so3_retract_roundoff(pose_out[a, 0:3, 0:3])
-            _copy44(pose_out[a], g)
-        if not _is_finite_state(g, xi0):
+            g, xi = _rkmk4_t(g, xi, w, c, has_current, rows_inertia, rows_inertia_inv, rows_damping, quad, dt)
+        lk.store_pose(g, pose_out[a])
+        lk.store6(xi, twist_out[a])
+        if not _is_finite_state(g, xi):
             status_out[a] = STATUS_OVERFLOW
             worst = max(worst, STATUS_OVERFLOW)
     return worst
-
-
-_serial = threading.local()  # per thread: the serial integrator's scratch, reused by every call
-
-
-def _serial_scratch() -> tuple:
-    """The scratch of :func:`_advance_range` for serial calls from Python (allocated once per thread):
-    the compiled function is called directly, without a compiled wrapper (its compile alone was 0.9 s)."""
-    arrays = getattr(_serial, "arrays", None)
-    if arrays is None:
-        arrays = _serial.arrays = _rkmk4_work.py_func()  # the same shapes, built by NumPy
-    return arrays
 
 
 @parallel_kernel
@@ -278,7 +309,6 @@ def rkmk4_kernel_parallel(
     status = np.zeros(chunks, dtype=np.int64)
     for c in numba.prange(chunks):
         status[c] = _advance_range(
-            _rkmk4_work(),
             pose,
             twist,
             wrench,
@@ -304,7 +334,7 @@ def _rkmk4_where(
 ):
     """:func:`_advance_range` for the vehicles where ``mask (E, N)`` holds, in place, the wrench first
     clipped at ``limit (6,)``: gathered into ``work``'s arrays, stepped, scattered back."""
-    scratch, pose_in, twist_in, wrench_in, current, pose_out, twist_out, status = work
+    pose_in, twist_in, wrench_in, current, pose_out, twist_out, status = work
     count = 0
     for e in range(mask.shape[0]):
         for i in range(mask.shape[1]):
@@ -320,7 +350,7 @@ def _rkmk4_where(
                     wrench_in[count, j] = x
                 count += 1
     worst = _advance_range(
-        scratch, pose_in, twist_in, wrench_in, current, inertia, inertia_inv, damping, damping_quad, dt,
+        pose_in, twist_in, wrench_in, current, inertia, inertia_inv, damping, damping_quad, dt,
         substeps, pose_out, twist_out, status, FIRST, np.int64(count),
     )  # fmt: skip
     count = 0
@@ -349,7 +379,6 @@ def rkmk4_step_where(
     n = int(np.count_nonzero(mask))
     limit = np.full(6, np.inf) if limit is None else limit
     work = (
-        _serial_scratch(),
         np.empty((n, 4, 4)),
         np.empty((n, 6)),
         np.empty((n, 6)),
@@ -464,7 +493,7 @@ def rkmk4_step(
         if parallel:
             status = rkmk4_kernel_parallel(*args, 4 * numba.get_num_threads())
         else:
-            status = _advance_range(_serial_scratch(), *args, FIRST, np.int64(n))
+            status = _advance_range(*args, FIRST, np.int64(n))
     finally:
         if parallel:
             release_parallel()
@@ -480,20 +509,11 @@ def rkmk4_step(
 
 @kernel
 def _acceleration_batch(pose, twist, wrench, current, inertia, inertia_inv, damping, damping_quad, out):
-    work = np.empty((3, 6))
     for a in range(twist.shape[0]):
         body_acceleration_into(
-            pose[a, 0:3, 0:3],
-            twist[a],
-            wrench[a],
-            current[a],
-            inertia,
-            inertia_inv,
-            damping,
-            damping_quad,
-            work,
+            pose[a, 0:3, 0:3], twist[a], wrench[a], current[a], inertia, inertia_inv, damping, damping_quad,
             out[a],
-        )
+        )  # fmt: skip
 
 
 def body_acceleration(twist, wrench, params: VehicleParams, *, pose=None, current=None) -> np.ndarray:

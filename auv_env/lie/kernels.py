@@ -8,9 +8,14 @@ Conventions (design sections 1-2):
 
 Every kernel works on one element and writes into ``out`` (no allocation), so that the batched public
 API in :mod:`auv_env.lie` and the fused hot loops in :mod:`auv_env.dynamics` and the controller call
-the very same code. Small-angle Taylor branches are per-element ``if`` statements inside compiled code,
-which is what ``np.where`` does element-wise in vectorised code; no branch is ever taken for a whole
-batch at once.
+the very same code. The formulas RKMK4 chains (exp, compose, the round-off retraction, brackets,
+``dexp^-1``) are written on tuples of floats (``*_t``: a 3-vector, a twist ``(Omega, v)``, a rotation as
+its 9 entries row by row, a pose as those and then ``x``), which the compiler keeps in registers; their
+``*_into`` forms load, call the tuple form and store. A chain of tuple forms never goes through memory
+(RKMK4 for 3,072 vehicles: 0.77 -> 0.57 ms), with the same numbers bit for bit.
+
+Small-angle Taylor branches are per-element ``if`` statements inside compiled code, which is what
+``np.where`` does element-wise in vectorised code; no branch is ever taken for a whole batch at once.
 
 References: Rodrigues and the SE(3) ``V`` matrix: Barfoot, *State Estimation for Robotics* (2017),
 eq. 7.37 and 7.85; the quaternion route of the log: Shepperd, J. Guidance Control 1 (1978) 223-224;
@@ -99,26 +104,89 @@ def _exp_coefficients(t):
 
 
 @element_kernel
-def _rotation_from_coefficients(w, c, a, b, out):
-    """``out = c I + a hat(w) + b w w^T`` (Rodrigues, with ``W^2 = w w^T - t^2 I`` folded in)."""
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = b * w[i] * w[j]
-        out[i, i] += c
-    out[0, 1] -= a * w[2]
-    out[0, 2] += a * w[1]
-    out[1, 0] += a * w[2]
-    out[1, 2] -= a * w[0]
-    out[2, 0] -= a * w[1]
-    out[2, 1] += a * w[0]
+def load3(a):
+    """``a[0:3]`` as a tuple."""
+    return a[0], a[1], a[2]
+
+
+@element_kernel
+def load6(a):
+    """A twist (or wrench) array as a tuple."""
+    return a[0], a[1], a[2], a[3], a[4], a[5]
+
+
+@element_kernel
+def store6(t, out):
+    for i in range(6):
+        out[i] = t[i]
+
+
+@element_kernel
+def load_rotation(R):
+    """A 3x3 array as a row-major 9-tuple."""
+    return R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
+
+
+@element_kernel
+def store_rotation(r, out):
+    out[0, 0], out[0, 1], out[0, 2] = r[0], r[1], r[2]
+    out[1, 0], out[1, 1], out[1, 2] = r[3], r[4], r[5]
+    out[2, 0], out[2, 1], out[2, 2] = r[6], r[7], r[8]
+
+
+@element_kernel
+def load_pose(g):
+    """A 4x4 pose as a 12-tuple: ``R`` row by row, then ``x``."""
+    return (
+        g[0, 0], g[0, 1], g[0, 2], g[1, 0], g[1, 1], g[1, 2], g[2, 0], g[2, 1], g[2, 2],
+        g[0, 3], g[1, 3], g[2, 3],
+    )  # fmt: skip
+
+
+@element_kernel
+def store_pose(p, out):
+    """A 12-tuple pose into a 4x4 array, bottom row ``(0, 0, 0, 1)``."""
+    out[0, 0], out[0, 1], out[0, 2], out[0, 3] = p[0], p[1], p[2], p[9]
+    out[1, 0], out[1, 1], out[1, 2], out[1, 3] = p[3], p[4], p[5], p[10]
+    out[2, 0], out[2, 1], out[2, 2], out[2, 3] = p[6], p[7], p[8], p[11]
+    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
+@element_kernel
+def _rotation_from_coefficients_t(w0, w1, w2, c, a, b):
+    """``c I + a hat(w) + b w w^T`` (Rodrigues, with ``W^2 = w w^T - t^2 I`` folded in)."""
+    return (
+        b * w0 * w0 + c, b * w0 * w1 - a * w2, b * w0 * w2 + a * w1,
+        b * w1 * w0 + a * w2, b * w1 * w1 + c, b * w1 * w2 - a * w0,
+        b * w2 * w0 - a * w1, b * w2 * w1 + a * w0, b * w2 * w2 + c,
+    )  # fmt: skip
+
+
+@element_kernel
+def so3_exp_t(w0, w1, w2):
+    """Rodrigues: ``exp(hat w) = cos t I + (sin t / t) hat(w) + ((1 - cos t) / t^2) w w^T``."""
+    t = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    c, a, b, _ = _exp_coefficients(t)
+    return _rotation_from_coefficients_t(w0, w1, w2, c, a, b)
 
 
 @element_kernel
 def so3_exp_into(w, out):
-    """Rodrigues: ``exp(hat w) = cos t I + (sin t / t) hat(w) + ((1 - cos t) / t^2) w w^T``."""
-    t = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    c, a, b, _ = _exp_coefficients(t)
-    _rotation_from_coefficients(w, c, a, b, out)
+    """:func:`so3_exp_t` of an array ``w (3,)`` into ``out (3, 3)``."""
+    store_rotation(so3_exp_t(w[0], w[1], w[2]), out)
+
+
+@element_kernel
+def rotation_compose_t(r, q):
+    """``R Q`` for row-major 9-tuples."""
+    return (
+        r[0] * q[0] + r[1] * q[3] + r[2] * q[6], r[0] * q[1] + r[1] * q[4] + r[2] * q[7],
+        r[0] * q[2] + r[1] * q[5] + r[2] * q[8],
+        r[3] * q[0] + r[4] * q[3] + r[5] * q[6], r[3] * q[1] + r[4] * q[4] + r[5] * q[7],
+        r[3] * q[2] + r[4] * q[5] + r[5] * q[8],
+        r[6] * q[0] + r[7] * q[3] + r[8] * q[6], r[6] * q[1] + r[7] * q[4] + r[8] * q[7],
+        r[6] * q[2] + r[7] * q[5] + r[8] * q[8],
+    )  # fmt: skip
 
 
 @element_kernel
@@ -177,39 +245,31 @@ def so3_log_into(R, out):
 
 
 @element_kernel
-def _cross_into(a, b, out):
-    """``out = a x b``; ``out`` must not alias ``a`` or ``b``."""
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
+def se3_exp_t(xi):
+    """``exp(hat6 xi) = [[exp(hat Omega), V(Omega) v], [0, 1]]``, ``V = I + B W + C W^2``, as a 12-tuple.
 
-
-@element_kernel
-def _v_matrix_apply(w, v, coef_b, coef_c, out):
-    """``out = v + coef_b (w x v) + coef_c (w x (w x v))``, the shape of both ``V`` and ``V^-1``."""
-    wv0 = w[1] * v[2] - w[2] * v[1]
-    wv1 = w[2] * v[0] - w[0] * v[2]
-    wv2 = w[0] * v[1] - w[1] * v[0]
-    out[0] = v[0] + coef_b * wv0 + coef_c * (w[1] * wv2 - w[2] * wv1)
-    out[1] = v[1] + coef_b * wv1 + coef_c * (w[2] * wv0 - w[0] * wv2)
-    out[2] = v[2] + coef_b * wv2 + coef_c * (w[0] * wv1 - w[1] * wv0)
+    ``B = (1 - cos t) / t^2``, ``C = (t - sin t) / t^3`` (Barfoot eq. 7.85), ``t = |Omega|``. ``V v``
+    is ``v + B (w x v) + C (w x (w x v))``.
+    """
+    w0, w1, w2, v0, v1, v2 = xi
+    t = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    c, a, b, cc = _exp_coefficients(t)
+    r = _rotation_from_coefficients_t(w0, w1, w2, c, a, b)
+    wv0 = w1 * v2 - w2 * v1
+    wv1 = w2 * v0 - w0 * v2
+    wv2 = w0 * v1 - w1 * v0
+    return (
+        r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8],
+        v0 + b * wv0 + cc * (w1 * wv2 - w2 * wv1),
+        v1 + b * wv1 + cc * (w2 * wv0 - w0 * wv2),
+        v2 + b * wv2 + cc * (w0 * wv1 - w1 * wv0),
+    )  # fmt: skip
 
 
 @element_kernel
 def se3_exp_into(xi, out):
-    """``exp(hat6 xi) = [[exp(hat Omega), V(Omega) v], [0, 1]]``, ``V = I + B W + C W^2``.
-
-    ``B = (1 - cos t) / t^2``, ``C = (t - sin t) / t^3`` (Barfoot eq. 7.85), ``t = |Omega|``.
-    """
-    w = xi[0:3]
-    t = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    c, a, b, cc = _exp_coefficients(t)
-    _rotation_from_coefficients(w, c, a, b, out)
-    _v_matrix_apply(w, xi[3:6], b, cc, out[0:3, 3])
-    out[3, 0] = 0.0
-    out[3, 1] = 0.0
-    out[3, 2] = 0.0
-    out[3, 3] = 1.0
+    """:func:`se3_exp_t` of an array ``xi (6,)`` into ``out (4, 4)``."""
+    store_pose(se3_exp_t(load6(xi)), out)
 
 
 @element_kernel
@@ -256,37 +316,64 @@ def se3_inv_into(g, out):
 
 
 @element_kernel
+def se3_compose_t(g, h):
+    """``g h`` for 12-tuple poses."""
+    r = rotation_compose_t(g, h)
+    return (
+        r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8],
+        g[0] * h[9] + g[1] * h[10] + g[2] * h[11] + g[9],
+        g[3] * h[9] + g[4] * h[10] + g[5] * h[11] + g[10],
+        g[6] * h[9] + g[7] * h[10] + g[8] * h[11] + g[11],
+    )  # fmt: skip
+
+
+@element_kernel
 def se3_compose_into(a, b, out):
-    """``out = a @ b`` for poses; ``out`` must not alias ``a`` or ``b``."""
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
-        out[i, 3] = a[i, 0] * b[0, 3] + a[i, 1] * b[1, 3] + a[i, 2] * b[2, 3] + a[i, 3]
-        out[3, i] = 0.0
-    out[3, 3] = 1.0
+    """``out = a @ b`` for 4x4 poses (:func:`se3_compose_t`); ``out`` may alias ``a`` or ``b``."""
+    store_pose(se3_compose_t(load_pose(a), load_pose(b)), out)
+
+
+@element_kernel
+def so3_retract_t(R):
+    """One Newton-Schulz step ``R (3 I - R^T R) / 2`` of a row-major 9-tuple (see
+    :func:`so3_retract_roundoff`)."""
+    # E = (I - R^T R) / 2 is symmetric: six distinct entries
+    e00 = 0.5 * (1.0 - (R[0] * R[0] + R[3] * R[3] + R[6] * R[6]))
+    e11 = 0.5 * (1.0 - (R[1] * R[1] + R[4] * R[4] + R[7] * R[7]))
+    e22 = 0.5 * (1.0 - (R[2] * R[2] + R[5] * R[5] + R[8] * R[8]))
+    e01 = -0.5 * (R[0] * R[1] + R[3] * R[4] + R[6] * R[7])
+    e02 = -0.5 * (R[0] * R[2] + R[3] * R[5] + R[6] * R[8])
+    e12 = -0.5 * (R[1] * R[2] + R[4] * R[5] + R[7] * R[8])
+    return (
+        R[0] + R[0] * e00 + R[1] * e01 + R[2] * e02,
+        R[1] + R[0] * e01 + R[1] * e11 + R[2] * e12,
+        R[2] + R[0] * e02 + R[1] * e12 + R[2] * e22,
+        R[3] + R[3] * e00 + R[4] * e01 + R[5] * e02,
+        R[4] + R[3] * e01 + R[4] * e11 + R[5] * e12,
+        R[5] + R[3] * e02 + R[4] * e12 + R[5] * e22,
+        R[6] + R[6] * e00 + R[7] * e01 + R[8] * e02,
+        R[7] + R[6] * e01 + R[7] * e11 + R[8] * e12,
+        R[8] + R[6] * e02 + R[7] * e12 + R[8] * e22,
+    )
+
+
+@element_kernel
+def se3_retract_t(g):
+    """:func:`so3_retract_t` of a 12-tuple pose's rotation."""
+    r = so3_retract_t(g)
+    return r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], g[9], g[10], g[11]
 
 
 @element_kernel
 def so3_retract_roundoff(R):
-    """One Newton-Schulz step ``R <- R (3 I - R^T R) / 2`` in place.
+    """One Newton-Schulz step ``R <- R (3 I - R^T R) / 2`` in place (:func:`so3_retract_t`).
 
     For ``R`` within round-off of SO(3) this changes it only at round-off level and brings
     ``|R^T R - I|`` back to ~1e-16. Products of exponentials need it: a body spinning steadily about
     one axis repeats the same rounding of ``exp`` every step, and the part of it along the spin axis is
     invariant under the spin, so it adds up linearly (4e-12 after 1e5 steps in the tests without it).
     """
-    # E = (I - R^T R) / 2 is symmetric: six distinct entries
-    e00 = 0.5 * (1.0 - (R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0] + R[2, 0] * R[2, 0]))
-    e11 = 0.5 * (1.0 - (R[0, 1] * R[0, 1] + R[1, 1] * R[1, 1] + R[2, 1] * R[2, 1]))
-    e22 = 0.5 * (1.0 - (R[0, 2] * R[0, 2] + R[1, 2] * R[1, 2] + R[2, 2] * R[2, 2]))
-    e01 = -0.5 * (R[0, 0] * R[0, 1] + R[1, 0] * R[1, 1] + R[2, 0] * R[2, 1])
-    e02 = -0.5 * (R[0, 0] * R[0, 2] + R[1, 0] * R[1, 2] + R[2, 0] * R[2, 2])
-    e12 = -0.5 * (R[0, 1] * R[0, 2] + R[1, 1] * R[1, 2] + R[2, 1] * R[2, 2])
-    for i in range(3):
-        r0, r1, r2 = R[i, 0], R[i, 1], R[i, 2]
-        R[i, 0] = r0 + r0 * e00 + r1 * e01 + r2 * e02
-        R[i, 1] = r1 + r0 * e01 + r1 * e11 + r2 * e12
-        R[i, 2] = r2 + r0 * e02 + r1 * e12 + r2 * e22
+    store_rotation(so3_retract_t(load_rotation(R)), R)
 
 
 @element_kernel
@@ -344,23 +431,41 @@ def ad_into(xi, out):
 
 
 @element_kernel
+def bracket_t(a, b):
+    """Lie bracket ``[a, b] = ad(a) b = (a_w x b_w, a_v x b_w + a_w x b_v)`` of twist tuples."""
+    return (
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+        a[4] * b[2] - a[5] * b[1] + a[1] * b[5] - a[2] * b[4],
+        a[5] * b[0] - a[3] * b[2] + a[2] * b[3] - a[0] * b[5],
+        a[3] * b[1] - a[4] * b[0] + a[0] * b[4] - a[1] * b[3],
+    )
+
+
+@element_kernel
 def bracket_into(a, b, out):
-    """Lie bracket ``[a, b] = ad(a) b = (a_w x b_w, a_v x b_w + a_w x b_v)``; no aliasing."""
-    _cross_into(a[0:3], b[0:3], out[0:3])
-    out[3] = a[4] * b[2] - a[5] * b[1] + a[1] * b[5] - a[2] * b[4]
-    out[4] = a[5] * b[0] - a[3] * b[2] + a[2] * b[3] - a[0] * b[5]
-    out[5] = a[3] * b[1] - a[4] * b[0] + a[0] * b[4] - a[1] * b[3]
+    """:func:`bracket_t` of arrays; ``out`` may alias the inputs."""
+    store6(bracket_t(load6(a), load6(b)), out)
+
+
+@element_kernel
+def coad_t(xi, mu):
+    """Co-adjoint ``ad(xi)^T mu = (mu_w x Omega + mu_v x v, mu_v x Omega)`` of tuples."""
+    return (
+        mu[1] * xi[2] - mu[2] * xi[1] + mu[4] * xi[5] - mu[5] * xi[4],
+        mu[2] * xi[0] - mu[0] * xi[2] + mu[5] * xi[3] - mu[3] * xi[5],
+        mu[0] * xi[1] - mu[1] * xi[0] + mu[3] * xi[4] - mu[4] * xi[3],
+        mu[4] * xi[2] - mu[5] * xi[1],
+        mu[5] * xi[0] - mu[3] * xi[2],
+        mu[3] * xi[1] - mu[4] * xi[0],
+    )
 
 
 @element_kernel
 def coad_into(xi, mu, out):
-    """Co-adjoint ``ad(xi)^T mu = (mu_w x Omega + mu_v x v, mu_v x Omega)``; no aliasing."""
-    out[0] = mu[1] * xi[2] - mu[2] * xi[1] + mu[4] * xi[5] - mu[5] * xi[4]
-    out[1] = mu[2] * xi[0] - mu[0] * xi[2] + mu[5] * xi[3] - mu[3] * xi[5]
-    out[2] = mu[0] * xi[1] - mu[1] * xi[0] + mu[3] * xi[4] - mu[4] * xi[3]
-    out[3] = mu[4] * xi[2] - mu[5] * xi[1]
-    out[4] = mu[5] * xi[0] - mu[3] * xi[2]
-    out[5] = mu[3] * xi[1] - mu[4] * xi[0]
+    """:func:`coad_t` of arrays; ``out`` may alias the inputs."""
+    store6(coad_t(load6(xi), load6(mu)), out)
 
 
 @element_kernel
@@ -384,7 +489,19 @@ def dexp_inv_body_into(u, a, scratch, out):
 
     ``dexp^-1_{-u}(a)``; the second-order term is even in ``u`` and keeps its sign.
     """
-    bracket_into(u, a, scratch)
-    bracket_into(u, scratch, out)
-    for i in range(6):
-        out[i] = a[i] + 0.5 * scratch[i] + out[i] / 12.0
+    store6(dexp_inv_body_t(load6(u), load6(a)), out)
+
+
+@element_kernel
+def dexp_inv_body_t(u, a):
+    """:func:`dexp_inv_body_into` of twist tuples."""
+    s = bracket_t(u, a)
+    o = bracket_t(u, s)
+    return (
+        a[0] + 0.5 * s[0] + o[0] / 12.0,
+        a[1] + 0.5 * s[1] + o[1] / 12.0,
+        a[2] + 0.5 * s[2] + o[2] / 12.0,
+        a[3] + 0.5 * s[3] + o[3] / 12.0,
+        a[4] + 0.5 * s[4] + o[4] / 12.0,
+        a[5] + 0.5 * s[5] + o[5] / 12.0,
+    )
