@@ -48,49 +48,39 @@ def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @noalloc_kernel  # called, not inlined: one compiled copy for the metrics and the envs
-def pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out, work):
+def pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out):
     """``out = (formation error, its position part in m, velocity-consensus error)`` for one instant,
     from the pairs' relative states ``rel``, ``X`` of :func:`~auv_env.world.relative.pair_states_into`.
 
     Formation: ``sum |log(gbar_ij^-1 g_i^-1 g_j)|`` over the pairs ``i < j``, with ``gbar_ij = gbar_i^-1
     gbar_j``; velocity: ``sum |xi_j - Ad(g_ij^-1) xi_i|`` (design section 10). The formation term
     needs no logarithm of its own: ``gbar_ij^-1 g_i^-1 g_j = gbar_j^-1 (gt_i^-1 gt_j) gbar_j``, so its
-    log is ``Ad(gbar_j^-1) X_ij``. ``work`` is scratch from :func:`pair_errors_work`.
+    log is ``Ad(gbar_j^-1) X_ij``.
     """
-    mats, vecs = work
-    g_ij = mats[0]
-    tmp = mats[1]
-    err = mats[2]
-    log = vecs[0]
-    moved = vecs[1]
     out[0] = 0.0
     out[1] = 0.0
     out[2] = 0.0
     for p in range(pair_i.shape[0]):
         i = pair_i[p]
         j = pair_j[p]
-        lk.Ad_inv_apply_into(slots[j], X[p], log)
+        slot = lk.load_pose(slots[j])
+        log = lk.Ad_inv_apply_t(slot, lk.load6(X[p]))
         s = 0.0
         for k in range(6):
             s += log[k] * log[k]
         out[0] += math.sqrt(s)
         # the position of gbar_j^-1 rel gbar_j: the translation columns of the two products alone
-        for r in range(3):
-            tmp[r, 3] = (
-                rel[p, r, 0] * slots[j, 0, 3] + rel[p, r, 1] * slots[j, 1, 3] + rel[p, r, 2] * slots[j, 2, 3]
-            )
-            tmp[r, 3] += rel[p, r, 3]
-        for r in range(3):
-            err[r, 3] = (
-                slots_inv[j, r, 0] * tmp[0, 3]
-                + slots_inv[j, r, 1] * tmp[1, 3]
-                + slots_inv[j, r, 2] * tmp[2, 3]
-            )
-            err[r, 3] += slots_inv[j, r, 3]
-        out[1] += math.sqrt(err[0, 3] ** 2 + err[1, 3] ** 2 + err[2, 3] ** 2)
-        lk.se3_inv_into(pose[i], tmp)
-        lk.se3_compose_into(tmp, pose[j], g_ij)
-        lk.Ad_inv_apply_into(g_ij, twist[i], moved)
+        r = lk.load_pose(rel[p])
+        t0 = r[0] * slot[9] + r[1] * slot[10] + r[2] * slot[11] + r[9]
+        t1 = r[3] * slot[9] + r[4] * slot[10] + r[5] * slot[11] + r[10]
+        t2 = r[6] * slot[9] + r[7] * slot[10] + r[8] * slot[11] + r[11]
+        inv = lk.load_pose(slots_inv[j])
+        e0 = inv[0] * t0 + inv[1] * t1 + inv[2] * t2 + inv[9]
+        e1 = inv[3] * t0 + inv[4] * t1 + inv[5] * t2 + inv[10]
+        e2 = inv[6] * t0 + inv[7] * t1 + inv[8] * t2 + inv[11]
+        out[1] += math.sqrt(e0**2 + e1**2 + e2**2)
+        g_ij = lk.se3_compose_t(lk.se3_inv_t(lk.load_pose(pose[i])), lk.load_pose(pose[j]))
+        moved = lk.Ad_inv_apply_t(g_ij, lk.load6(twist[i]))
         s = 0.0
         for k in range(6):
             s += (twist[j, k] - moved[k]) ** 2
@@ -102,24 +92,17 @@ def fleet_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, out, work):
     """:func:`pair_errors_into` from the poses ``(N, 4, 4)`` and twists ``(N, 6)`` alone; ``slots`` and
     ``slots_inv (N, 4, 4)`` are the formation's ``gbar_i`` and their inverses; ``work`` from
     :func:`fleet_errors_work`."""
-    errors_work, gt, xit, rel, X = work
-    pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, errors_work[0][0])
-    pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out, errors_work)
-
-
-@kernel
-def pair_errors_work():
-    """Scratch of :func:`pair_errors_into` (allocated once per batch, not per instant)."""
-    return np.empty((3, 4, 4)), np.empty((2, 6))
+    gt, xit, rel, X = work
+    pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X)
+    pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, out)
 
 
 @kernel
 def fleet_errors_work(n_auvs):
-    """Scratch of :func:`fleet_errors_into` for ``n_auvs`` AUVs: :func:`pair_errors_work` and the
-    pair states."""
+    """Scratch of :func:`fleet_errors_into` for ``n_auvs`` AUVs: the pair states (allocated once per
+    batch, not per instant)."""
     n_pairs = n_auvs * (n_auvs - 1) // 2
     return (
-        pair_errors_work(),
         np.empty((n_auvs, 4, 4)),
         np.empty((n_auvs, 6)),
         np.empty((n_pairs, 4, 4)),

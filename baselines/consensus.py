@@ -88,7 +88,7 @@ def consensus_work(n: int) -> tuple:
     n_pairs = n * (n - 1) // 2
     return (
         (np.empty((n, 4, 4)), np.empty((n, 6)), np.empty((n, 4, 4)), np.empty((n, 6))),
-        (np.empty((n_pairs, 4, 4)), np.empty((n_pairs, 6)), np.empty((4, 4))),
+        (np.empty((n_pairs, 4, 4)), np.empty((n_pairs, 6))),
         (np.empty((2, 4, 4)), np.empty((2, 6)), np.empty((2, 4, 4)), np.empty((2, 4, 4))),
         (np.empty((2, 4, 4)), np.empty((2, 6)), np.empty((1, 4, 4)), np.empty((1, 6))),
         pair_table(2),
@@ -114,7 +114,7 @@ def _consensus_episode(
     k1, k2, c_b = gains
     inertia, damping, damping_quad = model
     n = pose.shape[1]
-    (rep_pose, rep_twist, gt, xit), (rel, X_pairs, scratch), duo, duo_states, duo_pairs, vecs = work
+    (rep_pose, rep_twist, gt, xit), (rel, X_pairs), duo, duo_states, duo_pairs, vecs = work
     duo_pose, duo_twist, duo_slots, duo_slots_inv = duo
     duo_gt, duo_xit, duo_rel, duo_X = duo_states
     duo_i, duo_j, duo_index = duo_pairs  # the pair (0, 1)
@@ -125,7 +125,7 @@ def _consensus_episode(
                 rep_pose[a, r, c] = twin_pose[e, a, r, c] if twin else pose[e, a, r, c]
         for j in range(6):
             rep_twist[a, j] = twin_twist[e, a, j] if twin else twist[e, a, j]
-    pair_states_into(rep_pose, rep_twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X_pairs, scratch)
+    pair_states_into(rep_pose, rep_twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X_pairs)
     tables = (pair_index, xit, rel, X_pairs)
     X = vecs[0]
     err = vecs[1]
@@ -153,7 +153,7 @@ def _consensus_episode(
                     duo_twist[1, j] = twin_twist[e, a, j]
                 pair_states_into(
                     duo_pose, duo_twist, duo_slots, duo_slots_inv, duo_i, duo_j, duo_gt, duo_xit, duo_rel,
-                    duo_X, scratch,
+                    duo_X,
                 )  # fmt: skip
             # one site for both cases (each inlined copy costs compile time): the AUV against its twin,
             # agent 1 of the system of two, or against every neighbour's representative

@@ -164,7 +164,7 @@ def twin_work() -> tuple:
     eye = np.tile(np.eye(4), (2, 1, 1))
     return (
         np.empty((2, 4, 4)), np.zeros((2, 6)), eye, pair_i, pair_j, np.empty((2, 4, 4)), np.empty((2, 6)),
-        np.empty((1, 4, 4)), np.empty((1, 6)), np.empty((4, 4)),
+        np.empty((1, 4, 4)), np.empty((1, 6)),
     )  # fmt: skip
 
 
@@ -175,7 +175,7 @@ def update_twins_kernel(pose, twist, detected, active, twin_pose, twin_twist, cl
     its AUV (pose error ``|log(g_twin^-1 g)|`` and twist error within the tolerances) after the dwell,
     or at the timeout. ``work`` is :func:`twin_work`."""
     dt, pose_tol, twist_tol, dwell, timeout = settings
-    duo_pose, duo_twist, eye, duo_i, duo_j, gt, xit, rel, X, scratch = work
+    duo_pose, duo_twist, eye, duo_i, duo_j, gt, xit, rel, X = work
     for e in range(pose.shape[0]):
         for i in range(pose.shape[1]):
             if detected[e, i] and not active[e, i]:
@@ -194,7 +194,7 @@ def update_twins_kernel(pose, twist, detected, active, twin_pose, twin_twist, cl
                 for c in range(4):
                     duo_pose[0, r, c] = twin_pose[e, i, r, c]
                     duo_pose[1, r, c] = pose[e, i, r, c]
-            pair_states_into(duo_pose, duo_twist, eye, eye, duo_i, duo_j, gt, xit, rel, X, scratch)
+            pair_states_into(duo_pose, duo_twist, eye, eye, duo_i, duo_j, gt, xit, rel, X)
             pose_err = 0.0
             twist_err = 0.0
             for j in range(6):

@@ -193,6 +193,27 @@ def test_batched_step_matches_single_steps_and_disturbance_adds_to_wrench():
     assert np.array_equal(gb[1, 2], g1) and np.array_equal(xb[1, 2], x1)
 
 
+def test_the_diagonal_vehicles_path_gives_the_general_paths_numbers():
+    """RKMK4 skips the products with the zero entries of a diagonal J, M and D (the paper's vehicle):
+    the same numbers as the general path, with quadratic damping, a current and substeps."""
+    vehicle = PAPER.replace(damping_quadratic=[3000, 8000, 8000, 150, 1500, 1500])
+    assert vehicle.diagonal and not GENERIC.diagonal
+    general = vehicle.replace()
+    object.__setattr__(general, "diagonal", False)  # the same vehicle through the general path
+    rng = np.random.default_rng(3)
+    g = lie.se3_exp(rng.normal(size=(64, 6)))
+    xi = rng.normal(size=(64, 6)) * [0.3, 0.3, 0.3, 2.0, 2.0, 2.0]
+    xi[:8] = 0.0  # at rest, and exact zeros in some entries
+    xi[8:16, ::2] = -0.0
+    u = rng.normal(size=(64, 6)) * 2000
+    current = rng.normal(size=(64, 3)) * 0.5
+    current[:32] = 0.0
+    for kwargs in (dict(), dict(current=current, substeps=3)):
+        fast = rkmk4_step(g, xi, u, vehicle, 0.1, **kwargs)
+        slow = rkmk4_step(g, xi, u, general, 0.1, **kwargs)
+        assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1])
+
+
 # ---- bad input ------------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     "kwargs, field",

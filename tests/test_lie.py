@@ -186,6 +186,28 @@ def test_inverse_and_compose(g):
     assert np.abs(lie.se3_compose(g, lie.se3_inv(g)) - np.eye(4)).max() < 1e-12 * (1 + np.abs(g).max())
 
 
+@settings(max_examples=50, deadline=None)
+@given(pose, pose, twist, twist)
+def test_array_kernels_may_write_over_their_inputs(g, h, a, b):
+    """The ``*_into`` kernels load their tuple form's inputs before they store: ``out`` may be an input."""
+    from auv_env.lie import kernels as lk
+
+    out = np.empty((4, 4))
+    lk.se3_compose_into(g, h, out)
+    aliased = g.copy()
+    lk.se3_compose_into(aliased, h, aliased)
+    assert np.array_equal(aliased, out)
+    assert np.array_equal(out, lie.se3_compose(g, h))
+    for kernel, reference in ((lk.bracket_into, lie.bracket), (lk.coad_into, lie.coad)):
+        aliased = b.copy()
+        kernel(a, aliased, aliased)
+        assert np.array_equal(aliased, reference(a, b))
+    R = g[:3, :3].copy()
+    retracted = R.copy()
+    lk.so3_retract_roundoff(retracted)
+    assert np.abs(retracted - R).max() < 1e-14  # a rotation within round-off of SO(3) barely moves
+
+
 # ---- the independent SE(3) oracle: pytransform3d, whose screw coordinates are (omega, v) as ours ----
 @settings(max_examples=100, deadline=None)
 @given(twist)

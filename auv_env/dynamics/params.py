@@ -23,6 +23,10 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _is_diagonal(a: np.ndarray) -> bool:
+    return not np.any(a - np.diag(np.diag(a)))
+
+
 def _as_matrix(name: str, value, n: int) -> np.ndarray:
     """A diagonal (length ``n``) or a full ``n x n`` matrix, finite, as float64."""
     try:
@@ -124,6 +128,10 @@ class VehicleParams:
         set_(self, "saturation", _frozen(np.concatenate(limit)))
         set_(self, "generalised_inertia", _frozen(generalised))
         set_(self, "generalised_inertia_inv", _frozen(np.linalg.inv(generalised)))
+        #: whether ``J``, ``M`` and ``D`` are diagonal (the paper's vehicle): RKMK4 then skips the
+        #: products with their zero entries (a third of its arithmetic)
+        diagonal = all(_is_diagonal(a) for a in (generalised, self.generalised_inertia_inv, damping))
+        set_(self, "diagonal", diagonal)
 
     @classmethod
     def paper(cls, **overrides) -> VehicleParams:

@@ -62,9 +62,12 @@ def load66(A):
 
 
 @element_kernel
-def _block_apply_t(A, x):
+def _block_apply_t(A, x, diagonal=False):
     """``blockdiag(A[:3, :3], A[3:, 3:]) x`` for the block-diagonal generalised inertia: ``A`` a 6x6
-    array or its rows as tuples (:func:`load66`), ``x`` a tuple."""
+    array or its rows as tuples (:func:`load66`), ``x`` a tuple. With ``diagonal`` (``A`` known to be
+    diagonal) only the diagonal's products."""
+    if diagonal:
+        return A[0][0] * x[0], A[1][1] * x[1], A[2][2] * x[2], A[3][3] * x[3], A[4][4] * x[4], A[5][5] * x[5]
     return (
         A[0][0] * x[0] + A[0][1] * x[1] + A[0][2] * x[2],
         A[1][0] * x[0] + A[1][1] * x[1] + A[1][2] * x[2],
@@ -76,37 +79,44 @@ def _block_apply_t(A, x):
 
 
 @element_kernel
-def _damping_row(i, rel, damping, damping_quad):
+def _damping_row(i, rel, damping, damping_quad, diagonal):
     s = damping_quad[i] * abs(rel[i]) * rel[i]
     row = damping[i]
+    if diagonal:
+        return s + row[i] * rel[i]
     for j in range(6):
         s += row[j] * rel[j]
     return s
 
 
 @element_kernel
-def _damping_t(rel, damping, damping_quad):
-    """``D(rel) rel = D rel + diag(D_q) |rel| rel``, the dissipative wrench's magnitude (tuples)."""
+def _damping_t(rel, damping, damping_quad, diagonal=False):
+    """``D(rel) rel = D rel + diag(D_q) |rel| rel``, the dissipative wrench's magnitude (tuples); with
+    ``diagonal`` (``D`` known to be diagonal) only the diagonal's products."""
     return (
-        _damping_row(0, rel, damping, damping_quad),
-        _damping_row(1, rel, damping, damping_quad),
-        _damping_row(2, rel, damping, damping_quad),
-        _damping_row(3, rel, damping, damping_quad),
-        _damping_row(4, rel, damping, damping_quad),
-        _damping_row(5, rel, damping, damping_quad),
+        _damping_row(0, rel, damping, damping_quad, diagonal),
+        _damping_row(1, rel, damping, damping_quad, diagonal),
+        _damping_row(2, rel, damping, damping_quad, diagonal),
+        _damping_row(3, rel, damping, damping_quad, diagonal),
+        _damping_row(4, rel, damping, damping_quad, diagonal),
+        _damping_row(5, rel, damping, damping_quad, diagonal),
     )
 
 
 @element_kernel
-def body_acceleration_t(R, xi, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad):
+def body_acceleration_t(
+    R, xi, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad, diagonal=False
+):
     """``I^-1 (ad(xi)^T I xi - D(xi_r) xi_r + wrench)`` for one vehicle, on tuples.
 
     ``inertia`` and ``inertia_inv`` are ``blockdiag(J, M)`` and its inverse, ``damping`` is ``D``:
     6x6 arrays, or their rows as tuples (:func:`load66`: RKMK4 loads them once per batch);
     ``current`` is the inertial water velocity (3-tuple), used only
-    when ``has_current`` (``R``, the 9-tuple attitude, then brings it into the body frame).
+    when ``has_current`` (``R``, the 9-tuple attitude, then brings it into the body frame). With
+    ``diagonal`` (:attr:`VehicleParams.diagonal`) the products with the matrices' zero entries are
+    skipped: the same numbers, up to the sign of an exact zero.
     """
-    mu = _block_apply_t(inertia, xi)
+    mu = _block_apply_t(inertia, xi, diagonal)
     rel = xi
     if has_current:
         c0, c1, c2 = current
@@ -117,12 +127,12 @@ def body_acceleration_t(R, xi, wrench, current, has_current, inertia, inertia_in
             xi[5] - (R[2] * c0 + R[5] * c1 + R[8] * c2),
         )  # fmt: skip
     f = lk.coad_t(xi, mu)
-    d = _damping_t(rel, damping, damping_quad)
+    d = _damping_t(rel, damping, damping_quad, diagonal)
     force = (
         f[0] + (wrench[0] - d[0]), f[1] + (wrench[1] - d[1]), f[2] + (wrench[2] - d[2]),
         f[3] + (wrench[3] - d[3]), f[4] + (wrench[4] - d[4]), f[5] + (wrench[5] - d[5]),
     )  # fmt: skip
-    return _block_apply_t(inertia_inv, force)
+    return _block_apply_t(inertia_inv, force, diagonal)
 
 
 @element_kernel
@@ -186,7 +196,7 @@ def _copy44(src, dst):
 
 
 @element_kernel
-def _rkmk4_t(g, xi0, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad, dt):
+def _rkmk4_t(g, xi0, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad, diagonal, dt):
     """One RKMK4 step of a 12-tuple pose ``g`` and twist tuple ``xi0``: the new ``(g, xi)``.
 
     The four stages share one body (each inlined copy of the dynamics costs compile time) and carry
@@ -214,7 +224,7 @@ def _rkmk4_t(g, xi0, wrench, current, has_current, inertia, inertia_inv, damping
             if has_current:  # the stage attitude g0 exp(u) matters only for the current
                 R = lk.rotation_compose_t(g_rotation, lk.so3_exp_t(u[0], u[1], u[2]))
         b = body_acceleration_t(
-            R, xi, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad
+            R, xi, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad, diagonal
         )
         if s == 0:
             sum_k = k
@@ -250,6 +260,7 @@ def _advance_range(
     inertia_inv,
     damping,
     damping_quad,
+    diagonal,
     dt,
     substeps,
     pose_out,
@@ -277,7 +288,9 @@ def _advance_range(
         g = lk.load_pose(pose[a])
         xi = load6(twist[a])
         for _ in range(substeps):
-            g, xi = _rkmk4_t(g, xi, w, c, has_current, rows_inertia, rows_inertia_inv, rows_damping, quad, dt)
+            g, xi = _rkmk4_t(
+                g, xi, w, c, has_current, rows_inertia, rows_inertia_inv, rows_damping, quad, diagonal, dt
+            )
         lk.store_pose(g, pose_out[a])
         lk.store6(xi, twist_out[a])
         if not _is_finite_state(g, xi):
@@ -296,6 +309,7 @@ def rkmk4_kernel_parallel(
     inertia_inv,
     damping,
     damping_quad,
+    diagonal,
     dt,
     substeps,
     pose_out,
@@ -317,6 +331,7 @@ def rkmk4_kernel_parallel(
             inertia_inv,
             damping,
             damping_quad,
+            diagonal,
             dt,
             substeps,
             pose_out,
@@ -330,8 +345,9 @@ def rkmk4_kernel_parallel(
 
 @noalloc_kernel
 def _rkmk4_where(
-    mask, pose, twist, wrench, limit, inertia, inertia_inv, damping, damping_quad, dt, substeps, work
-):
+    mask, pose, twist, wrench, limit, inertia, inertia_inv, damping, damping_quad, diagonal, dt, substeps,
+    work,
+):  # fmt: skip
     """:func:`_advance_range` for the vehicles where ``mask (E, N)`` holds, in place, the wrench first
     clipped at ``limit (6,)``: gathered into ``work``'s arrays, stepped, scattered back."""
     pose_in, twist_in, wrench_in, current, pose_out, twist_out, status = work
@@ -350,7 +366,7 @@ def _rkmk4_where(
                     wrench_in[count, j] = x
                 count += 1
     worst = _advance_range(
-        pose_in, twist_in, wrench_in, current, inertia, inertia_inv, damping, damping_quad, dt,
+        pose_in, twist_in, wrench_in, current, inertia, inertia_inv, damping, damping_quad, diagonal, dt,
         substeps, pose_out, twist_out, status, FIRST, np.int64(count),
     )  # fmt: skip
     count = 0
@@ -389,7 +405,7 @@ def rkmk4_step_where(
     )
     status = _rkmk4_where(
         mask, pose, twist, wrench, limit, params.generalised_inertia, params.generalised_inertia_inv,
-        params.damping, params.damping_quadratic, float(dt), int(substeps), work,
+        params.damping, params.damping_quadratic, params.diagonal, float(dt), int(substeps), work,
     )  # fmt: skip
     if status == STATUS_BAD_INPUT:
         raise ValueError("rkmk4_step: pose, twist, wrench, disturbance and current must be finite")
@@ -484,6 +500,7 @@ def rkmk4_step(
             params.generalised_inertia_inv,
             params.damping,
             params.damping_quadratic,
+            params.diagonal,
             float(dt),
             int(substeps),
             pose_out,

@@ -18,7 +18,7 @@ import numpy as np
 from auv_env.env.observation import ObservationLayout, build_observations, observation_work, relative_states
 from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.lie import se3_inv
-from auv_env.metrics import pair_errors_into, pair_errors_work
+from auv_env.metrics import pair_errors_into
 from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.obstacles import PLANES, fleet_safety_kernel
 from auv_env.world.relative import pair_table
@@ -157,7 +157,7 @@ class ObservationBuffers(NamedTuple):
 def _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out):
     """Episode ``e``: the observation from what the AUVs perceive (``seen_*``, when ``noisy``), the
     reward terms, metrics and safety from the true state."""
-    obs_work, errors_work, spare_obs, spare_f, spare_v = work
+    obs_work, spare_obs, spare_f, spare_v = work
     if noisy:  # the observation from the perceived state; its reward terms are not used
         seen_pose_e, seen_twist_e = seen_pose[e], seen_twist[e]
         relative_states(seen_pose_e, seen_twist_e, ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work)
@@ -174,7 +174,7 @@ def _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, ve
     )  # fmt: skip
     pair_errors_into(
         pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work[2], obs_work[3],
-        out.errors[e], errors_work,
+        out.errors[e],
     )  # fmt: skip
     fleet_safety_kernel(pose[e], centers[e], radii[e], ctx.safety_radius, out.clearance[e], out.collision[e])
 
@@ -184,7 +184,6 @@ def _work(pose, centers, obs):
     n = pose.shape[1]
     return (
         observation_work(n, centers.shape[1]),
-        pair_errors_work(),
         np.empty(
             (n, obs.shape[2]), dtype=np.float32
         ),  # the unused observation of a noisy episode's true pass

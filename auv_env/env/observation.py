@@ -103,7 +103,6 @@ def observation_work(n_auvs, n_obstacles):
         np.empty((n_auvs, 6)),  # xit: transformed twists
         np.empty((n_pairs, 4, 4)),  # rel: gt_i^-1 gt_j per pair i < j
         np.empty((n_pairs, 6)),  # X: its log
-        np.empty((1, 4, 4)),  # scratch pose
         np.empty((3, 6)),  # X_ik, e_ik, slot error
         np.empty((2, 3)),  # d in world coordinates, d in the plane
         np.empty(n_obstacles),  # in-plane distances
@@ -115,8 +114,8 @@ def observation_work(n_auvs, n_obstacles):
 def relative_states(pose, twist, slots, slots_inv, pair_i, pair_j, work):
     """Fill ``work``'s transformed system and per-pair relative states (:func:`pair_states_into`);
     :func:`build_observations` and the fleet metrics read them."""
-    gt, xit, rel, X, mats, _, _, _, _ = work
-    pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, mats[0])
+    gt, xit, rel, X, _, _, _, _ = work
+    pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X)
 
 
 @element_kernel
@@ -147,7 +146,7 @@ def build_observations(
     n = pose.shape[0]
     n_slots = neighbours.shape[1]
     k_count = centers.shape[0]
-    _, xit, rel, X_pairs, _, vecs, points, dist, d_all = work
+    _, xit, rel, X_pairs, vecs, points, dist, d_all = work
     X = vecs[0]
     e = vecs[1]
     slot_err = vecs[2]

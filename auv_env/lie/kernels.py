@@ -190,39 +190,40 @@ def rotation_compose_t(r, q):
 
 
 @element_kernel
-def _so3_log_parts(R):
-    """``(factor, qx, qy, qz, qw, n)``: the unit quaternion of ``R`` with ``qw >= 0``, ``n = |q_v|``
-    (the sine of half the angle) and ``factor`` with ``log(R) = factor q_v`` (``2 atan2(n, qw) / n``).
+def _so3_log_parts_t(R):
+    """``(factor, qx, qy, qz, qw, n)``: the unit quaternion of ``R`` (a row-major 9-tuple) with
+    ``qw >= 0``, ``n = |q_v|`` (the sine of half the angle) and ``factor`` with ``log(R) = factor q_v``
+    (``2 atan2(n, qw) / n``).
 
     Shepperd's method (largest of trace and diagonal first, so no square root of a small number), then
     ``angle = 2 atan2(|q_v|, q_w)``. The textbook ``acos((tr R - 1) / 2)`` loses half the digits near 0
     and all of them near pi.
     """
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr >= R[0, 0] and tr >= R[1, 1] and tr >= R[2, 2]:
+    tr = R[0] + R[4] + R[8]
+    if tr >= R[0] and tr >= R[4] and tr >= R[8]:
         qw = 0.5 * math.sqrt(max(1.0 + tr, 0.0))
         s = 0.25 / qw
-        qx = (R[2, 1] - R[1, 2]) * s
-        qy = (R[0, 2] - R[2, 0]) * s
-        qz = (R[1, 0] - R[0, 1]) * s
-    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
-        qx = 0.5 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
+        qx = (R[7] - R[5]) * s
+        qy = (R[2] - R[6]) * s
+        qz = (R[3] - R[1]) * s
+    elif R[0] >= R[4] and R[0] >= R[8]:
+        qx = 0.5 * math.sqrt(max(1.0 + R[0] - R[4] - R[8], 0.0))
         s = 0.25 / qx
-        qw = (R[2, 1] - R[1, 2]) * s
-        qy = (R[0, 1] + R[1, 0]) * s
-        qz = (R[0, 2] + R[2, 0]) * s
-    elif R[1, 1] >= R[2, 2]:
-        qy = 0.5 * math.sqrt(max(1.0 - R[0, 0] + R[1, 1] - R[2, 2], 0.0))
+        qw = (R[7] - R[5]) * s
+        qy = (R[1] + R[3]) * s
+        qz = (R[2] + R[6]) * s
+    elif R[4] >= R[8]:
+        qy = 0.5 * math.sqrt(max(1.0 - R[0] + R[4] - R[8], 0.0))
         s = 0.25 / qy
-        qw = (R[0, 2] - R[2, 0]) * s
-        qx = (R[0, 1] + R[1, 0]) * s
-        qz = (R[1, 2] + R[2, 1]) * s
+        qw = (R[2] - R[6]) * s
+        qx = (R[1] + R[3]) * s
+        qz = (R[5] + R[7]) * s
     else:
-        qz = 0.5 * math.sqrt(max(1.0 - R[0, 0] - R[1, 1] + R[2, 2], 0.0))
+        qz = 0.5 * math.sqrt(max(1.0 - R[0] - R[4] + R[8], 0.0))
         s = 0.25 / qz
-        qw = (R[1, 0] - R[0, 1]) * s
-        qx = (R[0, 2] + R[2, 0]) * s
-        qy = (R[1, 2] + R[2, 1]) * s
+        qw = (R[3] - R[1]) * s
+        qx = (R[2] + R[6]) * s
+        qy = (R[5] + R[7]) * s
     if qw < 0.0:  # q and -q are the same rotation; pick the one with angle <= pi
         qw, qx, qy, qz = -qw, -qx, -qy, -qz
     n = math.sqrt(qx * qx + qy * qy + qz * qz)
@@ -232,6 +233,12 @@ def _so3_log_parts(R):
     else:
         factor = 2.0 * math.atan2(n, qw) / n
     return factor, qx, qy, qz, qw, n
+
+
+@element_kernel
+def _so3_log_parts(R):
+    """:func:`_so3_log_parts_t` of a 3x3 array."""
+    return _so3_log_parts_t(load_rotation(R))
 
 
 @element_kernel
@@ -273,46 +280,60 @@ def se3_exp_into(xi, out):
 
 
 @element_kernel
-def se3_log_into(g, out):
-    """Inverse of :func:`se3_exp_into`: ``Omega = log(R)``, ``v = V^-1(Omega) x``.
+def se3_log_t(g):
+    """Inverse of :func:`se3_exp_t`, on 12-tuples: ``Omega = log(R)``, ``v = V^-1(Omega) x``.
 
     ``V^-1 = I - W / 2 + D W^2`` with ``D = (1 - (t / 2) cot(t / 2)) / t^2`` (Barfoot eq. 7.86),
     finite for every ``t`` in ``[0, pi]``. ``cot(t / 2)`` is ``q_w / |q_v|`` of the quaternion the
     rotation's log already has, so the log takes no sine or cosine.
     """
-    factor, qx, qy, qz, qw, n = _so3_log_parts(g[0:3, 0:3])
+    factor, qx, qy, qz, qw, n = _so3_log_parts_t(g)
     w0 = factor * qx
     w1 = factor * qy
     w2 = factor * qz
-    out[0] = w0
-    out[1] = w1
-    out[2] = w2
     t = factor * n  # the angle, 2 atan2(n, qw)
     if t < SMALL_ANGLE:
         t2 = t * t
         d = 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0
     else:
         d = (1.0 - 0.5 * t * qw / n) / (t * t)
-    x0 = g[0, 3]
-    x1 = g[1, 3]
-    x2 = g[2, 3]
+    x0 = g[9]
+    x1 = g[10]
+    x2 = g[11]
     wx0 = w1 * x2 - w2 * x1
     wx1 = w2 * x0 - w0 * x2
     wx2 = w0 * x1 - w1 * x0
-    out[3] = x0 - 0.5 * wx0 + d * (w1 * wx2 - w2 * wx1)
-    out[4] = x1 - 0.5 * wx1 + d * (w2 * wx0 - w0 * wx2)
-    out[5] = x2 - 0.5 * wx2 + d * (w0 * wx1 - w1 * wx0)
+    return (
+        w0,
+        w1,
+        w2,
+        x0 - 0.5 * wx0 + d * (w1 * wx2 - w2 * wx1),
+        x1 - 0.5 * wx1 + d * (w2 * wx0 - w0 * wx2),
+        x2 - 0.5 * wx2 + d * (w0 * wx1 - w1 * wx0),
+    )
+
+
+@element_kernel
+def se3_log_into(g, out):
+    """:func:`se3_log_t` of a 4x4 array into ``out (6,)``."""
+    store6(se3_log_t(load_pose(g)), out)
+
+
+@element_kernel
+def se3_inv_t(g):
+    """``g^-1 = [[R^T, -R^T x], [0, 1]]`` of a 12-tuple pose."""
+    return (
+        g[0], g[3], g[6], g[1], g[4], g[7], g[2], g[5], g[8],
+        -(g[0] * g[9] + g[3] * g[10] + g[6] * g[11]),
+        -(g[1] * g[9] + g[4] * g[10] + g[7] * g[11]),
+        -(g[2] * g[9] + g[5] * g[10] + g[8] * g[11]),
+    )  # fmt: skip
 
 
 @element_kernel
 def se3_inv_into(g, out):
-    """``g^-1 = [[R^T, -R^T x], [0, 1]]``; ``out`` must not alias ``g``."""
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = g[j, i]
-        out[i, 3] = -(g[0, i] * g[0, 3] + g[1, i] * g[1, 3] + g[2, i] * g[2, 3])
-        out[3, i] = 0.0
-    out[3, 3] = 1.0
+    """:func:`se3_inv_t` of a 4x4 array; ``out`` may alias ``g``."""
+    store_pose(se3_inv_t(load_pose(g)), out)
 
 
 @element_kernel
@@ -396,27 +417,50 @@ def Ad_into(g, out):
 
 
 @element_kernel
+def Ad_apply_t(g, xi):
+    """``Ad(g) xi = (R Omega, x x (R Omega) + R v)`` for a 12-tuple pose and a twist tuple."""
+    o0 = g[0] * xi[0] + g[1] * xi[1] + g[2] * xi[2]
+    o1 = g[3] * xi[0] + g[4] * xi[1] + g[5] * xi[2]
+    o2 = g[6] * xi[0] + g[7] * xi[1] + g[8] * xi[2]
+    rv0 = g[0] * xi[3] + g[1] * xi[4] + g[2] * xi[5]
+    rv1 = g[3] * xi[3] + g[4] * xi[4] + g[5] * xi[5]
+    rv2 = g[6] * xi[3] + g[7] * xi[4] + g[8] * xi[5]
+    return (
+        o0,
+        o1,
+        o2,
+        g[10] * o2 - g[11] * o1 + rv0,
+        g[11] * o0 - g[9] * o2 + rv1,
+        g[9] * o1 - g[10] * o0 + rv2,
+    )
+
+
+@element_kernel
 def Ad_apply_into(g, xi, out):
-    """``out = Ad(g) xi = (R Omega, x x (R Omega) + R v)`` without forming the 6x6 matrix."""
-    for i in range(3):
-        out[i] = g[i, 0] * xi[0] + g[i, 1] * xi[1] + g[i, 2] * xi[2]
-    rv0 = g[0, 0] * xi[3] + g[0, 1] * xi[4] + g[0, 2] * xi[5]
-    rv1 = g[1, 0] * xi[3] + g[1, 1] * xi[4] + g[1, 2] * xi[5]
-    rv2 = g[2, 0] * xi[3] + g[2, 1] * xi[4] + g[2, 2] * xi[5]
-    out[3] = g[1, 3] * out[2] - g[2, 3] * out[1] + rv0
-    out[4] = g[2, 3] * out[0] - g[0, 3] * out[2] + rv1
-    out[5] = g[0, 3] * out[1] - g[1, 3] * out[0] + rv2
+    """``out = Ad(g) xi`` (:func:`Ad_apply_t`) without forming the 6x6 matrix; ``out`` may alias ``xi``."""
+    store6(Ad_apply_t(load_pose(g), load6(xi)), out)
+
+
+@element_kernel
+def Ad_inv_apply_t(g, xi):
+    """``Ad(g^-1) xi = (R^T Omega, R^T (v - x x Omega))`` for a 12-tuple pose and a twist tuple."""
+    u0 = xi[3] - (g[10] * xi[2] - g[11] * xi[1])
+    u1 = xi[4] - (g[11] * xi[0] - g[9] * xi[2])
+    u2 = xi[5] - (g[9] * xi[1] - g[10] * xi[0])
+    return (
+        g[0] * xi[0] + g[3] * xi[1] + g[6] * xi[2],
+        g[1] * xi[0] + g[4] * xi[1] + g[7] * xi[2],
+        g[2] * xi[0] + g[5] * xi[1] + g[8] * xi[2],
+        g[0] * u0 + g[3] * u1 + g[6] * u2,
+        g[1] * u0 + g[4] * u1 + g[7] * u2,
+        g[2] * u0 + g[5] * u1 + g[8] * u2,
+    )
 
 
 @element_kernel
 def Ad_inv_apply_into(g, xi, out):
-    """``out = Ad(g^-1) xi = (R^T Omega, R^T (v - x x Omega))``."""
-    u0 = xi[3] - (g[1, 3] * xi[2] - g[2, 3] * xi[1])
-    u1 = xi[4] - (g[2, 3] * xi[0] - g[0, 3] * xi[2])
-    u2 = xi[5] - (g[0, 3] * xi[1] - g[1, 3] * xi[0])
-    for i in range(3):
-        out[i] = g[0, i] * xi[0] + g[1, i] * xi[1] + g[2, i] * xi[2]
-        out[i + 3] = g[0, i] * u0 + g[1, i] * u1 + g[2, i] * u2
+    """``out = Ad(g^-1) xi`` (:func:`Ad_inv_apply_t`); ``out`` may alias ``xi``."""
+    store6(Ad_inv_apply_t(load_pose(g), load6(xi)), out)
 
 
 @element_kernel

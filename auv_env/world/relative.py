@@ -36,19 +36,19 @@ def transformed_into(pose, twist, slot, slot_inv, gt_out, xit_out):
 
 
 @noalloc_kernel  # called, not inlined: the metrics and the observation share one compiled copy
-def pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, work):
+def pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X):
     """The transformed system of a fleet and its relative poses, once per pair.
 
     ``pose (N, 4, 4)``, ``twist (N, 6)``, ``slots``/``slots_inv`` ``(N, 4, 4)``; ``pair_i, pair_j (P,)``
     list the pairs ``i < j``. Writes ``gt (N, 4, 4)``, ``xit (N, 6)``, ``rel[p] = gt_i^-1 gt_j (P, 4, 4)``
-    and ``X[p] = log(rel[p]) (P, 6)``; ``work`` is a 4x4 scratch.
+    and ``X[p] = log(rel[p]) (P, 6)``.
     """
     for a in range(pose.shape[0]):
         transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt[a], xit[a])
-    for p in range(pair_i.shape[0]):
-        lk.se3_inv_into(gt[pair_i[p]], work)
-        lk.se3_compose_into(work, gt[pair_j[p]], rel[p])
-        lk.se3_log_into(rel[p], X[p])
+    for p in range(pair_i.shape[0]):  # in registers from the two poses to the log
+        r = lk.se3_compose_t(lk.se3_inv_t(lk.load_pose(gt[pair_i[p]])), lk.load_pose(gt[pair_j[p]]))
+        lk.store_pose(r, rel[p])
+        lk.store6(lk.se3_log_t(r), X[p])
 
 
 @element_kernel
