@@ -35,15 +35,18 @@ __all__ = ["BatchedFleet", "FinalObservations", "FinalStates", "StepResult"]
 
 
 @kernel
-def _clip_finite(actions, out):
-    """``out = clip(actions, -1, 1)`` in float64 for ``(E, N, 6)``; False if any entry is not finite."""
+def _clip_finite(actions, scale, out, scaled):
+    """``out = clip(actions, -1, 1)`` in float64 for ``(E, N, 6)`` and ``scaled = out * scale`` (the
+    wrench, ``scale (6,)``); False if any entry is not finite."""
     finite = True
     for e in range(actions.shape[0]):
         for i in range(actions.shape[1]):
             for j in range(actions.shape[2]):
                 x = np.float64(actions[e, i, j])
                 finite &= np.isfinite(x)
-                out[e, i, j] = min(max(x, -1.0), 1.0)
+                c = min(max(x, -1.0), 1.0)
+                out[e, i, j] = c
+                scaled[e, i, j] = c * scale[j]
     return finite
 
 
@@ -406,7 +409,9 @@ class BatchedFleet:
             self._initial_obs = self._observe(idx[:1]).obs[0]
         return self._initial_obs
 
-    def _validated(self, actions) -> np.ndarray:
+    def _validated(self, actions) -> tuple[np.ndarray, np.ndarray]:
+        """The actions clipped to ``[-1, 1]`` (float64) and the wrench they ask for; a clear error,
+        and nothing changed, for a wrong dtype, shape or a non-finite entry."""
         a = np.asarray(actions)
         if a.dtype.kind != "f":
             raise TypeError(
@@ -417,11 +422,11 @@ class BatchedFleet:
             raise ValueError(f"actions must have shape {(self.n_episodes, self.n_auvs, 6)}, got {a.shape}")
         if a.dtype not in (np.float32, np.float64):  # float16, longdouble: what the kernel is compiled for
             a = a.astype(np.float64)
-        clipped = np.empty(a.shape)
-        if not _clip_finite(a, clipped):
+        clipped, wrench = np.empty(a.shape), np.empty(a.shape)
+        if not _clip_finite(a, self._scale, clipped, wrench):
             bad = np.flatnonzero(~np.isfinite(a).all(axis=(1, 2)))
             raise ValueError(f"actions of episode(s) {bad.tolist()} have non-finite entries")
-        return clipped
+        return clipped, wrench
 
     def _unrestarted(self, episodes: np.ndarray, cause: ScenarioError) -> ScenarioError:
         """Remember that ``episodes`` ended and could not restart; returns the error steps now raise."""
@@ -448,7 +453,7 @@ class BatchedFleet:
             raise RuntimeError("step() before reset(): call reset() first")
         if self._unrestarted_episodes.size:  # before anything changes
             raise self._unrestarted_error()
-        action = self._validated(actions)
+        action, wrench = self._validated(actions)
         dist = self.scenario.disturbance
         state = FleetState(
             self.t,
@@ -465,9 +470,7 @@ class BatchedFleet:
         draws = self._normals(self._all, n_current + n_sensing) if n_current + n_sensing else None
         normals = draws[:, :n_current] if n_current else None
         sensing = draws[:, n_current:] if n_sensing else None
-        new, finite = advance(
-            state, action * self._scale, self.scenario, current_normals=normals, report_overflow=True
-        )
+        new, finite = advance(state, wrench, self.scenario, current_normals=normals, report_overflow=True)
         if not finite.all():  # as in the ParallelEnv, an episode that blew up keeps its last finite state
             blew_up = ~finite.all(axis=1)
             new.pose[blew_up], new.twist[blew_up] = self.pose[blew_up], self.twist[blew_up]
