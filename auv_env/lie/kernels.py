@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 
-from auv_env.jit import element_kernel
+from auv_env.jit import element_kernel, noalloc_kernel
 
 #: Below this rotation angle (rad) the Taylor series replace the closed forms; the series are
 #: truncated where their next term is below 1e-21 at this angle.
@@ -103,38 +103,41 @@ def _exp_coefficients(t):
     return 1.0 - 2.0 * s * s, sin_t / t, 2.0 * s * s / (t * t), (t - sin_t) / (t * t * t)
 
 
-@element_kernel
+# The loads and stores between arrays and tuples are compiled once and called, not inlined by numba:
+# LLVM inlines them anyway (a few instructions each, no reference counts), while numba's own inlining
+# at each of their many call sites cost 1.6 s of the main job's compile, for the same speed.
+@noalloc_kernel
 def load3(a):
     """``a[0:3]`` as a tuple."""
     return a[0], a[1], a[2]
 
 
-@element_kernel
+@noalloc_kernel
 def load6(a):
     """A twist (or wrench) array as a tuple."""
     return a[0], a[1], a[2], a[3], a[4], a[5]
 
 
-@element_kernel
+@noalloc_kernel
 def store6(t, out):
     for i in range(6):
         out[i] = t[i]
 
 
-@element_kernel
+@noalloc_kernel
 def load_rotation(R):
     """A 3x3 array as a row-major 9-tuple."""
     return R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
 
 
-@element_kernel
+@noalloc_kernel
 def store_rotation(r, out):
     out[0, 0], out[0, 1], out[0, 2] = r[0], r[1], r[2]
     out[1, 0], out[1, 1], out[1, 2] = r[3], r[4], r[5]
     out[2, 0], out[2, 1], out[2, 2] = r[6], r[7], r[8]
 
 
-@element_kernel
+@noalloc_kernel
 def load_pose(g):
     """A 4x4 pose as a 12-tuple: ``R`` row by row, then ``x``."""
     return (
@@ -143,7 +146,7 @@ def load_pose(g):
     )  # fmt: skip
 
 
-@element_kernel
+@noalloc_kernel
 def store_pose(p, out):
     """A 12-tuple pose into a 4x4 array, bottom row ``(0, 0, 0, 1)``."""
     out[0, 0], out[0, 1], out[0, 2], out[0, 3] = p[0], p[1], p[2], p[9]
