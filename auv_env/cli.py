@@ -287,6 +287,11 @@ def build_parser() -> argparse.ArgumentParser:
         parents=[common],
         formatter_class=_Help,
         help="simulate a scenario; write rollout.npz, metrics.json and figures",
+        epilog=(
+            "A first run compiles the kernels (cached for later runs). With more than one core it "
+            "compiles on two: a helper process takes the dynamics and the metrics (off with "
+            "AUV_ENV_THREADS=1 or AUV_ENV_COMPILE_HELPER=0)."
+        ),
     )
     p.add_argument("scenario", help="a scenario name (see `auv-env scenarios`) or a path to a .toml file")
     p.add_argument(
