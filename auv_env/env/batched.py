@@ -10,6 +10,7 @@ draws and the resets after it ends, which continue its own generator.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -67,13 +68,16 @@ class FinalStates(Mapping):
 
     def __init__(self, episodes: np.ndarray, t, pose, twist, center, velocity, radius, current) -> None:
         self.episodes = np.asarray(episodes)
-        self._row = {int(e): j for j, e in enumerate(episodes)}
         if not len(episodes):  # most steps: no copies, empty arrays of the right shapes
             self._t = t[:0]
             self._arrays = tuple(a[:0] for a in (pose, twist, center, velocity, radius, current))
             return
         self._t = t[episodes]
         self._arrays = tuple(a[episodes] for a in (pose, twist, center, velocity, radius, current))
+
+    @cached_property
+    def _row(self) -> dict[int, int]:  # built on first access: most steps' consumers never look
+        return {int(e): j for j, e in enumerate(self.episodes)}
 
     def __getitem__(self, e: int) -> FleetState:
         j = self._row[e]
@@ -87,7 +91,7 @@ class FinalStates(Mapping):
         return FleetState(self._t, *self._arrays)
 
     def __len__(self) -> int:
-        return len(self._row)
+        return len(self.episodes)
 
 
 class FinalObservations(Mapping):
@@ -95,8 +99,12 @@ class FinalObservations(Mapping):
     indexing before they restart."""
 
     def __init__(self, episodes: np.ndarray, obs: np.ndarray) -> None:
-        self._row = {int(e): j for j, e in enumerate(episodes)}
+        self._episodes = episodes
         self._obs = obs[episodes]
+
+    @cached_property
+    def _row(self) -> dict[int, int]:  # built on first access
+        return {int(e): j for j, e in enumerate(self._episodes)}
 
     def __getitem__(self, e: int) -> np.ndarray:
         return self._obs[self._row[e]]
@@ -105,7 +113,7 @@ class FinalObservations(Mapping):
         return iter(self._row)
 
     def __len__(self) -> int:
-        return len(self._row)
+        return len(self._episodes)
 
 
 class StepResult:

@@ -87,6 +87,12 @@ class Disturbance:
         "model_damping_error",
     )
 
+    def __post_init__(self) -> None:
+        current = np.array(self.current, dtype=np.float64)
+        current.setflags(write=False)  # frozen like the rest: has_current is computed once
+        object.__setattr__(self, "current", current)
+        object.__setattr__(self, "_has_current", bool(np.any(current) or self.current_sigma))
+
     @classmethod
     def from_table(cls, table: dict) -> Disturbance:
         """Validate a ``[disturbance]`` table (``ValueError`` naming the key)."""
@@ -128,7 +134,7 @@ class Disturbance:
 
     @property
     def has_current(self) -> bool:
-        return bool(np.any(self.current) or self.current_sigma)
+        return self._has_current
 
     @property
     def noisy(self) -> bool:
