@@ -206,10 +206,8 @@ def _rkmk4_t(g, xi0, wrench, current, has_current, inertia, inertia_inv, damping
     sixth = dt / 6.0
     g_rotation = (g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8])
     R = g_rotation
-    k = xi0
-    b = xi0
-    sum_k = xi0
-    sum_b = xi0
+    k = xi0  # the first stage's slope of u
+    b = sum_k = sum_b = xi0  # typed before the loop; the first stage sets them
     for s in range(4):
         if s == 0:
             xi = xi0
@@ -230,14 +228,14 @@ def _rkmk4_t(g, xi0, wrench, current, has_current, inertia, inertia_inv, damping
             sum_k = k
             sum_b = b
         else:
-            w = 1.0 if s == 3 else 2.0
+            weight = 1.0 if s == 3 else 2.0
             sum_k = (
-                sum_k[0] + w * k[0], sum_k[1] + w * k[1], sum_k[2] + w * k[2],
-                sum_k[3] + w * k[3], sum_k[4] + w * k[4], sum_k[5] + w * k[5],
+                sum_k[0] + weight * k[0], sum_k[1] + weight * k[1], sum_k[2] + weight * k[2],
+                sum_k[3] + weight * k[3], sum_k[4] + weight * k[4], sum_k[5] + weight * k[5],
             )  # fmt: skip
             sum_b = (
-                sum_b[0] + w * b[0], sum_b[1] + w * b[1], sum_b[2] + w * b[2],
-                sum_b[3] + w * b[3], sum_b[4] + w * b[4], sum_b[5] + w * b[5],
+                sum_b[0] + weight * b[0], sum_b[1] + weight * b[1], sum_b[2] + weight * b[2],
+                sum_b[3] + weight * b[3], sum_b[4] + weight * b[4], sum_b[5] + weight * b[5],
             )  # fmt: skip
     u = (
         sixth * sum_k[0], sixth * sum_k[1], sixth * sum_k[2],

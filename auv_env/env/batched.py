@@ -61,7 +61,24 @@ def _draw_normals(rngs, episodes, out):
             out[j, k] = rng.standard_normal()
 
 
-class FinalStates(Mapping):
+class _EndedEpisodes(Mapping):
+    """A mapping keyed by the episodes that ended at a step, row ``j`` of its arrays for
+    ``episodes[j]``; the lookup table is built on first access (most steps' consumers never look)."""
+
+    episodes: np.ndarray
+
+    @cached_property
+    def _row(self) -> dict[int, int]:
+        return {int(e): j for j, e in enumerate(self.episodes)}
+
+    def __iter__(self):
+        return iter(self._row)
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+
+class FinalStates(_EndedEpisodes):
     """``{episode: FleetState}`` of the episodes that ended at a step, as they perceived their final
     state. The arrays are copied (one indexing each) before the episodes restart; a ``FleetState`` is
     built only when asked for, so a step pays nothing for consumers that never look."""
@@ -75,45 +92,25 @@ class FinalStates(Mapping):
         self._t = t[episodes]
         self._arrays = tuple(a[episodes] for a in (pose, twist, center, velocity, radius, current))
 
-    @cached_property
-    def _row(self) -> dict[int, int]:  # built on first access: most steps' consumers never look
-        return {int(e): j for j, e in enumerate(self.episodes)}
-
     def __getitem__(self, e: int) -> FleetState:
         j = self._row[e]
         return FleetState(float(self._t[j]), *(a[j] for a in self._arrays))
-
-    def __iter__(self):
-        return iter(self._row)
 
     def batch(self) -> FleetState:
         """All of them as one ``FleetState`` of ``(D, ...)`` arrays, in the order of :attr:`episodes`."""
         return FleetState(self._t, *self._arrays)
 
-    def __len__(self) -> int:
-        return len(self.episodes)
 
-
-class FinalObservations(Mapping):
+class FinalObservations(_EndedEpisodes):
     """``{episode: (N, size) observation}`` of the episodes that ended at a step, copied in one
     indexing before they restart."""
 
     def __init__(self, episodes: np.ndarray, obs: np.ndarray) -> None:
-        self._episodes = episodes
+        self.episodes = np.asarray(episodes)
         self._obs = obs[episodes]
-
-    @cached_property
-    def _row(self) -> dict[int, int]:  # built on first access
-        return {int(e): j for j, e in enumerate(self._episodes)}
 
     def __getitem__(self, e: int) -> np.ndarray:
         return self._obs[self._row[e]]
-
-    def __iter__(self):
-        return iter(self._row)
-
-    def __len__(self) -> int:
-        return len(self._episodes)
 
 
 class StepResult:

@@ -255,25 +255,30 @@ def so3_log_into(R, out):
 
 
 @element_kernel
+def _v_apply_t(w0, w1, w2, v0, v1, v2, coef_b, coef_c):
+    """``v + coef_b (w x v) + coef_c (w x (w x v))``: the shape of both ``V`` (exp) and ``V^-1`` (log)."""
+    wv0 = w1 * v2 - w2 * v1
+    wv1 = w2 * v0 - w0 * v2
+    wv2 = w0 * v1 - w1 * v0
+    return (
+        v0 + coef_b * wv0 + coef_c * (w1 * wv2 - w2 * wv1),
+        v1 + coef_b * wv1 + coef_c * (w2 * wv0 - w0 * wv2),
+        v2 + coef_b * wv2 + coef_c * (w0 * wv1 - w1 * wv0),
+    )
+
+
+@element_kernel
 def se3_exp_t(xi):
     """``exp(hat6 xi) = [[exp(hat Omega), V(Omega) v], [0, 1]]``, ``V = I + B W + C W^2``, as a 12-tuple.
 
-    ``B = (1 - cos t) / t^2``, ``C = (t - sin t) / t^3`` (Barfoot eq. 7.85), ``t = |Omega|``. ``V v``
-    is ``v + B (w x v) + C (w x (w x v))``.
+    ``B = (1 - cos t) / t^2``, ``C = (t - sin t) / t^3`` (Barfoot eq. 7.85), ``t = |Omega|``.
     """
     w0, w1, w2, v0, v1, v2 = xi
     t = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
     c, a, b, cc = _exp_coefficients(t)
     r = _rotation_from_coefficients_t(w0, w1, w2, c, a, b)
-    wv0 = w1 * v2 - w2 * v1
-    wv1 = w2 * v0 - w0 * v2
-    wv2 = w0 * v1 - w1 * v0
-    return (
-        r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8],
-        v0 + b * wv0 + cc * (w1 * wv2 - w2 * wv1),
-        v1 + b * wv1 + cc * (w2 * wv0 - w0 * wv2),
-        v2 + b * wv2 + cc * (w0 * wv1 - w1 * wv0),
-    )  # fmt: skip
+    x = _v_apply_t(w0, w1, w2, v0, v1, v2, b, cc)
+    return r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], x[0], x[1], x[2]
 
 
 @element_kernel
@@ -300,20 +305,8 @@ def se3_log_t(g):
         d = 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0
     else:
         d = (1.0 - 0.5 * t * qw / n) / (t * t)
-    x0 = g[9]
-    x1 = g[10]
-    x2 = g[11]
-    wx0 = w1 * x2 - w2 * x1
-    wx1 = w2 * x0 - w0 * x2
-    wx2 = w0 * x1 - w1 * x0
-    return (
-        w0,
-        w1,
-        w2,
-        x0 - 0.5 * wx0 + d * (w1 * wx2 - w2 * wx1),
-        x1 - 0.5 * wx1 + d * (w2 * wx0 - w0 * wx2),
-        x2 - 0.5 * wx2 + d * (w0 * wx1 - w1 * wx0),
-    )
+    v = _v_apply_t(w0, w1, w2, g[9], g[10], g[11], -0.5, d)  # x - 0.5 (w x x) + d (w x (w x x))
+    return w0, w1, w2, v[0], v[1], v[2]
 
 
 @element_kernel

@@ -124,13 +124,7 @@ class Disturbance:
 
     @property
     def active(self) -> bool:
-        return bool(
-            np.any(self.current)
-            or self.current_sigma
-            or self.noisy
-            or self.model_mass_error
-            or self.model_damping_error
-        )
+        return bool(self.has_current or self.noisy or self.model_mass_error or self.model_damping_error)
 
     @property
     def has_current(self) -> bool:
