@@ -17,7 +17,7 @@ import numpy as np
 
 from auv_env.checks import is_integer, is_real
 from auv_env.dynamics import VehicleParams, rkmk4_step
-from auv_env.jit import kernel
+from auv_env.jit import element_kernel, kernel
 from auv_env.world.registry import load_scenario
 from auv_env.world.scenario import Scenario
 from auv_env.world.state import FleetState
@@ -153,16 +153,21 @@ def perceive(
     return state._replace(pose=pose, twist=twist)
 
 
+@element_kernel
+def saturated(x, limit):
+    """``x`` clipped to ``[-limit, limit]``: ``np.clip``'s result, NaN included."""
+    if x < -limit:
+        return -limit
+    if x > limit:
+        return limit
+    return x
+
+
 @kernel
 def _saturate_kernel(wrench, limit, out):
     for a in range(wrench.shape[0]):
         for j in range(6):
-            x = wrench[a, j]  # np.clip's result, NaN included
-            if x < -limit[j]:
-                x = -limit[j]
-            elif x > limit[j]:
-                x = limit[j]
-            out[a, j] = x
+            out[a, j] = saturated(wrench[a, j], limit[j])
 
 
 def saturate(wrench: np.ndarray, vehicle: VehicleParams) -> np.ndarray:

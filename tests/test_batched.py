@@ -8,6 +8,7 @@ import pytest
 
 import auv_env
 from auv_env.env.batched import BatchedFleet
+from auv_env.world.state import FleetState
 from training.vec_env import AUVFormationVecEnv
 
 FIELD = {"n_auvs": 3, "n_obstacles": 4, "duration": 3.0}  # 30 steps: the runs below cross resets
@@ -203,3 +204,110 @@ def test_perceived_states_are_every_episode_perceived_state_as_copies():
     before = fleet.perceived_pose.copy()
     states.pose[:] = 0.0
     np.testing.assert_array_equal(fleet.perceived_pose, before)
+
+
+# ---- the step as one compiled call (auv_env.env.step) ----------------------------------------------
+def _composed_step(fleet, actions, draws):
+    """What a step of ``fleet`` computes, by the generic calls: advance, observe, endings, rewards."""
+    from auv_env.env.core import episode_endings, observe, rewards
+    from auv_env.sim import advance
+
+    dist = fleet.scenario.disturbance
+    clipped = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+    state = FleetState(
+        fleet.t, fleet.pose, fleet.twist, fleet.obstacle_center, fleet.obstacle_velocity,
+        fleet.obstacle_radius, fleet.current,
+    )  # fmt: skip
+    wrench = clipped * fleet.action_scale
+    new, finite = advance(state, wrench, fleet.scenario, current_normals=draws[:, :3], report_overflow=True)
+    blew_up = ~finite.all(axis=1)
+    new.pose[blew_up], new.twist[blew_up] = fleet.pose[blew_up], fleet.twist[blew_up]
+    seen_pose, seen_twist = dist.perceive(new.pose, new.twist, draws[:, 3:].reshape(len(draws), -1, 9))
+    seen = observe(
+        fleet._ctx, new.pose, new.twist, new.obstacle_center, new.obstacle_velocity, new.obstacle_radius,
+        seen_pose, seen_twist,
+    )  # fmt: skip
+    collided, diverged = episode_endings(seen.collision, finite, new.twist)
+    terminated = collided | diverged
+    steps = fleet.steps + 1
+    steps_left = (fleet.max_cycles - steps).astype(np.float64)
+    reward, terms = rewards(seen, clipped, fleet._reward_weights, terminated, steps_left)
+    return new, seen, terminated, ~terminated & (steps >= fleet.max_cycles), reward, terms
+
+
+@pytest.mark.parametrize("n_episodes", [3, 20], ids=["serial", "parallel"])
+def test_a_step_is_advance_observe_endings_and_rewards_bit_for_bit(n_episodes):
+    """The compiled step against the generic calls it stands for, with noise, a Gauss-Markov current,
+    thrust limits and clipped actions, over steps where nothing restarts."""
+    import copy
+
+    fleet = BatchedFleet("multi_obstacle_disturbed", n_episodes, max_cycles=1000)
+    fleet.reset(seeds=7)
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        actions = rng.uniform(-1.5, 1.5, (n_episodes, 3, 6)).astype(np.float32)
+        draws = np.stack([copy.deepcopy(g).standard_normal(3 + 27) for g in fleet._rngs])
+        new, seen, terminated, truncated, reward, terms = _composed_step(fleet, actions, draws)
+        result = fleet.step(actions)
+        assert not result.final_obs  # nothing restarted: the whole batch is comparable
+        for got, want in (
+            (fleet.t, new.t),
+            (fleet.pose, new.pose),
+            (fleet.twist, new.twist),
+            (fleet.obstacle_center, new.obstacle_center),
+            (fleet.current, new.current),
+            (result.obs, seen.obs),
+            (result.errors, seen.errors),
+            (result.clearance, seen.clearance),
+            (result.collision, seen.collision),
+            (result.terminated, terminated),
+            (result.truncated, truncated),
+            (result.reward, reward),
+            (result.terms, terms),
+        ):
+            assert got.tobytes() == np.asarray(want).tobytes()
+
+
+def test_an_episode_that_blows_up_keeps_its_last_finite_state_and_ends_diverged():
+    fleet = BatchedFleet("multi_obstacle", 3, action_scale=1e300)  # a unit action overflows RKMK4
+    fleet.reset(seeds=0)
+    fleet.step(np.zeros((3, 3, 6)))
+    before = fleet.state(1)
+    actions = np.zeros((3, 3, 6))
+    actions[1, 2] = 1.0  # (the Coriolis products of 1e300 overflow)
+    result = fleet.step(actions)
+    assert result.terminated.tolist() == [False, True, False]
+    final = result.final_perceived[1]
+    assert np.array_equal(final.pose, before.pose) and np.array_equal(final.twist, before.twist)
+    assert np.isfinite(result.reward).all() and result.terms[1, 0, 4] < 0  # charged for the lost steps
+    assert np.isfinite(fleet.pose).all()
+    assert np.array_equal(fleet.pose[0], fleet.pose[2])  # the others stepped on, alike
+
+
+def test_a_state_made_non_finite_from_outside_is_refused_and_nothing_changes():
+    fleet = BatchedFleet("multi_obstacle_disturbed", 2)
+    fleet.reset(seeds=3)
+    fleet.step(np.zeros((2, 3, 6)))
+    fleet.twist[1, 0, 2] = np.nan  # the arrays are public
+    snapshot = pickle.dumps(
+        (fleet.pose, fleet.t, fleet.steps, fleet.current, fleet.perceived_pose, fleet.perceived_twist)
+    )
+    with pytest.raises(ValueError, match="not finite"):
+        fleet.step(np.zeros((2, 3, 6)))
+    after = (fleet.pose, fleet.t, fleet.steps, fleet.current, fleet.perceived_pose, fleet.perceived_twist)
+    assert pickle.dumps(after) == snapshot
+
+
+def test_one_non_finite_action_changes_nothing_in_any_episode():
+    fleet = BatchedFleet("multi_obstacle_disturbed", 20)  # the parallel kernels
+    fleet.reset(seeds=3)
+    fleet.step(np.zeros((20, 3, 6)))
+    state = (fleet.pose, fleet.twist, fleet.t, fleet.steps, fleet.current, fleet.perceived_pose)
+    snapshot = pickle.dumps(state)
+    generators = pickle.dumps([g.bit_generator.state for g in fleet._rngs])
+    actions = np.zeros((20, 3, 6), np.float32)
+    actions[13, 1, 4] = np.nan
+    with pytest.raises(ValueError, match=r"episode\(s\) \[13\]"):
+        fleet.step(actions)
+    assert pickle.dumps(state) == snapshot
+    assert pickle.dumps([g.bit_generator.state for g in fleet._rngs]) == generators  # nothing drawn

@@ -1,8 +1,8 @@
 """``E`` independent episodes of ``N`` AUVs stepped together, for training at many steps per second.
 
-The physics is :func:`auv_env.sim.advance` on arrays with a leading episode axis (one RKMK4 kernel call
-for all ``E * N`` vehicles); observations, rewards and metrics are :mod:`auv_env.env.core`'s, the same
-calls the ParallelEnv makes with ``E = 1``. Episode ``e`` seeded with ``s`` is step for step the
+A step is one compiled call (:mod:`auv_env.env.step`) built from the kernels of :func:`auv_env.sim.advance`
+and :mod:`auv_env.env.core`'s observations, rewards and metrics, the calls the ParallelEnv makes with
+``E = 1`` (the same numbers bit for bit, tested). Episode ``e`` seeded with ``s`` is step for step the
 ``auv_formation_v1`` episode after ``reset(seed=s)`` (tested to 1e-9), including the random fields it
 draws and the resets after it ends, which continue its own generator.
 """
@@ -17,38 +17,25 @@ import numpy as np
 from gymnasium.utils import seeding
 
 from auv_env.checks import is_integer
+from auv_env.dynamics.rigid_body import STATUS_BAD_INPUT
 from auv_env.env.core import (
     FORMATION_CAP,
+    MAX_ANGULAR_RATE,
+    MAX_SPEED,
     VELOCITY_CAP,
-    episode_endings,
+    ObservationBuffers,
     observe,
-    rewards,
 )
 from auv_env.env.settings import EnvSettings
+from auv_env.env.step import BAD_ACTIONS, StepInputs, StepOutputs, StepSettings, actions_finite, step_batch
 from auv_env.jit import kernel
-from auv_env.sim import advance, initial_state
+from auv_env.sim import initial_state
 from auv_env.threads import Governor
 from auv_env.world.random_field import FieldSampler, initial_state_of
 from auv_env.world.scenario import ScenarioError
 from auv_env.world.state import FleetState
 
 __all__ = ["BatchedFleet", "FinalObservations", "FinalStates", "StepResult"]
-
-
-@kernel
-def _clip_finite(actions, scale, out, scaled):
-    """``out = clip(actions, -1, 1)`` in float64 for ``(E, N, 6)`` and ``scaled = out * scale`` (the
-    wrench, ``scale (6,)``); False if any entry is not finite."""
-    finite = True
-    for e in range(actions.shape[0]):
-        for i in range(actions.shape[1]):
-            for j in range(actions.shape[2]):
-                x = np.float64(actions[e, i, j])
-                finite &= np.isfinite(x)
-                c = min(max(x, -1.0), 1.0)
-                out[e, i, j] = c
-                scaled[e, i, j] = c * scale[j]
-    return finite
 
 
 @kernel
@@ -250,6 +237,15 @@ class BatchedFleet:
         self._unrestarted_episodes = np.zeros(0, dtype=np.int64)
         self._unrestarted_cause: ScenarioError | None = None
         self._governor = Governor()
+        v, dist = base.vehicle, base.disturbance
+        self._step_settings = StepSettings(
+            self._scale, v.saturation, v.generalised_inertia, v.generalised_inertia_inv, v.damping,
+            v.damping_quadratic, bool(v.diagonal), float(base.physics_dt), int(base.substeps),
+            float(base.control_dt), bool(dist.noisy), dist.noise_scales, int(self.max_cycles),
+            float(MAX_ANGULAR_RATE), float(MAX_SPEED), self._reward_weights,
+        )  # fmt: skip
+        self._still_water = np.zeros((e, n, 3))  # the current a step holds without one (read only)
+        self._no_sensing = np.zeros((e, n, dist.SENSING_DRAWS))
 
     @property
     def action_scale(self) -> np.ndarray:
@@ -414,9 +410,9 @@ class BatchedFleet:
             self._initial_obs = self._observe(idx[:1]).obs[0]
         return self._initial_obs
 
-    def _validated(self, actions) -> tuple[np.ndarray, np.ndarray]:
-        """The actions clipped to ``[-1, 1]`` (float64) and the wrench they ask for; a clear error,
-        and nothing changed, for a wrong dtype, shape or a non-finite entry."""
+    def _checked(self, actions) -> np.ndarray:
+        """``actions`` as the step kernel takes them (float32 or float64, C order); a clear error, and
+        nothing changed, for a wrong dtype or shape (non-finite entries: :meth:`_bad_actions`)."""
         a = np.asarray(actions)
         if a.dtype.kind != "f":
             raise TypeError(
@@ -427,11 +423,12 @@ class BatchedFleet:
             raise ValueError(f"actions must have shape {(self.n_episodes, self.n_auvs, 6)}, got {a.shape}")
         if a.dtype not in (np.float32, np.float64):  # float16, longdouble: what the kernel is compiled for
             a = a.astype(np.float64)
-        clipped, wrench = np.empty(a.shape), np.empty(a.shape)
-        if not _clip_finite(a, self._scale, clipped, wrench):
-            bad = np.flatnonzero(~np.isfinite(a).all(axis=(1, 2)))
-            raise ValueError(f"actions of episode(s) {bad.tolist()} have non-finite entries")
-        return clipped, wrench
+        return np.ascontiguousarray(a)
+
+    @staticmethod
+    def _bad_actions(actions: np.ndarray) -> ValueError:
+        bad = np.flatnonzero(~np.isfinite(actions).all(axis=(1, 2)))
+        return ValueError(f"actions of episode(s) {bad.tolist()} have non-finite entries")
 
     def _unrestarted(self, episodes: np.ndarray, cause: ScenarioError) -> ScenarioError:
         """Remember that ``episodes`` ended and could not restart; returns the error steps now raise."""
@@ -458,41 +455,39 @@ class BatchedFleet:
             raise RuntimeError("step() before reset(): call reset() first")
         if self._unrestarted_episodes.size:  # before anything changes
             raise self._unrestarted_error()
-        action, wrench = self._validated(actions)
+        actions = self._checked(actions)
         dist = self.scenario.disturbance
-        state = FleetState(
-            self.t,
-            self.pose,
-            self.twist,
-            self.obstacle_center,
-            self.obstacle_velocity,
-            self.obstacle_radius,
-            self.current,
-        )
         # a step's draws, per episode: the current's, then the sensing noise's (drawn together: one call)
         n_current = dist.CURRENT_DRAWS if dist.current_sigma else 0
         n_sensing = self.n_auvs * dist.SENSING_DRAWS if dist.noisy else 0
-        draws = self._normals(self._all, n_current + n_sensing) if n_current + n_sensing else None
-        normals = draws[:, :n_current] if n_current else None
-        sensing = draws[:, n_current:] if n_sensing else None
-        new, finite = advance(state, wrench, self.scenario, current_normals=normals, report_overflow=True)
-        if not finite.all():  # as in the ParallelEnv, an episode that blew up keeps its last finite state
-            blew_up = ~finite.all(axis=1)
-            new.pose[blew_up], new.twist[blew_up] = self.pose[blew_up], self.twist[blew_up]
-        self.t, self.pose, self.twist, self.obstacle_center = new.t, new.pose, new.twist, new.obstacle_center
-        if new.current is not self.current:  # a current that evolves: a fresh (E, 3) array, or one to widen
-            c = new.current
-            fresh = type(c) is np.ndarray and c.shape == self.current.shape and c.flags.writeable
-            self.current = c if fresh else np.array(np.broadcast_to(c, self.current.shape))
-        self.steps += 1
-        seen = self._observe(sensing=sensing)
-        collided, diverged = episode_endings(seen.collision, finite, self.twist)
-        terminated = collided | diverged
-        truncated = ~terminated & (self.steps >= self.max_cycles)
-        reward, terms = rewards(
-            seen, action, self._reward_weights, terminated, (self.max_cycles - self.steps).astype(np.float64)
-        )
-        done = np.flatnonzero(terminated | truncated)
+        draws = None
+        if n_current + n_sensing:  # the draws change the generators: refuse a bad action before them
+            if not actions_finite(actions):
+                raise self._bad_actions(actions)
+            draws = self._normals(self._all, n_current + n_sensing)
+        sensing = self._no_sensing
+        if n_sensing:
+            sensing = np.ascontiguousarray(draws[:, n_current:]).reshape(sensing.shape)
+        held = self._still_water  # the current, per AUV, held over the step
+        if dist.has_current:
+            held = np.repeat(self.current[:, None, :], self.n_auvs, axis=1)
+        inputs = StepInputs(
+            actions, self.t, self.pose, self.twist, held, self.obstacle_center, self.obstacle_velocity,
+            self.obstacle_radius, sensing,
+        )  # fmt: skip
+        e, n = self.n_episodes, self.n_auvs
+        out = StepOutputs.empty(e, n, self.n_obstacles, self.perceived_pose, self.perceived_twist, self.steps)
+        seen = ObservationBuffers.empty(e, n, self.layout.size)
+        status = step_batch(inputs, self._step_settings, self._ctx.arrays, out, seen)
+        if status == BAD_ACTIONS:
+            raise self._bad_actions(actions)
+        if status == STATUS_BAD_INPUT:
+            raise ValueError("the batch's state (pose, twist or current) is not finite; reset the episodes")
+        self.t, self.pose, self.twist, self.obstacle_center = out.t, out.pose, out.twist, out.centers
+        if n_current:  # a Gauss-Markov current takes its step
+            self.current = dist.next_current(self.current, self.scenario.control_dt, draws[:, :n_current])
+        terminated, truncated, reward, terms = out.terminated, out.truncated, out.reward, out.terms
+        done = np.flatnonzero(out.ended)
         obs = seen.obs
         final = FinalObservations(done, obs)
         noisy = self.scenario.disturbance.noisy

@@ -152,6 +152,19 @@ class ObservationBuffers(NamedTuple):
     clearance: np.ndarray
     collision: np.ndarray
 
+    @classmethod
+    def empty(cls, n_episodes: int, n_auvs: int, size: int) -> ObservationBuffers:
+        """Uninitialised buffers for ``n_episodes`` episodes of ``n_auvs`` AUVs, observations of ``size``."""
+        e, n = n_episodes, n_auvs
+        return cls(
+            np.empty((e, n, size), dtype=np.float32),
+            np.empty((e, n)),
+            np.empty((e, n)),
+            np.empty((e, 3)),
+            np.empty((e, n)),
+            np.empty((e, n), dtype=np.bool_),
+        )
+
 
 @element_kernel
 def _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out):
@@ -180,7 +193,8 @@ def _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, ve
 
 
 @kernel
-def _work(pose, centers, obs):
+def observe_scratch(pose, centers, obs):
+    """One chunk's scratch for :func:`observe_range`."""
     n = pose.shape[1]
     return (
         observation_work(n, centers.shape[1]),
@@ -193,10 +207,10 @@ def _work(pose, centers, obs):
 
 
 @noalloc_kernel
-def _observe_range(
+def observe_range(
     lo, hi, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out
 ):
-    """Episodes ``lo <= e < hi`` with the scratch ``work`` (from :func:`_work`), without reference
+    """Episodes ``lo <= e < hi`` with the scratch ``work`` (from :func:`observe_scratch`), without reference
     counts: they were more than half of the observation's time."""
     for e in range(lo, hi):
         _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out)
@@ -204,10 +218,10 @@ def _observe_range(
 
 @kernel
 def _observe_serial(pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out):
-    work = _work(pose, centers, out.obs)
+    work = observe_scratch(pose, centers, out.obs)
     n = pose.shape[0]
     seen = (seen_pose, seen_twist)
-    _observe_range(FIRST, n, work, pose, twist, *seen, noisy, centers, velocities, radii, ctx, out)
+    observe_range(FIRST, n, work, pose, twist, *seen, noisy, centers, velocities, radii, ctx, out)
 
 
 @parallel_kernel
@@ -216,8 +230,8 @@ def _observe_parallel(
 ):
     n = pose.shape[0]
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
-        work = _work(pose, centers, out.obs)
-        _observe_range(
+        work = observe_scratch(pose, centers, out.obs)
+        observe_range(
             c * n // chunks, (c + 1) * n // chunks, work, pose, twist, seen_pose, seen_twist, noisy, centers,
             velocities, radii, ctx, out,
         )  # fmt: skip
@@ -245,14 +259,7 @@ def observe(
     true state (one compiled pass over the episodes computes both).
     """
     e, n = pose.shape[:2]
-    out = ObservationBuffers(
-        np.empty((e, n, ctx.layout.size), dtype=np.float32),
-        np.empty((e, n)),
-        np.empty((e, n)),
-        np.empty((e, 3)),
-        np.empty((e, n)),
-        np.empty((e, n), dtype=np.bool_),
-    )
+    out = ObservationBuffers.empty(e, n, ctx.layout.size)
     noisy = perceived_pose is not None
     seen = (perceived_pose, perceived_twist) if noisy else (pose, twist)
     parallel = e >= PARALLEL_EPISODES and acquire_parallel()
@@ -275,18 +282,24 @@ def observe(
     return FleetObservation(*out)
 
 
+@element_kernel
+def episode_ending_into(e, collision, finite, twist, max_rate, max_speed, collided, diverged):
+    """Episode ``e`` of :func:`episode_endings`, into ``collided[e]`` and ``diverged[e]``."""
+    collided[e] = False
+    diverged[e] = False
+    for i in range(twist.shape[1]):
+        rate = math.sqrt(twist[e, i, 0] ** 2 + twist[e, i, 1] ** 2 + twist[e, i, 2] ** 2)
+        speed = math.sqrt(twist[e, i, 3] ** 2 + twist[e, i, 4] ** 2 + twist[e, i, 5] ** 2)
+        if not (finite[e, i] and rate <= max_rate and speed <= max_speed):  # also catches NaN
+            diverged[e] = True
+        if collision[e, i]:
+            collided[e] = True
+
+
 @kernel
 def _endings_kernel(collision, finite, twist, max_rate, max_speed, collided, diverged):
     for e in range(twist.shape[0]):
-        collided[e] = False
-        diverged[e] = False
-        for i in range(twist.shape[1]):
-            rate = math.sqrt(twist[e, i, 0] ** 2 + twist[e, i, 1] ** 2 + twist[e, i, 2] ** 2)
-            speed = math.sqrt(twist[e, i, 3] ** 2 + twist[e, i, 4] ** 2 + twist[e, i, 5] ** 2)
-            if not (finite[e, i] and rate <= max_rate and speed <= max_speed):  # also catches NaN
-                diverged[e] = True
-            if collision[e, i]:
-                collided[e] = True
+        episode_ending_into(e, collision, finite, twist, max_rate, max_speed, collided, diverged)
 
 
 def episode_endings(collision, finite, twist) -> tuple[np.ndarray, np.ndarray]:
@@ -300,22 +313,33 @@ def episode_endings(collision, finite, twist) -> tuple[np.ndarray, np.ndarray]:
     return collided, diverged
 
 
+@element_kernel
+def episode_rewards_into(
+    e, formation_term, velocity_term, collision, action, terminated, steps_left, w, terms, reward
+):
+    """Episode ``e`` of :func:`rewards` (``steps_left`` its own count), into ``terms[e]`` and
+    ``reward[e]``."""
+    step_bound = w[0] * w[4] + w[1] * w[5] + w[3]  # the most one surviving step can cost
+    for i in range(formation_term.shape[1]):
+        effort = 0.0
+        for j in range(6):
+            effort += action[e, i, j] * action[e, i, j]
+        terms[e, i, 0] = -w[0] * min(formation_term[e, i], w[4])
+        terms[e, i, 1] = -w[1] * min(velocity_term[e, i], w[5])
+        terms[e, i, 2] = -w[2] if collision[e, i] else 0.0
+        terms[e, i, 3] = -w[3] * effort / 6.0
+        terms[e, i, 4] = -step_bound * steps_left if terminated[e] else 0.0
+        reward[e, i] = terms[e, i, 0] + terms[e, i, 1] + terms[e, i, 2] + terms[e, i, 3] + terms[e, i, 4]
+
+
 @kernel
 def _reward_kernel(
     formation_term, velocity_term, collision, action, terminated, steps_left, w, terms, reward
 ):
     for e in range(formation_term.shape[0]):
-        step_bound = w[0] * w[4] + w[1] * w[5] + w[3]  # the most one surviving step can cost
-        for i in range(formation_term.shape[1]):
-            effort = 0.0
-            for j in range(6):
-                effort += action[e, i, j] * action[e, i, j]
-            terms[e, i, 0] = -w[0] * min(formation_term[e, i], w[4])
-            terms[e, i, 1] = -w[1] * min(velocity_term[e, i], w[5])
-            terms[e, i, 2] = -w[2] if collision[e, i] else 0.0
-            terms[e, i, 3] = -w[3] * effort / 6.0
-            terms[e, i, 4] = -step_bound * steps_left[e] if terminated[e] else 0.0
-            reward[e, i] = terms[e, i, 0] + terms[e, i, 1] + terms[e, i, 2] + terms[e, i, 3] + terms[e, i, 4]
+        episode_rewards_into(
+            e, formation_term, velocity_term, collision, action, terminated, steps_left[e], w, terms, reward
+        )
 
 
 def reward_weights(weights: dict) -> np.ndarray:

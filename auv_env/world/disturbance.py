@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from auv_env.checks import is_real
-from auv_env.jit import kernel
+from auv_env.jit import element_kernel, noalloc_kernel
 
 __all__ = ["Disturbance"]
 
@@ -49,18 +49,25 @@ def _vector3(path: str, value) -> np.ndarray:
     return out
 
 
-@kernel
+@element_kernel
+def perceive_vehicle_into(pose, twist, normals, scales, out_pose, out_twist):
+    """One vehicle: ``out = true + noise`` for ``pose (4, 4)``, ``twist (6,)`` and ``normals (9,)``:
+    position ``scales[0] normals[0:3]``, angular rate ``scales[1] normals[3:6]``, linear velocity
+    ``scales[2] normals[6:9]`` (``scales``: position, angular rate, velocity noise)."""
+    for r in range(4):
+        for c in range(4):
+            out_pose[r, c] = pose[r, c]
+    for j in range(3):
+        out_pose[j, 3] = pose[j, 3] + scales[0] * normals[j]
+        out_twist[j] = twist[j] + scales[1] * normals[3 + j]
+        out_twist[3 + j] = twist[3 + j] + scales[2] * normals[6 + j]
+
+
+@noalloc_kernel
 def _perceive_kernel(pose, twist, normals, scales, out_pose, out_twist):
-    """``out = true + noise``: position ``scales[0] normals[0:3]``, angular rate ``scales[1]
-    normals[3:6]``, linear velocity ``scales[2] normals[6:9]`` (the arithmetic of the numpy form)."""
+    """:func:`perceive_vehicle_into` for vehicles ``(n, ...)``."""
     for a in range(pose.shape[0]):
-        for r in range(4):
-            for c in range(4):
-                out_pose[a, r, c] = pose[a, r, c]
-        for j in range(3):
-            out_pose[a, j, 3] = pose[a, j, 3] + scales[0] * normals[a, j]
-            out_twist[a, j] = twist[a, j] + scales[1] * normals[a, 3 + j]
-            out_twist[a, 3 + j] = twist[a, 3 + j] + scales[2] * normals[a, 6 + j]
+        perceive_vehicle_into(pose[a], twist[a], normals[a], scales, out_pose[a], out_twist[a])
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,6 +165,12 @@ class Disturbance:
             self.current + a * (current - self.current) + self.current_sigma * math.sqrt(1 - a * a) * normals
         )
 
+    @property
+    def noise_scales(self) -> np.ndarray:
+        """The sensing noise's standard deviations as :func:`perceive_vehicle_into` takes them:
+        position (m), angular rate (rad/s), linear velocity (m/s)."""
+        return np.array([self.position_noise, self.angular_rate_noise, self.velocity_noise])
+
     def perceive(self, pose: np.ndarray, twist: np.ndarray, normals: np.ndarray | None):
         """What a policy perceives of ``pose (..., 4, 4)`` and ``twist (..., 6)``: the true values plus
         noise scaled from ``normals (..., 9)`` (position, angular rate, linear velocity)."""
@@ -173,12 +186,11 @@ class Disturbance:
         """:meth:`perceive` written into ``out_pose``, ``out_twist`` (arrays of ``pose``'s and ``twist``'s
         shapes, float64), in one compiled call."""
         n = int(np.prod(np.shape(twist)[:-1]))
-        scales = np.array([self.position_noise, self.angular_rate_noise, self.velocity_noise])
         _perceive_kernel(
             np.ascontiguousarray(pose).reshape(n, 4, 4),
             np.ascontiguousarray(twist).reshape(n, 6),
             np.ascontiguousarray(normals, dtype=np.float64).reshape(n, self.SENSING_DRAWS),
-            scales,
+            self.noise_scales,
             out_pose.reshape(n, 4, 4),
             out_twist.reshape(n, 6),
         )
