@@ -48,34 +48,6 @@ def _draw_normals(rngs, episodes, out):
             out[j, k] = rng.standard_normal()
 
 
-@kernel
-def _take_rows(rows, sources, targets):
-    """``targets[k][j] = sources[k][rows[j]]`` for arrays viewed as ``(E, -1)``: the ended episodes'
-    rows of every state array in one compiled call (a NumPy indexing costs microseconds each)."""
-    for k in range(len(sources)):
-        source, target = sources[k], targets[k]
-        for j in range(rows.shape[0]):
-            for c in range(source.shape[1]):
-                target[j, c] = source[rows[j], c]
-
-
-@kernel
-def _fill_rows(rows, values, targets):
-    """``targets[k][rows[j]] = values[k]`` for arrays viewed as ``(E, -1)``, ``values[k]`` flat."""
-    for k in range(len(targets)):
-        value, target = values[k], targets[k]
-        for j in range(rows.shape[0]):
-            for c in range(target.shape[1]):
-                target[rows[j], c] = value[c]
-
-
-def _rows(a: np.ndarray) -> np.ndarray:
-    """``a (E, ...)`` as ``(E, -1)``, a view (an error, not a silent copy, if it cannot be one)."""
-    rows = a.view()
-    rows.shape = (a.shape[0], -1)
-    return rows
-
-
 class _EndedEpisodes(Mapping):
     """A mapping keyed by the episodes that ended at a step, row ``j`` of its arrays for
     ``episodes[j]``; the lookup table is built on first access (most steps' consumers never look)."""
@@ -104,11 +76,8 @@ class FinalStates(_EndedEpisodes):
             self._t = t[:0]
             self._arrays = tuple(a[:0] for a in (pose, twist, center, velocity, radius, current))
             return
-        sources = (t, pose, twist, center, velocity, radius, current)
-        copies = tuple(np.empty((len(episodes),) + a.shape[1:]) for a in sources)
-        rows = np.asarray(episodes, dtype=np.int64)
-        _take_rows(rows, tuple(map(_rows, sources)), tuple(map(_rows, copies)))
-        self._t, self._arrays = copies[0], copies[1:]
+        self._t = t[episodes]
+        self._arrays = tuple(a[episodes] for a in (pose, twist, center, velocity, radius, current))
 
     def __getitem__(self, e: int) -> FleetState:
         j = self._row[e]
@@ -259,12 +228,7 @@ class BatchedFleet:
         self.perceived_pose = self.pose.copy()
         self.perceived_twist = self.twist.copy()
         self._all = np.arange(e)
-        self._initial = st = initial_state(base)
-        #: the initial state as rows of the state arrays, in :meth:`_reset_episodes`' order (flat copies)
-        self._initial_rows = tuple(
-            np.array(v, dtype=np.float64).ravel()
-            for v in (0.0, st.pose, st.twist, st.obstacle_center, st.obstacle_velocity, st.obstacle_radius)
-        ) + (np.array(base.disturbance.current, dtype=np.float64),)
+        self._initial = initial_state(base)
         self._last_obs: np.ndarray | None = None
         self._initial_obs: np.ndarray | None = None  # see _first_observations
         self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
@@ -342,19 +306,16 @@ class BatchedFleet:
 
     def _reset_episodes(self, idx: np.ndarray) -> None:
         """Put episodes ``idx`` at their initial states (drawing new fields, in order, when random)."""
-        self.steps[idx] = 0
         if self._random_field is None:  # one scenario: one initial state, copied into every slot
-            targets = (self.t, self.pose, self.twist, self.obstacle_center, self.obstacle_velocity)
-            targets += (self.obstacle_radius, self.current)
-            _fill_rows(idx.astype(np.int64), self._initial_rows, tuple(map(_rows, targets)))
-            return
-        # the ParallelEnv's draws, each from its episode's generator, in one compiled call
-        st = initial_state_of(self._sampler.draw_many(self._generators(), idx))
+            st = self._initial
+        else:  # the ParallelEnv's draws, each from its episode's generator, in one compiled call
+            st = initial_state_of(self._sampler.draw_many(self._generators(), idx))
         self.pose[idx], self.twist[idx] = st.pose, st.twist
         self.obstacle_center[idx], self.obstacle_velocity[idx] = st.obstacle_center, st.obstacle_velocity
         self.obstacle_radius[idx] = st.obstacle_radius
         self.t[idx] = 0.0
         self.current[idx] = self.scenario.disturbance.current
+        self.steps[idx] = 0
 
     def _set_generator(self, e: int, rng: np.random.Generator) -> None:
         self._rngs[e] = rng
