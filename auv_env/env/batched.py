@@ -27,7 +27,7 @@ from auv_env.env.core import (
     observe,
 )
 from auv_env.env.settings import EnvSettings
-from auv_env.env.step import BAD_ACTIONS, StepInputs, StepOutputs, StepSettings, actions_finite, step_batch
+from auv_env.env.step import StepInputs, StepOutputs, StepSettings, actions_finite, step_batch
 from auv_env.jit import kernel
 from auv_env.sim import initial_state
 from auv_env.threads import Governor
@@ -244,7 +244,7 @@ class BatchedFleet:
             float(base.control_dt), bool(dist.noisy), dist.noise_scales, int(self.max_cycles),
             float(MAX_ANGULAR_RATE), float(MAX_SPEED), self._reward_weights,
         )  # fmt: skip
-        self._still_water = np.zeros((e, n, 3))  # the current a step holds without one (read only)
+        self._still_water = np.zeros((e, n, 3))  # the current a step holds without one (never written)
         self._no_sensing = np.zeros((e, n, dist.SENSING_DRAWS))
 
     @property
@@ -372,31 +372,23 @@ class BatchedFleet:
         )
 
     # ---- stepping ----------------------------------------------------------------------------------
-    def _observe(self, idx: np.ndarray | None = None, sensing: np.ndarray | None = None):
-        """Observe episodes ``idx`` (all by default) as they perceive themselves (per-episode noise, drawn
-        in the env's order, or ``sensing``: the episodes' sensing draws, already drawn)."""
-        pick = (lambda a: a) if idx is None else (lambda a: a[idx])  # all: no copies on the hot path
-        pose, twist = pick(self.pose), pick(self.twist)
+    def _observe(self, idx: np.ndarray):
+        """Observe episodes ``idx`` (just reset) as they perceive themselves, drawing their sensing noise
+        from their generators; a step observes inside its compiled call instead."""
+        pose, twist = self.pose[idx], self.twist[idx]
         seen_pose = seen_twist = None
-        if self.scenario.disturbance.noisy:
-            episodes = self._all if idx is None else idx
-            dist = self.scenario.disturbance
-            if sensing is None:
-                sensing = self._normals(episodes, self.n_auvs * dist.SENSING_DRAWS)
-            normals = sensing.reshape(len(episodes), self.n_auvs, dist.SENSING_DRAWS)
-            if idx is None:  # every episode: straight into the perceived-state arrays
-                seen_pose, seen_twist = self.perceived_pose, self.perceived_twist
-                dist.perceive_into(pose, twist, normals, seen_pose, seen_twist)
-            else:
-                seen_pose, seen_twist = dist.perceive(pose, twist, normals)
-                self.perceived_pose[idx], self.perceived_twist[idx] = seen_pose, seen_twist
+        dist = self.scenario.disturbance
+        if dist.noisy:
+            normals = self._normals(idx, self.n_auvs * dist.SENSING_DRAWS)
+            seen_pose, seen_twist = dist.perceive(pose, twist, normals.reshape(len(idx), self.n_auvs, -1))
+            self.perceived_pose[idx], self.perceived_twist[idx] = seen_pose, seen_twist
         return observe(
             self._ctx,
             pose,
             twist,
-            pick(self.obstacle_center),
-            pick(self.obstacle_velocity),
-            pick(self.obstacle_radius),
+            self.obstacle_center[idx],
+            self.obstacle_velocity[idx],
+            self.obstacle_radius[idx],
             seen_pose,
             seen_twist,
         )
@@ -460,11 +452,9 @@ class BatchedFleet:
         # a step's draws, per episode: the current's, then the sensing noise's (drawn together: one call)
         n_current = dist.CURRENT_DRAWS if dist.current_sigma else 0
         n_sensing = self.n_auvs * dist.SENSING_DRAWS if dist.noisy else 0
-        draws = None
-        if n_current + n_sensing:  # the draws change the generators: refuse a bad action before them
-            if not actions_finite(actions):
-                raise self._bad_actions(actions)
-            draws = self._normals(self._all, n_current + n_sensing)
+        if not actions_finite(actions):  # before anything changes, the generators' draws included
+            raise self._bad_actions(actions)
+        draws = self._normals(self._all, n_current + n_sensing) if n_current + n_sensing else None
         sensing = self._no_sensing
         if n_sensing:
             sensing = np.ascontiguousarray(draws[:, n_current:]).reshape(sensing.shape)
@@ -479,8 +469,6 @@ class BatchedFleet:
         out = StepOutputs.empty(e, n, self.n_obstacles, self.perceived_pose, self.perceived_twist, self.steps)
         seen = ObservationBuffers.empty(e, n, self.layout.size)
         status = step_batch(inputs, self._step_settings, self._ctx.arrays, out, seen)
-        if status == BAD_ACTIONS:
-            raise self._bad_actions(actions)
         if status == STATUS_BAD_INPUT:
             raise ValueError("the batch's state (pose, twist or current) is not finite; reset the episodes")
         self.t, self.pose, self.twist, self.obstacle_center = out.t, out.pose, out.twist, out.centers

@@ -9,7 +9,7 @@ episode's ending and rewards. Each of those is the element or range kernel the g
 :func:`~auv_env.env.core.episode_ending_into`, :func:`~auv_env.env.core.episode_rewards_into`), so the
 numbers are those of ``advance`` + ``observe`` + ``episode_endings`` + ``rewards`` bit for bit (tested);
 one call instead of a dozen saves the Python and NumPy between them. Chunks of episodes run on all
-cores in two passes: the dynamics (whose inputs are checked first), then the rest.
+cores in two passes: the dynamics (whose state inputs it checks), then the rest.
 
 The random draws (sensing noise, a Gauss-Markov current's step) stay with the env, which draws them
 from each episode's generator before the call.
@@ -36,10 +36,7 @@ from auv_env.sim import saturated
 from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.disturbance import perceive_vehicle_into
 
-__all__ = ["BAD_ACTIONS", "StepInputs", "StepOutputs", "StepSettings", "actions_finite", "step_batch"]
-
-#: What :func:`step_batch` returns when an action is not finite (it then changed nothing).
-BAD_ACTIONS = -1
+__all__ = ["StepInputs", "StepOutputs", "StepSettings", "actions_finite", "step_batch"]
 
 
 class StepSettings(NamedTuple):
@@ -125,7 +122,7 @@ class StepOutputs(NamedTuple):
 
 @kernel
 def actions_finite(actions):
-    """Whether every entry of ``actions`` is finite (the step's own first check)."""
+    """Whether every entry of ``actions`` is finite; :func:`step_batch` takes finite actions only."""
     for x in actions.flat:
         if not np.isfinite(x):
             return False
@@ -204,8 +201,6 @@ def _outcome_range(lo, hi, work, inp, cfg, ctx, out, obs):
 
 @kernel
 def _step_serial(inp, cfg, ctx, out, obs):
-    if not actions_finite(inp.actions):  # before anything changes
-        return BAD_ACTIONS
     n = np.int64(inp.pose.shape[0])
     worst = _dynamics_range(FIRST, n, inp, cfg, out)
     if worst == STATUS_BAD_INPUT:  # the state given was not finite: the env's arrays stay untouched
@@ -216,8 +211,6 @@ def _step_serial(inp, cfg, ctx, out, obs):
 
 @parallel_kernel
 def _step_parallel(chunks, inp, cfg, ctx, out, obs):
-    if not actions_finite(inp.actions):
-        return BAD_ACTIONS
     n = inp.pose.shape[0]
     status = np.zeros(chunks, dtype=np.int64)
     for c in numba.prange(chunks):
@@ -237,8 +230,9 @@ def step_batch(inp: StepInputs, cfg: StepSettings, ctx, out: StepOutputs, obs: O
     :data:`~auv_env.env.core.PARALLEL_EPISODES` episodes when :func:`~auv_env.threads.acquire_parallel`
     allows (the same numbers either way).
 
-    Returns :data:`BAD_ACTIONS` when an action is not finite and ``STATUS_BAD_INPUT`` when the state
-    given is not (then ``steps`` and the perceived state are untouched), else RKMK4's worst status
+    The actions must be finite (:func:`actions_finite`; the caller refuses them before its random draws).
+    Returns ``STATUS_BAD_INPUT`` when the state given is not finite (then ``steps`` and the perceived
+    state are untouched), else RKMK4's worst status
     (:data:`~auv_env.dynamics.rigid_body.STATUS_OK`, or ``STATUS_OVERFLOW``: those episodes kept their
     last finite state).
     """
