@@ -17,16 +17,21 @@ DISTURBED_FIELD = {**FIELD, "vehicle": _DISTURBED["vehicle"], "disturbance": _DI
 
 
 @pytest.mark.parametrize(
-    "n_episodes, field",
-    [(3, FIELD), (20, FIELD), (4, DISTURBED_FIELD)],
-    ids=["serial", "parallel", "disturbed"],
-)  # kernels; noise and current draws
-def test_episode_e_reproduces_a_single_env_step_for_step(n_episodes, field):
-    FIELD = field  # noqa: N806
+    "scenario, n_episodes, kwargs",
+    [
+        ("random_field", 3, {"random_field": FIELD}),
+        ("random_field", 20, {"random_field": FIELD}),
+        ("random_field", 4, {"random_field": DISTURBED_FIELD}),
+        ("multi_obstacle", 20, {"max_cycles": 12}),
+        ("multi_obstacle_disturbed", 4, {"max_cycles": 12}),
+    ],
+    ids=["serial", "parallel", "disturbed", "one-scenario", "one-scenario-disturbed"],
+)  # kernels; noise and current draws; restarts by new fields (in Python) and by one scenario (in the step)
+def test_episode_e_reproduces_a_single_env_step_for_step(scenario, n_episodes, kwargs):
     seeds = [100 + e for e in range(n_episodes)]
-    fleet = BatchedFleet("random_field", n_episodes, random_field=FIELD)
+    fleet = BatchedFleet(scenario, n_episodes, **kwargs)
     obs = fleet.reset(seeds=seeds)
-    envs = [auv_env.parallel_env("random_field", random_field=FIELD) for _ in range(n_episodes)]
+    envs = [auv_env.parallel_env(scenario, **kwargs) for _ in range(n_episodes)]
     singles = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
     rng = np.random.default_rng(0)
     for e in range(n_episodes):

@@ -67,17 +67,14 @@ class _EndedEpisodes(Mapping):
 
 class FinalStates(_EndedEpisodes):
     """``{episode: FleetState}`` of the episodes that ended at a step, as they perceived their final
-    state. The arrays are copied (one indexing each) before the episodes restart; a ``FleetState`` is
-    built only when asked for, so a step pays nothing for consumers that never look."""
+    state: rows ``(D, ...)`` copied by the step before the episodes restarted, row ``j`` for
+    ``episodes[j]``. A ``FleetState`` is built only when asked for, so a step pays nothing for consumers
+    that never look."""
 
     def __init__(self, episodes: np.ndarray, t, pose, twist, center, velocity, radius, current) -> None:
         self.episodes = np.asarray(episodes)
-        if not len(episodes):  # most steps: no copies, empty arrays of the right shapes
-            self._t = t[:0]
-            self._arrays = tuple(a[:0] for a in (pose, twist, center, velocity, radius, current))
-            return
-        self._t = t[episodes]
-        self._arrays = tuple(a[episodes] for a in (pose, twist, center, velocity, radius, current))
+        self._t = t
+        self._arrays = (pose, twist, center, velocity, radius, current)
 
     def __getitem__(self, e: int) -> FleetState:
         j = self._row[e]
@@ -89,12 +86,12 @@ class FinalStates(_EndedEpisodes):
 
 
 class FinalObservations(_EndedEpisodes):
-    """``{episode: (N, size) observation}`` of the episodes that ended at a step, copied in one
-    indexing before they restart."""
+    """``{episode: (N, size) observation}`` of the episodes that ended at a step: rows ``(D, N, size)``
+    copied by the step before they restarted, row ``j`` for ``episodes[j]``."""
 
     def __init__(self, episodes: np.ndarray, obs: np.ndarray) -> None:
         self.episodes = np.asarray(episodes)
-        self._obs = obs[episodes]
+        self._obs = obs
 
     def __getitem__(self, e: int) -> np.ndarray:
         return self._obs[self._row[e]]
@@ -230,7 +227,6 @@ class BatchedFleet:
         self._all = np.arange(e)
         self._initial = initial_state(base)
         self._last_obs: np.ndarray | None = None
-        self._initial_obs: np.ndarray | None = None  # see _first_observations
         self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
         self._typed_rngs = None  # the same generators as a numba typed list, built when first needed
         self._started = False
@@ -238,14 +234,25 @@ class BatchedFleet:
         self._unrestarted_cause: ScenarioError | None = None
         self._governor = Governor()
         v, dist = base.vehicle, base.disturbance
+        st = self._initial
+        fixed = self._random_field is None  # one initial state: the step restarts ended episodes itself
+        if fixed and not dist.noisy:  # and, without sensing noise, knows their first observation
+            first = observe(self._ctx, *(a[None] for a in st[1:6])).obs[0]
+        else:
+            first = np.zeros((n, self.layout.size), dtype=np.float32)
         self._step_settings = StepSettings(
             self._scale, v.saturation, v.generalised_inertia, v.generalised_inertia_inv, v.damping,
             v.damping_quadratic, bool(v.diagonal), float(base.physics_dt), int(base.substeps),
             float(base.control_dt), bool(dist.noisy), dist.noise_scales, int(self.max_cycles),
-            float(MAX_ANGULAR_RATE), float(MAX_SPEED), self._reward_weights,
+            float(MAX_ANGULAR_RATE), float(MAX_SPEED), self._reward_weights, fixed, fixed and not dist.noisy,
+            *(np.ascontiguousarray(a, dtype=np.float64) for a in st[1:6]), first,
         )  # fmt: skip
         self._still_water = np.zeros((e, n, 3))  # the current a step holds without one (never written)
         self._no_sensing = np.zeros((e, n, dist.SENSING_DRAWS))
+        # the step's scratch; renewed() gives each step fresh arrays for what it hands over
+        self._outputs = StepOutputs.empty(
+            e, n, k, self.layout.size, self.perceived_pose, self.perceived_twist, self.steps
+        )
 
     @property
     def action_scale(self) -> np.ndarray:
@@ -393,15 +400,6 @@ class BatchedFleet:
             seen_twist,
         )
 
-    def _first_observations(self, idx: np.ndarray) -> np.ndarray:
-        """The observations of episodes ``idx`` just restarted. One scenario without sensing noise
-        starts every episode in the same state, so its first observation is computed once."""
-        if self._random_field is not None or self.scenario.disturbance.noisy:
-            return self._observe(idx).obs
-        if self._initial_obs is None:
-            self._initial_obs = self._observe(idx[:1]).obs[0]
-        return self._initial_obs
-
     def _checked(self, actions) -> np.ndarray:
         """``actions`` as the step kernel takes them (float32 or float64, C order); a clear error, and
         nothing changed, for a wrong dtype or shape (non-finite entries: :meth:`_bad_actions`)."""
@@ -465,38 +463,40 @@ class BatchedFleet:
             actions, self.t, self.pose, self.twist, held, self.obstacle_center, self.obstacle_velocity,
             self.obstacle_radius, sensing,
         )  # fmt: skip
-        e, n = self.n_episodes, self.n_auvs
-        out = StepOutputs.empty(e, n, self.n_obstacles, self.perceived_pose, self.perceived_twist, self.steps)
-        seen = ObservationBuffers.empty(e, n, self.layout.size)
-        status = step_batch(inputs, self._step_settings, self._ctx.arrays, out, seen)
+        out = self._outputs.renewed(self.perceived_pose, self.perceived_twist, self.steps)
+        seen = ObservationBuffers.empty(self.n_episodes, self.n_auvs, self.layout.size)
+        status, n_done = step_batch(inputs, self._step_settings, self._ctx.arrays, out, seen)
         if status == STATUS_BAD_INPUT:
             raise ValueError("the batch's state (pose, twist or current) is not finite; reset the episodes")
         self.t, self.pose, self.twist, self.obstacle_center = out.t, out.pose, out.twist, out.centers
         if n_current:  # a Gauss-Markov current takes its step
             self.current = dist.next_current(self.current, self.scenario.control_dt, draws[:, :n_current])
         terminated, truncated, reward, terms = out.terminated, out.truncated, out.reward, out.terms
-        done = np.flatnonzero(out.ended)
+        done = out.done[:n_done].copy()
         obs = seen.obs
-        final = FinalObservations(done, obs)
-        noisy = self.scenario.disturbance.noisy
+        final = FinalObservations(done, out.final_obs[:n_done])
         final_perceived = FinalStates(
             done,
-            self.t,
-            self.perceived_pose if noisy else self.pose,
-            self.perceived_twist if noisy else self.twist,
-            self.obstacle_center,
-            self.obstacle_velocity,
-            self.obstacle_radius,
-            self.current,
+            out.final_t[:n_done],
+            out.final_pose[:n_done],
+            out.final_twist[:n_done],
+            out.final_centers[:n_done],
+            out.final_velocities[:n_done],
+            out.final_radii[:n_done],
+            self.current[done],
         )
         reset_error = None
-        if done.size:  # restart them, and observe their first states
+        if n_done and self._step_settings.restart:  # restarted in the step, all but the current
+            self.current[done] = dist.current
+            if not self._step_settings.restart_observed:  # sensing noise: drawn here, after the step's
+                obs[done] = self._observe(done).obs
+        elif n_done:  # new fields for them, and their first observations
             try:
                 self._reset_episodes(done)
             except ScenarioError as err:  # no field for them: this step stands, the next one refuses
                 reset_error = self._unrestarted(done, err)
             else:
-                obs[done] = self._first_observations(done)
+                obs[done] = self._observe(done).obs
         obs.setflags(write=False)  # shared with the caller without a copy: editing it is an error
         self._last_obs = obs
         return StepResult(

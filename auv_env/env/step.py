@@ -3,13 +3,15 @@
 A step of :class:`~auv_env.env.batched.BatchedFleet` is, per episode: clip the actions and scale them
 to a wrench, saturate it at the vehicle's limits, integrate (RKMK4), keep the last finite state of an
 episode that blew up, move the obstacles and the clock, perceive (sensing noise), observe, then the
-episode's ending and rewards. Each of those is the element or range kernel the generic calls use
+episode's ending and rewards; then the episodes that ended have their final rows copied and, for one
+scenario (no random field), restart. Each of those is the element or range kernel the generic calls use
 (:func:`auv_env.sim.saturated`, :func:`auv_env.dynamics.rigid_body._advance_range`,
 :func:`auv_env.world.disturbance.perceive_vehicle_into`, :func:`auv_env.env.core.observe_range`,
 :func:`~auv_env.env.core.episode_ending_into`, :func:`~auv_env.env.core.episode_rewards_into`), so the
 numbers are those of ``advance`` + ``observe`` + ``episode_endings`` + ``rewards`` bit for bit (tested);
 one call instead of a dozen saves the Python and NumPy between them. Chunks of episodes run on all
-cores in two passes: the dynamics (whose state inputs it checks), then the rest.
+cores in two passes: the dynamics (whose state inputs it checks), then the rest; the few ended
+episodes take one thread.
 
 The random draws (sensing noise, a Gauss-Markov current's step) stay with the env, which draws them
 from each episode's generator before the call.
@@ -31,7 +33,7 @@ from auv_env.env.core import (
     observe_range,
     observe_scratch,
 )
-from auv_env.jit import FIRST, kernel, noalloc_kernel, parallel_kernel
+from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.sim import saturated
 from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.disturbance import perceive_vehicle_into
@@ -59,6 +61,14 @@ class StepSettings(NamedTuple):
     max_angular_rate: float  # rad/s, beyond which an episode has diverged
     max_speed: float  # m/s, likewise
     reward_weights: np.ndarray  # (6,) from auv_env.env.core.reward_weights
+    restart: bool  # one initial state (no random field): ended episodes restart inside the step
+    restart_observed: bool  # ... and, without sensing noise, get their first observation there too
+    initial_pose: np.ndarray  # (N, 4, 4) the initial state a restart copies
+    initial_twist: np.ndarray  # (N, 6)
+    initial_centers: np.ndarray  # (K, 3)
+    initial_velocities: np.ndarray  # (K, 3)
+    initial_radii: np.ndarray  # (K,)
+    initial_obs: np.ndarray  # (N, size) float32, its observation (read only when restart_observed)
 
 
 class StepInputs(NamedTuple):
@@ -76,7 +86,11 @@ class StepInputs(NamedTuple):
 
 
 class StepOutputs(NamedTuple):
-    """What one step writes: the next state and the step's flags and rewards."""
+    """What one step writes: the next state, the step's flags and rewards, the ended episodes.
+
+    The ended episodes' final rows (``final_*``, first ``n_done`` rows, ``n_done`` from
+    :func:`step_batch`) are copied before they restart: the perceived state when ``noisy``, else the
+    true one, and their last observation."""
 
     action: np.ndarray  # (E, N, 6) float64, the actions clipped to [-1, 1]
     wrench: np.ndarray  # (E, N, 6) the body wrench applied (N m, N)
@@ -96,37 +110,77 @@ class StepOutputs(NamedTuple):
     ended: np.ndarray  # (E,) bool, terminated or truncated
     terms: np.ndarray  # (E, N, 5) reward terms (auv_env.env.core.REWARD_TERMS)
     reward: np.ndarray  # (E, N)
+    done: np.ndarray  # (E,) int64, the ended episodes in increasing order (first n_done entries)
+    final_t: np.ndarray  # (E,) s
+    final_pose: np.ndarray  # (E, N, 4, 4)
+    final_twist: np.ndarray  # (E, N, 6)
+    final_centers: np.ndarray  # (E, K, 3)
+    final_velocities: np.ndarray  # (E, K, 3)
+    final_radii: np.ndarray  # (E, K)
+    final_obs: np.ndarray  # (E, N, size) float32
 
     @classmethod
-    def empty(cls, n_episodes: int, n_auvs: int, n_obstacles: int, perceived_pose, perceived_twist, steps):
-        """Fresh outputs, with the env's own perceived-state and step-count arrays (written in place)."""
+    def empty(
+        cls, n_episodes: int, n_auvs: int, n_obstacles: int, size: int, perceived_pose, perceived_twist, steps
+    ) -> StepOutputs:
+        """Outputs for ``n_episodes`` episodes of ``n_auvs`` AUVs and ``n_obstacles`` spheres, observations
+        of ``size``, with the env's own perceived-state and step-count arrays (written in place)."""
         e, n = n_episodes, n_auvs
-        flags = [np.empty(e, dtype=np.bool_) for _ in range(5)]
+        scratch = {
+            "action": np.empty((e, n, 6)),
+            "wrench": np.empty((e, n, 6)),
+            "status": np.empty((e, n), dtype=np.int8),
+            "finite": np.empty((e, n), dtype=np.bool_),
+            "collided": np.empty(e, dtype=np.bool_),
+            "diverged": np.empty(e, dtype=np.bool_),
+            "ended": np.empty(e, dtype=np.bool_),
+            "done": np.empty(e, dtype=np.int64),
+        }
         return cls(
-            np.empty((e, n, 6)),
-            np.empty((e, n, 6)),
-            np.empty(e),
-            np.empty((e, n, 4, 4)),
-            np.empty((e, n, 6)),
-            np.empty((e, n_obstacles, 3)),
-            np.empty((e, n), dtype=np.int8),
-            np.empty((e, n), dtype=np.bool_),
-            perceived_pose,
-            perceived_twist,
-            steps,
-            *flags,
-            np.empty((e, n, 5)),
-            np.empty((e, n)),
-        )
+            **scratch, **_handed_over(e, n, n_obstacles, size), perceived_pose=perceived_pose,
+            perceived_twist=perceived_twist, steps=steps,
+        )  # fmt: skip
+
+    def renewed(self, perceived_pose, perceived_twist, steps) -> StepOutputs:
+        """Outputs for the next step: fresh arrays for what a step hands over (the state, the flags and
+        rewards, the final rows: a caller may keep them), the same scratch for the rest (the wrench,
+        the statuses, the ended list: no caller sees them); the env's arrays as in :meth:`empty`."""
+        e, n, k, size = *self.pose.shape[:2], self.centers.shape[1], self.final_obs.shape[2]
+        return self._replace(
+            **_handed_over(e, n, k, size), perceived_pose=perceived_pose, perceived_twist=perceived_twist,
+            steps=steps,
+        )  # fmt: skip
+
+
+def _handed_over(e: int, n: int, k: int, size: int) -> dict[str, np.ndarray]:
+    """The fields of :class:`StepOutputs` a step hands over, uninitialised."""
+    return {
+        "t": np.empty(e),
+        "pose": np.empty((e, n, 4, 4)),
+        "twist": np.empty((e, n, 6)),
+        "centers": np.empty((e, k, 3)),
+        "terminated": np.empty(e, dtype=np.bool_),
+        "truncated": np.empty(e, dtype=np.bool_),
+        "terms": np.empty((e, n, 5)),
+        "reward": np.empty((e, n)),
+        "final_t": np.empty(e),
+        "final_pose": np.empty((e, n, 4, 4)),
+        "final_twist": np.empty((e, n, 6)),
+        "final_centers": np.empty((e, k, 3)),
+        "final_velocities": np.empty((e, k, 3)),
+        "final_radii": np.empty((e, k)),
+        "final_obs": np.empty((e, n, size), dtype=np.float32),
+    }
 
 
 @kernel
 def actions_finite(actions):
-    """Whether every entry of ``actions`` is finite; :func:`step_batch` takes finite actions only."""
-    for x in actions.flat:
-        if not np.isfinite(x):
-            return False
-    return True
+    """Whether every entry of ``actions`` (C-contiguous) is finite; :func:`step_batch` takes finite
+    actions only."""
+    bad = False
+    for x in actions.reshape(-1):  # no early exit: the loop vectorises
+        bad |= not np.isfinite(x)
+    return not bad
 
 
 @noalloc_kernel
@@ -199,14 +253,69 @@ def _outcome_range(lo, hi, work, inp, cfg, ctx, out, obs):
         )  # fmt: skip
 
 
+@element_kernel
+def _rows(a):
+    """``a (E, ...)`` (C-contiguous) as ``(E, row size)``: one reshape per array, not one per row."""
+    return a.reshape((a.shape[0], a.size // a.shape[0]))
+
+
+@element_kernel
+def _copy_row(src, e, dst, j):
+    """``dst[j] = src[e]`` for rows of equal size (a loop: array assignment checks for overlap, which
+    allocates)."""
+    for m in range(src.shape[1]):
+        dst[j, m] = src[e, m]
+
+
+@noalloc_kernel
+def _ended_episodes(inp, cfg, out, obs):
+    """After :func:`_outcome_range` for every episode: list the ended episodes, copy their final rows,
+    and restart them when ``cfg.restart``; returns how many ended."""
+    seen_pose = _rows(out.perceived_pose if cfg.noisy else out.pose)
+    seen_twist = _rows(out.perceived_twist if cfg.noisy else out.twist)
+    pose, twist, centers = _rows(out.pose), _rows(out.twist), _rows(out.centers)
+    velocities, radii, observation = _rows(inp.velocities), _rows(inp.radii), _rows(obs.obs)
+    final_pose, final_twist, final_obs = _rows(out.final_pose), _rows(out.final_twist), _rows(out.final_obs)
+    final_centers, final_velocities = _rows(out.final_centers), _rows(out.final_velocities)
+    final_radii = _rows(out.final_radii)
+    initial = (  # one row each
+        _rows(cfg.initial_pose[None]), _rows(cfg.initial_twist[None]), _rows(cfg.initial_centers[None]),
+        _rows(cfg.initial_velocities[None]), _rows(cfg.initial_radii[None]), _rows(cfg.initial_obs[None]),
+    )  # fmt: skip
+    count = 0
+    for e in range(out.ended.shape[0]):
+        if not out.ended[e]:
+            continue
+        out.done[count] = e
+        out.final_t[count] = out.t[e]
+        _copy_row(seen_pose, e, final_pose, count)
+        _copy_row(seen_twist, e, final_twist, count)
+        _copy_row(centers, e, final_centers, count)
+        _copy_row(velocities, e, final_velocities, count)
+        _copy_row(radii, e, final_radii, count)
+        _copy_row(observation, e, final_obs, count)
+        count += 1
+        if cfg.restart:  # the rows BatchedFleet._reset_episodes writes for one scenario
+            out.t[e] = 0.0
+            out.steps[e] = 0
+            _copy_row(initial[0], 0, pose, e)
+            _copy_row(initial[1], 0, twist, e)
+            _copy_row(initial[2], 0, centers, e)
+            _copy_row(initial[3], 0, velocities, e)
+            _copy_row(initial[4], 0, radii, e)
+            if cfg.restart_observed:
+                _copy_row(initial[5], 0, observation, e)
+    return count
+
+
 @kernel
 def _step_serial(inp, cfg, ctx, out, obs):
     n = np.int64(inp.pose.shape[0])
     worst = _dynamics_range(FIRST, n, inp, cfg, out)
     if worst == STATUS_BAD_INPUT:  # the state given was not finite: the env's arrays stay untouched
-        return worst
+        return worst, 0
     _outcome_range(FIRST, n, observe_scratch(out.pose, inp.centers, obs.obs), inp, cfg, ctx, out, obs)
-    return worst
+    return worst, _ended_episodes(inp, cfg, out, obs)
 
 
 @parallel_kernel
@@ -217,30 +326,36 @@ def _step_parallel(chunks, inp, cfg, ctx, out, obs):
         status[c] = _dynamics_range(c * n // chunks, (c + 1) * n // chunks, inp, cfg, out)
     worst = status.max()
     if worst == STATUS_BAD_INPUT:
-        return worst
+        return worst, 0
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
         work = observe_scratch(out.pose, inp.centers, obs.obs)
         _outcome_range(c * n // chunks, (c + 1) * n // chunks, work, inp, cfg, ctx, out, obs)
-    return worst
+    return worst, _ended_episodes(inp, cfg, out, obs)  # a few rows: one thread
 
 
-def step_batch(inp: StepInputs, cfg: StepSettings, ctx, out: StepOutputs, obs: ObservationBuffers) -> int:
+def step_batch(
+    inp: StepInputs, cfg: StepSettings, ctx, out: StepOutputs, obs: ObservationBuffers
+) -> tuple[int, int]:
     """One step of every episode of ``inp`` into ``out`` and ``obs`` (``ctx``: the scenario's
     :attr:`~auv_env.env.core.ObservationContext.arrays`), on all cores for a batch of at least
     :data:`~auv_env.env.core.PARALLEL_EPISODES` episodes when :func:`~auv_env.threads.acquire_parallel`
     allows (the same numbers either way).
 
     The actions must be finite (:func:`actions_finite`; the caller refuses them before its random draws).
-    Returns ``STATUS_BAD_INPUT`` when the state given is not finite (then ``steps`` and the perceived
-    state are untouched), else RKMK4's worst status
+    Returns ``(status, n_done)``: ``STATUS_BAD_INPUT`` when the state given is not finite (then nothing
+    the env owns has changed), else RKMK4's worst status
     (:data:`~auv_env.dynamics.rigid_body.STATUS_OK`, or ``STATUS_OVERFLOW``: those episodes kept their
-    last finite state).
+    last finite state); and how many episodes ended (``out.done[:n_done]``, their final rows in
+    ``out.final_*``). With ``cfg.restart`` they have restarted (obstacle velocities and radii, which
+    ``inp`` holds, included), except the current, which the env keeps.
     """
     parallel = inp.pose.shape[0] >= PARALLEL_EPISODES and acquire_parallel()
     try:
         if parallel:
-            return int(_step_parallel(4 * numba.get_num_threads(), inp, cfg, ctx, out, obs))
-        return int(_step_serial(inp, cfg, ctx, out, obs))
+            status, n_done = _step_parallel(4 * numba.get_num_threads(), inp, cfg, ctx, out, obs)
+        else:
+            status, n_done = _step_serial(inp, cfg, ctx, out, obs)
+        return int(status), int(n_done)
     finally:
         if parallel:
             release_parallel()
