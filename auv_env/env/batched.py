@@ -27,8 +27,14 @@ from auv_env.env.core import (
     observe,
 )
 from auv_env.env.settings import EnvSettings
-from auv_env.env.step import StepInputs, StepOutputs, StepSettings, actions_finite, step_batch
-from auv_env.jit import kernel
+from auv_env.env.step import (
+    STATUS_BAD_ACTIONS,
+    StepInputs,
+    StepOutputs,
+    StepSettings,
+    draw_normals,
+    step_batch,
+)
 from auv_env.sim import initial_state
 from auv_env.threads import Governor
 from auv_env.world.random_field import FieldSampler, initial_state_of
@@ -36,16 +42,6 @@ from auv_env.world.scenario import ScenarioError
 from auv_env.world.state import FleetState
 
 __all__ = ["BatchedFleet", "FinalObservations", "FinalStates", "StepResult"]
-
-
-@kernel
-def _draw_normals(rngs, episodes, out):
-    """``out[j] = rngs[episodes[j]].standard_normal(out.shape[1])``, episode after episode: the
-    numbers and the generators' states NumPy's per-episode calls give, in one compiled call."""
-    for j in range(episodes.shape[0]):
-        rng = rngs[episodes[j]]
-        for k in range(out.shape[1]):
-            out[j, k] = rng.standard_normal()
 
 
 class _EndedEpisodes(Mapping):
@@ -234,6 +230,8 @@ class BatchedFleet:
         self._unrestarted_cause: ScenarioError | None = None
         self._governor = Governor()
         v, dist = base.vehicle, base.disturbance
+        # a step's draws, per episode: the current's, then the sensing noise's (drawn inside the step)
+        self._current_draws = dist.CURRENT_DRAWS if dist.current_sigma else 0
         st = self._initial
         fixed = self._random_field is None  # one initial state: the step restarts ended episodes itself
         if fixed and not dist.noisy:  # and, without sensing noise, knows their first observation
@@ -243,15 +241,16 @@ class BatchedFleet:
         self._step_settings = StepSettings(
             self._scale, v.saturation, v.generalised_inertia, v.generalised_inertia_inv, v.damping,
             v.damping_quadratic, bool(v.diagonal), float(base.physics_dt), int(base.substeps),
-            float(base.control_dt), bool(dist.noisy), dist.noise_scales, int(self.max_cycles),
-            float(MAX_ANGULAR_RATE), float(MAX_SPEED), self._reward_weights, fixed, fixed and not dist.noisy,
+            float(base.control_dt), bool(dist.noisy), dist.noise_scales, self._current_draws,
+            int(self.max_cycles), float(MAX_ANGULAR_RATE), float(MAX_SPEED), self._reward_weights, fixed,
+            fixed and not dist.noisy,
             *(np.ascontiguousarray(a, dtype=np.float64) for a in st[1:6]), first,
         )  # fmt: skip
         self._still_water = np.zeros((e, n, 3))  # the current a step holds without one (never written)
-        self._no_sensing = np.zeros((e, n, dist.SENSING_DRAWS))
         # the step's scratch; renewed() gives each step fresh arrays for what it hands over
+        n_draws = self._current_draws + (n * dist.SENSING_DRAWS if dist.noisy else 0)
         self._outputs = StepOutputs.empty(
-            e, n, k, self.layout.size, self.perceived_pose, self.perceived_twist, self.steps
+            e, n, k, self.layout.size, n_draws, self.perceived_pose, self.perceived_twist, self.steps
         )
 
     @property
@@ -338,7 +337,7 @@ class BatchedFleet:
     def _normals(self, episodes: np.ndarray, count: int) -> np.ndarray:
         """``(len(episodes), count)`` standard normals, each row from its episode's generator."""
         out = np.empty((len(episodes), count))
-        _draw_normals(self._generators(), np.asarray(episodes, dtype=np.int64), out)
+        draw_normals(self._generators(), np.asarray(episodes, dtype=np.int64), out)
         return out
 
     def __getstate__(self):
@@ -447,30 +446,25 @@ class BatchedFleet:
             raise self._unrestarted_error()
         actions = self._checked(actions)
         dist = self.scenario.disturbance
-        # a step's draws, per episode: the current's, then the sensing noise's (drawn together: one call)
-        n_current = dist.CURRENT_DRAWS if dist.current_sigma else 0
-        n_sensing = self.n_auvs * dist.SENSING_DRAWS if dist.noisy else 0
-        if not actions_finite(actions):  # before anything changes, the generators' draws included
-            raise self._bad_actions(actions)
-        draws = self._normals(self._all, n_current + n_sensing) if n_current + n_sensing else None
-        sensing = self._no_sensing
-        if n_sensing:
-            sensing = np.ascontiguousarray(draws[:, n_current:]).reshape(sensing.shape)
         held = self._still_water  # the current, per AUV, held over the step
         if dist.has_current:
             held = np.repeat(self.current[:, None, :], self.n_auvs, axis=1)
         inputs = StepInputs(
             actions, self.t, self.pose, self.twist, held, self.obstacle_center, self.obstacle_velocity,
-            self.obstacle_radius, sensing,
+            self.obstacle_radius,
         )  # fmt: skip
         out = self._outputs.renewed(self.perceived_pose, self.perceived_twist, self.steps)
         seen = ObservationBuffers.empty(self.n_episodes, self.n_auvs, self.layout.size)
-        status, n_done = step_batch(inputs, self._step_settings, self._ctx.arrays, out, seen)
+        rngs, ctx = self._generators(), self._ctx.arrays
+        status, n_done = step_batch(inputs, rngs, self._step_settings, ctx, out, seen)
+        if status == STATUS_BAD_ACTIONS:  # refused before anything changed, the generators' draws included
+            raise self._bad_actions(actions)
         if status == STATUS_BAD_INPUT:
             raise ValueError("the batch's state (pose, twist or current) is not finite; reset the episodes")
         self.t, self.pose, self.twist, self.obstacle_center = out.t, out.pose, out.twist, out.centers
-        if n_current:  # a Gauss-Markov current takes its step
-            self.current = dist.next_current(self.current, self.scenario.control_dt, draws[:, :n_current])
+        if self._current_draws:  # a Gauss-Markov current takes its step
+            normals = out.draws[:, : self._current_draws]
+            self.current = dist.next_current(self.current, self.scenario.control_dt, normals)
         terminated, truncated, reward, terms = out.terminated, out.truncated, out.reward, out.terms
         done = out.done[:n_done].copy()
         obs = seen.obs

@@ -13,8 +13,11 @@ one call instead of a dozen saves the Python and NumPy between them. Chunks of e
 cores in two passes: the dynamics (whose state inputs it checks), then the rest; the few ended
 episodes take one thread.
 
-The random draws (sensing noise, a Gauss-Markov current's step) stay with the env, which draws them
-from each episode's generator before the call.
+Between the passes the call draws the step's standard normals (a Gauss-Markov current's, then the
+sensing noise's) from each episode's generator, in episode order: the numbers and generator states of
+one :func:`draw_normals` call. Actions that are not finite are refused in the first pass, before
+anything the env owns changes and before any draw; the current's step itself stays with the env
+(:meth:`~auv_env.world.disturbance.Disturbance.next_current`, one copy of its formula).
 """
 
 from __future__ import annotations
@@ -36,9 +39,13 @@ from auv_env.env.core import (
 from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.sim import saturated
 from auv_env.threads import acquire_parallel, release_parallel
-from auv_env.world.disturbance import perceive_vehicle_into
+from auv_env.world.disturbance import Disturbance, perceive_vehicle_into
 
-__all__ = ["StepInputs", "StepOutputs", "StepSettings", "actions_finite", "step_batch"]
+__all__ = ["STATUS_BAD_ACTIONS", "StepInputs", "StepOutputs", "StepSettings", "draw_normals", "step_batch"]
+
+#: :func:`step_batch`'s status for actions that are not finite (above RKMK4's statuses: it wins).
+STATUS_BAD_ACTIONS = STATUS_BAD_INPUT + 1
+_SENSING_DRAWS = Disturbance.SENSING_DRAWS  # standard normals per AUV for its sensing noise
 
 
 class StepSettings(NamedTuple):
@@ -57,6 +64,7 @@ class StepSettings(NamedTuple):
     control_dt: float  # s
     noisy: bool  # whether the AUVs perceive their state with noise
     noise_scales: np.ndarray  # (3,) position (m), angular rate (rad/s), velocity (m/s) noise
+    current_draws: int  # standard normals per episode for a Gauss-Markov current's step (0: none)
     max_cycles: int  # control steps before an episode is truncated
     max_angular_rate: float  # rad/s, beyond which an episode has diverged
     max_speed: float  # m/s, likewise
@@ -82,7 +90,6 @@ class StepInputs(NamedTuple):
     centers: np.ndarray  # (E, K, 3) obstacle centres (m)
     velocities: np.ndarray  # (E, K, 3) their velocities (m/s)
     radii: np.ndarray  # (E, K) m
-    sensing: np.ndarray  # (E, N, 9) the sensing noise's standard normals (read only when noisy)
 
 
 class StepOutputs(NamedTuple):
@@ -111,6 +118,7 @@ class StepOutputs(NamedTuple):
     terms: np.ndarray  # (E, N, 5) reward terms (auv_env.env.core.REWARD_TERMS)
     reward: np.ndarray  # (E, N)
     done: np.ndarray  # (E,) int64, the ended episodes in increasing order (first n_done entries)
+    draws: np.ndarray  # (E, current_draws + 9 N if noisy else current_draws) the step's standard normals
     final_t: np.ndarray  # (E,) s
     final_pose: np.ndarray  # (E, N, 4, 4)
     final_twist: np.ndarray  # (E, N, 6)
@@ -121,10 +129,12 @@ class StepOutputs(NamedTuple):
 
     @classmethod
     def empty(
-        cls, n_episodes: int, n_auvs: int, n_obstacles: int, size: int, perceived_pose, perceived_twist, steps
-    ) -> StepOutputs:
+        cls, n_episodes: int, n_auvs: int, n_obstacles: int, size: int, n_draws: int, perceived_pose,
+        perceived_twist, steps,
+    ) -> StepOutputs:  # fmt: skip
         """Outputs for ``n_episodes`` episodes of ``n_auvs`` AUVs and ``n_obstacles`` spheres, observations
-        of ``size``, with the env's own perceived-state and step-count arrays (written in place)."""
+        of ``size``, ``n_draws`` standard normals per episode and step, with the env's own perceived-state
+        and step-count arrays (written in place)."""
         e, n = n_episodes, n_auvs
         scratch = {
             "action": np.empty((e, n, 6)),
@@ -135,6 +145,7 @@ class StepOutputs(NamedTuple):
             "diverged": np.empty(e, dtype=np.bool_),
             "ended": np.empty(e, dtype=np.bool_),
             "done": np.empty(e, dtype=np.int64),
+            "draws": np.empty((e, n_draws)),
         }
         return cls(
             **scratch, **_handed_over(e, n, n_obstacles, size), perceived_pose=perceived_pose,
@@ -174,26 +185,31 @@ def _handed_over(e: int, n: int, k: int, size: int) -> dict[str, np.ndarray]:
 
 
 @kernel
-def actions_finite(actions):
-    """Whether every entry of ``actions`` (C-contiguous) is finite; :func:`step_batch` takes finite
-    actions only."""
-    bad = False
-    for x in actions.reshape(-1):  # no early exit: the loop vectorises
-        bad |= not np.isfinite(x)
-    return not bad
+def draw_normals(generators, episodes, out):
+    """``out[j] = generators[episodes[j]].standard_normal(out.shape[1])``, episode after episode: the
+    numbers and the generators' states NumPy's per-episode calls give, in one compiled call."""
+    for j in range(episodes.shape[0]):
+        rng = generators[episodes[j]]
+        for k in range(out.shape[1]):
+            out[j, k] = rng.standard_normal()
 
 
 @noalloc_kernel
 def _dynamics_range(lo, hi, inp, cfg, out):
     """Episodes ``lo <= e < hi``: the wrenches (the clipped action, scaled, saturated) and RKMK4;
-    returns RKMK4's worst status. No reference counts (:mod:`auv_env.jit`)."""
+    returns RKMK4's worst status, or ``STATUS_BAD_ACTIONS`` (then it integrates nothing). No reference
+    counts (:mod:`auv_env.jit`)."""
     n = inp.pose.shape[1]
+    finite = True
     for e in range(lo, hi):
         for i in range(n):
             for j in range(6):
+                finite &= np.isfinite(inp.actions[e, i, j])  # no early exit: the loop stays simple
                 a = min(max(np.float64(inp.actions[e, i, j]), -1.0), 1.0)
                 out.action[e, i, j] = a
                 out.wrench[e, i, j] = saturated(a * cfg.scale[j], cfg.saturation[j])
+    if not finite:
+        return STATUS_BAD_ACTIONS
     vehicles = inp.pose.shape[0] * n
     return _advance_range(
         inp.pose.reshape((vehicles, 4, 4)), inp.twist.reshape((vehicles, 6)),
@@ -230,9 +246,10 @@ def _outcome_range(lo, hi, work, inp, cfg, ctx, out, obs):
         out.steps[e] += 1
         if cfg.noisy:
             for i in range(n):
+                first = cfg.current_draws + _SENSING_DRAWS * i  # after the current's draws
                 perceive_vehicle_into(
-                    out.pose[e, i], out.twist[e, i], inp.sensing[e, i], cfg.noise_scales,
-                    out.perceived_pose[e, i], out.perceived_twist[e, i],
+                    out.pose[e, i], out.twist[e, i], out.draws[e, first : first + _SENSING_DRAWS],
+                    cfg.noise_scales, out.perceived_pose[e, i], out.perceived_twist[e, i],
                 )  # fmt: skip
     observe_range(
         lo, hi, work, out.pose, out.twist, out.perceived_pose, out.perceived_twist, cfg.noisy, out.centers,
@@ -309,24 +326,33 @@ def _ended_episodes(inp, cfg, out, obs):
 
 
 @kernel
-def _step_serial(inp, cfg, ctx, out, obs):
+def _draw(generators, out):
+    """The step's standard normals, every episode in order (between the passes, on one thread)."""
+    if out.draws.shape[1]:
+        draw_normals(generators, np.arange(out.draws.shape[0]), out.draws)
+
+
+@kernel
+def _step_serial(inp, generators, cfg, ctx, out, obs):
     n = np.int64(inp.pose.shape[0])
     worst = _dynamics_range(FIRST, n, inp, cfg, out)
-    if worst == STATUS_BAD_INPUT:  # the state given was not finite: the env's arrays stay untouched
+    if worst >= STATUS_BAD_INPUT:  # bad actions or a state not finite: nothing changed, nothing drawn
         return worst, 0
+    _draw(generators, out)
     _outcome_range(FIRST, n, observe_scratch(out.pose, inp.centers, obs.obs), inp, cfg, ctx, out, obs)
     return worst, _ended_episodes(inp, cfg, out, obs)
 
 
 @parallel_kernel
-def _step_parallel(chunks, inp, cfg, ctx, out, obs):
+def _step_parallel(chunks, inp, generators, cfg, ctx, out, obs):
     n = inp.pose.shape[0]
     status = np.zeros(chunks, dtype=np.int64)
     for c in numba.prange(chunks):
         status[c] = _dynamics_range(c * n // chunks, (c + 1) * n // chunks, inp, cfg, out)
     worst = status.max()
-    if worst == STATUS_BAD_INPUT:
+    if worst >= STATUS_BAD_INPUT:
         return worst, 0
+    _draw(generators, out)
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
         work = observe_scratch(out.pose, inp.centers, obs.obs)
         _outcome_range(c * n // chunks, (c + 1) * n // chunks, work, inp, cfg, ctx, out, obs)
@@ -334,16 +360,17 @@ def _step_parallel(chunks, inp, cfg, ctx, out, obs):
 
 
 def step_batch(
-    inp: StepInputs, cfg: StepSettings, ctx, out: StepOutputs, obs: ObservationBuffers
+    inp: StepInputs, generators, cfg: StepSettings, ctx, out: StepOutputs, obs: ObservationBuffers
 ) -> tuple[int, int]:
-    """One step of every episode of ``inp`` into ``out`` and ``obs`` (``ctx``: the scenario's
+    """One step of every episode of ``inp`` into ``out`` and ``obs`` (``generators``: the episodes'
+    ``numba.typed.List`` of NumPy generators, drawn from in place; ``ctx``: the scenario's
     :attr:`~auv_env.env.core.ObservationContext.arrays`), on all cores for a batch of at least
     :data:`~auv_env.env.core.PARALLEL_EPISODES` episodes when :func:`~auv_env.threads.acquire_parallel`
     allows (the same numbers either way).
 
-    The actions must be finite (:func:`actions_finite`; the caller refuses them before its random draws).
-    Returns ``(status, n_done)``: ``STATUS_BAD_INPUT`` when the state given is not finite (then nothing
-    the env owns has changed), else RKMK4's worst status
+    Returns ``(status, n_done)``: ``STATUS_BAD_ACTIONS`` when an action is not finite, or
+    ``STATUS_BAD_INPUT`` when the state given is not finite (then nothing the env owns has changed, its
+    generators included), else RKMK4's worst status
     (:data:`~auv_env.dynamics.rigid_body.STATUS_OK`, or ``STATUS_OVERFLOW``: those episodes kept their
     last finite state); and how many episodes ended (``out.done[:n_done]``, their final rows in
     ``out.final_*``). With ``cfg.restart`` they have restarted (obstacle velocities and radii, which
@@ -352,9 +379,9 @@ def step_batch(
     parallel = inp.pose.shape[0] >= PARALLEL_EPISODES and acquire_parallel()
     try:
         if parallel:
-            status, n_done = _step_parallel(4 * numba.get_num_threads(), inp, cfg, ctx, out, obs)
+            status, n_done = _step_parallel(4 * numba.get_num_threads(), inp, generators, cfg, ctx, out, obs)
         else:
-            status, n_done = _step_serial(inp, cfg, ctx, out, obs)
+            status, n_done = _step_serial(inp, generators, cfg, ctx, out, obs)
         return int(status), int(n_done)
     finally:
         if parallel:
