@@ -141,3 +141,26 @@ def test_geometry_rejects_bad_input():
         clearance(np.zeros((1, 3)), [[0, 0, 0]], [0.0])
     with pytest.raises(ValueError, match="non-finite"):
         clearance(np.full((1, 3), np.nan), [[0, 0, 0]], [1.0])
+
+
+def test_the_observations_clearances_and_collisions_are_the_geometrys():
+    """The observation's safety (the distances it shares with the obstacle slots, each AUV pair once)
+    against clearance() and auv_gaps(), with AUVs close enough to collide with each other."""
+    from auv_env.env.core import ObservationContext, observe
+    from auv_env.world.obstacles import auv_gaps
+
+    scn = auv_env.load_scenario("multi_obstacle")
+    ctx = ObservationContext.from_scenario(scn, 3, 10.0)
+    rng = np.random.default_rng(4)
+    e, n, k = 64, scn.n_auvs, len(scn.obstacles)
+    pose = np.broadcast_to(np.eye(4), (e, n, 4, 4)).copy()
+    pose[..., :3, 3] = rng.uniform(-2.0, 2.0, (e, n, 3))
+    centers = rng.uniform(-6.0, 6.0, (e, k, 3))
+    radii = rng.uniform(0.5, 2.0, (e, k))
+    seen = observe(ctx, pose, np.zeros((e, n, 6)), centers, np.zeros((e, k, 3)), radii)
+    positions = pose[..., :3, 3]
+    least = np.stack([clearance(positions[m], centers[m], radii[m]).min(axis=-1) for m in range(e)])
+    assert np.array_equal(seen.clearance, least)
+    touching = (auv_gaps(positions, ctx.safety_radius) < 0).any(axis=-1)
+    assert np.array_equal(seen.collision, (least < ctx.safety_radius) | touching)
+    assert touching.any() and not touching.all() and (least < ctx.safety_radius).any()

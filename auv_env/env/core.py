@@ -20,7 +20,7 @@ from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_
 from auv_env.lie import se3_inv
 from auv_env.metrics import pair_errors_into
 from auv_env.threads import acquire_parallel, release_parallel
-from auv_env.world.obstacles import PLANES, fleet_safety_kernel
+from auv_env.world.obstacles import PLANES, fleet_safety_into
 from auv_env.world.relative import pair_table
 from auv_env.world.scenario import Scenario
 
@@ -189,7 +189,8 @@ def _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, ve
         pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work[2], obs_work[3],
         out.errors[e],
     )  # fmt: skip
-    fleet_safety_kernel(pose[e], centers[e], radii[e], ctx.safety_radius, out.clearance[e], out.collision[e])
+    # the true pose's distances to the spheres: the last build_observations call above took them
+    fleet_safety_into(pose[e], obs_work[8], radii[e], ctx.safety_radius, out.clearance[e], out.collision[e])
 
 
 @kernel

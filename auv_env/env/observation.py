@@ -107,6 +107,7 @@ def observation_work(n_auvs, n_obstacles):
         np.empty((2, 3)),  # d in world coordinates, d in the plane
         np.empty(n_obstacles),  # in-plane distances
         np.empty((n_obstacles, 2)),  # in-plane vectors
+        np.empty((n_auvs, n_obstacles)),  # 3D distances from each AUV to each sphere's centre (m)
     )
 
 
@@ -114,7 +115,7 @@ def observation_work(n_auvs, n_obstacles):
 def relative_states(pose, twist, slots, slots_inv, pair_i, pair_j, work):
     """Fill ``work``'s transformed system and per-pair relative states (:func:`pair_states_into`);
     :func:`build_observations` and the fleet metrics read them."""
-    gt, xit, rel, X, _, _, _, _ = work
+    gt, xit, rel, X = work[0], work[1], work[2], work[3]
     pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X)
 
 
@@ -141,12 +142,13 @@ def build_observations(
     ``neighbours (N, D)`` lists each agent's neighbours (-1 pads); ``pair_index (N, N)`` numbers the
     pairs. ``formation_term[i]`` gets ``sum_k abar_ik |X_ik|`` and ``velocity_term[i]``
     ``sum_k abar_ik |e_ik|``. ``work`` comes from :func:`observation_work` ``(N, K)``, filled by
-    :func:`relative_states` for this ``pose`` and ``twist``.
+    :func:`relative_states` for this ``pose`` and ``twist``; its last array gets each AUV's distance to
+    each sphere's centre, which :func:`~auv_env.world.obstacles.fleet_safety_into` then reads.
     """
     n = pose.shape[0]
     n_slots = neighbours.shape[1]
     k_count = centers.shape[0]
-    _, xit, rel, X_pairs, vecs, points, dist, d_all = work
+    _, xit, rel, X_pairs, vecs, points, dist, d_all, centre_distance = work
     X = vecs[0]
     e = vecs[1]
     slot_err = vecs[2]
@@ -184,9 +186,9 @@ def build_observations(
         R = pose[i, 0:3, 0:3]
         x = pose[i, 0:3, 3]
         for k in range(k_count):
-            if (
-                distance3(x, centers[k]) - radii[k] > sensing_range
-            ):  # the in-plane distance is never below the 3D clearance
+            centre_distance[i, k] = distance3(x, centers[k])
+            # out of range by the 3D clearance, which the in-plane distance is never below
+            if centre_distance[i, k] - radii[k] > sensing_range:
                 dist[k] = math.inf
                 continue
             dk, status = section_into(R, x, centers[k], radii[k], axes, d_world, d_plane)
