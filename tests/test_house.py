@@ -221,3 +221,17 @@ def test_fleet_state_round_trips_through_the_envs_state_vector():
     for name, a, b in zip(FleetState._fields, exact, back, strict=True):
         assert np.allclose(a, b, rtol=0, atol=1e-12), name
     assert back.current.any()  # the disturbed scenario's current travels too
+
+
+def test_the_package_pyproject_and_citation_give_one_version():
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        import tomli as tomllib
+
+    pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    citation = [
+        line.split(":", 1)[1].strip() for line in (ROOT / "CITATION.cff").read_text().splitlines()
+        if line.startswith("version:")
+    ]  # fmt: skip
+    assert pyproject == auv_env.__version__ and citation == [auv_env.__version__]

@@ -468,15 +468,15 @@ class BatchedFleet:
         terminated, truncated, reward, terms = out.terminated, out.truncated, out.reward, out.terms
         done = out.done[:n_done].copy()
         obs = seen.obs
-        final = FinalObservations(done, out.final_obs[:n_done])
+        final = FinalObservations(done, out.final_obs[:n_done].copy())  # the final rows are scratch
         final_perceived = FinalStates(
             done,
-            out.final_t[:n_done],
-            out.final_pose[:n_done],
-            out.final_twist[:n_done],
-            out.final_centers[:n_done],
-            out.final_velocities[:n_done],
-            out.final_radii[:n_done],
+            out.final_t[:n_done].copy(),
+            out.final_pose[:n_done].copy(),
+            out.final_twist[:n_done].copy(),
+            out.final_centers[:n_done].copy(),
+            out.final_velocities[:n_done].copy(),
+            out.final_radii[:n_done].copy(),
             self.current[done],
         )
         reset_error = None

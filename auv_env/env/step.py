@@ -96,8 +96,10 @@ class StepOutputs(NamedTuple):
     """What one step writes: the next state, the step's flags and rewards, the ended episodes.
 
     The ended episodes' final rows (``final_*``, first ``n_done`` rows, ``n_done`` from
-    :func:`step_batch`) are copied before they restart: the perceived state when ``noisy``, else the
-    true one, and their last observation."""
+    :func:`step_batch`) are copied there before they restart: the perceived state when ``noisy``, else
+    the true one, and their last observation. They are scratch, like the wrench: the env copies the
+    ``n_done`` rows out (a few rows, where a fresh ``(E, ...)`` array per step would stay alive with
+    every step's result a caller keeps)."""
 
     action: np.ndarray  # (E, N, 6) float64, the actions clipped to [-1, 1]
     wrench: np.ndarray  # (E, N, 6) the body wrench applied (N m, N)
@@ -146,6 +148,13 @@ class StepOutputs(NamedTuple):
             "ended": np.empty(e, dtype=np.bool_),
             "done": np.empty(e, dtype=np.int64),
             "draws": np.empty((e, n_draws)),
+            "final_t": np.empty(e),
+            "final_pose": np.empty((e, n, 4, 4)),
+            "final_twist": np.empty((e, n, 6)),
+            "final_centers": np.empty((e, n_obstacles, 3)),
+            "final_velocities": np.empty((e, n_obstacles, 3)),
+            "final_radii": np.empty((e, n_obstacles)),
+            "final_obs": np.empty((e, n, size), dtype=np.float32),
         }
         return cls(
             **scratch, **_handed_over(e, n, n_obstacles, size), perceived_pose=perceived_pose,
@@ -154,8 +163,8 @@ class StepOutputs(NamedTuple):
 
     def renewed(self, perceived_pose, perceived_twist, steps) -> StepOutputs:
         """Outputs for the next step: fresh arrays for what a step hands over (the state, the flags and
-        rewards, the final rows: a caller may keep them), the same scratch for the rest (the wrench,
-        the statuses, the ended list: no caller sees them); the env's arrays as in :meth:`empty`."""
+        the rewards: a caller may keep them), the same scratch for the rest (the wrench, the statuses,
+        the ended episodes' list and final rows); the env's arrays as in :meth:`empty`."""
         e, n, k, size = *self.pose.shape[:2], self.centers.shape[1], self.final_obs.shape[2]
         return self._replace(
             **_handed_over(e, n, k, size), perceived_pose=perceived_pose, perceived_twist=perceived_twist,
@@ -174,13 +183,6 @@ def _handed_over(e: int, n: int, k: int, size: int) -> dict[str, np.ndarray]:
         "truncated": np.empty(e, dtype=np.bool_),
         "terms": np.empty((e, n, 5)),
         "reward": np.empty((e, n)),
-        "final_t": np.empty(e),
-        "final_pose": np.empty((e, n, 4, 4)),
-        "final_twist": np.empty((e, n, 6)),
-        "final_centers": np.empty((e, k, 3)),
-        "final_velocities": np.empty((e, k, 3)),
-        "final_radii": np.empty((e, k)),
-        "final_obs": np.empty((e, n, size), dtype=np.float32),
     }
 
 
