@@ -220,7 +220,6 @@ class BatchedFleet:
         self.current = np.zeros((e, 3))
         self.perceived_pose = self.pose.copy()
         self.perceived_twist = self.twist.copy()
-        self._all = np.arange(e)
         self._initial = initial_state(base)
         self._last_obs: np.ndarray | None = None
         self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
@@ -233,9 +232,10 @@ class BatchedFleet:
         # a step's draws, per episode: the current's, then the sensing noise's (drawn inside the step)
         self._current_draws = dist.CURRENT_DRAWS if dist.current_sigma else 0
         st = self._initial
+        initial = (st.pose, st.twist, st.obstacle_center, st.obstacle_velocity, st.obstacle_radius)
         fixed = self._random_field is None  # one initial state: the step restarts ended episodes itself
         if fixed and not dist.noisy:  # and, without sensing noise, knows their first observation
-            first = observe(self._ctx, *(a[None] for a in st[1:6])).obs[0]
+            first = observe(self._ctx, *(a[None] for a in initial)).obs[0]
         else:
             first = np.zeros((n, self.layout.size), dtype=np.float32)
         self._step_settings = StepSettings(
@@ -244,7 +244,7 @@ class BatchedFleet:
             float(base.control_dt), bool(dist.noisy), dist.noise_scales, self._current_draws,
             int(self.max_cycles), float(MAX_ANGULAR_RATE), float(MAX_SPEED), self._reward_weights, fixed,
             fixed and not dist.noisy,
-            *(np.ascontiguousarray(a, dtype=np.float64) for a in st[1:6]), first,
+            *(np.ascontiguousarray(a, dtype=np.float64) for a in initial), first,
         )  # fmt: skip
         self._still_water = np.zeros((e, n, 3))  # the current a step holds without one (never written)
         # the step's scratch; renewed() gives each step fresh arrays for what it hands over
