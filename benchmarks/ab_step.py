@@ -19,6 +19,7 @@ default threads. The first run of an old commit compiles its kernels (a minute o
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import statistics
@@ -90,9 +91,7 @@ def _extract(rev: str, into: str) -> None:
     )
     if archive.returncode:
         raise SystemExit(f"git archive {rev}: {archive.stderr.decode().strip()}")
-    tar = Path(into) / "rev.tar"
-    tar.write_bytes(archive.stdout)
-    with tarfile.open(tar) as f:
+    with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as f:
         f.extractall(into, filter="data")
 
 

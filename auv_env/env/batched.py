@@ -33,6 +33,7 @@ from auv_env.env.step import (
     StepOutputs,
     StepSettings,
     draw_normals,
+    restart_episodes,
     step_batch,
 )
 from auv_env.sim import initial_state
@@ -230,7 +231,7 @@ class BatchedFleet:
         self._governor = Governor()
         v, dist = base.vehicle, base.disturbance
         # a step's draws, per episode: the current's, then the sensing noise's (drawn inside the step)
-        self._current_draws = dist.CURRENT_DRAWS if dist.current_sigma else 0
+        n_current = dist.CURRENT_DRAWS if dist.current_sigma else 0
         st = self._initial
         initial = (st.pose, st.twist, st.obstacle_center, st.obstacle_velocity, st.obstacle_radius)
         fixed = self._random_field is None  # one initial state: the step restarts ended episodes itself
@@ -241,14 +242,14 @@ class BatchedFleet:
         self._step_settings = StepSettings(
             self._scale, v.saturation, v.generalised_inertia, v.generalised_inertia_inv, v.damping,
             v.damping_quadratic, bool(v.diagonal), float(base.physics_dt), int(base.substeps),
-            float(base.control_dt), bool(dist.noisy), dist.noise_scales, self._current_draws,
+            float(base.control_dt), bool(dist.noisy), dist.noise_scales, n_current,
             int(self.max_cycles), float(MAX_ANGULAR_RATE), float(MAX_SPEED), self._reward_weights, fixed,
             fixed and not dist.noisy,
             *(np.ascontiguousarray(a, dtype=np.float64) for a in initial), first,
         )  # fmt: skip
         self._still_water = np.zeros((e, n, 3))  # the current a step holds without one (never written)
         # the step's scratch; renewed() gives each step fresh arrays for what it hands over
-        n_draws = self._current_draws + (n * dist.SENSING_DRAWS if dist.noisy else 0)
+        n_draws = n_current + (n * dist.SENSING_DRAWS if dist.noisy else 0)
         self._outputs = StepOutputs.empty(
             e, n, k, self.layout.size, n_draws, self.perceived_pose, self.perceived_twist, self.steps
         )
@@ -312,16 +313,22 @@ class BatchedFleet:
 
     def _reset_episodes(self, idx: np.ndarray) -> None:
         """Put episodes ``idx`` at their initial states (drawing new fields, in order, when random)."""
-        if self._random_field is None:  # one scenario: one initial state, copied into every slot
+        fixed = self._random_field is None
+        if fixed:  # one scenario: one initial state, copied into every slot
             st = self._initial
         else:  # the ParallelEnv's draws, each from its episode's generator, in one compiled call
             st = initial_state_of(self._sampler.draw_many(self._generators(), idx))
-        self.pose[idx], self.twist[idx] = st.pose, st.twist
-        self.obstacle_center[idx], self.obstacle_velocity[idx] = st.obstacle_center, st.obstacle_velocity
-        self.obstacle_radius[idx] = st.obstacle_radius
-        self.t[idx] = 0.0
+        rows = (st.pose, st.twist, st.obstacle_center, st.obstacle_velocity, st.obstacle_radius)
+        initial = tuple(np.ascontiguousarray(a[None] if fixed else a, dtype=np.float64) for a in rows)
+        restart_episodes(
+            np.asarray(idx, dtype=np.int64), initial, self.t, self.steps, self.pose, self.twist,
+            self.obstacle_center, self.obstacle_velocity, self.obstacle_radius,
+        )  # fmt: skip
+        self._reset_current(idx)
+
+    def _reset_current(self, idx: np.ndarray) -> None:
+        """The current of episodes ``idx``, just restarted (the step restarts the rest itself)."""
         self.current[idx] = self.scenario.disturbance.current
-        self.steps[idx] = 0
 
     def _set_generator(self, e: int, rng: np.random.Generator) -> None:
         self._rngs[e] = rng
@@ -462,8 +469,9 @@ class BatchedFleet:
         if status == STATUS_BAD_INPUT:
             raise ValueError("the batch's state (pose, twist or current) is not finite; reset the episodes")
         self.t, self.pose, self.twist, self.obstacle_center = out.t, out.pose, out.twist, out.centers
-        if self._current_draws:  # a Gauss-Markov current takes its step
-            normals = out.draws[:, : self._current_draws]
+        n_current = self._step_settings.current_draws
+        if n_current:  # a Gauss-Markov current takes its step
+            normals = out.draws[:, :n_current]
             self.current = dist.next_current(self.current, self.scenario.control_dt, normals)
         terminated, truncated, reward, terms = out.terminated, out.truncated, out.reward, out.terms
         done = out.done[:n_done].copy()
@@ -481,7 +489,7 @@ class BatchedFleet:
         )
         reset_error = None
         if n_done and self._step_settings.restart:  # restarted in the step, all but the current
-            self.current[done] = dist.current
+            self._reset_current(done)
             if not self._step_settings.restart_observed:  # sensing noise: drawn here, after the step's
                 obs[done] = self._observe(done).obs
         elif n_done:  # new fields for them, and their first observations

@@ -41,7 +41,15 @@ from auv_env.sim import saturated
 from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.disturbance import Disturbance, perceive_vehicle_into
 
-__all__ = ["STATUS_BAD_ACTIONS", "StepInputs", "StepOutputs", "StepSettings", "draw_normals", "step_batch"]
+__all__ = [
+    "STATUS_BAD_ACTIONS",
+    "StepInputs",
+    "StepOutputs",
+    "StepSettings",
+    "draw_normals",
+    "restart_episodes",
+    "step_batch",
+]
 
 #: :func:`step_batch`'s status for actions that are not finite (above RKMK4's statuses: it wins).
 STATUS_BAD_ACTIONS = STATUS_BAD_INPUT + 1
@@ -287,20 +295,39 @@ def _copy_row(src, e, dst, j):
 
 
 @noalloc_kernel
+def restart_episodes(episodes, initial, t, steps, pose, twist, centers, velocities, radii):
+    """Episodes ``episodes`` back at their initial states, the clock and the step count at 0.
+
+    ``initial``: ``(pose, twist, centers, velocities, radii)``, rows ``(D, ...)`` with row ``j`` for
+    ``episodes[j]`` (drawn fields), or one row for all of them (one scenario); the batch's arrays are
+    ``(E, ...)``. The one restart of both :meth:`BatchedFleet.reset <auv_env.env.batched.BatchedFleet.reset>`
+    and the step; the current is the env's."""
+    dst = (_rows(pose), _rows(twist), _rows(centers), _rows(velocities), _rows(radii))
+    src = (_rows(initial[0]), _rows(initial[1]), _rows(initial[2]), _rows(initial[3]), _rows(initial[4]))
+    shared = src[0].shape[0] == 1
+    for j in range(episodes.shape[0]):
+        e = episodes[j]
+        row = 0 if shared else j
+        t[e] = 0.0
+        steps[e] = 0
+        _copy_row(src[0], row, dst[0], e)
+        _copy_row(src[1], row, dst[1], e)
+        _copy_row(src[2], row, dst[2], e)
+        _copy_row(src[3], row, dst[3], e)
+        _copy_row(src[4], row, dst[4], e)
+
+
+@noalloc_kernel
 def _ended_episodes(inp, cfg, out, obs):
     """After :func:`_outcome_range` for every episode: list the ended episodes, copy their final rows,
     and restart them when ``cfg.restart``; returns how many ended."""
     seen_pose = _rows(out.perceived_pose if cfg.noisy else out.pose)
     seen_twist = _rows(out.perceived_twist if cfg.noisy else out.twist)
-    pose, twist, centers = _rows(out.pose), _rows(out.twist), _rows(out.centers)
-    velocities, radii, observation = _rows(inp.velocities), _rows(inp.radii), _rows(obs.obs)
+    centers, velocities, radii = _rows(out.centers), _rows(inp.velocities), _rows(inp.radii)
+    observation = _rows(obs.obs)
     final_pose, final_twist, final_obs = _rows(out.final_pose), _rows(out.final_twist), _rows(out.final_obs)
     final_centers, final_velocities = _rows(out.final_centers), _rows(out.final_velocities)
     final_radii = _rows(out.final_radii)
-    initial = (  # one row each
-        _rows(cfg.initial_pose[None]), _rows(cfg.initial_twist[None]), _rows(cfg.initial_centers[None]),
-        _rows(cfg.initial_velocities[None]), _rows(cfg.initial_radii[None]), _rows(cfg.initial_obs[None]),
-    )  # fmt: skip
     count = 0
     for e in range(out.ended.shape[0]):
         if not out.ended[e]:
@@ -314,16 +341,19 @@ def _ended_episodes(inp, cfg, out, obs):
         _copy_row(radii, e, final_radii, count)
         _copy_row(observation, e, final_obs, count)
         count += 1
-        if cfg.restart:  # the rows BatchedFleet._reset_episodes writes for one scenario
-            out.t[e] = 0.0
-            out.steps[e] = 0
-            _copy_row(initial[0], 0, pose, e)
-            _copy_row(initial[1], 0, twist, e)
-            _copy_row(initial[2], 0, centers, e)
-            _copy_row(initial[3], 0, velocities, e)
-            _copy_row(initial[4], 0, radii, e)
-            if cfg.restart_observed:
-                _copy_row(initial[5], 0, observation, e)
+    if cfg.restart:
+        done = out.done[:count]
+        initial = (
+            cfg.initial_pose[None], cfg.initial_twist[None], cfg.initial_centers[None],
+            cfg.initial_velocities[None], cfg.initial_radii[None],
+        )  # fmt: skip
+        restart_episodes(
+            done, initial, out.t, out.steps, out.pose, out.twist, out.centers, inp.velocities, inp.radii
+        )
+        if cfg.restart_observed:
+            first = _rows(cfg.initial_obs[None])
+            for j in range(count):
+                _copy_row(first, 0, observation, done[j])
     return count
 
 
