@@ -16,6 +16,8 @@ Four decorators, so that every compiled function says which kind it is:
   3,072 vehicles went from 1.15 to 0.48 ms). They stay callable from Python.
 * :data:`parallel_kernel`: a :data:`kernel` whose ``numba.prange`` loops run on all cores.
 
+:func:`stack_array` gives a :data:`noalloc_kernel` a small scratch array on its own stack frame.
+
 **The disk cache cannot outlive a source change.** numba stamps a cached function with a hash of its
 own file only, so a caller compiled with an inlined kernel from another file kept running the old
 kernel after that file changed (zeroing ``coad_into`` in ``lie/kernels.py`` left ``rkmk4_step``
@@ -35,12 +37,14 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from numba import njit
-from numba.core import caching
+from numba import njit, types
+from numba.core import caching, cgutils
+from numba.extending import intrinsic
 
 __all__ = [
     "FIRST",
     "on_disk",
+    "stack_array",
     "SOURCE_STAMP",
     "KernelCacheLocator",
     "element_kernel",
@@ -192,6 +196,39 @@ noalloc_kernel = _compiled(error_model="numpy", _nrt=False)
 #: makes numba compile the function a second time (for ``Literal[int](0)``) next to callers that pass
 #: an ``int64`` (4 s for RKMK4's range).
 FIRST = np.int64(0)
+
+
+@intrinsic
+def _stack_float64(typingctx, size):
+    """A ``(size,)`` float64 array (``size`` a literal) over an ``alloca`` in the calling function's
+    entry block, with no meminfo (nothing to count or free)."""
+    if not isinstance(size, types.IntegerLiteral):
+        return None
+    array_type = types.Array(types.float64, 1, "C")
+
+    def codegen(context, builder, signature, args):
+        from numba.np.arrayobj import make_array, populate_array
+
+        n = size.literal_value
+        data = cgutils.alloca_once(builder, context.get_value_type(types.float64), size=n)
+        intp = context.get_value_type(types.intp)
+        array = make_array(array_type)(context, builder)
+        populate_array(
+            array, data=data, shape=[intp(n)], strides=[intp(8)], itemsize=intp(8), meminfo=None,
+        )  # fmt: skip
+        return array._getvalue()
+
+    return array_type(size), codegen
+
+
+@element_kernel
+def stack_array(size):
+    """A ``(size,)`` float64 scratch array (``size`` a compile-time constant, e.g. a module global) on
+    the stack of the compiled function that calls it, uninitialised: no allocation and no reference
+    count, so a :data:`noalloc_kernel` can have one. It lives as long as that function's frame, so it
+    must not be returned or kept. numba has no such array of its own (``numba.carray`` of a pointer
+    is refused without reference counting), hence this small intrinsic."""
+    return _stack_float64(size)
 
 
 def on_disk(dispatcher) -> bool:

@@ -309,3 +309,51 @@ def test_rkmk4_step_where_matches_rkmk4_step_on_the_masked_vehicles_and_leaves_t
     bad[mask.nonzero()[0][0], mask.nonzero()[1][0], 2] = np.nan
     with pytest.raises(ValueError, match="must be finite"):
         rkmk4_step_where(mask, pose.copy(), bad, wrench, vehicle, 0.05)
+
+
+@pytest.mark.parametrize("params", [GENERIC, PAPER], ids=["generic", "paper"])
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_vehicles_in_lanes_give_the_numbers_of_one_at_a_time(params, substeps):
+    """RKMK4 takes blocks of LANES vehicles in a lane-major scratch (vectorized): bit for bit the numbers
+    of the same vehicles taken one at a time, at rest, near the small-angle switch and near pi per step,
+    with and without a current in the block, with a block that holds a non-finite input (it goes one at a
+    time and reports it), an overflow, and a tail shorter than a block."""
+    from auv_env.dynamics.rigid_body import LANES, _advance_range
+
+    n = 4 * LANES + 5
+    rng = np.random.default_rng(11)
+    g = lie.se3_exp(rng.normal(size=(n, 6)) * 2.0)
+    xi = rng.normal(size=(n, 6)) * [0.5, 0.5, 0.5, 2.0, 2.0, 2.0]
+    xi[0:3] = 0.0
+    xi[3, ::2] = -0.0
+    xi[4:8, :3] = (
+        np.array([1.0, -2.0, 0.5]) / np.sqrt(5.25) * np.array([[0.99e-2], [1.01e-2], [1e-9], [1e-5]])
+    )
+    xi[8:11, :3] = [[31.0, 0.0, 0.0], [0.0, 31.4, 0.0], [18.0, -18.0, 18.0]]  # near pi per 0.1 s step
+    wrench = rng.normal(size=(n, 6)) * 50.0
+    current = np.zeros((n, 3))
+    current[LANES + 3 : 2 * LANES : 2] = rng.normal(size=(len(range(LANES + 3, 2 * LANES, 2)), 3)) * 0.4
+    current[3 * LANES : 4 * LANES] = [0.3, -0.1, 0.05]
+    twist_bad = 2 * LANES + 7
+    xi[twist_bad, 4] = np.nan
+    xi[12] = 1e150  # overflows
+    args = (
+        g, xi, wrench, current, params.generalised_inertia, params.generalised_inertia_inv, params.damping,
+        params.damping_quadratic, params.diagonal, 0.1, substeps,
+    )  # fmt: skip
+
+    def run(ranges):
+        pose_out, twist_out = np.full((n, 4, 4), 7.0), np.full((n, 6), 7.0)
+        status = np.full(n, -1, dtype=np.int8)
+        worst = max(
+            _advance_range(*args, pose_out, twist_out, status, np.int64(lo), np.int64(hi))
+            for lo, hi in ranges
+        )
+        return pose_out, twist_out, status, worst
+
+    blocks = run([(0, n)])
+    one_at_a_time = run([(a, a + 1) for a in range(n)])
+    assert blocks[3] == one_at_a_time[3] == 2  # the non-finite input wins
+    assert blocks[2][twist_bad] == 2 and blocks[2][12] == 1 and np.count_nonzero(blocks[2]) == 2
+    for got, want in zip(blocks[:3], one_at_a_time[:3], strict=True):
+        assert got.tobytes() == want.tobytes()

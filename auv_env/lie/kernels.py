@@ -80,13 +80,15 @@ def vee6_into(X, out):
 
 
 @element_kernel
-def _exp_coefficients(t):
-    """``(cos t, sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3)`` for every ``t >= 0``.
+def exp_coefficients_from(t, s, c):
+    """``(cos t, sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3)`` for every ``t >= 0``, given the
+    half angle's ``s = sin(t / 2)`` and ``c = cos(t / 2)`` (unused below ``SMALL_ANGLE``).
 
-    Two trigonometric calls, on the half angle: ``sin t = 2 s c`` and ``1 - cos t = 2 s^2`` carry no
-    cancellation; below ``SMALL_ANGLE`` the Taylor series replace the 0/0 forms. The last coefficient
-    does cancel just above ``SMALL_ANGLE`` (``t - sin t ~ t^3 / 6``: about 9 digits left at 1e-3), which
-    is harmless where it is used: it multiplies ``W^2 ~ t^2`` in ``V``, leaving an error near 6 eps.
+    ``sin t = 2 s c`` and ``1 - cos t = 2 s^2`` carry no cancellation; below ``SMALL_ANGLE`` the Taylor
+    series replace the 0/0 forms. The last coefficient does cancel just above ``SMALL_ANGLE`` (``t -
+    sin t ~ t^3 / 6``: about 9 digits left at 1e-3), which is harmless where it is used: it multiplies
+    ``W^2 ~ t^2`` in ``V``, leaving an error near 6 eps. No call and no side effect, so a loop over
+    vehicles that takes its sines from elsewhere still vectorizes (RKMK4's lanes).
     """
     if t < SMALL_ANGLE:
         t2 = t * t
@@ -97,10 +99,24 @@ def _exp_coefficients(t):
             b,
             1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0,
         )
-    s = math.sin(0.5 * t)
-    c = math.cos(0.5 * t)
     sin_t = 2.0 * s * c
     return 1.0 - 2.0 * s * s, sin_t / t, 2.0 * s * s / (t * t), (t - sin_t) / (t * t * t)
+
+
+@element_kernel
+def _exp_coefficients(t):
+    """:func:`exp_coefficients_from` with the half angle's sine and cosine taken here (two calls, and
+    none below ``SMALL_ANGLE``)."""
+    if t < SMALL_ANGLE:
+        return exp_coefficients_from(t, 0.0, 1.0)
+    return exp_coefficients_from(t, math.sin(0.5 * t), math.cos(0.5 * t))
+
+
+@element_kernel
+def angle3(w0, w1, w2):
+    """``|w|``, the angle of the rotation vector ``w`` (as :func:`so3_exp_t` and :func:`se3_exp_t` take
+    it)."""
+    return math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
 
 
 # The loads and stores between arrays and tuples are compiled once and called, not inlined by numba:
@@ -168,8 +184,13 @@ def _rotation_from_coefficients_t(w0, w1, w2, c, a, b):
 @element_kernel
 def so3_exp_t(w0, w1, w2):
     """Rodrigues: ``exp(hat w) = cos t I + (sin t / t) hat(w) + ((1 - cos t) / t^2) w w^T``."""
-    t = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    c, a, b, _ = _exp_coefficients(t)
+    return so3_exp_with_t(w0, w1, w2, _exp_coefficients(angle3(w0, w1, w2)))
+
+
+@element_kernel
+def so3_exp_with_t(w0, w1, w2, coefficients):
+    """:func:`so3_exp_t` from the coefficients of its angle (:func:`exp_coefficients_from`)."""
+    c, a, b, _ = coefficients
     return _rotation_from_coefficients_t(w0, w1, w2, c, a, b)
 
 
@@ -273,9 +294,14 @@ def se3_exp_t(xi):
 
     ``B = (1 - cos t) / t^2``, ``C = (t - sin t) / t^3`` (Barfoot eq. 7.85), ``t = |Omega|``.
     """
+    return se3_exp_with_t(xi, _exp_coefficients(angle3(xi[0], xi[1], xi[2])))
+
+
+@element_kernel
+def se3_exp_with_t(xi, coefficients):
+    """:func:`se3_exp_t` from the coefficients of its angle (:func:`exp_coefficients_from`)."""
     w0, w1, w2, v0, v1, v2 = xi
-    t = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    c, a, b, cc = _exp_coefficients(t)
+    c, a, b, cc = coefficients
     r = _rotation_from_coefficients_t(w0, w1, w2, c, a, b)
     x = _v_apply_t(w0, w1, w2, v0, v1, v2, b, cc)
     return r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], x[0], x[1], x[2]
