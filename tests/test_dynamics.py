@@ -314,10 +314,11 @@ def test_rkmk4_step_where_matches_rkmk4_step_on_the_masked_vehicles_and_leaves_t
 @pytest.mark.parametrize("params", [GENERIC, PAPER], ids=["generic", "paper"])
 @pytest.mark.parametrize("substeps", [1, 3])
 def test_vehicles_in_lanes_give_the_numbers_of_one_at_a_time(params, substeps):
-    """RKMK4 takes blocks of LANES vehicles in a lane-major scratch (vectorized): bit for bit the numbers
-    of the same vehicles taken one at a time, at rest, near the small-angle switch and near pi per step,
-    with and without a current in the block, with a block that holds a non-finite input (it goes one at a
-    time and reports it), an overflow, and a tail shorter than a block."""
+    """RKMK4 takes blocks of LANES vehicles in a lane-major scratch (vectorized): a vehicle's numbers do not
+    depend on its block or its neighbours, bit for bit against the same vehicles one per call (one lane
+    used, the others padding), at rest, near the small-angle switch and near pi per step, with and without
+    a current in the block, with a non-finite input in a block (reported, its outputs left alone), an
+    overflow, and a tail shorter than a block."""
     from auv_env.dynamics.rigid_body import LANES, _advance_range
 
     n = 4 * LANES + 5
@@ -355,5 +356,6 @@ def test_vehicles_in_lanes_give_the_numbers_of_one_at_a_time(params, substeps):
     one_at_a_time = run([(a, a + 1) for a in range(n)])
     assert blocks[3] == one_at_a_time[3] == 2  # the non-finite input wins
     assert blocks[2][twist_bad] == 2 and blocks[2][12] == 1 and np.count_nonzero(blocks[2]) == 2
+    assert np.all(blocks[0][twist_bad] == 7.0) and np.all(blocks[1][twist_bad] == 7.0)  # left alone
     for got, want in zip(blocks[:3], one_at_a_time[:3], strict=True):
         assert got.tobytes() == want.tobytes()

@@ -163,32 +163,6 @@ def inverse_dynamics_into(xi, acceleration, inertia, damping, damping_quad, out)
 
 
 @element_kernel
-def _check_inputs(pose, twist, wrench, current, a):
-    for i in range(6):
-        if not (np.isfinite(twist[a, i]) and np.isfinite(wrench[a, i])):
-            return STATUS_BAD_INPUT
-    for i in range(3):
-        if not np.isfinite(current[a, i]):
-            return STATUS_BAD_INPUT
-        for j in range(4):
-            if not np.isfinite(pose[a, i, j]):
-                return STATUS_BAD_INPUT
-    return STATUS_OK
-
-
-@element_kernel
-def _is_finite_state(g, xi):
-    """Whether a 12-tuple pose and a twist tuple are finite."""
-    for i in range(6):
-        if not np.isfinite(xi[i]):
-            return False
-    for i in range(12):
-        if not np.isfinite(g[i]):
-            return False
-    return True
-
-
-@element_kernel
 def _copy44(src, dst):
     for i in range(4):
         for j in range(4):
@@ -258,84 +232,62 @@ def _stage_fraction(s, dt):
     return 0.5 * dt if s < 3 else dt
 
 
-@element_kernel
-def _rkmk4_t(g, xi0, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad, diagonal, dt):
-    """One RKMK4 step of a 12-tuple pose ``g`` and twist tuple ``xi0``: the new ``(g, xi)``.
-
-    The four stages share one body (each inlined copy of the dynamics costs compile time) and carry
-    the tableau's weighted sums as they go (:func:`_weighted_sums_t`). :func:`_advance_lanes` takes the
-    same steps for many vehicles at a time.
-    """
-    g_rotation = (g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8])
-    R = g_rotation
-    k = b = sum_k = sum_b = xi0  # typed before the loop; the first stage sets them
-    for s in range(4):
-        h = _stage_fraction(s, dt)
-        if s > 0 and has_current:  # the stage attitude g0 exp(u) matters only for the current
-            R = lk.rotation_compose_t(g_rotation, lk.so3_exp_t(h * k[0], h * k[1], h * k[2]))
-        k, b = _stage_t(
-            s, h, xi0, k, b, R, wrench, current, has_current, inertia, inertia_inv, damping, damping_quad,
-            diagonal,
-        )  # fmt: skip
-        sum_k, sum_b = _weighted_sums_t(s, k, b, sum_k, sum_b)
-    u, xi = _step_increments_t(xi0, sum_k, sum_b, dt)
-    return lk.se3_retract_t(lk.se3_compose_t(g, lk.se3_exp_t(u))), xi
-
-
 # ---- RKMK4 on lanes of vehicles --------------------------------------------------------------------
 # LLVM vectorizes a loop over vehicles only when each quantity of consecutive vehicles sits in
-# consecutive memory and the loop body makes no call. So a block of LANES vehicles is copied into a
-# lane-major scratch (field f of lane l at f * LANES + l, on the stack: jit.stack_array), each stage runs
-# as one loop over the lanes, and the half-angle sines and cosines, the only calls, are taken in loops of
-# their own. The arithmetic is that of _rkmk4_t, operation for operation, through the same element
-# kernels (no fast-math: an IEEE result does not depend on the vector width), so the numbers are the
-# same bit for bit (tested). For 3,072 vehicles on one core (AVX-512) a step took 180 us instead of 445,
-# 282 instead of 594 with a current. numba has no SIMD types, hence this layout by hand.
+# consecutive memory and the loop body makes no call. So vehicles go LANES at a time through a
+# lane-major scratch (field f of lane l at f * LANES + l, on the stack: jit.stack_array): each stage is
+# one loop over the lanes, and the half-angle sines and cosines, the only calls, are taken in loops of
+# their own. No fast-math, so an IEEE result does not depend on the vector width: the numbers are those
+# of one vehicle at a time in registers (0.9.0's RKMK4), bit for bit (tested, and byte-compared on batch
+# traces). For 3,072 vehicles on one core (AVX-512) a step took 180 us instead of 445, 282 instead of
+# 594 with a current. numba has no SIMD types, hence this layout by hand. Unused lanes (a batch that is
+# not a multiple of LANES, an input that is not finite) hold a vehicle at rest and are not stored.
 LANES = 16
-_POSE, _TWIST, _WRENCH, _CURRENT, _K, _B, _SUM_K, _SUM_B, _TRIG = 0, 12, 18, 24, 27, 33, 39, 45, 51
-_LANE_FIELDS = 54
-_LANE_SCRATCH = _LANE_FIELDS * LANES
+_POSE, _TWIST, _WRENCH, _CURRENT, _K, _B, _SUM_K, _SUM_B = 0, 12, 18, 24, 27, 33, 39, 45  # first fields
+_TRIG, _ATTITUDE = 51, 54  # an angle, its half angle's sine and cosine; a stage's attitude (9)
+_LANE_SCRATCH = 63 * LANES
+_AT_REST = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)  # identity pose, 12-tuple
 
 
-@element_kernel
+@noalloc_kernel
 def _lane3(S, f, lane):
     return S[f * LANES + lane], S[(f + 1) * LANES + lane], S[(f + 2) * LANES + lane]
 
 
-@element_kernel
+@noalloc_kernel
 def _lane6(S, f, lane):
     a = _lane3(S, f, lane)
     b = _lane3(S, f + 3, lane)
     return a[0], a[1], a[2], b[0], b[1], b[2]
 
 
-@element_kernel
+@noalloc_kernel
 def _lane_pose(S, lane):
     a = _lane6(S, _POSE, lane)
     b = _lane6(S, _POSE + 6, lane)
     return a[0], a[1], a[2], a[3], a[4], a[5], b[0], b[1], b[2], b[3], b[4], b[5]
 
 
-@element_kernel
+@noalloc_kernel
 def _set_lane3(S, f, lane, v):
     S[f * LANES + lane] = v[0]
     S[(f + 1) * LANES + lane] = v[1]
     S[(f + 2) * LANES + lane] = v[2]
 
 
-@element_kernel
+@noalloc_kernel
 def _set_lane6(S, f, lane, v):
     _set_lane3(S, f, lane, (v[0], v[1], v[2]))
     _set_lane3(S, f + 3, lane, (v[3], v[4], v[5]))
 
 
-@element_kernel
+@noalloc_kernel
 def _set_lane_pose(S, lane, g):
     _set_lane6(S, _POSE, lane, (g[0], g[1], g[2], g[3], g[4], g[5]))
     _set_lane6(S, _POSE + 6, lane, (g[6], g[7], g[8], g[9], g[10], g[11]))
 
 
-@element_kernel
+@noalloc_kernel
 def _lane_coefficients(S, f, h):
     """For every lane, the angle of ``h`` times the rotation part of field ``f`` (a twist) and its half
     angle's sine and cosine, into ``_TRIG``: one loop of arithmetic, then one of the calls."""
@@ -368,22 +320,45 @@ def _all_finite(values):
     return finite
 
 
-@element_kernel
-def _lane_stage(S, s, h, inertia, inertia_inv, damping, damping_quad, diagonal, attitude):
-    """RKMK4's stage ``s`` (:func:`_stage_t`) for every lane of ``S``, with the stage attitude (for the
-    current) from :func:`_lane_coefficients` when ``attitude``."""
+@noalloc_kernel
+def _lane_attitudes(S, s, h):
+    """For every lane, stage ``s``'s attitude into ``_ATTITUDE``: ``R0`` at stage 0, else ``R0 exp(h k_w)``
+    (its sines and cosines from :func:`_lane_coefficients`). Only the current reads it."""
+    if s > 0:
+        _lane_coefficients(S, _K, h)
     for lane in range(LANES):
         g = _lane_pose(S, lane)
         R = (g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8])
-        k = _lane6(S, _K, lane)
-        if attitude:
+        if s > 0:
+            k = _lane6(S, _K, lane)
             R = lk.rotation_compose_t(
                 R, lk.so3_exp_with_t(h * k[0], h * k[1], h * k[2], _lane_exp_coefficients(S, lane))
             )
+        _set_lane3(S, _ATTITUDE, lane, (R[0], R[1], R[2]))
+        _set_lane6(S, _ATTITUDE + 3, lane, (R[3], R[4], R[5], R[6], R[7], R[8]))
+
+
+@noalloc_kernel
+def _clear_attitudes(S):
+    """Identity attitudes in every lane: what the stages read, unused, in blocks without a current."""
+    for lane in range(LANES):
+        _set_lane3(S, _ATTITUDE, lane, (1.0, 0.0, 0.0))
+        _set_lane6(S, _ATTITUDE + 3, lane, (0.0, 1.0, 0.0, 0.0, 0.0, 1.0))
+
+
+@noalloc_kernel
+def _lane_stage(S, s, h, inertia, inertia_inv, damping, damping_quad, diagonal):
+    """RKMK4's stage ``s`` (:func:`_stage_t`) for every lane, the attitude (read only with a current)
+    from ``_ATTITUDE``."""
+    for lane in range(LANES):
+        a = _lane3(S, _ATTITUDE, lane)
+        b = _lane6(S, _ATTITUDE + 3, lane)
+        R = (a[0], a[1], a[2], b[0], b[1], b[2], b[3], b[4], b[5])
         c = _lane3(S, _CURRENT, lane)
         k, b = _stage_t(
-            s, h, _lane6(S, _TWIST, lane), k, _lane6(S, _B, lane), R, _lane6(S, _WRENCH, lane), c,
-            _has_current(c), inertia, inertia_inv, damping, damping_quad, diagonal,
+            s, h, _lane6(S, _TWIST, lane), _lane6(S, _K, lane), _lane6(S, _B, lane), R,
+            _lane6(S, _WRENCH, lane), c, _has_current(c), inertia, inertia_inv, damping, damping_quad,
+            diagonal,
         )  # fmt: skip
         sum_k, sum_b = _weighted_sums_t(s, k, b, _lane6(S, _SUM_K, lane), _lane6(S, _SUM_B, lane))
         _set_lane6(S, _K, lane, k)
@@ -392,82 +367,68 @@ def _lane_stage(S, s, h, inertia, inertia_inv, damping, damping_quad, diagonal, 
         _set_lane6(S, _SUM_B, lane, sum_b)
 
 
-@element_kernel
-def _load_lanes(S, a0, pose, twist, wrench, current):
-    """Vehicles ``a0 <= a < a0 + LANES`` into the lane-major scratch ``S``; returns whether their inputs
-    are all finite and whether any of them has a current."""
+@noalloc_kernel
+def _lane_step_end(S, dt):
+    """The step's end for every lane: the pose ``g0 exp(u)``, retracted, and the twist, back into ``S``."""
+    _lane_coefficients(S, _SUM_K, dt / 6.0)  # the angle of u, as _step_increments_t computes u
+    for lane in range(LANES):
+        u, xi = _step_increments_t(
+            _lane6(S, _TWIST, lane), _lane6(S, _SUM_K, lane), _lane6(S, _SUM_B, lane), dt
+        )
+        step = lk.se3_exp_with_t(u, _lane_exp_coefficients(S, lane))
+        _set_lane_pose(S, lane, lk.se3_retract_t(lk.se3_compose_t(_lane_pose(S, lane), step)))
+        _set_lane6(S, _TWIST, lane, xi)
+
+
+@noalloc_kernel
+def _load_lanes(S, a0, count, pose, twist, wrench, current, status_out):
+    """Vehicles ``a0 <= a < a0 + count`` (at most ``LANES``) into the lanes of ``S``, each one's input
+    status into ``status_out``; the lanes beyond ``count`` repeat the last vehicle (they are not stored).
+    A vehicle whose inputs are not all finite (``STATUS_BAD_INPUT``) gets a vehicle at rest instead.
+    Returns whether any lane has a current."""
     finite = True
     currents = False
     for lane in range(LANES):
-        a = a0 + lane
-        g = lk.load_pose(pose[a])
-        xi = load6(twist[a])
-        w = load6(wrench[a])
-        c = lk.load3(current[a])
+        a = a0 + min(lane, count - 1)
+        g, xi, w, c = lk.load_pose(pose[a]), load6(twist[a]), load6(wrench[a]), lk.load3(current[a])
         _set_lane_pose(S, lane, g)
         _set_lane6(S, _TWIST, lane, xi)
         _set_lane6(S, _WRENCH, lane, w)
         _set_lane3(S, _CURRENT, lane, c)
-        finite &= _all_finite(g) & _all_finite(xi) & _all_finite(w) & _all_finite(c)
+        # every input RKMK4 reads, with no early exit (a dozen branches per vehicle cost more)
+        ok = _all_finite(g) & _all_finite(xi) & _all_finite(w) & _all_finite(c)
+        status_out[a] = STATUS_OK if ok else STATUS_BAD_INPUT
+        finite &= ok
         currents |= _has_current(c)
-    return finite, currents
-
-
-@element_kernel
-def _advance_lanes(S, currents, a0, inertia, inertia_inv, damping, damping_quad, diagonal, dt, substeps,
-                   pose_out, twist_out, status_out):  # fmt: skip
-    """:func:`_rkmk4_t` ``substeps`` times for the ``LANES`` vehicles from ``a0`` that
-    :func:`_load_lanes` put in ``S`` with finite inputs (``currents``: whether any has a current);
-    returns their worst status."""
-    for _ in range(substeps):
-        for s in range(4):
-            h = _stage_fraction(s, dt)
-            if currents and s > 0:  # two loops: the one without a current computes no attitude
-                _lane_coefficients(S, _K, h)
-                _lane_stage(S, s, h, inertia, inertia_inv, damping, damping_quad, diagonal, True)
-            else:
-                _lane_stage(S, s, h, inertia, inertia_inv, damping, damping_quad, diagonal, False)
-        _lane_coefficients(S, _SUM_K, dt / 6.0)  # the angle of u, as _step_increments_t computes u
+    if not finite:  # rare: those lanes at rest
+        zero = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        currents = False
         for lane in range(LANES):
-            u, xi = _step_increments_t(
-                _lane6(S, _TWIST, lane), _lane6(S, _SUM_K, lane), _lane6(S, _SUM_B, lane), dt
-            )
-            step = lk.se3_exp_with_t(u, _lane_exp_coefficients(S, lane))
-            _set_lane_pose(S, lane, lk.se3_retract_t(lk.se3_compose_t(_lane_pose(S, lane), step)))
-            _set_lane6(S, _TWIST, lane, xi)
+            if status_out[a0 + min(lane, count - 1)] != STATUS_OK:
+                _set_lane_pose(S, lane, _AT_REST)
+                _set_lane6(S, _TWIST, lane, zero)
+                _set_lane6(S, _WRENCH, lane, zero)
+                _set_lane3(S, _CURRENT, lane, (0.0, 0.0, 0.0))
+            currents |= _has_current(_lane3(S, _CURRENT, lane))
+    return currents
+
+
+@noalloc_kernel
+def _store_lanes(S, a0, count, pose_out, twist_out, status_out):
+    """The lanes of vehicles ``a0 <= a < a0 + count`` whose inputs were finite into the outputs, their
+    status ``STATUS_OVERFLOW`` where the state did not stay finite; returns the worst status."""
     worst = STATUS_OK
-    for lane in range(LANES):
+    for lane in range(count):
         a = a0 + lane
-        g = _lane_pose(S, lane)
-        xi = _lane6(S, _TWIST, lane)
-        lk.store_pose(g, pose_out[a])
-        lk.store6(xi, twist_out[a])
-        status_out[a] = STATUS_OK if _all_finite(g) & _all_finite(xi) else STATUS_OVERFLOW
+        if status_out[a] == STATUS_OK:
+            g = _lane_pose(S, lane)
+            xi = _lane6(S, _TWIST, lane)
+            lk.store_pose(g, pose_out[a])
+            lk.store6(xi, twist_out[a])
+            if not (_all_finite(g) & _all_finite(xi)):
+                status_out[a] = STATUS_OVERFLOW
         worst = max(worst, status_out[a])
     return worst
-
-
-@element_kernel
-def _advance_one(a, pose, twist, wrench, current, inertia, inertia_inv, damping, damping_quad, diagonal,
-                 dt, substeps, pose_out, twist_out, status_out):  # fmt: skip
-    """:func:`_rkmk4_t` ``substeps`` times for vehicle ``a``, the state in registers; its status."""
-    code = _check_inputs(pose, twist, wrench, current, a)
-    status_out[a] = code
-    if code != STATUS_OK:
-        return code
-    c = lk.load3(current[a])
-    has_current = _has_current(c)
-    w = load6(wrench[a])
-    g = lk.load_pose(pose[a])
-    xi = load6(twist[a])
-    for _ in range(substeps):
-        g, xi = _rkmk4_t(g, xi, w, c, has_current, inertia, inertia_inv, damping, damping_quad, diagonal, dt)
-    lk.store_pose(g, pose_out[a])
-    lk.store6(xi, twist_out[a])
-    if not _is_finite_state(g, xi):
-        status_out[a] = STATUS_OVERFLOW
-        return STATUS_OVERFLOW
-    return STATUS_OK
 
 
 @noalloc_kernel
@@ -489,35 +450,27 @@ def _advance_range(
     lo,
     hi,
 ):
-    """RKMK4 for vehicles ``lo <= a < hi``, each vehicle's status in ``status_out``; returns the worst.
-
-    Vehicles go ``LANES`` at a time (:func:`_advance_lanes`); the rest, and any block with an input
-    that is not finite, one at a time (:func:`_advance_one`): the same numbers either way. No
-    reference counts (:mod:`auv_env.jit`)."""
+    """RKMK4 for vehicles ``lo <= a < hi``, ``LANES`` at a time (see above), each vehicle's status in
+    ``status_out`` (``pose_out`` and ``twist_out`` are not written where the input was not finite);
+    returns the worst. The outputs may be the inputs. No reference counts (:mod:`auv_env.jit`)."""
     rows_inertia = load66(inertia)
     rows_inertia_inv = load66(inertia_inv)
     rows_damping = load66(damping)
     quad = load6(damping_quad)
-    lanes = stack_array(_LANE_SCRATCH)
+    S = stack_array(_LANE_SCRATCH)
+    _clear_attitudes(S)
     worst = STATUS_OK
-    a = lo
-    while a < hi:
-        finite = currents = False
-        if a + LANES <= hi:
-            finite, currents = _load_lanes(lanes, a, pose, twist, wrench, current)
-        if finite:
-            code = _advance_lanes(
-                lanes, currents, a, rows_inertia, rows_inertia_inv, rows_damping, quad, diagonal, dt,
-                substeps, pose_out, twist_out, status_out,
-            )  # fmt: skip
-            a += LANES
-        else:  # the tail, or a block with an input that is not finite (which this reports)
-            code = _advance_one(
-                a, pose, twist, wrench, current, rows_inertia, rows_inertia_inv, rows_damping, quad, diagonal,
-                dt, substeps, pose_out, twist_out, status_out,
-            )  # fmt: skip
-            a += 1
-        worst = max(worst, code)
+    for a0 in range(lo, hi, LANES):
+        count = min(LANES, hi - a0)
+        currents = _load_lanes(S, a0, count, pose, twist, wrench, current, status_out)
+        for _ in range(substeps):
+            for s in range(4):
+                h = _stage_fraction(s, dt)
+                if currents:  # else the attitudes go unread
+                    _lane_attitudes(S, s, h)
+                _lane_stage(S, s, h, rows_inertia, rows_inertia_inv, rows_damping, quad, diagonal)
+            _lane_step_end(S, dt)
+        worst = max(worst, _store_lanes(S, a0, count, pose_out, twist_out, status_out))
     return worst
 
 
