@@ -20,7 +20,7 @@ from auv_env.world.registry import builtin_scenarios, load_scenario  # noqa: E40
 from auv_env.world.scenario import ControllerConfig, Scenario, ScenarioError  # noqa: E402
 from auv_env.world.state import FleetState  # noqa: E402
 
-__version__ = "0.9.0"
+__version__ = "0.10.0"
 
 
 def parallel_env(scenario="multi_obstacle", **kwargs):

@@ -12,7 +12,10 @@ the very same code. The formulas RKMK4 chains (exp, compose, the round-off retra
 ``dexp^-1``) are written on tuples of floats (``*_t``: a 3-vector, a twist ``(Omega, v)``, a rotation as
 its 9 entries row by row, a pose as those and then ``x``), which the compiler keeps in registers; their
 ``*_into`` forms load, call the tuple form and store. A chain of tuple forms never goes through memory
-(RKMK4 for 3,072 vehicles: 0.77 -> 0.57 ms), with the same numbers bit for bit.
+(RKMK4 for 3,072 vehicles: 0.77 -> 0.57 ms), with the same numbers bit for bit. The few that take a
+sine or cosine also have a form that is given them (:func:`exp_coefficients_from`, ``*_with_t``), so that
+RKMK4's loop over lanes of vehicles, which must make no call to vectorize, can take them from a loop of
+their own (:mod:`auv_env.dynamics.rigid_body`).
 
 Small-angle Taylor branches are per-element ``if`` statements inside compiled code, which is what
 ``np.where`` does element-wise in vectorised code; no branch is ever taken for a whole batch at once.
