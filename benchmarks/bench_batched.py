@@ -207,17 +207,16 @@ def profile(steps: int) -> None:
     stats = pstats.Stats(prof).stats
     print_thread_settings()
     print(f"step, 1,024 episodes x 3 AUVs: {plain:.2f} ms (unprofiled); under cProfile:")
-    for label, name in (("observation kernels", "_observe_"), ("RKMK4 kernels", "_advance_range")):
-        cum = sum(
-            v[3]
-            for k, v in stats.items()
-            if k[2].startswith(name) or (k[2] == "rkmk4_kernel_parallel" and name == "_advance_range")
-        )
-        print(f"  {label}: {cum / steps * 1e3:.2f} ms")
-    total = (
-        sum(v[3] for k, v in stats.items() if k[0].endswith("batched.py") and k[2] == "step") / steps * 1e3
-    )
-    print(f"  the whole step: {total:.2f} ms")
+
+    def cumulative(file_end: str, function: str) -> float:
+        per_run = sum(v[3] for k, v in stats.items() if k[0].endswith(file_end) and k[2] == function)
+        return per_run / steps * 1e3
+
+    whole = cumulative("batched.py", "step")
+    compiled = cumulative("step.py", "step_batch")  # one compiled call: cProfile cannot see inside it
+    print(f"  the step's compiled call (step_batch): {compiled:.2f} ms")
+    print(f"  Python around it: {whole - compiled:.2f} ms")
+    print(f"  the whole step: {whole:.2f} ms")
 
 
 def main(argv=None) -> None:
