@@ -238,10 +238,11 @@ def _stage_fraction(s, dt):
 # lane-major scratch (field f of lane l at f * LANES + l, on the stack: jit.stack_array): each stage is
 # one loop over the lanes, and the half-angle sines and cosines, the only calls, are taken in loops of
 # their own. No fast-math, so an IEEE result does not depend on the vector width: the numbers are those
-# of one vehicle at a time in registers (0.9.0's RKMK4), bit for bit (tested, and byte-compared on batch
-# traces). For 3,072 vehicles on one core (AVX-512) a step took 180 us instead of 445, 282 instead of
-# 594 with a current. numba has no SIMD types, hence this layout by hand. Unused lanes (a batch that is
-# not a multiple of LANES, an input that is not finite) hold a vehicle at rest and are not stored.
+# of one vehicle at a time in registers (0.9.0's RKMK4), bit for bit (byte-compared on batch traces; a
+# test checks a batch against one vehicle per call). For 3,072 vehicles on one core (AVX-512) a step
+# takes 219 us instead of 445, 316 instead of 594 with a current. numba has no SIMD types, hence this
+# layout by hand. Lanes beyond a batch's end repeat its last vehicle, and a lane whose input is not
+# finite holds a vehicle at rest; neither is stored.
 LANES = 16
 _POSE, _TWIST, _WRENCH, _CURRENT, _K, _B, _SUM_K, _SUM_B = 0, 12, 18, 24, 27, 33, 39, 45  # first fields
 _TRIG, _ATTITUDE = 51, 54  # an angle, its half angle's sine and cosine; a stage's attitude (9)
