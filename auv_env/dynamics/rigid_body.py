@@ -136,12 +136,18 @@ def body_acceleration_t(
 
 
 @element_kernel
+def _has_current(c):
+    """Whether a current 3-tuple is non-zero (:func:`body_acceleration_t` reads it only then)."""
+    return c[0] != 0.0 or c[1] != 0.0 or c[2] != 0.0
+
+
+@element_kernel
 def body_acceleration_into(R, xi, wrench, current, inertia, inertia_inv, damping, damping_quad, out):
     """:func:`body_acceleration_t` of arrays: ``R (3, 3)``, ``xi``, ``wrench (6,)``, ``current (3,)``
     (used only when non-zero), ``inertia``, ``inertia_inv``, ``damping (6, 6)``, ``damping_quad (6,)``."""
-    has_current = current[0] != 0.0 or current[1] != 0.0 or current[2] != 0.0
+    c = lk.load3(current)
     acc = body_acceleration_t(
-        lk.load_rotation(R), load6(xi), load6(wrench), lk.load3(current), has_current, inertia, inertia_inv,
+        lk.load_rotation(R), load6(xi), load6(wrench), c, _has_current(c), inertia, inertia_inv,
         damping, damping_quad,
     )  # fmt: skip
     lk.store6(acc, out)
@@ -308,11 +314,6 @@ def _lane_exp_coefficients(S, lane):
 
 
 @element_kernel
-def _has_current(c):
-    return c[0] != 0.0 or c[1] != 0.0 or c[2] != 0.0
-
-
-@element_kernel
 def _all_finite(values):
     """Whether every entry of a tuple is finite, with no early exit (so a loop around it vectorizes)."""
     finite = True
@@ -352,9 +353,9 @@ def _lane_stage(S, s, h, inertia, inertia_inv, damping, damping_quad, diagonal):
     """RKMK4's stage ``s`` (:func:`_stage_t`) for every lane, the attitude (read only with a current)
     from ``_ATTITUDE``."""
     for lane in range(LANES):
-        a = _lane3(S, _ATTITUDE, lane)
-        b = _lane6(S, _ATTITUDE + 3, lane)
-        R = (a[0], a[1], a[2], b[0], b[1], b[2], b[3], b[4], b[5])
+        row0 = _lane3(S, _ATTITUDE, lane)
+        rows12 = _lane6(S, _ATTITUDE + 3, lane)
+        R = row0 + rows12  # 9-tuple, row-major
         c = _lane3(S, _CURRENT, lane)
         k, b = _stage_t(
             s, h, _lane6(S, _TWIST, lane), _lane6(S, _K, lane), _lane6(S, _B, lane), R,
