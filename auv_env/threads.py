@@ -9,7 +9,15 @@ cores, idle and with one busy process; the policy follows its figures (README, "
   small batches, torch and numba alternating, and one thread was the fastest setting idle and under
   load alike (all cores ran at 0.12x of it under load).
 * **The library** (``BatchedFleet``, the envs) keeps numba's thread count (all cores) and OpenMP's own
-  wait policy: fastest on an idle machine. Under load one thread is fastest: set ``AUV_ENV_THREADS=1``.
+  wait policy, and its :class:`Governor` picks the parallel or the serial kernels per step by timing
+  both: fastest idle and under load.
+* **Inside a client's training loop** (torch in the process: SB3, TorchRL, BenchMARL, RLlib, AgileRL),
+  an env or batch applies the training policy to the process once, at construction or reset
+  (:func:`share_with_torch`): torch and numba one thread each, unless a thread count was chosen
+  (``AUV_ENV_THREADS``, ``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``, or a ``torch.set_num_threads`` to
+  other than torch's default). torch's intra-op pool spins on the cores a competing process needs,
+  and a numba parallel kernel resets torch's count to numba's, so torch alone at one thread is not
+  enough for the batch.
   ``OMP_WAIT_POLICY=PASSIVE`` (sleeping workers) would soften the loss under load, but it slows every
   OpenMP user in the process when idle (torch-based VMAS ran at half speed), so the package does not
   set it.
@@ -18,6 +26,8 @@ cores, idle and with one busy process; the policy follows its figures (README, "
 
 from __future__ import annotations
 
+import glob
+import logging
 import os
 import sys
 import threading
@@ -33,6 +43,7 @@ __all__ = [
     "for_training",
     "print_thread_settings",
     "settings",
+    "share_with_torch",
     "thread_count",
 ]
 
@@ -40,6 +51,10 @@ __all__ = [
 ENV_VAR = "AUV_ENV_THREADS"
 #: Threads per training or evaluation process when ``AUV_ENV_THREADS`` is unset.
 TRAINING_THREADS = 1
+#: Environment variables by which a user, or Ray in its workers, has chosen torch's thread count.
+CHOSEN_BY = (ENV_VAR, "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+_log = logging.getLogger(__name__)
 
 
 def thread_count() -> int | None:
@@ -91,6 +106,75 @@ def for_training():
         numba.set_num_threads(before[0])
         if torch is not None:
             torch.set_num_threads(before[1])
+
+
+# ---- inside a client's process ------------------------------------------------------------------
+# Measured (python benchmarks/bench_clients.py, README "Threads"): SB3 + SuperSuit, TorchRL and
+# BenchMARL ran 3-9x slower at torch's default count than at one thread beside one busy process, and
+# level when idle. RL networks are too small for an intra-op pool to pay on a few cores, and its idle
+# workers spin on the core the other process needs.
+_torch_decided = False
+
+
+def share_with_torch() -> str | None:
+    """Settle the thread counts of this process once torch shares it; every env and batch calls this at
+    construction and at reset (a dictionary lookup once settled).
+
+    numba's parallel kernels set OpenMP's count, and so torch's, to numba's: numba follows torch's count
+    so that it stays. ``AUV_ENV_THREADS=N`` gives both ``N`` (also when torch was imported first); a
+    count chosen otherwise (``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``, as Ray sets in its workers, or a
+    ``torch.set_num_threads`` to other than torch's default) is kept; torch at its default count gets
+    :data:`TRAINING_THREADS`, with one INFO line on the ``auv_env.threads`` logger. Returns what was
+    decided, or ``None`` while there is nothing to decide (no torch yet): asked again next time."""
+    global _torch_decided
+    if _torch_decided:
+        return None
+    torch = sys.modules.get("torch")
+    get, set_ = getattr(torch, "get_num_threads", None), getattr(torch, "set_num_threads", None)
+    if get is None or set_ is None:  # absent, or still being imported
+        return None
+    import numba
+
+    n = get()
+    if n <= 1 and numba.get_num_threads() <= 1:  # nothing to settle yet (for_training, say): ask later
+        return None
+    _torch_decided = True
+    chosen = [v for v in CHOSEN_BY if os.environ.get(v, "").strip()]
+    if thread_count() is not None:
+        n = thread_count()
+        decided = f"{ENV_VAR}={n}: torch and numba {n}"
+    elif chosen or n <= 1 or n not in _default_counts():
+        decided = f"kept torch's {n} ({', '.join(chosen) or 'set in this process'}); numba follows"
+    else:
+        _log.info(
+            "auv_env: torch shares this process: torch and numba now run %d thread each (torch had %d); "
+            "set AUV_ENV_THREADS=N to choose (README, 'Threads')",
+            TRAINING_THREADS,
+            n,
+        )
+        n = TRAINING_THREADS
+        decided = f"torch at its default count: torch and numba {n}"
+    # numba first: its set_num_threads starts its thread pool, which sets OpenMP's (so torch's) count
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    set_(n)
+    return decided
+
+
+def _default_counts() -> set[int]:
+    """The counts torch may pick by default: the usable CPUs, or the physical cores."""
+    counts = {os.cpu_count() or 1}
+    if hasattr(os, "sched_getaffinity"):
+        counts.add(len(os.sched_getaffinity(0)))
+    cores = set()
+    for topology in glob.glob("/sys/devices/system/cpu/cpu[0-9]*/topology"):
+        try:
+            with open(f"{topology}/physical_package_id") as a, open(f"{topology}/core_id") as b:
+                cores.add((a.read().strip(), b.read().strip()))
+        except OSError:
+            break
+    if cores:
+        counts.add(len(cores))
+    return counts
 
 
 def _layer(numba) -> str:

@@ -103,3 +103,74 @@ def test_the_option_works_when_numba_was_imported_first():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "1"
+
+
+CLIENT = """
+import json, logging, sys
+logging.basicConfig(level=logging.INFO, stream=sys.stdout, format="LOG %(message)s")
+{before}
+import numba, numpy as np
+from auv_env.env.batched import BatchedFleet
+import auv_env
+env = auv_env.parallel_env("formation")
+{after}
+env.reset(seed=0)
+fleet = BatchedFleet("multi_obstacle", 64)  # enough episodes for the parallel kernels
+fleet.reset(seeds=0)
+for _ in range(40):
+    fleet.step(np.zeros((64, 3, 6)))
+print(json.dumps({{"torch": torch.get_num_threads(), "numba": numba.get_num_threads()}}))
+"""
+
+
+def client(before="import torch", after="", **env) -> tuple[dict, str]:
+    """Run an env and a batch beside torch in a fresh process: the thread counts at the end, and the log."""
+    pytest.importorskip("torch")
+    unset = ("AUV_ENV_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+    base = {k: v for k, v in os.environ.items() if k not in unset}
+    code = CLIENT.format(before=before, after=after)
+    out = subprocess.run([sys.executable, "-c", code], env={**base, **env}, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = out.stdout.strip().splitlines()
+    return json.loads(lines[-1]), "\n".join(line for line in lines if line.startswith("LOG"))
+
+
+def test_an_env_beside_torch_runs_one_thread_for_torch_and_numba():
+    counts, log = client()
+    assert counts == {"torch": 1, "numba": 1}  # and the batch's parallel kernels did not raise torch's
+    assert "torch shares this process" in log and "AUV_ENV_THREADS" in log
+
+
+def test_torch_imported_after_the_env_is_settled_at_the_next_reset():
+    counts, log = client(before="", after="import torch")
+    assert counts == {"torch": 1, "numba": 1}
+    assert log.count("torch shares this process") == 1  # once per process
+
+
+def test_a_chosen_torch_count_is_kept_and_numba_follows_it():
+    import numba
+
+    cores = numba.config.NUMBA_NUM_THREADS
+    if cores < 2:
+        pytest.skip("needs two cores to tell the counts apart")
+    # chosen in the environment (as Ray does in its workers): kept
+    counts, log = client(OMP_NUM_THREADS=str(cores))
+    assert counts == {"torch": cores, "numba": cores} and log == ""
+    # chosen in the process: one thread, which numba's parallel kernels no longer reset to numba's
+    counts, log = client(before="import torch; torch.set_num_threads(1)")
+    assert counts == {"torch": 1, "numba": 1} and log == ""
+
+
+def test_the_option_sets_torch_also_when_torch_came_first():
+    import numba
+
+    n = min(2, numba.config.NUMBA_NUM_THREADS)
+    counts, log = client(AUV_ENV_THREADS=str(n))
+    assert counts == {"torch": n, "numba": n} and log == ""
+
+
+def test_without_torch_nothing_is_decided(monkeypatch):
+    monkeypatch.setattr(threads, "_torch_decided", False)
+    monkeypatch.delitem(sys.modules, "torch", raising=False)
+    assert threads.share_with_torch() is None
+    assert threads._torch_decided is False  # asked again at the next reset

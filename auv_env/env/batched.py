@@ -37,7 +37,7 @@ from auv_env.env.step import (
     step_batch,
 )
 from auv_env.sim import initial_state
-from auv_env.threads import Governor
+from auv_env.threads import Governor, share_with_torch
 from auv_env.world.random_field import FieldSampler, initial_state_of
 from auv_env.world.scenario import ScenarioError
 from auv_env.world.state import FleetState
@@ -229,6 +229,7 @@ class BatchedFleet:
         self._unrestarted_episodes = np.zeros(0, dtype=np.int64)
         self._unrestarted_cause: ScenarioError | None = None
         self._governor = Governor()
+        share_with_torch()  # in a client's training loop: one thread each for torch and numba
         v, dist = base.vehicle, base.disturbance
         # a step's draws, per episode: the current's, then the sensing noise's (drawn inside the step)
         n_current = dist.CURRENT_DRAWS if dist.current_sigma else 0
@@ -275,6 +276,7 @@ class BatchedFleet:
 
         Returns the observations of all episodes, ``(E, N, size)`` (the others' last ones).
         """
+        share_with_torch()  # torch may have been imported since construction
         idx = self._check_episodes(episodes)
         if seeds is not None:
             if is_integer(seeds):

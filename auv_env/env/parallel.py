@@ -99,6 +99,7 @@ from auv_env.env.core import (
 )
 from auv_env.env.settings import EnvSettings
 from auv_env.sim import advance, initial_state, perceive
+from auv_env.threads import share_with_torch
 from auv_env.world.scenario import Scenario
 from auv_env.world.state import FleetState, state_size
 
@@ -197,6 +198,7 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._view = None
         self._no_display = False
         self._perceived: FleetState | None = None
+        share_with_torch()  # in a client's training loop: one thread each for torch and numba
 
     # ---- configuration ---------------------------------------------------------------------------
     def _draw_field(self, rng) -> Scenario:
@@ -219,6 +221,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     # ---- episode -------------------------------------------------------------------------------
     def reset(self, seed=None, options=None):
+        share_with_torch()  # torch may have been imported since construction
         if seed is not None:
             if not is_integer(seed):
                 raise TypeError(
