@@ -11,16 +11,44 @@ Public surface (design section 11)::
 ``auv_env.envs.auv_formation_v1`` is the PettingZoo-style module (``env``, ``parallel_env``, ``raw_env``).
 """
 
+import sys
+
 from auv_env import threads as _threads
 
 _threads.configure()  # before anything imports numba: see auv_env.threads
 
-from auv_env.sim import Rollout, simulate  # noqa: E402
-from auv_env.world.registry import builtin_scenarios, load_scenario  # noqa: E402
-from auv_env.world.scenario import ControllerConfig, Scenario, ScenarioError  # noqa: E402
-from auv_env.world.state import FleetState  # noqa: E402
-
 __version__ = "0.10.0"
+
+# The public names are imported when first used (PEP 562), so that `import auv_env` and `auv-env --help`
+# do not pay for numba and scipy (python benchmarks/bench_startup.py).
+_LAZY = {
+    "Rollout": "auv_env.sim",
+    "simulate": "auv_env.sim",
+    "builtin_scenarios": "auv_env.world.registry",
+    "load_scenario": "auv_env.world.registry",
+    "ControllerConfig": "auv_env.world.scenario",
+    "Scenario": "auv_env.world.scenario",
+    "ScenarioError": "auv_env.world.scenario",
+    "FleetState": "auv_env.world.state",
+}
+
+
+def __getattr__(name: str):
+    import importlib
+    import importlib.util
+
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+    elif not name.startswith("_") and importlib.util.find_spec(f"auv_env.{name}") is not None:
+        value = importlib.import_module(f"auv_env.{name}")  # auv_env.sim and the like, as before
+    else:
+        raise AttributeError(f"module 'auv_env' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})
 
 
 def parallel_env(scenario="multi_obstacle", **kwargs):
@@ -33,13 +61,43 @@ def parallel_env(scenario="multi_obstacle", **kwargs):
 def _register_gymnasium() -> None:
     import gymnasium
 
-    # only v1 is registered: gymnasium.make("auv_env/AUVFormation-v1") then raises gymnasium's
-    # DeprecatedEnv naming v1 (v0's reward paid for ending episodes)
+    # v0 is not registered: gymnasium.make("auv_env/AUVFormation-v0") raises gymnasium's DeprecatedEnv,
+    # which names v1 (v0's reward paid for ending episodes)
     if "auv_env/AUVFormation-v1" not in gymnasium.registry:
         gymnasium.register(id="auv_env/AUVFormation-v1", entry_point="auv_env.env.gym_env:AUVFormationEnv")
 
 
-_register_gymnasium()
+class _AfterImport:
+    """A meta-path finder that runs ``then()`` once the module ``name`` has been imported: the Gymnasium
+    id is registered whether gymnasium is imported before or after auv_env, and `import auv_env` does
+    not pay 0.2 s for gymnasium and numpy when nothing uses them (the CLI's --help)."""
+
+    def __init__(self, name: str, then) -> None:
+        self.name, self.then = name, then
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname != self.name:
+            return None
+        import importlib.util
+
+        sys.meta_path.remove(self)  # once, and not for the lookup below
+        spec = importlib.util.find_spec(fullname)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        execute = spec.loader.exec_module
+
+        def exec_then(module) -> None:
+            execute(module)
+            self.then()
+
+        spec.loader.exec_module = exec_then  # this spec's loader only (a new one per lookup)
+        return spec
+
+
+if "gymnasium" in sys.modules:
+    _register_gymnasium()
+else:
+    sys.meta_path.insert(0, _AfterImport("gymnasium", _register_gymnasium))
 
 __all__ = [
     "ControllerConfig",

@@ -151,3 +151,23 @@ def test_study_refuses_bad_arguments_with_one_line(tmp_path, capsys, args, messa
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert sorted(tmp_path.iterdir()) == before  # nothing written
+
+
+def test_the_command_line_starts_without_the_heavy_modules():
+    # what keeps `auv-env --help` fast (timed by benchmarks/bench_startup.py, not here)
+    code = (
+        "import sys; from auv_env.cli import build_parser; build_parser(); "
+        "print(sorted(m for m in ('numba', 'scipy', 'gymnasium', 'numpy', 'torch') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("first", ["auv_env", "gymnasium"])
+def test_the_gymnasium_id_is_registered_whichever_is_imported_first(first):
+    second = "gymnasium" if first == "auv_env" else "auv_env"
+    code = (
+        f"import {first}, {second}; import gymnasium; print('auv_env/AUVFormation-v1' in gymnasium.registry)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"
