@@ -13,6 +13,11 @@ def _cmd_scenarios(args) -> int:
     from auv_env.world.registry import GENERATED, builtin_scenarios
 
     scenarios = builtin_scenarios()
+    if args.toml is not None:
+        from auv_env.world.scenario import builtin_toml
+
+        print(builtin_toml(args.toml), end="")
+        return 0
     width = max(map(len, scenarios))
     for name, description in scenarios.items():
         kind = " (generated: a new draw per seed)" if name in GENERATED else ""
@@ -20,13 +25,68 @@ def _cmd_scenarios(args) -> int:
     return 0
 
 
+def _cmd_precompile(args) -> int:
+    from auv_env.precompile import precompile
+
+    for part, seconds in precompile(args.only):
+        print(f"  {part}: {seconds:.1f} s", flush=True)
+    print("kernels cached: later runs start at once")
+    return 0
+
+
+#: The names of a simulate output set (figures: any .png), checked by the overwrite guard.
+_SIMULATE_OUTPUTS = ("rollout.npz", "metrics.json", ".png")
+
+
+def _default_out(scenario: str, seed: int) -> Path:
+    """``runs/SCENARIO``, and ``runs/SCENARIO-seedN`` for another seed than 0, so that runs of two seeds
+    do not share a directory."""
+    name = Path(scenario).stem if scenario.endswith(".toml") else scenario
+    return Path("runs") / (name if seed == 0 else f"{name}-seed{seed}")
+
+
+def _writable(out: Path) -> None:
+    """Create ``out`` (and its parents) and check that files can be made in it, before the run."""
+    import os
+
+    out.mkdir(parents=True, exist_ok=True)
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise PermissionError(13, "no permission to write there", str(out))
+
+
 def _cmd_simulate(args) -> int:
     from auv_env.io import write_json
-    from auv_env.metrics import rollout_metrics
     from auv_env.precompile import start_helper
-    from auv_env.sim import simulate
+    from auv_env.provenance import check_output_dir, previous_outputs, provenance
+    from auv_env.sim import canonical_policy, simulate
+    from auv_env.world.registry import load_scenario
 
-    out = Path(args.out if args.out is not None else Path("runs") / Path(args.scenario).stem)
+    if args.seed < 0:
+        raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
+    # everything that can be refused is refused before the run: the video path, the directory
+    video_only = args.video is not None and args.out is None  # the video alone, nothing else rewritten
+    if args.video is not None:
+        from auv_env.env.render import check_video_path
+
+        check_video_path(args.video)
+    scenario = load_scenario(args.scenario, args.set, seed=args.seed)  # the draw simulate makes
+    record = provenance(
+        args.argv,
+        scenario_source=args.scenario,
+        scenario=scenario.name,
+        seed=args.seed,
+        overrides=list(args.set),
+        policy=canonical_policy(args.policy),
+        duration=args.duration,
+    )
+    out = Path(args.out) if args.out is not None else _default_out(args.scenario, args.seed)
+    if not video_only:
+        check_output_dir(out, record, _SIMULATE_OUTPUTS, overwrite=args.overwrite)
+        _writable(out)
+        if args.overwrite:  # the files of the set being replaced, removed once the new set is whole
+            stale = [p.name for p in out.iterdir() if p.name in _SIMULATE_OUTPUTS or p.suffix == ".png"]
+        else:
+            stale = previous_outputs(out)
     helper = start_helper(args.scenario, args.set, args.seed)  # a first run: compile on a second core
     try:
         rollout = simulate(
@@ -37,27 +97,44 @@ def _cmd_simulate(args) -> int:
             overrides=args.set,
             seed=args.seed,
         )
-        rollout.save(out)
-        metrics = rollout_metrics(rollout)
+        metrics = None if video_only else _metrics(rollout)
     finally:
         if helper is not None:
             helper.stop()
-    write_json(out / "metrics.json", metrics)
-    written = [out / "rollout.npz", out / "metrics.json"]
-    if not args.no_figures:
-        from auv_env.plots import write_figures
+    written = []
+    if not video_only:
+        written.append(rollout.save(out, provenance=record))
+        if not args.no_figures:
+            from auv_env.plots import write_figures
 
-        written += write_figures(rollout, out)
+            written += write_figures(rollout, out)
     if args.video is not None:
         from auv_env.env.render import write_video
-        from auv_env.world.registry import load_scenario
 
-        scenario = load_scenario(args.scenario, args.set, seed=args.seed)
-        written.append(write_video(rollout, scenario, args.video, fps=args.fps, progress=not args.quiet))
+        video = write_video(rollout, scenario, args.video, fps=args.fps, progress=not args.quiet)
+    if not video_only:
+        # metrics.json last: a set whose metrics.json lists a file holds that file from this run
+        names = [p.name for p in written if p.parent.resolve() == out.resolve()]
+        written.append(
+            write_json(out / "metrics.json", {**metrics, "provenance": {**record, "outputs": names}})
+        )
+        for name in sorted(set(stale) - {*names, "metrics.json"}):
+            (out / name).unlink(missing_ok=True)  # the replaced set's files this run did not write
+    if args.video is not None:
+        written.append(video)
     if not args.quiet:
-        print(_summary(metrics))
+        if metrics is not None:
+            print(_summary(metrics))
+        else:
+            print("  (no --out: only the video is written)")
         print("  wrote " + ", ".join(str(p) for p in written))
     return 0
+
+
+def _metrics(rollout) -> dict:
+    from auv_env.metrics import rollout_metrics
+
+    return rollout_metrics(rollout)
 
 
 def _summary(metrics: dict) -> str:
@@ -133,12 +210,21 @@ def _cmd_train(args) -> int:
 
 def _cmd_evaluate(args) -> int:
     from training.evaluate import evaluate, write_table
+    from training.protocol import TEST_SEEDS
 
-    if args.seeds < 1 or args.first_seed < 0:
-        raise ValueError(
-            f"--seeds must be >= 1 and --first-seed >= 0, got {args.seeds} and {args.first_seed}"
-        )
-    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    if args.first_seed is None:
+        if not 1 <= args.seeds <= len(TEST_SEEDS):
+            raise ValueError(
+                f"--seeds must be in [1, {len(TEST_SEEDS)}] (the study's test seeds), got {args.seeds}; "
+                "give --first-seed for a range of your own"
+            )
+        seeds = list(TEST_SEEDS[: args.seeds])
+    else:
+        if args.seeds < 1 or args.first_seed < 0:
+            raise ValueError(
+                f"--seeds must be >= 1 and --first-seed >= 0, got {args.seeds} and {args.first_seed}"
+            )
+        seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     if args.workers < 0:
         raise ValueError(f"--workers must be >= 0 (0 with no --address: serial), got {args.workers}")
     rows = evaluate(
@@ -234,7 +320,8 @@ def _cmd_rllib(args) -> int:
     require_rllib()
     print(
         f"RLlib PPO {config['name']!r} ({config['policies']} policies) on {config['scenario']} for "
-        f"{config['iterations']} iterations -> {config['out']}/{config['name']}"
+        f"{config['iterations']} iteration{'s' if config['iterations'] != 1 else ''} -> "
+        f"{config['out']}/{config['name']}"
     )
     path = train_rllib(config, progress=not args.quiet, address=args.address)
     print(f"wrote {path} (progress.csv and TensorBoard logs beside it)")
@@ -281,7 +368,29 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "scenarios", parents=[common], formatter_class=_Help, help="list the built-in scenarios"
     )
+    p.add_argument(
+        "--toml",
+        default=None,
+        metavar="NAME",
+        help="print the TOML file of built-in scenario NAME, to start a scenario of your own from "
+        "(auv-env scenarios --toml multi_obstacle > my_scenario.toml)",
+    )
     p.set_defaults(func=_cmd_scenarios)
+    p = sub.add_parser(
+        "precompile",
+        parents=[common],
+        formatter_class=_Help,
+        help="compile and cache the kernels now (a first run otherwise does it: 15-60 s on 2 cores)",
+    )
+    p.add_argument(
+        "--only",
+        nargs="+",
+        choices=["simulate", "env", "batch"],
+        default=["simulate", "env", "batch"],
+        help="which kernels: simulate (the reference policy, the integrator, the metrics), env (the "
+        "ParallelEnv and the Gymnasium env), batch (BatchedFleet)",
+    )
+    p.set_defaults(func=_cmd_precompile)
     p = sub.add_parser(
         "simulate",
         parents=[common],
@@ -296,9 +405,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="a scenario name (see `auv-env scenarios`) or a path to a .toml file")
     p.add_argument(
         "--policy",
-        default="consensus_gyro",
-        help="a registered policy (consensus_gyro: the paper's controller; zero: free drift) or an entry "
-        "point module:factory (factory(scenario) returns the policy)",
+        default="reference",
+        help="reference (the paper's controller; old name consensus_gyro), zero (free drift), a policy "
+        "registered with auv_env.sim.register_policy, or an entry point module:factory "
+        "(factory(scenario) returns the policy)",
     )
     p.add_argument(
         "--seed",
@@ -307,14 +417,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="seeds a generated scenario's draw, then the disturbances, as env.reset(seed=...)",
     )
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
-    p.add_argument("--out", default=None, help="output directory (default: runs/SCENARIO)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output directory (default: runs/SCENARIO, runs/SCENARIO-seedN for --seed N > 0; with "
+        "--video and no --out, only the video is written)",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the set in --out even if another run made it (a re-run of the same command "
+        "replaces its own without this)",
+    )
     _add_overrides(p, "override a scenario key, e.g. --set controller.k1=0.5 (repeatable)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument(
         "--video",
         default=None,
         metavar="PATH",
-        help='also write the run as a video: PATH.mp4 (needs pip install "auv-env[video]") or PATH.gif',
+        help="also write the run as a video: PATH.gif (needs only Pillow, which matplotlib brings) or "
+        'PATH.mp4 (needs pip install "auv-env[video]")',
     )
     p.add_argument("--fps", type=int, default=20, help="video frames per second (one frame per control step)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -359,7 +481,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--policies",
         nargs="+",
         default=["reference", "zero"],
-        help="reference, zero, residual:PATH, ppo:PATH",
+        help="reference (the paper's controller; old name consensus_gyro), filtered (the reference on a "
+        "Kalman filter's estimates), zero (free drift), residual:PATH (a residual model), ppo:PATH (a "
+        "plain PPO model)",
     )
     p.add_argument(
         "--scenarios",
@@ -367,8 +491,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=["multi_obstacle", "multi_obstacle_disturbed"],
         help="scenarios to run",
     )
-    p.add_argument("--seeds", type=int, default=20, help="number of held-out seeds")
-    p.add_argument("--first-seed", type=int, default=1000, help="first held-out seed (training uses 0..)")
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=20,
+        help="number of held-out seeds (at most 20 of the study's test seeds)",
+    )
+    p.add_argument(
+        "--first-seed",
+        type=int,
+        default=None,
+        help="run the seeds FIRST .. FIRST+N-1 instead (default: the study's test seeds, 7100-7119, held "
+        "out from training and from the validation seeds 5000-5015)",
+    )
     p.add_argument("--out", default="runs/evaluate", help="output directory")
     p.add_argument(
         "--workers",
@@ -408,7 +543,9 @@ def build_parser() -> argparse.ArgumentParser:
         "run", parents=[common], formatter_class=_Help, help="run the study (the default)"
     )
     for q in (p, run):
-        q.add_argument("--out", default="docs/study", help="output directory")
+        q.add_argument(
+            "--out", default="runs/study", help="output directory (the committed study is docs/study)"
+        )
         q.add_argument("--test-seeds", type=int, default=20, help="use the first N of the 20 test seeds")
         q.add_argument(
             "--contenders",
@@ -439,7 +576,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("sweeps", nargs="+", help="the ablation sweeps' out directories")
     q.add_argument("--full", required=True, help="the full configuration's study sweep (runs/study/NAME)")
     q.add_argument("--seeds", type=int, default=3, help="its first N training seeds, as in the ablation")
-    q.add_argument("--out", default="docs/study/ablation.md", help="the markdown table")
+    q.add_argument("--out", default="runs/study/ablation.md", help="the markdown table")
     q.set_defaults(func=_cmd_study, action="ablation")
     q = actions.add_parser(
         "select-filter",
@@ -448,7 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="choose the Kalman filter's process noise on validation seeds",
     )
     q.add_argument("--seeds", type=int, default=8, help="the first N validation seeds")
-    q.add_argument("--out", default="docs/study", help="where filter_selection.md goes")
+    q.add_argument("--out", default="runs/study", help="where filter_selection.md goes")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_study, action="select-filter")
     p = sub.add_parser(
@@ -484,7 +621,9 @@ def _describe(err: BaseException) -> tuple[str, int]:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv  # recorded in the outputs' provenance
     try:
         return args.func(args)
     except KeyboardInterrupt:

@@ -27,7 +27,7 @@ import sys
 
 import numpy as np
 
-__all__ = ["ENV_VAR", "Helper", "start_helper", "warm"]
+__all__ = ["ENV_VAR", "Helper", "precompile", "start_helper", "warm"]
 
 #: Set to ``0`` to compile serially in the job's own process.
 ENV_VAR = "AUV_ENV_COMPILE_HELPER"
@@ -96,6 +96,43 @@ def warm(scenario: str, overrides=(), seed: int = 0) -> None:
             substeps=scn.substeps, limit=scn.vehicle.saturation,
         )  # fmt: skip
     rollout_metrics(simulate(scn, "zero", duration=2 * scn.control_dt, seed=seed))
+
+
+def precompile(parts=("simulate", "env", "batch")):
+    """Compile and cache the kernels of ``parts`` (``auv-env precompile``): ``simulate`` (the reference
+    policy on a scenario with obstacles, the integrator, the metrics), ``env`` (a ParallelEnv and the
+    Gymnasium env, reset and stepped), ``batch`` (``BatchedFleet``, serial and parallel kernels, fixed
+    and random fields, with and without disturbances). Yields ``(part, seconds)`` as each finishes; a
+    cached kernel loads in a fraction of a second."""
+    import time
+
+    for part in parts:
+        start = time.perf_counter()
+        if part == "simulate":
+            from auv_env.metrics import rollout_metrics
+            from auv_env.sim import simulate
+
+            for scenario in ("multi_obstacle", "multi_obstacle_disturbed"):
+                rollout_metrics(simulate(scenario, "reference", duration=1.0))
+        elif part == "env":
+            import auv_env
+
+            for scenario in ("multi_obstacle", "random_field_disturbed"):
+                env = auv_env.parallel_env(scenario)
+                env.reset(seed=0)
+                env.step({a: np.zeros(6, dtype=np.float32) for a in env.agents})
+        elif part == "batch":
+            from auv_env.env.batched import BatchedFleet
+            from auv_env.env.core import PARALLEL_EPISODES
+
+            for scenario in ("multi_obstacle", "random_field", "random_field_disturbed"):
+                for episodes in (1, max(PARALLEL_EPISODES, 2)):
+                    fleet = BatchedFleet(scenario, episodes)
+                    fleet.reset(seeds=0)
+                    fleet.step(np.zeros((episodes, fleet.n_auvs, 6)))
+        else:
+            raise ValueError(f"unknown part {part!r}; expected simulate, env or batch")
+        yield part, time.perf_counter() - start
 
 
 def main(argv=None) -> int:

@@ -29,6 +29,7 @@ __all__ = [
     "episode_steps",
     "initial_state",
     "make_policy",
+    "canonical_policy",
     "perceive",
     "register_policy",
     "saturate",
@@ -38,11 +39,20 @@ __all__ = [
 #: Policy names and their factories: an entry point ``"module:factory"`` (imported only when asked for,
 #: so that the simulator never depends on a policy package) or a callable ``factory(scenario)``.
 POLICIES: dict[str, object] = {
-    "consensus_gyro": "baselines.consensus_gyro:ConsensusGyroPolicy",
+    "reference": "baselines.consensus_gyro:ConsensusGyroPolicy",
     "zero": "baselines.zero:ZeroPolicy",
 }
-#: Old names still accepted: ``none`` was ``simulate``'s name for ``zero`` before 0.3.
-ALIASES = {"none": "zero"}
+#: Old names still accepted: ``none`` was ``simulate``'s name for ``zero`` before 0.3, and
+#: ``consensus_gyro`` its name for the reference (the paper's controller) before 0.11.
+ALIASES = {"none": "zero", "consensus_gyro": "reference"}
+
+
+def canonical_policy(policy) -> str:
+    """The name a policy's outputs carry: a registered name's (aliases resolved), an entry point as
+    given, or a policy object's ``name`` attribute (else its class name)."""
+    if isinstance(policy, str):
+        return ALIASES.get(policy, policy)
+    return getattr(policy, "name", type(policy).__name__)
 
 
 def _entry_point(text: str) -> bool:
@@ -279,22 +289,28 @@ class Rollout:
             **self.extras,
         }
 
-    def save(self, path: str | Path) -> Path:
-        """Write ``rollout.npz`` (``path`` is a directory or a file name)."""
+    def save(self, path: str | Path, provenance: dict | None = None) -> Path:
+        """Write ``rollout.npz`` (``path`` is a directory or a file name); ``provenance`` (how the run was
+        made, :mod:`auv_env.provenance`) goes in as the JSON string ``provenance``."""
         path = Path(path)
         if path.suffix != ".npz":
             path.mkdir(parents=True, exist_ok=True)
             path = path / "rollout.npz"
+        import json
+
         from auv_env.io import atomic_file
 
+        arrays = self.arrays()
+        if provenance is not None:
+            arrays["provenance"] = np.array(json.dumps(provenance, sort_keys=True))
         with atomic_file(path) as f:  # a failed write keeps the previous rollout, never a truncated one
-            np.savez_compressed(f, **self.arrays())
+            np.savez_compressed(f, **arrays)
         return path
 
 
 def simulate(
     scenario,
-    policy="consensus_gyro",
+    policy="reference",
     duration: float | None = None,
     *,
     progress: bool = False,
@@ -305,7 +321,7 @@ def simulate(
 
     Args:
         scenario: a :class:`Scenario`, a built-in name or a path to a TOML file.
-        policy: a registered name (``"consensus_gyro"``, ``"zero"``), an entry point ``"module:factory"``
+        policy: a registered name (``"reference"``, ``"zero"``), an entry point ``"module:factory"``
             (``factory(scenario)`` builds the policy), or a policy object:
             ``policy(state: FleetState) -> wrench (N, 6)``, with an optional ``reset(state)``.
         duration: simulated seconds; a whole number of control steps.
@@ -340,7 +356,10 @@ def simulate(
 
         if not on_disk(rkmk4):
             print(
-                "compiling kernels (first run only; cached for later runs) ...", file=sys.stderr, flush=True
+                "compiling the kernels to machine code (numba): a first run only, 15-60 s on 2 cores, "
+                "cached for later runs; `auv-env precompile` does it ahead ...",
+                file=sys.stderr,
+                flush=True,
             )
         bar = tqdm(total=steps, desc=f"simulate {scn.name}", unit="step", leave=False)
     for s in range(T):
@@ -364,9 +383,7 @@ def simulate(
         bar.close()
     # like the wrench, the last sample's diagnostics repeat the one before
     twin[-1], avoiding[-1], rate[-1] = twin[-2], avoiding[-2], rate[-2]
-    name = (
-        ALIASES.get(policy, policy) if isinstance(policy, str) else getattr(pol, "name", type(pol).__name__)
-    )
+    name = canonical_policy(policy if isinstance(policy, str) else pol)
     return Rollout(
         scn, name, t, pose, twist, wrench, centers, scn.obstacles.radii.copy(), twin, avoiding, rate
     )

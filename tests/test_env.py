@@ -31,7 +31,7 @@ def random_actions(env, rng, size=1.0):
 # ---- PettingZoo's and Gymnasium's own checkers -------------------------------------------------------
 def test_pettingzoo_parallel_api_test():
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # the checker passes an unknown reset option
+        warnings.filterwarnings("error", module="auv_env")  # nothing of ours to say to the checker
         parallel_api_test(make(), num_cycles=200)
         parallel_api_test(
             make(scenario="random_field", random_field={"n_auvs": 4, "n_obstacles": 3}), num_cycles=50
@@ -231,8 +231,10 @@ def test_calls_out_of_order_and_bad_seeds():
     env.step({a: np.zeros(6) for a in env.agents})
     with pytest.raises(RuntimeError, match="ended"):
         env.step({a: np.zeros(6) for a in env.possible_agents})
-    with pytest.warns(UserWarning, match="unknown options"):
-        env.reset(seed=0, options={"colour": "blue"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no reset options are defined: any given are ignored
+        first = env.reset(seed=0, options={"colour": "blue"})[0]
+    assert all(np.array_equal(first[a], env.reset(seed=0)[0][a]) for a in env.agents)
 
 
 @pytest.mark.parametrize(

@@ -51,7 +51,7 @@ def test_help_shows_the_defaults():
     text = sub["evaluate"].format_help()
     assert "(default: 20)" in text and "(default: runs/evaluate)" in text
     assert "1,000,000 timesteps" in sub["train"].format_help()
-    assert "(default: consensus_gyro)" in sub["simulate"].format_help()
+    assert "(default: reference)" in sub["simulate"].format_help()
 
 
 def test_set_takes_the_key_form_errors_print():
@@ -81,7 +81,7 @@ def test_the_summary_numbers_auvs_as_the_figures_do(capsys, tmp_path):
     velocities = out.split("final velocities (m/s): ")[1].splitlines()[0]
     assert velocities.startswith("1: (") and all(len(x.split(".")[1]) == 3 for x in velocities.replace(
         "(", "").replace(")", "").replace(";", ",").split(", ")[1:] if "." in x)  # fmt: skip
-    main(["simulate", "multi_obstacle", "--no-figures", "--out", str(tmp_path)])
+    main(["simulate", "multi_obstacle", "--no-figures", "--out", str(tmp_path / "mo")])
     assert "AUVs that avoided an obstacle: 2, 3" in capsys.readouterr().out  # metrics.json: [1, 2]
 
 
@@ -109,7 +109,11 @@ def test_a_seed_sweep_does_not_overwrite_another_configs_model(tmp_path):
 
     first = train(_tiny(tmp_path), progress=False)
     stamp = first.read_bytes()
-    with pytest.raises(ValueError, match="exists from a run with another config .differing in seed."):
+    refusal = (
+        "another config .differing in seed: 0 there, 1 now.; choose another name .--set name=NAME. or "
+        "directory .--set out=DIR., or pass --overwrite"
+    )
+    with pytest.raises(ValueError, match=refusal):
         train(_tiny(tmp_path, seed=1), progress=False)
     assert first.read_bytes() == stamp
     train(_tiny(tmp_path), progress=False)  # the same config: a re-run replaces it

@@ -28,7 +28,7 @@ from auv_env.world.scenario import ScenarioError, _read_raw, load_scenario, scen
         ("physics_dt", "1e-308", "physics steps per control step"),
         ("control_dt", "1e308", "must not exceed the duration"),
         ("duration", "1e308", "control steps"),
-        ("controller.k1", "99999999999999999999", "controller.k1: expected a finite number positive"),
+        ("controller.k1", "99999999999999999999", "controller.k1: expected a finite number > 0"),
         ("controller.k1", "1e300", "at most"),
         ("controller.avoidance_plane", "[1,2]", "controller.avoidance_plane: expected one of"),
         ("disturbance.current", "[true,0,0]", "disturbance.current: expected a list of 3 finite numbers"),

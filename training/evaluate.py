@@ -26,6 +26,7 @@ import numpy as np
 import auv_env
 from auv_env.io import atomic_file, write_text
 from auv_env.metrics import SETTLING_TIME, episode_metrics
+from auv_env.sim import ALIASES
 from auv_env.world.state import FleetState
 from baselines.state_filter import ACCELERATION_NOISE, ANGULAR_ACCELERATION_NOISE
 from training.residual import History, ResidualAdapter, ResidualSpec
@@ -62,7 +63,9 @@ class EvalPolicy:
 
 
 def load_policy(spec: str) -> EvalPolicy:
-    """``reference``, ``filtered``, ``zero``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``."""
+    """``reference``, ``filtered``, ``zero``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``; the
+    simulator's old names (``consensus_gyro``, ``none``) are accepted for the same policies."""
+    spec = ALIASES.get(spec, spec)
     if spec in SCRIPTED:
         return EvalPolicy(spec, spec, spec=_scripted(spec))
     if spec == "zero":
@@ -70,7 +73,8 @@ def load_policy(spec: str) -> EvalPolicy:
     kind, _, path = spec.partition(":")
     if kind not in ("residual", "ppo") or not path:
         raise ValueError(
-            f"unknown policy {spec!r}; expected reference, filtered, zero, residual:PATH or ppo:PATH"
+            f"unknown policy {spec!r}; expected reference (or consensus_gyro), filtered, zero, residual:PATH "
+            "or ppo:PATH"
         )
     from stable_baselines3 import PPO
 

@@ -303,18 +303,30 @@ def _replace_run(config: dict, out: Path, name: str, overwrite: bool) -> None:
     previous = out / f"{name}.zip"
     if previous.is_file() and not overwrite:
         recorded = (read_metadata(previous) or {}).get("config")
-        fix = "choose another name (--set name=...) or --out, or pass --overwrite"
+        fix = "choose another name (--set name=NAME) or directory (--set out=DIR), or pass --overwrite"
         if recorded is None:
             raise ValueError(f"{previous} exists and does not record the config that trained it; {fix}")
         before = {k: v for k, v in recorded.items() if k != "out"}
         now = {k: v for k, v in config.items() if k != "out"}
-        if before != now:
-            changed = sorted(k for k in now.keys() | before.keys() if before.get(k) != now.get(k))
+        changed = _differing(before, now)
+        if changed:
             raise ValueError(
-                f"{previous} exists from a run with another config (differing in {', '.join(changed)}); {fix}"
+                f"{previous} exists from a run with another config (differing in {'; '.join(changed)}); {fix}"
             )
     for old in checkpoint_files(out / "checkpoints", name):
         old.unlink()
+
+
+def _differing(before: dict, now: dict, prefix: str = "") -> list[str]:
+    """The keys (``ppo.learning_rate``) whose values differ, each with both values."""
+    out = []
+    for key in sorted(before.keys() | now.keys()):
+        a, b = before.get(key), now.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differing(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}: {a!r} there, {b!r} now")
+    return out
 
 
 def _resume_target(path: Path) -> tuple[Path, str]:

@@ -59,6 +59,12 @@ physical envelope (faster than 20 m/s or 10 rad/s; ``info["diverged"]``); trunca
 ``max_cycles`` steps (the scenario's duration by default), with ``info["TimeLimit.truncated"]`` set.
 ``agents`` is emptied at the end; ``step`` then raises until ``reset``.
 
+## Threads
+
+Beside torch (a client's training loop), making or resetting the env sets torch's and numba's thread
+counts to one once, unless a count was chosen (``AUV_ENV_THREADS``, ``OMP_NUM_THREADS``, or a
+``torch.set_num_threads`` to other than the default): :func:`auv_env.threads.share_with_torch`.
+
 ## Arguments
 
 ``scenario`` (a built-in or generated scenario name, a TOML path, or a ``Scenario``), ``render_mode``
@@ -68,7 +74,7 @@ duration), ``duration`` (seconds, the same in time; both together must agree),
 ``formation_weight`` (1.0), ``velocity_weight`` (0.5), ``collision_penalty`` (100.0),
 ``control_weight`` (0.01), ``formation_cap`` (50), ``velocity_cap`` (20), ``random_field`` (keyword
 arguments of the generator of a generated scenario such as ``"random_field"``; a new scenario is drawn
-from the env's generator at every reset).
+from the env's generator at every reset). ``reset`` takes no options: any given are ignored.
 
 ## Version history
 
@@ -80,8 +86,6 @@ from the env's generator at every reset).
 """
 
 from __future__ import annotations
-
-import warnings
 
 import gymnasium
 import numpy as np
@@ -230,10 +234,8 @@ class AUVFormationParallelEnv(ParallelEnv):
             if seed < 0:
                 raise ValueError(f"seed must be a non-negative int, got {seed}")
             self.np_random, self._seed = seeding.np_random(int(seed))
-        if options:
-            warnings.warn(
-                f"{self.metadata['name']}.reset: ignoring unknown options {sorted(options)}", stacklevel=2
-            )
+        # no reset options are defined: any given are ignored, as Gymnasium's own envs do, so that the
+        # ecosystems' checkers (PettingZoo's api_test passes one) run without noise
         if self._random_field is not None:
             self._set_scenario(self._draw_field(self.np_random))
         self._state = initial_state(self.scenario)

@@ -14,11 +14,13 @@ and fails with a clear error where no display can show it.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from auv_env.plots import COLORS
 
-__all__ = ["FleetView", "close_figure", "write_video"]
+__all__ = ["FleetView", "check_video_path", "close_figure", "write_video"]
 
 WIDTH, HEIGHT, DPI = 800, 480, 80
 TRAIL = 200  # samples of trail behind each AUV
@@ -184,25 +186,37 @@ def rollout_bounds(rollout) -> tuple[np.ndarray, np.ndarray]:
     return pts.min(axis=0) - 3.0, pts.max(axis=0) + 3.0
 
 
-def write_video(rollout, scenario, path, *, fps: int = 20, every: int = 1, progress: bool = False):
-    """Write ``rollout`` as a video: ``.mp4`` (H.264 through imageio-ffmpeg: ``pip install
-    "auv-env[video]"``) or ``.gif`` (Pillow). One frame per ``every`` control steps, ``fps`` per second.
-    Returns the path; written to a temporary file and renamed, as every output."""
-    from pathlib import Path
-
-    from auv_env.io import atomic_path
-    from auv_env.world.state import FleetState
+def check_video_path(path) -> Path:
+    """``path`` as a video path this machine can write, or a typed error, before any frame is drawn:
+    ``.gif`` needs only Pillow (matplotlib's own dependency), ``.mp4`` imageio with imageio-ffmpeg."""
+    import importlib.util
+    import os
 
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".mp4", ".gif"):
         raise ValueError(f"--video: give a .mp4 or .gif path, got {str(path)!r}")
+    if suffix == ".mp4" and not all(importlib.util.find_spec(m) for m in ("imageio", "imageio_ffmpeg")):
+        raise RuntimeError(f'--video {path}: writing .mp4 needs imageio-ffmpeg: pip install "auv-env[video]"')
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(13, "no permission to write there", str(folder))
+    return path
+
+
+def write_video(rollout, scenario, path, *, fps: int = 20, every: int = 1, progress: bool = False):
+    """Write ``rollout`` as a video: ``.mp4`` (H.264 through imageio-ffmpeg: ``pip install
+    "auv-env[video]"``) or ``.gif`` (Pillow). One frame per ``every`` control steps, ``fps`` per second.
+    Returns the path; written to a temporary file and renamed, as every output."""
+    from auv_env.io import atomic_path
+    from auv_env.world.state import FleetState
+
+    path = check_video_path(path)
+    suffix = path.suffix.lower()
     if not (isinstance(fps, int) and fps >= 1 and isinstance(every, int) and every >= 1):
         raise ValueError(f"fps and every must be integers >= 1, got {fps!r} and {every!r}")
-    try:
-        import imageio.v2 as imageio
-    except ImportError as err:
-        raise RuntimeError('writing a video needs imageio: pip install "auv-env[video]"') from err
     view = FleetView(scenario, rollout_bounds(rollout))
     radius = np.asarray(rollout.obstacle_radius)
     frames = []
@@ -217,14 +231,17 @@ def write_video(rollout, scenario, path, *, fps: int = 20, every: int = 1, progr
                            np.zeros((k, 3)), np.broadcast_to(radius, (k,)))  # fmt: skip
         view.frame(state)
         frames.append(view.image())
+    path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         if suffix == ".gif":
-            imageio.mimwrite(tmp, frames, format="GIF", duration=1000 / fps, loop=0)
+            from PIL import Image
+
+            images = [Image.fromarray(f) for f in frames]
+            images[0].save(
+                tmp, format="GIF", save_all=True, append_images=images[1:], duration=1000 / fps, loop=0
+            )
         else:
-            try:
-                imageio.mimwrite(tmp, frames, format="FFMPEG", fps=fps, codec="libx264", quality=7)
-            except (ImportError, ValueError) as err:  # imageio without its ffmpeg plugin
-                raise RuntimeError(
-                    f'writing .mp4 needs imageio-ffmpeg: pip install "auv-env[video]" ({err})'
-                ) from err
+            import imageio.v2 as imageio
+
+            imageio.mimwrite(tmp, frames, format="FFMPEG", fps=fps, codec="libx264", quality=7)
     return path

@@ -37,6 +37,7 @@ __all__ = [
     "ScenarioError",
     "apply_overrides",
     "builtin_scenarios",
+    "builtin_toml",
     "load_scenario",
     "scenario_from_dict",
 ]
@@ -121,7 +122,7 @@ class ControllerConfig:
         non_negative = ("bracket_weight", "hysteresis", "hysteresis_angle", "twin_noise_margin", "twin_dwell")
         for name in positive + non_negative:
             value = getattr(self, name)
-            expected = "positive" if name in positive else ">= 0"
+            expected = "> 0" if name in positive else ">= 0"
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ScenarioError(f"controller.{name}: expected a number {expected}, got {value!r}")
             if not (
@@ -581,6 +582,17 @@ def builtin_scenarios() -> dict[str, str]:
             raw = tomllib.loads(entry.read_text())
             out[entry.name[: -len(".toml")]] = raw.get("description", "")
     return out
+
+
+def builtin_toml(name: str) -> str:
+    """The TOML text of built-in scenario ``name``, to start a scenario file of one's own from."""
+    names = builtin_scenarios()
+    if name not in names:
+        raise ScenarioError(
+            f"{name!r} is not a built-in scenario file; the files are {sorted(names)} (the generated "
+            "families have none: each seed draws a new one)"
+        )
+    return resources.files("auv_env.scenarios").joinpath(f"{name}.toml").read_text(encoding="utf-8")
 
 
 def _read_raw(source: str | Path) -> dict:
