@@ -24,3 +24,29 @@ def test_the_readme_shows_the_study_as_written():
     text = README.read_text()
     for name in ("overview.md", "targets.md", "ablation.md"):
         assert (study / name).read_text().strip() in text, f"README's copy of docs/study/{name} is stale"
+
+
+def _commands() -> list[list[str]]:
+    """Every ``auv-env ...`` command of the README's shell blocks, continuation lines joined."""
+    import shlex
+
+    commands = []
+    for block in re.findall(r"```bash\n(.*?)```", README.read_text(), re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            for part in line.split("&&"):
+                words = shlex.split(part.split(">")[0], comments=True)  # no redirection
+                if words[:1] == ["auv-env"] and "--help" not in words:
+                    commands.append(words[1:])
+    return commands
+
+
+def test_the_readme_has_commands():
+    assert len(_commands()) >= 20
+
+
+@pytest.mark.parametrize("argv", _commands(), ids=" ".join)
+def test_a_readme_command_is_one_the_cli_takes(argv):
+    from auv_env.cli import build_parser
+
+    args = build_parser().parse_args(argv)  # argparse exits on an unknown command, flag or choice
+    assert args.func is not None
