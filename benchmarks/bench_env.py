@@ -1,4 +1,4 @@
-"""Env-steps per second of auv_formation_v1 against PettingZoo's MPE simple_spread_v3, in one run.
+"""Env-steps per second of auv_formation_v1 against PettingZoo's MPE simple_spread, in one run.
 
 Run: ``python benchmarks/bench_env.py`` (needs ``pip install -e ".[bench]"`` for ``mpe2``). Both envs get
 random actions drawn beforehand (so the timing is the envs', not the samplers'), are reset when an
@@ -32,9 +32,12 @@ def steps_per_second(env, actions: list[dict], repeat: int) -> float:
 
 
 def mpe_env():
-    from mpe2 import simple_spread_v3
-
-    return simple_spread_v3.parallel_env(N=3, max_cycles=25)
+    """MPE's simple_spread with 3 agents: ``simple_spread_v4`` since mpe2 1.2, ``_v3`` before."""
+    try:
+        from mpe2 import simple_spread_v4 as simple_spread
+    except ImportError:
+        from mpe2 import simple_spread_v3 as simple_spread
+    return simple_spread.parallel_env(N=3, max_cycles=25)
 
 
 def main(argv=None) -> None:
@@ -51,7 +54,7 @@ def main(argv=None) -> None:
         acts = [{a: int(rng.integers(5)) for a in mpe.possible_agents} for _ in range(args.steps)]
         steps_per_second(mpe, acts[:200], 1)  # warm-up
         mpe_rate = steps_per_second(mpe, acts, args.repeat)
-        rows.append(("MPE simple_spread_v3, 3 agents", mpe_rate))
+        rows.append((f"MPE {mpe.metadata['name']}, 3 agents", mpe_rate))
     except ImportError:
         mpe_rate = None
         print("mpe2 is not installed (pip install -e '.[bench]'): no MPE anchor in this run")
