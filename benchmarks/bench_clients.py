@@ -31,8 +31,8 @@ EXAMPLES = ROOT / "examples" / "clients"
 #: client -> (script, the module that must import, steps per run)
 CLIENTS = {
     "sb3_supersuit": ("sb3_supersuit.py", "supersuit", 3000),
-    "torchrl": ("torchrl_ppo.py", "torchrl", 3000),
-    "benchmarl": ("benchmarl_mappo.py", "benchmarl", 3000),
+    "torchrl": ("torchrl_ppo.py", "torchrl", 2000),
+    "benchmarl": ("benchmarl_mappo.py", "benchmarl", 1500),
     "rllib": ("rllib_ppo.py", "ray.rllib", 2000),
     "agilerl": ("agilerl_ippo.py", "agilerl", 3000),
     "gymnasium_async": ("gymnasium_async.py", "gymnasium", 3000),
