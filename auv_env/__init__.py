@@ -5,7 +5,7 @@ Public surface (design section 11)::
     import auv_env
     scn = auv_env.load_scenario("multi_obstacle")           # or a path to a .toml file
     env = auv_env.parallel_env(scenario=scn, render_mode=None)   # PettingZoo ParallelEnv auv_formation_v1
-    rollout = auv_env.simulate(scn, policy="consensus_gyro", duration=50.0)
+    rollout = auv_env.simulate(scn, policy="reference", duration=50.0)
     gymnasium.make("auv_env/AUVFormation-v1", scenario="multi_obstacle")   # centralised Gymnasium env
 
 ``auv_env.envs.auv_formation_v1`` is the PettingZoo-style module (``env``, ``parallel_env``, ``raw_env``).
@@ -74,21 +74,32 @@ class _AfterImport:
 
     def __init__(self, name: str, then) -> None:
         self.name, self.then = name, then
+        self._looking = False
 
     def find_spec(self, fullname, path=None, target=None):
-        if fullname != self.name:
+        if fullname != self.name or self._looking:
             return None
         import importlib.util
 
-        sys.meta_path.remove(self)  # once, and not for the lookup below
-        spec = importlib.util.find_spec(fullname)
+        self._looking = True  # the lookup below goes through the other finders, not this one
+        try:
+            spec = importlib.util.find_spec(fullname)
+        finally:
+            self._looking = False
         if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
             return spec
         execute = spec.loader.exec_module
 
         def exec_then(module) -> None:
             execute(module)
-            self.then()
+            if self in sys.meta_path:  # done once the module has run (a find_spec alone is no import)
+                sys.meta_path.remove(self)
+            try:
+                self.then()
+            except Exception as err:  # never break the import itself
+                import warnings
+
+                warnings.warn(f"auv_env could not register its Gymnasium id: {err}", stacklevel=2)
 
         spec.loader.exec_module = exec_then  # this spec's loader only (a new one per lookup)
         return spec

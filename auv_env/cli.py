@@ -34,8 +34,11 @@ def _cmd_precompile(args) -> int:
     return 0
 
 
-#: The names of a simulate output set (figures: any .png), checked by the overwrite guard.
-_SIMULATE_OUTPUTS = ("rollout.npz", "metrics.json", ".png")
+def _simulate_outputs() -> tuple[str, ...]:
+    """The names of a simulate output set: the overwrite guard's and the stale-file sweep's."""
+    from auv_env.plots import FIGURES
+
+    return ("rollout.npz", "metrics.json", *FIGURES)
 
 
 def _default_out(scenario: str, seed: int) -> Path:
@@ -77,16 +80,15 @@ def _cmd_simulate(args) -> int:
         seed=args.seed,
         overrides=list(args.set),
         policy=canonical_policy(args.policy),
-        duration=args.duration,
+        duration=float(scenario.duration if args.duration is None else args.duration),
     )
     out = Path(args.out) if args.out is not None else _default_out(args.scenario, args.seed)
     if not video_only:
-        check_output_dir(out, record, _SIMULATE_OUTPUTS, overwrite=args.overwrite)
+        ours = _simulate_outputs()
+        check_output_dir(out, record, ours, overwrite=args.overwrite)
         _writable(out)
-        if args.overwrite:  # the files of the set being replaced, removed once the new set is whole
-            stale = [p.name for p in out.iterdir() if p.name in _SIMULATE_OUTPUTS or p.suffix == ".png"]
-        else:
-            stale = previous_outputs(out)
+        # the files of the set being replaced, removed once the new set is whole
+        stale = {*previous_outputs(out), *(p.name for p in out.iterdir() if p.name in ours and p.is_file())}
     helper = start_helper(args.scenario, args.set, args.seed)  # a first run: compile on a second core
     try:
         rollout = simulate(
@@ -103,7 +105,10 @@ def _cmd_simulate(args) -> int:
             helper.stop()
     written = []
     if not video_only:
-        written.append(rollout.save(out, provenance=record))
+        # the replaced set's metrics.json goes before its first file is replaced: it must never vouch
+        # for a file of this run if this run stops half way
+        (out / "metrics.json").unlink(missing_ok=True)
+        written.append(rollout.save(out / "rollout.npz", provenance=record))
         if not args.no_figures:
             from auv_env.plots import write_figures
 
@@ -118,8 +123,9 @@ def _cmd_simulate(args) -> int:
         written.append(
             write_json(out / "metrics.json", {**metrics, "provenance": {**record, "outputs": names}})
         )
-        for name in sorted(set(stale) - {*names, "metrics.json"}):
-            (out / name).unlink(missing_ok=True)  # the replaced set's files this run did not write
+        for name in sorted(stale - {*names, "metrics.json"}):
+            if (out / name).is_file():
+                (out / name).unlink()  # the replaced set's files this run did not write
     if args.video is not None:
         written.append(video)
     if not args.quiet:
@@ -135,6 +141,15 @@ def _metrics(rollout) -> dict:
     from auv_env.metrics import rollout_metrics
 
     return rollout_metrics(rollout)
+
+
+def _record(args, out: Path, written, **inputs) -> Path:
+    """``out/provenance.json``: how the tables in ``out`` were made (:mod:`auv_env.provenance`)."""
+    from auv_env.io import write_json
+    from auv_env.provenance import provenance
+
+    outputs = sorted({Path(p).name for p in written if Path(p).parent.resolve() == out.resolve()})
+    return write_json(out / "provenance.json", provenance(args.argv, **inputs, outputs=outputs))
 
 
 def _summary(metrics: dict) -> str:
@@ -236,6 +251,8 @@ def _cmd_evaluate(args) -> int:
         address=args.address,
     )
     written = write_table(rows, args.out)
+    inputs = {"policies": args.policies, "scenarios": args.scenarios, "seeds": seeds}
+    written.append(_record(args, Path(args.out), written, **inputs))
     print((Path(args.out) / "evaluation.md").read_text())
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
@@ -308,8 +325,12 @@ def _cmd_study(args) -> int:
         progress=not args.quiet,
     )
     out = Path(args.out)
+    paths = [out / "table.md", out / "targets.md", *result["paths"]]
+    seeds = None if args.episodes is not None else list(TEST_SEEDS[: args.test_seeds])  # else: the CSV's
+    inputs = {"contenders": args.contenders, "test_seeds": seeds, "episodes_csv": args.episodes}
+    paths.append(_record(args, out, paths, **inputs))
     print((out / "targets.md").read_text())
-    print("wrote " + ", ".join(str(p) for p in [out / "table.md", out / "targets.md", *result["paths"]]))
+    print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
 

@@ -13,7 +13,17 @@ import numpy as np
 from auv_env.metrics import inertial_velocity, pairs
 from auv_env.world.obstacles import NO_SECTION, plane_sections
 
-__all__ = ["in_plane_distances", "write_figures"]
+__all__ = ["FIGURES", "in_plane_distances", "write_figures"]
+
+#: Every file :func:`write_figures` may write (``obstacle_distance.png`` only with obstacles).
+FIGURES = (
+    "trajectories.png",
+    "snapshots.png",
+    "distances.png",
+    "velocities.png",
+    "thrust.png",
+    "obstacle_distance.png",
+)
 
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray")
 

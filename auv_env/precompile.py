@@ -116,11 +116,15 @@ def precompile(parts=("simulate", "env", "batch")):
                 rollout_metrics(simulate(scenario, "reference", duration=1.0))
         elif part == "env":
             import auv_env
+            from auv_env.env.gym_env import AUVFormationEnv
 
             for scenario in ("multi_obstacle", "random_field_disturbed"):
                 env = auv_env.parallel_env(scenario)
                 env.reset(seed=0)
                 env.step({a: np.zeros(6, dtype=np.float32) for a in env.agents})
+                genv = AUVFormationEnv(scenario)
+                genv.reset(seed=0)
+                genv.step(np.zeros(genv.action_space.shape, dtype=np.float32))
         elif part == "batch":
             from auv_env.env.batched import BatchedFleet
             from auv_env.env.core import PARALLEL_EPISODES

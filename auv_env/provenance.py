@@ -31,24 +31,26 @@ class OutputDirError(ValueError):
 
 
 def git_state(path: str | Path | None = None) -> dict:
-    """``{"commit": sha, "dirty": bool}`` of the git checkout holding ``path`` (this package by default),
-    or ``{}`` when it is not in one (an installed wheel) or git is not there."""
-    where = Path(path) if path is not None else Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(
-            ["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
-        )
-        if commit.returncode != 0:
-            return {}
-        status = subprocess.run(
-            ["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError):
+    """``{"commit": sha, "dirty": bool}`` of the git checkout whose top is ``path`` (by default the
+    directory holding this package), or ``{}`` when there is none (an installed wheel) or no git."""
+    root = Path(path) if path is not None else Path(__file__).resolve().parent.parent
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    # the checkout must be this package's own: an installed copy inside another repository (a venv in
+    # a user's project) is not
+    top = git("rev-parse", "--show-toplevel")
+    if top is None or Path(top).resolve() != root.resolve():
         return {}
-    return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip())}
+    commit, status = git("rev-parse", "HEAD"), git("status", "--porcelain", "--untracked-files=no")
+    if commit is None or status is None:
+        return {}
+    return {"commit": commit, "dirty": bool(status)}
 
 
 def provenance(argv: list[str] | None, **inputs) -> dict:
@@ -85,18 +87,33 @@ def previous_outputs(out: str | Path) -> list[str]:
     return [f for f in files if isinstance(f, str) and "/" not in f and f not in ("", ".", "..")]
 
 
+def _same(key: str, a, b) -> bool:
+    if key == "overrides" and isinstance(a, list) and isinstance(b, list):
+        return _effective(a) == _effective(b)  # the same settings in another order are the same run
+    return a == b
+
+
+def _effective(overrides: list) -> dict:
+    """``KEY=VALUE`` items as the settings they make: the last of a key wins."""
+    out = {}
+    for item in overrides:
+        key, _, value = str(item).partition("=")
+        out[key.strip()] = value.strip()
+    return dict(sorted(out.items()))
+
+
 def check_output_dir(out: str | Path, record: dict, ours: tuple[str, ...], *, overwrite: bool) -> None:
-    """Refuse ``out`` if it holds another run's set, or files named as ours (``ours``: the set's file
-    names and suffixes such as ``".png"``) without a ``metrics.json`` that says whose they are. A re-run
-    of the same inputs (:data:`IDENTITY`) may replace its own set; ``overwrite`` allows any."""
+    """Refuse ``out`` if it holds another run's set, or files named as the set's (``ours``) without a
+    ``metrics.json`` that says whose they are. A re-run of the same inputs (:data:`IDENTITY`) may
+    replace its own set; ``overwrite`` allows any."""
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputDirError(f"--out {out} is a file, not a directory")
     if overwrite or not out.exists():
         return
-    if not out.is_dir():
-        raise OutputDirError(f"--out {out} is a file, not a directory")
     data = _read_metrics(out)
     if data is None:
-        mine = sorted(p.name for p in out.iterdir() if p.name in ours or p.suffix in ours)
+        mine = sorted(p.name for p in out.iterdir() if p.name in ours)
         if mine:
             raise OutputDirError(
                 f"{out} holds {', '.join(mine)} but no metrics.json (an unfinished or older run); give "
@@ -109,7 +126,7 @@ def check_output_dir(out: str | Path, record: dict, ours: tuple[str, ...], *, ov
             f"{out} holds a run made before outputs recorded how they were made; give another --out or "
             "pass --overwrite"
         )
-    differ = [k for k in IDENTITY if before.get(k) != record.get(k)]
+    differ = [k for k in IDENTITY if not _same(k, before.get(k), record.get(k))]
     if differ:
         said = "; ".join(f"{k}: {before.get(k)!r} there, {record.get(k)!r} now" for k in differ)
         raise OutputDirError(f"{out} holds another run ({said}); give another --out or pass --overwrite")

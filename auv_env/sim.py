@@ -65,6 +65,8 @@ def register_policy(name: str, factory) -> None:
     ``factory(scenario)``: a callable, or an entry point ``"module:factory"`` imported when first used."""
     if not isinstance(name, str) or not name or ":" in name:
         raise ValueError(f"a policy name is a non-empty string without ':', got {name!r}")
+    if name in ALIASES:
+        raise ValueError(f"{name!r} is an old name of {ALIASES[name]!r}; register another name")
     if isinstance(factory, str):
         if not _entry_point(factory):
             raise ValueError(f"entry point must look like 'module:factory', got {factory!r}")

@@ -80,9 +80,12 @@ def configure() -> None:
             # refuse ("cannot set NUMBA_NUM_THREADS ... once the threads have been launched")
             os.environ.setdefault("NUMBA_NUM_THREADS", str(n))
         os.environ.setdefault("OMP_NUM_THREADS", str(n))  # torch's pool, if torch starts after us
-        import numba
+        if "numba" in sys.modules or os.environ["NUMBA_NUM_THREADS"] != str(n):
+            # numba is there already, or starts with another count: set it (else numba is not imported
+            # here, so that `import auv_env` and `auv-env --help` stay light)
+            import numba
 
-        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+            numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
 
 
 @contextmanager

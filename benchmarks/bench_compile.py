@@ -24,7 +24,7 @@ from numba.core import event
 with event.install_recorder("numba:compile") as rec:
     import auv_env
     from auv_env.metrics import rollout_metrics
-    r = auv_env.simulate(auv_env.load_scenario("multi_obstacle"), policy="consensus_gyro", duration=1.0)
+    r = auv_env.simulate(auv_env.load_scenario("multi_obstacle"), policy="reference", duration=1.0)
     rollout_metrics(r)
 starts, spans = {}, []
 for ts, ev in rec.buffer:

@@ -119,6 +119,10 @@ def test_train_and_evaluate_commands_end_to_end(tmp_path, capsys):
     )
     table = (tmp_path / "eval" / "evaluation.md").read_text()
     assert "| formation_disturbed | reference |" in table and "residual:residual" in table
+    record = json.loads((tmp_path / "eval" / "provenance.json").read_text())
+    assert record["command"].startswith("auv-env evaluate --policies reference residual:")
+    assert record["seeds"] == [7100, 7101] and record["scenarios"] == ["formation_disturbed"]
+    assert record["outputs"] == ["evaluation.csv", "evaluation.md", "evaluation.png"]
     assert main(["train", "--set", "mode=sideways", "--quiet"]) == 2
     assert "mode" in capsys.readouterr().err
     assert main(["evaluate", "--policies", "ppo:/no/such/model", "--quiet"]) == 2
@@ -153,21 +157,28 @@ def test_study_refuses_bad_arguments_with_one_line(tmp_path, capsys, args, messa
     assert sorted(tmp_path.iterdir()) == before  # nothing written
 
 
-def test_the_command_line_starts_without_the_heavy_modules():
+@pytest.mark.parametrize("threads", [None, "1"])
+def test_the_command_line_starts_without_the_heavy_modules(threads):
     # what keeps `auv-env --help` fast (timed by benchmarks/bench_startup.py, not here)
     code = (
         "import sys; from auv_env.cli import build_parser; build_parser(); "
         "print(sorted(m for m in ('numba', 'scipy', 'gymnasium', 'numpy', 'torch') if m in sys.modules))"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("AUV_ENV_THREADS", "NUMBA_NUM_THREADS")}
+    env.update({} if threads is None else {"AUV_ENV_THREADS": threads})
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     assert out.stdout.strip() == "[]"
 
 
-@pytest.mark.parametrize("first", ["auv_env", "gymnasium"])
-def test_the_gymnasium_id_is_registered_whichever_is_imported_first(first):
-    second = "gymnasium" if first == "auv_env" else "auv_env"
-    code = (
-        f"import {first}, {second}; import gymnasium; print('auv_env/AUVFormation-v1' in gymnasium.registry)"
-    )
+@pytest.mark.parametrize(
+    "order",
+    ["import auv_env, gymnasium", "import gymnasium, auv_env",
+     # a lookup that is not an import (torchrl makes one) must not lose the registration
+     "import auv_env, importlib.util; importlib.util.find_spec('gymnasium'); import gymnasium"],
+)  # fmt: skip
+def test_the_gymnasium_id_is_registered_whichever_is_imported_first(order):
+    code = f"{order}; import gymnasium; print('auv_env/AUVFormation-v1' in gymnasium.registry)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "True"

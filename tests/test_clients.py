@@ -22,6 +22,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The examples run at the package's thread defaults: without the suite's OMP_NUM_THREADS (conftest.py).
+DEFAULTS = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "AUV_ENV_THREADS")}
 EXAMPLES = ROOT / "examples" / "clients"
 CONSTRAINTS = ROOT / "constraints"
 
@@ -74,6 +76,7 @@ def test_the_example_trains_and_reports_its_speed(client, tmp_path):
         capture_output=True,
         text=True,
         timeout=300,
+        env=DEFAULTS,
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     lines = proc.stdout.strip().splitlines()
@@ -175,7 +178,7 @@ def test_the_gymnasium_async_example_trains_beside_its_workers(tmp_path):
         pytest.skip("torch not installed here")
     script = EXAMPLES / "gymnasium_async.py"
     command = [sys.executable, str(script), "--steps", "128"]
-    proc = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300, env=DEFAULTS)
     assert proc.returncode == 0, proc.stderr[-4000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     assert report["client"] == "gymnasium_async" and report["env_steps"] == 128

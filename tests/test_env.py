@@ -30,12 +30,13 @@ def random_actions(env, rng, size=1.0):
 
 # ---- PettingZoo's and Gymnasium's own checkers -------------------------------------------------------
 def test_pettingzoo_parallel_api_test():
-    with warnings.catch_warnings():
-        warnings.filterwarnings("error", module="auv_env")  # nothing of ours to say to the checker
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
         parallel_api_test(make(), num_cycles=200)
         parallel_api_test(
             make(scenario="random_field", random_field={"n_auvs": 4, "n_obstacles": 3}), num_cycles=50
         )
+    assert not [w for w in seen if "options" in str(w.message)]  # the checker passes one: nothing to say
 
 
 def test_pettingzoo_seed_and_api_tests_through_parallel_to_aec():

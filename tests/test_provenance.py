@@ -1,6 +1,7 @@
 """Outputs that say how they were made, and runs that do not overwrite each other (auv_env.provenance)."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -102,7 +103,7 @@ def test_bad_outputs_are_refused_before_the_run(tmp_path, monkeypatch, capsys):
     argv = ["simulate", "formation", *SHORT, "--out", str(tmp_path / "out")]
     assert main([*argv, "--video", str(tmp_path / "run.avi")]) == 2
     assert "give a .mp4 or .gif path" in capsys.readouterr().err
-    monkeypatch.setattr("importlib.util.find_spec", lambda name, *a: None if name == "imageio_ffmpeg" else 1)
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # as if it were not installed
     assert main([*argv, "--video", str(tmp_path / "run.mp4")]) == 2
     assert "needs imageio-ffmpeg" in capsys.readouterr().err
     monkeypatch.undo()
@@ -170,11 +171,50 @@ def test_a_builtin_scenario_prints_as_a_file_to_start_from(tmp_path, capsys):
     assert "generated families have none" in capsys.readouterr().err
 
 
-def test_precompile_compiles_what_the_main_job_needs(capsys):
-    assert main(["precompile", "--only", "simulate"]) == 0
-    out = capsys.readouterr().out
-    assert "simulate:" in out and "kernels cached" in out
-    from auv_env.dynamics.rigid_body import _advance_range
-    from auv_env.jit import on_disk
+def test_precompile_compiles_what_the_main_job_needs(tmp_path):
+    # on an empty cache of its own: afterwards a fresh process finds the integrator and the metrics cached
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "AUV_ENV_THREADS": "1"}
+    probe = (
+        "from auv_env.dynamics.rigid_body import _advance_range; from auv_env.jit import on_disk; "
+        "import auv_env.metrics as m; kernels = [getattr(m, k) for k in dir(m)]; "
+        "kernels = [k for k in kernels if hasattr(k, '_cache')]; "
+        "print(on_disk(_advance_range), any(map(on_disk, kernels)))"
+    )
+    run = lambda *argv: subprocess.run([sys.executable, *argv], env=env, capture_output=True, text=True)  # noqa: E731
+    assert run("-c", probe).stdout.split() == ["False", "False"]
+    done = run("-m", "auv_env.cli", "precompile", "--only", "simulate")
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "simulate:" in done.stdout and "kernels cached" in done.stdout
+    assert run("-c", probe).stdout.split() == ["True", "True"]
 
-    assert on_disk(_advance_range)
+
+def test_overwrite_replaces_only_the_sets_files(tmp_path):
+    (tmp_path / "holiday.png").write_bytes(b"mine")
+    (tmp_path / "notes.txt").write_text("mine")
+    assert main(["simulate", "formation", *SHORT, "--out", str(tmp_path), "--overwrite"]) == 0
+    assert main(["simulate", "multi_obstacle", *SHORT, "--out", str(tmp_path), "--overwrite"]) == 0
+    assert (tmp_path / "holiday.png").read_bytes() == b"mine" and (tmp_path / "notes.txt").exists()
+    assert main(["simulate", "formation", *SHORT, "--no-figures", "--out", str(tmp_path / "x.npz")]) == 0
+    assert (tmp_path / "x.npz" / "rollout.npz").is_file()  # a directory named so holds the set
+
+
+def test_the_same_settings_in_another_form_are_the_same_run(tmp_path):
+    first = ["simulate", "formation", "--set", "controller.k1=0.5", "--set", "controller.k2=0.5", "--quiet",
+             "--no-figures", "--out", str(tmp_path)]  # fmt: skip
+    assert main(first) == 0
+    again = ["simulate", "formation", "--set", "controller.k2=0.5", "--set", "controller.k1=0.4", "--set",
+             "controller.k1=0.5", "--duration", str(auv_env.load_scenario("formation").duration), "--quiet",
+             "--no-figures", "--out", str(tmp_path)]  # fmt: skip
+    assert main(again) == 0  # the same settings and the scenario's own duration: not another run
+
+
+def test_the_commit_is_this_checkouts_only(tmp_path):
+    from auv_env.provenance import git_state
+
+    if subprocess.run(["git", "--version"], capture_output=True).returncode != 0:
+        return
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    inside = tmp_path / "venv" / "site-packages"
+    inside.mkdir(parents=True)
+    assert git_state(inside) == {}  # inside someone else's repository: not this package's commit
+    assert git_state(tmp_path / "no-such-dir") == {}
