@@ -20,6 +20,7 @@ import bench_compile  # noqa: E402
 import bench_core  # noqa: E402
 import bench_env  # noqa: E402
 import bench_sim  # noqa: E402
+import bench_startup  # noqa: E402
 import bench_threads  # noqa: E402
 import reward_ranking  # noqa: E402
 import scaling  # noqa: E402
@@ -88,7 +89,9 @@ SECTIONS = {
     "scaling": _scaling,
     "bench_threads": _threads,
     "bench_compile": lambda: captured(lambda argv: bench_compile.main()),
+    "bench_startup": lambda: as_markdown(captured(bench_startup.main)),
 }
+# bench_clients is run by hand with each client's venv (README, "Threads"): its table is pasted
 
 
 def main(argv=None) -> None:

@@ -166,7 +166,8 @@ def test_a_second_run_on_a_locked_directory_is_refused(tmp_path):
         (["train", "--set", "name="], "name: expected a non-empty file name"),
         (["train", "--config", "missing.toml"], "training config 'missing.toml' does not exist"),
         (["train", "--resume", "nowhere"], "no complete checkpoint to resume from"),
-        (["evaluate", "--seeds", "0"], "--seeds must be >= 1"),
+        (["evaluate", "--seeds", "0"], "--seeds must be in [1, 20] (the study's test seeds), got 0"),
+        (["evaluate", "--seeds", "0", "--first-seed", "5"], "--seeds must be >= 1"),
     ],
 )
 def test_cli_errors_are_one_line_naming_what_to_change(argv, message, capsys, tmp_path, monkeypatch):

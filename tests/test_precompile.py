@@ -101,6 +101,15 @@ def test_the_cli_stops_the_helper_when_the_job_fails(monkeypatch, tmp_path):
             stopped.append(True)
 
     monkeypatch.setattr(precompile, "start_helper", lambda *a, **k: Helper())
+    # refused before the run (the scenario is read first): no helper was started
     code = cli.main(["simulate", str(tmp_path / "missing.toml"), "--out", str(tmp_path), "--quiet"])
+    assert code != 0 and stopped == []
+    import auv_env.sim
+
+    def diverge(*args, **kwargs):
+        raise FloatingPointError("overflow")
+
+    monkeypatch.setattr(auv_env.sim, "simulate", diverge)  # the job fails while the helper runs
+    code = cli.main(["simulate", "formation", "--out", str(tmp_path), "--quiet"])
     assert code != 0
     assert stopped == [True]

@@ -50,3 +50,21 @@ def test_a_readme_command_is_one_the_cli_takes(argv):
 
     args = build_parser().parse_args(argv)  # argparse exits on an unknown command, flag or choice
     assert args.func is not None
+
+
+def test_ci_runs_the_documented_commands_verbatim():
+    """`.ci/run` runs the README's test and RLlib commands and the client recipes of docs/clients.md as
+    written (after their venv lines), so a recipe that stops resolving fails CI."""
+    ci = (README.parent / ".ci" / "run").read_text()
+    readme = README.read_text()
+    for venv in (".venv", ".venv-rllib"):
+        line = next(
+            x for x in readme.splitlines() if x.startswith(f"python3 -m venv {venv} && ") and "pytest" in x
+        )
+        command = line.split("/bin/activate && ", 1)[1]
+        assert command in ci, f".ci/run does not run the README's {venv} command: {command}"
+    clients = (README.parent / "docs" / "clients.md").read_text()
+    recipes = re.findall(r"`(pip install torch==2\.13\.0 && pip install -c constraints/[^`]+)`", clients)
+    for name in ("benchmarl", "agilerl", "sb3.txt -c constraints/torchrl"):
+        recipe = next(r for r in recipes if f"constraints/{name}" in r)
+        assert recipe in ci, f".ci/run does not run docs/clients.md's recipe: {recipe}"

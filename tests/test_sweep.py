@@ -273,7 +273,8 @@ def test_evaluation_on_two_nodes_equals_the_serial_one_bit_for_bit(tmp_path, two
     policies = ["reference", f"residual:{MODEL}"]
     scenarios = ["multi_obstacle_disturbed", "formation_disturbed"]
     write_table(evaluate(policies, scenarios, [1000, 1001, 1002], progress=False), tmp_path / "serial")
-    args = ["evaluate", "--policies", *policies, "--scenarios", *scenarios, "--seeds", "3", "--quiet"]
+    args = ["evaluate", "--policies", *policies, "--scenarios", *scenarios, "--seeds", "3",
+            "--first-seed", "1000", "--quiet"]  # fmt: skip
     code, out, err = _finish(
         _cli(*args, "--workers", "2", "--address", two_nodes, "--out", str(tmp_path / "ray"))
     )
