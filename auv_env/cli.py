@@ -59,6 +59,7 @@ def _writable(out: Path) -> None:
 
 def _cmd_simulate(args) -> int:
     from auv_env.io import write_json
+    from auv_env.metrics import rollout_metrics
     from auv_env.precompile import start_helper
     from auv_env.provenance import check_output_dir, previous_outputs, provenance
     from auv_env.sim import canonical_policy, simulate
@@ -99,7 +100,7 @@ def _cmd_simulate(args) -> int:
             overrides=args.set,
             seed=args.seed,
         )
-        metrics = None if video_only else _metrics(rollout)
+        metrics = None if video_only else rollout_metrics(rollout)
     finally:
         if helper is not None:
             helper.stop()
@@ -135,12 +136,6 @@ def _cmd_simulate(args) -> int:
             print("  (no --out: only the video is written)")
         print("  wrote " + ", ".join(str(p) for p in written))
     return 0
-
-
-def _metrics(rollout) -> dict:
-    from auv_env.metrics import rollout_metrics
-
-    return rollout_metrics(rollout)
 
 
 def _record(args, out: Path, written, **inputs) -> Path:

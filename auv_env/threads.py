@@ -143,8 +143,9 @@ def share_with_torch() -> str | None:
         return None
     _torch_decided = True
     chosen = [v for v in CHOSEN_BY if os.environ.get(v, "").strip()]
-    if thread_count() is not None:
-        n = thread_count()
+    option = thread_count()
+    if option is not None:
+        n = option
         decided = f"{ENV_VAR}={n}: torch and numba {n}"
     elif chosen or n <= 1 or n not in _default_counts():
         decided = f"kept torch's {n} ({', '.join(chosen) or 'set in this process'}); numba follows"

@@ -54,13 +54,18 @@ def importable(python: str, module: str) -> bool:
     return subprocess.run([python, "-c", code], capture_output=True).returncode == 0
 
 
+def _environment(setting: dict[str, str]) -> dict[str, str]:
+    """This process's environment without any thread count, then ``setting``."""
+    base = {k: v for k, v in os.environ.items() if k not in ("AUV_ENV_THREADS", "OMP_NUM_THREADS")}
+    return {**base, **setting}
+
+
 def run(python: str, client: str, env: dict[str, str], steps: int) -> float:
     """One fresh process of ``client``'s example: its env-steps/s."""
     script, _, _ = CLIENTS[client]
-    base = {k: v for k, v in os.environ.items() if k not in ("AUV_ENV_THREADS", "OMP_NUM_THREADS")}
     out = subprocess.run(
         [python, str(EXAMPLES / script), "--steps", str(steps)],
-        env={**base, **env}, capture_output=True, text=True, timeout=900, cwd=ROOT,
+        env=_environment(env), capture_output=True, text=True, timeout=900, cwd=ROOT,
     )  # fmt: skip
     if out.returncode != 0:
         raise RuntimeError(f"{client} failed ({out.returncode}):\n{out.stderr[-3000:]}")
@@ -73,8 +78,7 @@ def thread_line(python: str, env: dict[str, str]) -> str:
         "import torch, numba, auv_env; auv_env.parallel_env('formation').reset(seed=0); "
         "print(f'torch {torch.get_num_threads()}, numba {numba.get_num_threads()}')"
     )
-    base = {k: v for k, v in os.environ.items() if k not in ("AUV_ENV_THREADS", "OMP_NUM_THREADS")}
-    out = subprocess.run([python, "-c", code], env={**base, **env}, capture_output=True, text=True)
+    out = subprocess.run([python, "-c", code], env=_environment(env), capture_output=True, text=True)
     return out.stdout.strip() or out.stderr.strip().splitlines()[-1]
 
 
