@@ -82,12 +82,12 @@ def warm(scenario: str, overrides=(), seed: int = 0) -> None:
     ``auv-env simulate`` makes: what the helper process runs."""
     from auv_env.dynamics import rkmk4_step_where
     from auv_env.metrics import rollout_metrics
-    from auv_env.sim import advance, initial_state, simulate
+    from auv_env.sim import simulate
     from auv_env.world.registry import load_scenario
+    from auv_env.world.state import initial_state
 
     scn = load_scenario(scenario, overrides, rng=np.random.default_rng(seed))
     state = initial_state(scn)
-    advance(state, np.zeros((scn.n_auvs, 6)), scn, rng=np.random.default_rng(seed))
     if len(scn.obstacles):  # the controller's twins: the masked integrator, on arrays shaped as its own
         mask = np.zeros((1, scn.n_auvs), dtype=bool)
         pose, twist = state.pose[None].copy(), state.twist[None].copy()

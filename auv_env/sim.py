@@ -1,9 +1,11 @@
-"""Closed-loop simulation: the one world step shared by ``simulate``, the envs and the batched simulator.
+"""Closed-loop simulation: a scripted policy flying a scenario, recorded as a :class:`Rollout`.
 
-``advance(state, wrench, scenario)`` is the physics of one control step: the wrench is saturated at
-the vehicle's limits (if it has any), held over ``control_dt`` while RKMK4 takes ``substeps`` steps of
-``physics_dt``, and the obstacles move on. ``simulate`` closes the loop with a policy and records a
-:class:`Rollout` (the arrays of ``rollout.npz``, design section 11).
+``simulate`` closes the loop on the environment's own step, a
+:class:`~auv_env.env.batched.BatchedFleet` of one episode that runs to the time limit whatever
+happens (collisions are recorded, not ended): each control step the policy reads what the AUVs
+perceive and commands body wrenches, which the step saturates at the vehicle's limits and holds over
+``control_dt`` while RKMK4 takes ``substeps`` steps of ``physics_dt``. The arrays of ``rollout.npz``
+are in design section 11.
 """
 
 from __future__ import annotations
@@ -15,26 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from auv_env.checks import is_integer, is_real
-from auv_env.dynamics import VehicleParams, rkmk4_step
-from auv_env.jit import element_kernel, kernel
+from auv_env.dynamics import saturate
+from auv_env.env.batched import BatchedFleet
+from auv_env.env.settings import episode_steps
 from auv_env.world.registry import load_scenario
 from auv_env.world.scenario import Scenario
-from auv_env.world.state import FleetState
 
-__all__ = [
-    "POLICIES",
-    "Rollout",
-    "advance",
-    "episode_steps",
-    "initial_state",
-    "make_policy",
-    "canonical_policy",
-    "perceive",
-    "register_policy",
-    "saturate",
-    "simulate",
-]
+__all__ = ["ALIASES", "POLICIES", "Rollout", "canonical_policy", "make_policy", "register_policy", "simulate"]
 
 #: Policy names and their factories: an entry point ``"module:factory"`` (imported only when asked for,
 #: so that the simulator never depends on a policy package) or a callable ``factory(scenario)``.
@@ -96,160 +85,6 @@ def make_policy(policy, scenario: Scenario):
         except (ImportError, AttributeError) as err:
             raise ValueError(f"policy entry point {factory!r} cannot be loaded: {err}") from err
     return factory(scenario)
-
-
-def episode_steps(scenario: Scenario, max_cycles=None, duration=None) -> int:
-    """Control steps in an episode: ``max_cycles``, else ``duration`` (s), else the scenario's duration.
-
-    ``max_cycles`` is an integer >= 1; a duration is a positive whole number of control steps; both
-    given must agree. The one check behind ``simulate`` and the envs.
-    """
-    steps = None
-    if max_cycles is not None:
-        if not is_integer(max_cycles) or max_cycles < 1:
-            raise ValueError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
-        steps = int(max_cycles)
-    if duration is None and steps is not None:
-        return steps
-    seconds = scenario.duration if duration is None else duration
-    if not (is_real(seconds) and seconds > 0):
-        raise ValueError(f"duration must be a positive number of seconds, got {seconds!r}")
-    from auv_env.world.scenario import MAX_STEPS
-
-    if seconds / scenario.control_dt > MAX_STEPS:
-        raise ValueError(
-            f"duration {seconds} s is {seconds / scenario.control_dt:.3g} control steps of "
-            f"{scenario.control_dt} s; at most {MAX_STEPS:,} are supported"
-        )
-    n = round(seconds / scenario.control_dt)
-    if n < 1 or abs(n * scenario.control_dt - seconds) > 1e-9 * max(1.0, seconds):
-        raise ValueError(
-            f"duration {seconds} s is not a whole number of control steps of {scenario.control_dt} s"
-        )
-    if steps is not None and steps != n:
-        raise ValueError(
-            f"max_cycles={steps} and duration={seconds} s ({n} steps of {scenario.control_dt} s) "
-            "conflict; give one of them"
-        )
-    return n
-
-
-def initial_state(scenario: Scenario) -> FleetState:
-    """The scenario's state at ``t = 0``."""
-    obs = scenario.obstacles
-    return FleetState(
-        0.0,
-        scenario.initial_pose.copy(),
-        scenario.initial_twist.copy(),
-        obs.centers.copy(),
-        obs.velocities.copy(),
-        obs.radii.copy(),
-        scenario.disturbance.current.copy(),
-    )
-
-
-def perceive(
-    state: FleetState, scenario: Scenario, rng: np.random.Generator | None, normals: np.ndarray | None = None
-) -> FleetState:
-    """The state as the policies perceive it: with the scenario's sensing noise, drawn from ``rng``
-    (``N x 9`` standard normals, after the step's current) or given as ``normals (..., N, 9)``; the true
-    state when the scenario has no noise."""
-    dist = scenario.disturbance
-    if not dist.noisy:
-        return state
-    if normals is None:
-        if rng is None:
-            raise ValueError("a scenario with sensing noise needs a random generator (seed)")
-        normals = dist.sensing_normals(rng, state.twist.shape[:-1])
-    pose, twist = dist.perceive(state.pose, state.twist, normals)
-    return state._replace(pose=pose, twist=twist)
-
-
-@element_kernel
-def saturated(x, limit):
-    """``x`` clipped to ``[-limit, limit]``: ``np.clip``'s result, NaN included."""
-    if x < -limit:
-        return -limit
-    if x > limit:
-        return limit
-    return x
-
-
-@kernel
-def _saturate_kernel(wrench, limit, out):
-    for a in range(wrench.shape[0]):
-        for j in range(6):
-            out[a, j] = saturated(wrench[a, j], limit[j])
-
-
-def saturate(wrench: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
-    """The wrench ``(..., 6)`` clipped per axis at the vehicle's limits; unchanged where a limit is
-    absent (a new array only when the vehicle has a limit)."""
-    if vehicle.max_torque is None and vehicle.max_force is None:
-        return np.asarray(wrench, dtype=np.float64)
-    w = np.ascontiguousarray(wrench, dtype=np.float64)
-    out = np.empty(w.shape)
-    _saturate_kernel(w.reshape(-1, 6), vehicle.saturation, out.reshape(-1, 6))
-    return out
-
-
-def advance(
-    state: FleetState,
-    wrench: np.ndarray,
-    scenario: Scenario,
-    *,
-    rng: np.random.Generator | None = None,
-    current_normals: np.ndarray | None = None,
-    disturbance=None,
-    report_overflow: bool = False,
-):
-    """The state one control step later, under ``wrench (..., N, 6)`` held over the step.
-
-    The current (``state.current``, inertial) is held over the step too; a Gauss-Markov current then
-    takes one step, drawing 3 standard normals from ``rng`` (or taking ``current_normals``, shaped like
-    ``state.current``). ``disturbance`` is an optional body wrench
-    ``(..., N, 6)``. With ``report_overflow`` returns ``(state, finite)`` instead of raising
-    ``FloatingPointError``, ``finite`` a bool per vehicle (a batch of episodes then learns which of them
-    blew up).
-    """
-    dist = scenario.disturbance
-    applied = saturate(wrench, scenario.vehicle)
-    current = None
-    if dist.has_current:
-        current = np.repeat(
-            np.asarray(state.current, dtype=np.float64)[..., None, :], state.twist.shape[-2], axis=-2
-        )
-    result = rkmk4_step(
-        state.pose,
-        state.twist,
-        applied,
-        scenario.vehicle,
-        scenario.physics_dt,
-        disturbance=disturbance,
-        current=current,
-        substeps=scenario.substeps,
-        report_overflow=report_overflow,
-    )
-    dt = scenario.control_dt
-    t = (np.round(state.t / dt) + 1) * dt  # whole control steps, without accumulated round-off
-    t = float(t) if np.ndim(t) == 0 else t  # a batch of episodes carries one time each
-    next_current = state.current
-    if dist.current_sigma:
-        if current_normals is None:
-            if rng is None:
-                raise ValueError("a Gauss-Markov current needs a random generator (seed)")
-            current_normals = dist.current_normals(rng, np.shape(state.current))
-        next_current = dist.next_current(state.current, dt, current_normals)
-    new = FleetState(
-        t,
-        result[0],
-        result[1],
-        state.obstacle_center + dt * state.obstacle_velocity,
-        state.obstacle_velocity,
-        state.obstacle_radius,
-        next_current,
-    )
-    return (new, result[2]) if report_overflow else new
 
 
 @dataclass
@@ -337,9 +172,10 @@ def simulate(
     scn = load_scenario(scenario, overrides, rng=rng)
     steps = episode_steps(scn, duration=duration)
     pol = make_policy(policy, scn)
-    state = initial_state(scn)
+    fleet = BatchedFleet(scn, 1, autoreset=False, terminate_on_failure=False, max_cycles=steps)
+    fleet.reset(generators=[rng])  # the draws go on from the field's: the env's after reset(seed=seed)
     if hasattr(pol, "reset"):
-        pol.reset(state)
+        pol.reset(fleet.state(0))
     n, k, T = scn.n_auvs, len(scn.obstacles), steps + 1
     t = np.empty(T)
     pose = np.empty((T, n, 4, 4))
@@ -349,34 +185,28 @@ def simulate(
     twin = np.zeros((T, n), dtype=bool)
     avoiding = np.zeros((T, n), dtype=bool)
     rate = np.zeros((T, n))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        from auv_env.dynamics.rigid_body import _advance_range as rkmk4
-        from auv_env.jit import on_disk
-
-        if not on_disk(rkmk4):
-            print(
-                "compiling the kernels to machine code (numba): a first run only, 15-60 s on 2 cores, "
-                "cached for later runs; `auv-env precompile` does it ahead ...",
-                file=sys.stderr,
-                flush=True,
-            )
-        bar = tqdm(total=steps, desc=f"simulate {scn.name}", unit="step", leave=False)
+    bar = _progress_bar(scn, steps) if progress else None
     for s in range(T):
-        t[s], pose[s], twist[s], centers[s] = state.t, state.pose, state.twist, state.obstacle_center
+        t[s], pose[s], twist[s], centers[s] = (
+            fleet.t[0],
+            fleet.pose[0],
+            fleet.twist[0],
+            fleet.obstacle_center[0],
+        )
         if s == steps:
             wrench[s] = wrench[s - 1]
             break
-        u = np.asarray(pol(perceive(state, scn, rng)), dtype=np.float64)
+        u = np.asarray(pol(fleet.perceived_state(0)), dtype=np.float64)
         if u.shape != (n, 6):
             raise ValueError(f"policy returned a wrench of shape {u.shape}; expected ({n}, 6)")
+        if not np.isfinite(u).all():
+            raise ValueError(f"policy returned a non-finite wrench at t = {t[s]:g} s")
         wrench[s] = saturate(u, scn.vehicle)
         diag = getattr(pol, "diagnostics", None) or {}
         if diag:
             twin[s], avoiding[s], rate[s] = diag["twin_active"], diag["avoiding"], diag["gyro_rate"]
-        state = advance(state, u, scn, rng=rng)
+        if fleet.step_wrench(u[None]).overflowed:
+            raise FloatingPointError(f"the state overflowed in the step from t = {t[s]:g} s")
         if bar is not None:
             if s == 0:  # the first step may have compiled: keep it out of the rate
                 bar.reset()
@@ -389,3 +219,20 @@ def simulate(
     return Rollout(
         scn, name, t, pose, twist, wrench, centers, scn.obstacles.radii.copy(), twin, avoiding, rate
     )
+
+
+def _progress_bar(scn: Scenario, steps: int):
+    """A progress bar over ``steps`` control steps, after a note when the kernels must compile first."""
+    from tqdm import tqdm
+
+    from auv_env.dynamics.rigid_body import _advance_range as rkmk4
+    from auv_env.jit import on_disk
+
+    if not on_disk(rkmk4):
+        print(
+            "compiling the kernels to machine code (numba): a first run only, 15-60 s on 2 cores, "
+            "cached for later runs; `auv-env precompile` does it ahead ...",
+            file=sys.stderr,
+            flush=True,
+        )
+    return tqdm(total=steps, desc=f"simulate {scn.name}", unit="step", leave=False)

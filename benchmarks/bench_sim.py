@@ -14,7 +14,7 @@ import timeit
 import numpy as np
 
 import auv_env
-from auv_env.sim import advance, initial_state
+from auv_env.env.batched import BatchedFleet
 from auv_env.threads import print_thread_settings
 from auv_env.world.scenario import scenario_from_dict
 from baselines import ConsensusGyroPolicy
@@ -45,11 +45,11 @@ def fleet_scenario(n: int, topology: str, seed: int = 0):
 def closed_loop_step_ms(n: int, topology: str, number: int) -> float:
     scn = fleet_scenario(n, topology)
     policy = ConsensusGyroPolicy(scn)
-    state = initial_state(scn)
+    fleet = BatchedFleet(scn, 1, autoreset=False, terminate_on_failure=False, max_cycles=10**6)
+    fleet.reset(seeds=0)
 
-    def step():
-        nonlocal state
-        state = advance(state, policy(state), scn)
+    def step():  # what simulate does each control step
+        fleet.step_wrench(policy(fleet.perceived_state(0))[None])
 
     step()
     return min(timeit.repeat(step, number=number, repeat=5)) / number * 1e3

@@ -16,7 +16,7 @@ import numpy as np
 from bench_batched import fleet_rate
 from bench_sim import fleet_scenario
 
-from auv_env.sim import initial_state
+from auv_env.world.state import initial_state
 from auv_env.threads import print_thread_settings
 from baselines import ConsensusGyroPolicy
 

@@ -213,31 +213,40 @@ def test_perceived_states_are_every_episode_perceived_state_as_copies():
 
 # ---- the step as one compiled call (auv_env.env.step) ----------------------------------------------
 def _composed_step(fleet, actions, draws):
-    """What a step of ``fleet`` computes, by the generic calls: advance, observe, endings, rewards."""
-    from auv_env.env.core import episode_endings, observe, rewards
-    from auv_env.sim import advance
+    """What a step of ``fleet`` computes, by the generic calls and NumPy: the saturated wrench through
+    ``rkmk4_step``, the current's step, the clock and obstacles, perception, ``observe``, the episode
+    ends and ``rewards``."""
+    from auv_env.dynamics import rkmk4_step, saturate
+    from auv_env.env.core import MAX_ANGULAR_RATE, MAX_SPEED, observe, rewards
 
-    dist = fleet.scenario.disturbance
+    scn, dist = fleet.scenario, fleet.scenario.disturbance
     clipped = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
-    state = FleetState(
-        fleet.t, fleet.pose, fleet.twist, fleet.obstacle_center, fleet.obstacle_velocity,
-        fleet.obstacle_radius, fleet.current,
+    wrench = saturate(clipped * fleet.action_scale, scn.vehicle)
+    current = np.repeat(fleet.current[:, None, :], fleet.n_auvs, axis=1)
+    pose, twist, finite = rkmk4_step(
+        fleet.pose, fleet.twist, wrench, scn.vehicle, scn.physics_dt, current=current,
+        substeps=scn.substeps, report_overflow=True,
     )  # fmt: skip
-    wrench = clipped * fleet.action_scale
-    new, finite = advance(state, wrench, fleet.scenario, current_normals=draws[:, :3], report_overflow=True)
     blew_up = ~finite.all(axis=1)
-    new.pose[blew_up], new.twist[blew_up] = fleet.pose[blew_up], fleet.twist[blew_up]
+    pose[blew_up], twist[blew_up] = fleet.pose[blew_up], fleet.twist[blew_up]
+    dt = scn.control_dt
+    new = FleetState(
+        (np.round(fleet.t / dt) + 1) * dt, pose, twist, fleet.obstacle_center + dt * fleet.obstacle_velocity,
+        fleet.obstacle_velocity, fleet.obstacle_radius, dist.next_current(fleet.current, dt, draws[:, :3]),
+    )  # fmt: skip
     seen_pose, seen_twist = dist.perceive(new.pose, new.twist, draws[:, 3:].reshape(len(draws), -1, 9))
     seen = observe(
         fleet._ctx, new.pose, new.twist, new.obstacle_center, new.obstacle_velocity, new.obstacle_radius,
         seen_pose, seen_twist,
     )  # fmt: skip
-    collided, diverged = episode_endings(seen.collision, finite, new.twist)
-    terminated = collided | diverged
+    rate = np.linalg.norm(new.twist[..., :3], axis=-1)
+    speed = np.linalg.norm(new.twist[..., 3:], axis=-1)
+    diverged = ~(finite & (rate <= MAX_ANGULAR_RATE) & (speed <= MAX_SPEED)).all(axis=1)
+    terminated = seen.collision.any(axis=1) | diverged
     steps = fleet.steps + 1
     steps_left = (fleet.max_cycles - steps).astype(np.float64)
-    reward, terms = rewards(seen, clipped, fleet._reward_weights, terminated, steps_left)
-    return new, seen, terminated, ~terminated & (steps >= fleet.max_cycles), reward, terms
+    reward, terms = rewards(seen, clipped, fleet.settings.reward_weights, terminated, steps_left)
+    return new, seen, terminated, ~terminated & (steps >= fleet.max_cycles), diverged, reward, terms
 
 
 @pytest.mark.parametrize("n_episodes", [3, 20], ids=["serial", "parallel"])
@@ -252,7 +261,7 @@ def test_a_step_is_advance_observe_endings_and_rewards_bit_for_bit(n_episodes):
     for _ in range(6):
         actions = rng.uniform(-1.5, 1.5, (n_episodes, 3, 6)).astype(np.float32)
         draws = np.stack([copy.deepcopy(g).standard_normal(3 + 27) for g in fleet._rngs])
-        new, seen, terminated, truncated, reward, terms = _composed_step(fleet, actions, draws)
+        new, seen, terminated, truncated, diverged, reward, terms = _composed_step(fleet, actions, draws)
         result = fleet.step(actions)
         assert not result.final_obs  # nothing restarted: the whole batch is comparable
         for got, want in (
@@ -267,6 +276,7 @@ def test_a_step_is_advance_observe_endings_and_rewards_bit_for_bit(n_episodes):
             (result.collision, seen.collision),
             (result.terminated, terminated),
             (result.truncated, truncated),
+            (result.diverged, diverged),
             (result.reward, reward),
             (result.terms, terms),
         ):

@@ -7,7 +7,7 @@ import auv_env
 from auv_env import lie
 from auv_env.dynamics import body_acceleration
 from auv_env.metrics import rollout_metrics
-from auv_env.sim import initial_state
+from auv_env.world.state import initial_state
 from auv_env.world.scenario import scenario_from_dict
 from baselines import ConsensusGyroPolicy
 from baselines.gains import linearised_poles, tuned_gains

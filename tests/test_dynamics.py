@@ -273,7 +273,7 @@ def test_overflow_is_reported_not_returned_as_nan():
 
 
 def test_saturate_is_a_per_axis_clip_and_leaves_unlimited_axes_alone():
-    from auv_env.sim import saturate
+    from auv_env.dynamics import saturate
 
     vehicle = VehicleParams.paper(max_force=[100.0, 50.0, 50.0])  # torques unlimited
     rng = np.random.default_rng(3)
@@ -290,7 +290,7 @@ def test_saturate_is_a_per_axis_clip_and_leaves_unlimited_axes_alone():
 
 def test_rkmk4_step_where_matches_rkmk4_step_on_the_masked_vehicles_and_leaves_the_others():
     from auv_env.dynamics import rkmk4_step_where
-    from auv_env.sim import saturate
+    from auv_env.dynamics import saturate
 
     vehicle = VehicleParams.paper(max_force=[300.0, 300.0, 300.0], max_torque=[50.0, 50.0, 50.0])
     rng = np.random.default_rng(5)

@@ -199,7 +199,9 @@ BAD_ACTIONS = [
 
 
 def snapshot(env):
-    return pickle.dumps((env.fleet_state(), env.agents, env._steps, env.np_random.bit_generator.state))
+    return pickle.dumps(
+        (env.fleet_state(), env.agents, env.batch.steps.tolist(), env.np_random.bit_generator.state)
+    )
 
 
 @pytest.mark.parametrize("corrupt, error, message", BAD_ACTIONS)
@@ -228,7 +230,7 @@ def test_calls_out_of_order_and_bad_seeds():
         with pytest.raises(error, match="seed"):
             env.reset(seed=seed)
     env.reset(seed=0)
-    env._steps = env.scenario.n_steps - 1
+    env.batch.steps[0] = env.scenario.n_steps - 1  # one step before the time limit
     env.step({a: np.zeros(6) for a in env.agents})
     with pytest.raises(RuntimeError, match="ended"):
         env.step({a: np.zeros(6) for a in env.possible_agents})
@@ -278,7 +280,7 @@ def test_random_fields_are_seeded_and_spawn_validly():
 
 
 def test_episode_endings_name_collisions_and_divergence_per_episode():
-    from auv_env.env.core import MAX_ANGULAR_RATE, MAX_SPEED, episode_endings
+    from auv_env.env.core import MAX_ANGULAR_RATE, MAX_SPEED, episode_ending_into
 
     twist = np.zeros((6, 3, 6))
     collision = np.zeros((6, 3), dtype=bool)
@@ -289,6 +291,8 @@ def test_episode_endings_name_collisions_and_divergence_per_episode():
     twist[4, 0, :3] = [0.0, 0.0, -1.01 * MAX_ANGULAR_RATE]
     twist[5, 2, 4] = np.nan
     twist[0, :, 3] = MAX_SPEED  # exactly at the limit is inside
-    collided, diverged = episode_endings(collision, finite, twist)
+    collided, diverged = np.empty(6, dtype=bool), np.empty(6, dtype=bool)
+    for e in range(6):  # the step's own kernel, episode by episode
+        episode_ending_into(e, collision, finite, twist, MAX_ANGULAR_RATE, MAX_SPEED, collided, diverged)
     assert collided.tolist() == [False, True, False, False, False, False]
     assert diverged.tolist() == [False, False, True, True, True, True]

@@ -5,7 +5,7 @@ import numba
 import numpy as np
 import pytest
 
-from auv_env.sim import initial_state
+from auv_env.world.state import initial_state
 from auv_env.world.random_field import FieldSampler, formation_shape, initial_state_of, random_field_raw
 from auv_env.world.scenario import ScenarioError, scenario_from_dict
 

@@ -38,7 +38,7 @@ def test_env_metrics_and_spawn_check_agree_on_auv_collisions(distance, collides)
     state = env.fleet_state()
     pose = state.pose.copy()
     pose[1, 0, 3] = pose[0, 0, 3] + distance
-    env._state = state._replace(pose=pose, twist=np.zeros_like(state.twist))  # place them exactly
+    env.batch.pose[0], env.batch.twist[0] = pose, 0.0  # place them exactly, at rest
     _, _, terms, _, infos = env.step({a: np.zeros(6, dtype=np.float32) for a in env.possible_agents})
     assert infos["auv_0"]["collision"] is collides and infos["auv_1"]["collision"] is collides
     assert all(terms.values()) is collides

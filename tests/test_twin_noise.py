@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import auv_env
+from auv_env.world.state import initial_state
 from auv_env.metrics import rollout_metrics
 from baselines import ConsensusGyroPolicy, ControllerMemory
 
@@ -77,7 +78,7 @@ def test_noise_aware_tolerances_and_the_undisturbed_ones():
 def test_a_twin_that_never_converges_retires_at_the_timeout():
     scn = auv_env.load_scenario("multi_obstacle", ["controller.twin_timeout=2.0"])
     policy = ConsensusGyroPolicy(scn)
-    state = auv_env.sim.initial_state(scn)
+    state = initial_state(scn)
     memory = ControllerMemory.initial(scn.n_auvs)
     far = memory.twin_pose.copy()
     far[0, :3, 3] = state.pose[0, :3, 3] + [5.0, 0.0, 0.0]  # a twin 5 m away: far outside any tolerance
@@ -92,7 +93,7 @@ def test_a_twin_that_never_converges_retires_at_the_timeout():
 def test_the_twin_flies_under_the_vehicle_limits():
     scn = auv_env.load_scenario("multi_obstacle_disturbed")
     policy = ConsensusGyroPolicy(scn)
-    state = auv_env.sim.initial_state(scn)
+    state = initial_state(scn)
     memory = ControllerMemory.initial(scn.n_auvs)
     far = memory.twin_pose.copy()
     far[0] = state.pose[0]
@@ -111,7 +112,7 @@ def test_act_is_pure_and_peek_does_not_advance():
     policy = ConsensusGyroPolicy(scn)
     rollout = auv_env.simulate(scn, policy, duration=20.0)  # leaves a twin alive mid-avoidance
     assert policy.memory.twin_active.any()
-    state = auv_env.sim.initial_state(scn)._replace(
+    state = initial_state(scn)._replace(
         t=float(rollout.t[-1]),
         pose=rollout.pose[-1],
         twist=rollout.twist[-1],

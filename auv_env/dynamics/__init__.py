@@ -1,5 +1,6 @@
 """Vehicle parameters and the Lie-group integration of Kirchhoff's equations with damping."""
 
+from auv_env.dynamics.limits import saturate, saturated
 from auv_env.dynamics.params import VehicleParams
 from auv_env.dynamics.rigid_body import (
     body_acceleration,
@@ -15,5 +16,7 @@ __all__ = [
     "kinetic_energy",
     "rkmk4_step",
     "rkmk4_step_where",
+    "saturate",
+    "saturated",
     "spatial_momentum",
 ]

@@ -1,10 +1,11 @@
-"""``E`` independent episodes of ``N`` AUVs stepped together, for training at many steps per second.
+"""``E`` episodes of ``N`` AUVs stepped together: the one place a step of the environment is computed.
 
-A step is one compiled call (:mod:`auv_env.env.step`) built from the kernels of :func:`auv_env.sim.advance`
-and :mod:`auv_env.env.core`'s observations, rewards and metrics, the calls the ParallelEnv makes with
-``E = 1`` (the same numbers bit for bit, tested). Episode ``e`` seeded with ``s`` is step for step the
-``auv_formation_v1`` episode after ``reset(seed=s)`` (tested to 1e-9), including the random fields it
-draws and the resets after it ends, which continue its own generator.
+A step is one compiled call (:mod:`auv_env.env.step`): actions to wrenches, RKMK4, obstacles and clock,
+perception, observation, episode ends and rewards. The ParallelEnv (and through it the AEC and the
+Gymnasium envs) is a view of a batch of one episode without auto-reset, and ``simulate`` closes its
+loop on one too, so every env and the simulator share this step by construction. Episode ``e`` seeded
+with ``s`` is the ParallelEnv's episode after ``reset(seed=s)``, including the random fields it draws;
+with auto-reset the resets after it ends continue its own generator.
 """
 
 from __future__ import annotations
@@ -17,15 +18,8 @@ import numpy as np
 from gymnasium.utils import seeding
 
 from auv_env.checks import is_integer
-from auv_env.dynamics.rigid_body import STATUS_BAD_INPUT
-from auv_env.env.core import (
-    FORMATION_CAP,
-    MAX_ANGULAR_RATE,
-    MAX_SPEED,
-    VELOCITY_CAP,
-    ObservationBuffers,
-    observe,
-)
+from auv_env.dynamics.rigid_body import STATUS_BAD_INPUT, STATUS_OVERFLOW
+from auv_env.env.core import MAX_ANGULAR_RATE, MAX_SPEED, ObservationBuffers, observe
 from auv_env.env.settings import EnvSettings
 from auv_env.env.step import (
     STATUS_BAD_ACTIONS,
@@ -36,11 +30,10 @@ from auv_env.env.step import (
     restart_episodes,
     step_batch,
 )
-from auv_env.sim import initial_state
 from auv_env.threads import Governor, share_with_torch
-from auv_env.world.random_field import FieldSampler, initial_state_of
-from auv_env.world.scenario import ScenarioError
-from auv_env.world.state import FleetState
+from auv_env.world.random_field import FieldDraw, FieldSampler, initial_state_of
+from auv_env.world.scenario import Scenario, ScenarioError, scenario_from_dict
+from auv_env.world.state import FleetState, initial_state
 
 __all__ = ["BatchedFleet", "FinalObservations", "FinalStates", "StepResult"]
 
@@ -103,6 +96,8 @@ class StepResult:
         "terms",
         "terminated",
         "truncated",
+        "diverged",
+        "overflowed",
         "errors",
         "clearance",
         "collision",
@@ -118,6 +113,8 @@ class StepResult:
         terms,
         terminated,
         truncated,
+        diverged,
+        overflowed,
         errors,
         clearance,
         collision,
@@ -127,6 +124,10 @@ class StepResult:
     ):
         self.obs, self.reward, self.terms = obs, reward, terms
         self.terminated, self.truncated = terminated, truncated
+        #: ``(E,)``: a step overflowed or an AUV left the envelope (it terminates the episode)
+        self.diverged = diverged
+        #: whether some episode's step overflowed (it kept its last finite state)
+        self.overflowed = overflowed
         self.errors, self.clearance, self.collision = errors, clearance, collision
         #: :class:`FinalObservations`, ``{episode: (N, size) observation}`` of the episodes that ended at
         #: this step, before restarting
@@ -141,22 +142,29 @@ class StepResult:
 
 
 class BatchedFleet:
-    """``n_episodes`` episodes of one scenario (or of ``random_field``), stepped as one batch.
+    """``n_episodes`` episodes of one scenario (or of a generated family), stepped as one batch.
 
     Args:
         scenario: a registered name (a file or a generated family such as ``"random_field"``), a TOML
-            path, or a ``Scenario``.
+            path, a ``Scenario``, or validated :class:`~auv_env.env.settings.EnvSettings` (which hold
+            the scenario and every setting).
         n_episodes: ``E`` (>= 1).
-        random_field: keyword arguments of a generated family's generator.
-        max_cycles, duration, n_obstacle_observations, sensing_range, action_scale, formation_weight,
-        velocity_weight, collision_penalty, control_weight, formation_cap, velocity_cap: as in
-        :class:`~auv_env.env.parallel.AUVFormationParallelEnv`.
+        autoreset: restart the episodes that end inside the step (their last observation in
+            ``StepResult.final_obs``). Without it an ended episode keeps its final state and every
+            later ``step()`` raises, changing nothing, until ``reset(episodes=...)`` restarts it.
+        terminate_on_failure: a collision or a divergence ends the episode (the env's rule); without
+            it only the time limit does (``simulate`` runs every scenario to its end), and the step
+            still reports them (``StepResult.diverged``, ``collision``).
+        settings: the env settings (``max_cycles``, ``duration``, ``n_obstacle_observations``,
+            ``sensing_range``, ``action_scale``, the reward weights and caps, ``random_field``), as
+            :class:`~auv_env.env.parallel.AUVFormationParallelEnv` takes them
+            (:class:`~auv_env.env.settings.EnvSettings`).
 
-    ``step(actions (E, N, 6))`` auto-resets the episodes that end and reports their last observation in
-    ``StepResult.final_obs``; ``reset(episodes, seeds)`` resets any subset. If an ending episode's new
-    random field cannot be drawn, the step still completes (``StepResult.reset_error``), and every later
-    step raises that error, changing nothing, until ``reset`` restarts the episode; a ``reset`` that
-    cannot draw changes nothing either.
+    ``step(actions (E, N, 6))`` takes normalised actions; ``step_wrench(wrench (E, N, 6))`` body
+    wrenches (N m, N). ``reset(episodes, seeds)`` resets any subset. If an ending episode's new random
+    field cannot be drawn, the step still completes (``StepResult.reset_error``), and every later step
+    raises that error, changing nothing, until ``reset`` restarts the episode; a ``reset`` that cannot
+    draw changes nothing either.
     """
 
     def __init__(
@@ -164,41 +172,26 @@ class BatchedFleet:
         scenario="random_field",
         n_episodes: int = 64,
         *,
-        random_field: dict | None = None,
-        max_cycles: int | None = None,
-        duration: float | None = None,
-        n_obstacle_observations: int = 3,
-        sensing_range: float = 10.0,
-        action_scale=None,
-        formation_weight: float = 1.0,
-        velocity_weight: float = 0.5,
-        collision_penalty: float = 100.0,
-        control_weight: float = 0.01,
-        formation_cap: float = FORMATION_CAP,
-        velocity_cap: float = VELOCITY_CAP,
+        autoreset: bool = True,
+        terminate_on_failure: bool = True,
+        **settings,
     ) -> None:
         if not is_integer(n_episodes) or n_episodes < 1:
             raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
-        settings = EnvSettings.from_arguments(
-            scenario,
-            max_cycles=max_cycles,
-            duration=duration,
-            n_obstacle_observations=n_obstacle_observations,
-            sensing_range=sensing_range,
-            action_scale=action_scale,
-            formation_weight=formation_weight,
-            velocity_weight=velocity_weight,
-            collision_penalty=collision_penalty,
-            control_weight=control_weight,
-            formation_cap=formation_cap,
-            velocity_cap=velocity_cap,
-            random_field=random_field,
-        )
+        for name, flag in (("autoreset", autoreset), ("terminate_on_failure", terminate_on_failure)):
+            if not isinstance(flag, bool):
+                raise TypeError(f"{name} must be True or False, got {flag!r}")
+        if not isinstance(scenario, EnvSettings):
+            settings = EnvSettings.of(scenario, settings, "BatchedFleet")
+        elif settings:
+            raise TypeError(f"settings {sorted(settings)} given beside an EnvSettings; put them in it")
+        else:
+            settings = scenario
         self.settings = settings
+        self.autoreset = autoreset
         self.max_cycles = settings.max_cycles
         self.n_episodes = int(n_episodes)
         self.weights = settings.weights
-        self._reward_weights = settings.reward_weights
         #: The per-AUV spaces of ``auv_formation_v1`` (the same for every AUV).
         self.observation_space, self.action_space = settings.agent_spaces()
         self._random_field = settings.random_field
@@ -222,7 +215,15 @@ class BatchedFleet:
         self.perceived_pose = self.pose.copy()
         self.perceived_twist = self.twist.copy()
         self._initial = initial_state(base)
+        # each episode's drawn field (a random family), from which its scenario is built when asked
+        self._fields = None
+        if self._sampler is not None:
+            shapes = ((e, n, 3), (e, n), (e, k, 3), (e, k), (e, k, 3))
+            self._fields = FieldDraw(*(np.zeros(shape) for shape in shapes))
         self._last_obs: np.ndarray | None = None
+        #: The :class:`~auv_env.env.core.FleetObservation` of the episodes the last :meth:`reset`
+        #: restarted, in its order: their metrics, clearances and collisions at ``t = 0``.
+        self.last_reset = None
         self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
         self._typed_rngs = None  # the same generators as a numba typed list, built when first needed
         self._started = False
@@ -235,19 +236,39 @@ class BatchedFleet:
         n_current = dist.CURRENT_DRAWS if dist.current_sigma else 0
         st = self._initial
         initial = (st.pose, st.twist, st.obstacle_center, st.obstacle_velocity, st.obstacle_radius)
-        fixed = self._random_field is None  # one initial state: the step restarts ended episodes itself
-        if fixed and not dist.noisy:  # and, without sensing noise, knows their first observation
+        restart = self._random_field is None and autoreset  # one initial state: the step restarts them
+        if restart and not dist.noisy:  # and, without sensing noise, knows their first observation
             first = observe(self._ctx, *(a[None] for a in initial)).obs[0]
         else:
             first = np.zeros((n, self.layout.size), dtype=np.float32)
+        initial = (np.ascontiguousarray(a, dtype=np.float64) for a in initial)
         self._step_settings = StepSettings(
-            self._scale, v.saturation, v.generalised_inertia, v.generalised_inertia_inv, v.damping,
-            v.damping_quadratic, bool(v.diagonal), float(base.physics_dt), int(base.substeps),
-            float(base.control_dt), bool(dist.noisy), dist.noise_scales, n_current,
-            int(self.max_cycles), float(MAX_ANGULAR_RATE), float(MAX_SPEED), self._reward_weights, fixed,
-            fixed and not dist.noisy,
-            *(np.ascontiguousarray(a, dtype=np.float64) for a in initial), first,
+            scale=self._scale,
+            saturation=v.saturation,
+            inertia=v.generalised_inertia,
+            inertia_inv=v.generalised_inertia_inv,
+            damping=v.damping,
+            damping_quadratic=v.damping_quadratic,
+            diagonal=bool(v.diagonal),
+            physics_dt=float(base.physics_dt),
+            substeps=int(base.substeps),
+            control_dt=float(base.control_dt),
+            noisy=bool(dist.noisy),
+            noise_scales=dist.noise_scales,
+            current_draws=n_current,
+            max_cycles=int(self.max_cycles),
+            max_angular_rate=float(MAX_ANGULAR_RATE),
+            max_speed=float(MAX_SPEED),
+            reward_weights=settings.reward_weights,
+            wrench_actions=False,
+            terminate=terminate_on_failure,
+            restart=restart,
+            restart_observed=restart and not dist.noisy,
+            **dict(zip(("initial_pose", "initial_twist", "initial_centers", "initial_velocities",
+                        "initial_radii"), initial, strict=True)),
+            initial_obs=first,
         )  # fmt: skip
+        self._wrench_settings = self._step_settings._replace(wrench_actions=True)
         self._still_water = np.zeros((e, n, 3))  # the current a step holds without one (never written)
         # the step's scratch; renewed() gives each step fresh arrays for what it hands over
         n_draws = n_current + (n * dist.SENSING_DRAWS if dist.noisy else 0)
@@ -271,14 +292,23 @@ class BatchedFleet:
             raise ValueError(f"episodes must be distinct, got {np.asarray(episodes).tolist()}")
         return idx
 
-    def reset(self, episodes=None, seeds=None) -> np.ndarray:
-        """Reset ``episodes`` (all by default), reseeding episode ``episodes[j]`` with ``seeds[j]`` if given.
+    def reset(self, episodes=None, seeds=None, *, generators=None) -> np.ndarray:
+        """Reset ``episodes`` (all by default), reseeding episode ``episodes[j]`` with ``seeds[j]`` if given,
+        or giving it the NumPy generator ``generators[j]`` (used as it is, and drawn from).
 
         Returns the observations of all episodes, ``(E, N, size)`` (the others' last ones).
         """
         share_with_torch()  # torch may have been imported since construction
         idx = self._check_episodes(episodes)
+        if seeds is not None and generators is not None:
+            raise ValueError("give seeds or generators, not both")
+        if generators is not None:
+            generators = list(generators)
+            if len(generators) != len(idx) or not all(isinstance(g, np.random.Generator) for g in generators):
+                raise TypeError(f"generators must be {len(idx)} numpy.random.Generator, got {generators!r}")
         if seeds is not None:
+            if isinstance(seeds, (set, frozenset)):
+                raise TypeError("seeds must be ordered (a list or an array): a set has no order")
             if is_integer(seeds):
                 seeds = [int(seeds) + j for j in range(len(idx))]
             elif isinstance(seeds, (bool, str, bytes)) or not hasattr(seeds, "__len__"):
@@ -295,8 +325,10 @@ class BatchedFleet:
         # a random field that cannot be drawn leaves the generators as they were (a few, off the hot path)
         kept = {int(e): (self._rngs[e], self._rngs[e].bit_generator.state) for e in idx}
         if seeds is not None:
-            for j, e in enumerate(idx):
-                self._set_generator(e, seeding.np_random(int(seeds[j]))[0])
+            generators = [seeding.np_random(int(s))[0] for s in seeds]
+        if generators is not None:
+            for e, rng in zip(idx, generators, strict=True):
+                self._set_generator(e, rng)
         try:
             self._reset_episodes(idx)
         except ScenarioError:
@@ -309,7 +341,8 @@ class BatchedFleet:
             self._last_obs = np.zeros((self.n_episodes, self.n_auvs, self.layout.size), dtype=np.float32)
         elif not self._last_obs.flags.writeable:  # a step's obs, which its caller may still hold
             self._last_obs = self._last_obs.copy()
-        self._last_obs[idx] = self._observe(idx).obs
+        self.last_reset = self._observe(idx)
+        self._last_obs[idx] = self.last_reset.obs
         self._started = True
         return self._last_obs.copy()
 
@@ -318,8 +351,11 @@ class BatchedFleet:
         fixed = self._random_field is None
         if fixed:  # one scenario: one initial state, copied into every slot
             st = self._initial
-        else:  # the ParallelEnv's draws, each from its episode's generator, in one compiled call
-            st = initial_state_of(self._sampler.draw_many(self._generators(), idx))
+        else:  # each from its episode's generator, in one compiled call
+            draw = self._sampler.draw_many(self._generators(), idx)
+            for kept, drawn in zip(self._fields, draw, strict=True):
+                kept[idx] = drawn
+            st = initial_state_of(draw)
         rows = (st.pose, st.twist, st.obstacle_center, st.obstacle_velocity, st.obstacle_radius)
         initial = tuple(np.ascontiguousarray(a[None] if fixed else a, dtype=np.float64) for a in rows)
         restart_episodes(
@@ -327,6 +363,18 @@ class BatchedFleet:
             self.obstacle_center, self.obstacle_velocity, self.obstacle_radius,
         )  # fmt: skip
         self._reset_current(idx)
+
+    def episode_scenario(self, e: int) -> Scenario:
+        """The scenario episode ``e`` flies: the drawn one for a generated family (built when asked
+        for, from its field), else the batch's scenario."""
+        if self._fields is None:
+            return self.scenario
+        args = self._random_field
+        tables = {
+            key: args[key] for key in ("duration", "controller", "vehicle", "disturbance") if key in args
+        }
+        field = FieldDraw(*(a[e] for a in self._fields))
+        return scenario_from_dict(self._sampler.scenario_dict(field, **tables))
 
     def _reset_current(self, idx: np.ndarray) -> None:
         """The current of episodes ``idx``, just restarted (the step restarts the rest itself)."""
@@ -428,27 +476,42 @@ class BatchedFleet:
         bad = np.flatnonzero(~np.isfinite(actions).all(axis=(1, 2)))
         return ValueError(f"actions of episode(s) {bad.tolist()} have non-finite entries")
 
-    def _unrestarted(self, episodes: np.ndarray, cause: ScenarioError) -> ScenarioError:
-        """Remember that ``episodes`` ended and could not restart; returns the error steps now raise."""
+    def _unrestarted(self, episodes: np.ndarray, cause: ScenarioError | None) -> Exception:
+        """Remember that ``episodes`` ended and did not restart (``cause``: the error of a field that
+        could not be drawn, ``None`` without auto-reset); returns the error steps now raise."""
         self._unrestarted_episodes = np.union1d(self._unrestarted_episodes, episodes)
         self._unrestarted_cause = cause
         return self._unrestarted_error()
 
-    def _unrestarted_error(self) -> ScenarioError:
+    def _unrestarted_error(self) -> Exception:
+        ended = self._unrestarted_episodes.tolist()
+        if self._unrestarted_cause is None:
+            return RuntimeError(
+                f"episode(s) {ended} have ended (autoreset=False): reset them with reset(episodes=...) "
+                "before the next step"
+            )
         return ScenarioError(
-            f"episode(s) {self._unrestarted_episodes.tolist()} ended and could not restart: "
-            f"{self._unrestarted_cause}; restart them with reset(episodes=..., seeds=...) first"
+            f"episode(s) {ended} ended and could not restart: {self._unrestarted_cause}; restart them "
+            "with reset(episodes=..., seeds=...) first"
         )
 
     def step(self, actions) -> StepResult:
-        """Advance every episode by one control step under ``actions (E, N, 6)`` (normalised, clipped).
+        """Advance every episode by one control step under ``actions (E, N, 6)`` (normalised, clipped
+        to [-1, 1], times :attr:`action_scale`, saturated at the vehicle's limits).
 
         With ``AUV_ENV_THREADS`` unset, each step runs the parallel or the serial kernels, whichever
         its :class:`~auv_env.threads.Governor` measured faster lately (the same numbers either way)."""
         with self._governor.step():
-            return self._step(actions)
+            return self._step(actions, self._step_settings)
 
-    def _step(self, actions) -> StepResult:
+    def step_wrench(self, wrench) -> StepResult:
+        """:meth:`step` under body wrenches ``(E, N, 6)`` (N m, N; ``(tau, u)`` order), saturated at the
+        vehicle's limits, neither clipped nor scaled: what scripted controllers command. The control
+        reward charges ``wrench / action_scale``."""
+        with self._governor.step():
+            return self._step(wrench, self._wrench_settings)
+
+    def _step(self, actions, cfg: StepSettings) -> StepResult:
         if not self._started:
             raise RuntimeError("step() before reset(): call reset() first")
         if self._unrestarted_episodes.size:  # before anything changes
@@ -465,17 +528,16 @@ class BatchedFleet:
         out = self._outputs.renewed(self.perceived_pose, self.perceived_twist, self.steps)
         seen = ObservationBuffers.empty(self.n_episodes, self.n_auvs, self.layout.size)
         rngs, ctx = self._generators(), self._ctx.arrays
-        status, n_done = step_batch(inputs, rngs, self._step_settings, ctx, out, seen)
+        status, n_done = step_batch(inputs, rngs, cfg, ctx, out, seen)
         if status == STATUS_BAD_ACTIONS:  # refused before anything changed, the generators' draws included
             raise self._bad_actions(actions)
         if status == STATUS_BAD_INPUT:
             raise ValueError("the batch's state (pose, twist or current) is not finite; reset the episodes")
         self.t, self.pose, self.twist, self.obstacle_center = out.t, out.pose, out.twist, out.centers
-        n_current = self._step_settings.current_draws
+        n_current = cfg.current_draws
         if n_current:  # a Gauss-Markov current takes its step
             normals = out.draws[:, :n_current]
             self.current = dist.next_current(self.current, self.scenario.control_dt, normals)
-        terminated, truncated, reward, terms = out.terminated, out.truncated, out.reward, out.terms
         done = out.done[:n_done].copy()
         obs = seen.obs
         final = FinalObservations(done, out.final_obs[:n_done].copy())  # the final rows are scratch
@@ -490,9 +552,11 @@ class BatchedFleet:
             self.current[done],
         )
         reset_error = None
-        if n_done and self._step_settings.restart:  # restarted in the step, all but the current
+        if n_done and not self.autoreset:  # they stay as they ended until reset
+            self._unrestarted(done, None)
+        elif n_done and cfg.restart:  # restarted in the step, all but the current
             self._reset_current(done)
-            if not self._step_settings.restart_observed:  # sensing noise: drawn here, after the step's
+            if not cfg.restart_observed:  # sensing noise: drawn here, after the step's
                 obs[done] = self._observe(done).obs
         elif n_done:  # new fields for them, and their first observations
             try:
@@ -505,10 +569,12 @@ class BatchedFleet:
         self._last_obs = obs
         return StepResult(
             obs,
-            reward,
-            terms,
-            terminated,
-            truncated,
+            out.reward,
+            out.terms,
+            out.terminated,
+            out.truncated,
+            out.diverged,
+            status == STATUS_OVERFLOW,
             seen.errors,
             seen.clearance,
             seen.collision,

@@ -1,8 +1,9 @@
-"""The pure functions behind both envs: observations, fleet metrics, safety, rewards, action scaling.
+"""What the env's step computes besides the physics: observations, fleet metrics, safety, episode
+ends, rewards and the action scale.
 
-Everything works on a leading axis of episodes ``E``; the ParallelEnv is the case ``E = 1`` and the
-batched simulator steps many episodes through the very same calls, so there is one copy of the
-observation, the reward and the metrics.
+Everything works on a leading axis of episodes ``E``. The compiled step (:mod:`auv_env.env.step`) is
+built from the element and range kernels here; :func:`observe` and :func:`rewards` are the same
+kernels over a whole batch, which the batch calls when episodes reset.
 """
 
 from __future__ import annotations
@@ -32,7 +33,6 @@ __all__ = [
     "FleetObservation",
     "ObservationContext",
     "action_scale_for",
-    "episode_endings",
     "observe",
     "reward_weights",
     "rewards",
@@ -285,7 +285,10 @@ def observe(
 
 @element_kernel
 def episode_ending_into(e, collision, finite, twist, max_rate, max_speed, collided, diverged):
-    """Episode ``e`` of :func:`episode_endings`, into ``collided[e]`` and ``diverged[e]``."""
+    """Why episode ``e`` ends, into ``collided[e]`` and ``diverged[e]``: an AUV collides (``collision
+    (E, N)`` from the observation); or it diverged: its step overflowed (``finite (E, N)`` false), it is
+    faster than ``max_speed`` or spins faster than ``max_rate`` (``twist (E, N, 6)`` after the step).
+    An episode terminates when either holds."""
     collided[e] = False
     diverged[e] = False
     for i in range(twist.shape[1]):
@@ -295,23 +298,6 @@ def episode_ending_into(e, collision, finite, twist, max_rate, max_speed, collid
             diverged[e] = True
         if collision[e, i]:
             collided[e] = True
-
-
-@kernel
-def _endings_kernel(collision, finite, twist, max_rate, max_speed, collided, diverged):
-    for e in range(twist.shape[0]):
-        episode_ending_into(e, collision, finite, twist, max_rate, max_speed, collided, diverged)
-
-
-def episode_endings(collision, finite, twist) -> tuple[np.ndarray, np.ndarray]:
-    """Why episodes end: ``(collided, diverged)``, each ``(E,)``, for ``collision (E, N)`` (from
-    :func:`observe`), ``finite (E, N)`` (the step stayed finite, from ``advance``) and the twists
-    ``(E, N, 6)`` after the step. ``diverged``: a step overflowed, or an AUV is faster than ``MAX_SPEED``
-    or spins faster than ``MAX_ANGULAR_RATE``. An episode terminates when either holds."""
-    collided = np.empty(twist.shape[0], dtype=np.bool_)
-    diverged = np.empty(twist.shape[0], dtype=np.bool_)
-    _endings_kernel(collision, finite, twist, MAX_ANGULAR_RATE, MAX_SPEED, collided, diverged)
-    return collided, diverged
 
 
 @element_kernel

@@ -59,6 +59,13 @@ physical envelope (faster than 20 m/s or 10 rad/s; ``info["diverged"]``); trunca
 ``max_cycles`` steps (the scenario's duration by default), with ``info["TimeLimit.truncated"]`` set.
 ``agents`` is emptied at the end; ``step`` then raises until ``reset``.
 
+## One step
+
+The env is a view of :attr:`batch`, a :class:`~auv_env.env.batched.BatchedFleet` of one episode
+without auto-reset: its step is the batch's compiled step, the same code that steps 4,096 episodes, so
+the env and the batch give the same episodes by construction. ``env.np_random`` is the batch's
+episode generator.
+
 ## Threads
 
 Beside torch (a client's training loop), making or resetting the env sets torch's and numba's thread
@@ -68,7 +75,8 @@ counts to one once, unless a count was chosen (``AUV_ENV_THREADS``, ``OMP_NUM_TH
 ## Arguments
 
 ``scenario`` (a built-in or generated scenario name, a TOML path, or a ``Scenario``), ``render_mode``
-(``None``, ``"rgb_array"``, ``"human"``), ``max_cycles`` (steps per episode; overrides the scenario's
+(``None``, ``"rgb_array"``, ``"human"``), then the settings every env takes
+(:class:`~auv_env.env.settings.EnvSettings`): ``max_cycles`` (steps per episode; overrides the scenario's
 duration), ``duration`` (seconds, the same in time; both together must agree),
 ``n_obstacle_observations`` (3), ``sensing_range`` (10 m), ``action_scale`` (``None``),
 ``formation_weight`` (1.0), ``velocity_weight`` (0.5), ``collision_penalty`` (100.0),
@@ -89,25 +97,15 @@ from __future__ import annotations
 
 import gymnasium
 import numpy as np
-from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from auv_env.checks import is_integer
-from auv_env.env.core import (
-    FORMATION_CAP,
-    REWARD_TERMS,
-    VELOCITY_CAP,
-    episode_endings,
-    observe,
-    rewards,
-)
+from auv_env.env.batched import BatchedFleet
+from auv_env.env.core import REWARD_TERMS, rewards
 from auv_env.env.settings import EnvSettings
-from auv_env.sim import advance, initial_state, perceive
-from auv_env.threads import share_with_torch
-from auv_env.world.scenario import Scenario
 from auv_env.world.state import FleetState, state_size
 
-__all__ = ["AUVFormationParallelEnv", "parallel_env"]
+__all__ = ["INFO_KEYS", "AUVFormationParallelEnv", "parallel_env"]
 
 #: Every info dict (reset and step) has exactly these keys, so clients that build their specs from the
 #: reset infos (TorchRL, BenchMARL) see what every step returns.
@@ -136,86 +134,50 @@ class AUVFormationParallelEnv(ParallelEnv):
         "is_parallelizable": True,
     }
 
-    def __init__(
-        self,
-        scenario: str | Scenario = "multi_obstacle",
-        render_mode: str | None = None,
-        *,
-        max_cycles: int | None = None,
-        duration: float | None = None,
-        n_obstacle_observations: int = 3,
-        sensing_range: float = 10.0,
-        action_scale=None,
-        formation_weight: float = 1.0,
-        velocity_weight: float = 0.5,
-        collision_penalty: float = 100.0,
-        control_weight: float = 0.01,
-        formation_cap: float = FORMATION_CAP,
-        velocity_cap: float = VELOCITY_CAP,
-        random_field: dict | None = None,
-    ) -> None:
+    def __init__(self, scenario="multi_obstacle", render_mode: str | None = None, **settings) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
             )
         self.render_mode = render_mode
-        settings = EnvSettings.from_arguments(
-            scenario,
-            max_cycles=max_cycles,
-            duration=duration,
-            n_obstacle_observations=n_obstacle_observations,
-            sensing_range=sensing_range,
-            action_scale=action_scale,
-            formation_weight=formation_weight,
-            velocity_weight=velocity_weight,
-            collision_penalty=collision_penalty,
-            control_weight=control_weight,
-            formation_cap=formation_cap,
-            velocity_cap=velocity_cap,
-            random_field=random_field,
-        )
-        self.settings = settings
-        self._family, self._random_field = settings.family, settings.random_field
-        self.max_cycles = settings.max_cycles
-        self.sensing_range = settings.sensing_range
-        self.weights = settings.weights
-        self._reward_weights = settings.reward_weights
-        self._set_scenario(settings.scenario)
-        self._scale = settings.action_scale
-        scn = settings.scenario
-        n = scn.n_auvs
+        #: The one-episode :class:`~auv_env.env.batched.BatchedFleet` this env is a view of.
+        self.batch = BatchedFleet(EnvSettings.of(scenario, settings, "auv_formation_v1"), 1, autoreset=False)
+        self.settings = self.batch.settings
+        self.max_cycles = self.settings.max_cycles
+        self.sensing_range = self.settings.sensing_range
+        self.weights = self.settings.weights
+        #: The scenario of the current episode (for a generated family, the one drawn at the last reset).
+        self.scenario = self.batch.scenario
+        self.layout = self.batch.layout
+        n = self.scenario.n_auvs
         self.possible_agents = [f"auv_{i}" for i in range(n)]
-        self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
-        self.layout = self._ctx.layout
-        obs_space, act_space = settings.agent_spaces()
+        obs_space, act_space = self.batch.observation_space, self.batch.action_space
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
         self.state_space = gymnasium.spaces.Box(
-            -np.inf, np.inf, (state_size(n, len(scn.obstacles)),), np.float32
+            -np.inf, np.inf, (state_size(n, len(self.scenario.obstacles)),), np.float32
         )
-        self.np_random, self._seed = seeding.np_random(None)
-        self._state: FleetState | None = None
-        self._steps = 0
+        self._started = False
         self._done = True
         self._figure = None
         self._view = None
         self._no_display = False
-        self._perceived: FleetState | None = None
-        share_with_torch()  # in a client's training loop: one thread each for torch and numba
 
     # ---- configuration ---------------------------------------------------------------------------
-    def _draw_field(self, rng) -> Scenario:
-        return self._family.draw(rng, self._random_field)
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The episode's generator (the batch's): random fields, the current and the sensing noise."""
+        return self.batch._rngs[0]
 
-    def _set_scenario(self, scn: Scenario) -> None:
-        self.scenario = scn
-        self._ctx = self.settings.context(scn)
+    @np_random.setter
+    def np_random(self, rng: np.random.Generator) -> None:
+        self.batch._set_generator(0, rng)
 
     @property
     def action_scale(self) -> np.ndarray:
         """Wrench (N m, N) of a unit action on each axis."""
-        return self._scale.copy()
+        return self.batch.action_scale
 
     def observation_space(self, agent):
         return self.observation_spaces[agent]
@@ -225,7 +187,6 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     # ---- episode -------------------------------------------------------------------------------
     def reset(self, seed=None, options=None):
-        share_with_torch()  # torch may have been imported since construction
         if seed is not None:
             if not is_integer(seed):
                 raise TypeError(
@@ -233,24 +194,29 @@ class AUVFormationParallelEnv(ParallelEnv):
                 )
             if seed < 0:
                 raise ValueError(f"seed must be a non-negative int, got {seed}")
-            self.np_random, self._seed = seeding.np_random(int(seed))
         # no reset options are defined: any given are ignored, as Gymnasium's own envs do, so that the
         # ecosystems' checkers (PettingZoo's api_test passes one) run without noise
-        if self._random_field is not None:
-            self._set_scenario(self._draw_field(self.np_random))
-        self._state = initial_state(self.scenario)
-        self._steps = 0
+        obs = self.batch.reset(seeds=None if seed is None else [int(seed)])
+        self.scenario = self.batch.episode_scenario(0)
+        self._started = True
         self._done = False
         if self._view is not None:
             self._view.reset()  # a new episode: no trails from the last one
         self.agents = list(self.possible_agents)
-        seen = self._observe()
+        # reset infos carry every step key: the terms of the initial state, without an action
+        seen = self.batch.last_reset
         no = np.zeros(1, dtype=np.bool_)
-        obs, _, info = self._outputs(seen, np.zeros((self.scenario.n_auvs, 6)), no, no, no)
+        still = np.zeros((1, self.scenario.n_auvs, 6))
+        reward, terms = rewards(
+            seen, still, self.settings.reward_weights, no, np.array([float(self.max_cycles)])
+        )
+        obs, _, info = self._outputs(
+            obs[0], reward, terms, seen.errors, seen.clearance, seen.collision, no, no, no
+        )
         return obs, info
 
     def _validated_actions(self, actions) -> np.ndarray:
-        """``(N, 6)`` float64 actions clipped to [-1, 1], or a typed error naming what was expected."""
+        """``(1, N, 6)`` float64 actions, or a typed error naming what was expected."""
         if not isinstance(actions, dict):
             raise TypeError(
                 f"actions must be a dict {{agent: array of shape (6,)}}, got {type(actions).__name__}"
@@ -267,64 +233,41 @@ class AUVFormationParallelEnv(ParallelEnv):
                 raise TypeError(f"action of {agent} must be a float array of shape (6,), got dtype {a.dtype}")
             if a.shape != (6,):
                 raise ValueError(f"action of {agent} must have shape (6,), got {a.shape}")
-        out = np.array(values, dtype=np.float64)
+        out = np.array(values, dtype=np.float64)[None]
         if not np.isfinite(out).all():
-            bad = [a for a, v in zip(self.possible_agents, out, strict=True) if not np.isfinite(v).all()]
+            bad = [a for a, v in zip(self.possible_agents, out[0], strict=True) if not np.isfinite(v).all()]
             raise ValueError(f"actions of {bad} have non-finite entries (NaN or inf)")
-        return np.clip(out, -1.0, 1.0, out=out)
+        return out
 
     def step(self, actions):
-        if self._state is None:
+        if not self._started:
             raise RuntimeError("step() before reset(): call reset() first")
         if self._done:
             raise RuntimeError("the episode has ended (agents is empty): call reset() first")
-        action = self._validated_actions(actions)
-        state, finite = advance(
-            self._state, action * self._scale, self.scenario, rng=self.np_random, report_overflow=True
-        )
-        if not finite.all():  # keep the last finite state, and end the episode
-            state = state._replace(pose=self._state.pose, twist=self._state.twist)
-        self._state = state
-        self._steps += 1
-        seen = self._observe()
-        collided, diverged = episode_endings(seen.collision, finite[None], state.twist[None])
-        terminated = collided | diverged
-        truncated = ~terminated & (self._steps >= self.max_cycles)
-        obs, rewards, info = self._outputs(seen, action, terminated, truncated, diverged)
-        terms = {a: bool(terminated[0]) for a in self.possible_agents}
-        truncs = {a: bool(truncated[0]) for a in self.possible_agents}
-        if terminated[0] or truncated[0]:
+        r = self.batch.step(self._validated_actions(actions))
+        out = self._outputs(
+            r.obs[0], r.reward, r.terms, r.errors, r.clearance, r.collision, r.terminated, r.truncated,
+            r.diverged,
+        )  # fmt: skip
+        ended = bool(r.terminated[0] or r.truncated[0])
+        terms = dict.fromkeys(self.possible_agents, bool(r.terminated[0]))
+        truncs = dict.fromkeys(self.possible_agents, bool(r.truncated[0]))
+        if ended:
             self._done = True
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return obs, rewards, terms, truncs, info
+        return out[0], out[1], terms, truncs, out[2]
 
-    def _observe(self):
-        """Perceive the current state (drawing the sensing noise) and observe it."""
-        st = self._state
-        self._perceived = perceive(st, self.scenario, self.np_random)
-        noisy = self._perceived is not st
-        return observe(
-            self._ctx,
-            st.pose[None],
-            st.twist[None],
-            st.obstacle_center[None],
-            st.obstacle_velocity[None],
-            st.obstacle_radius[None],
-            self._perceived.pose[None] if noisy else None,
-            self._perceived.twist[None] if noisy else None,
-        )
-
-    def _outputs(self, seen, action: np.ndarray, terminated, truncated, diverged):
-        """Per-agent observations, rewards and infos (the keys of :data:`INFO_KEYS`) of one step."""
-        steps_left = np.array([self.max_cycles - self._steps], dtype=np.float64)
-        reward, terms = rewards(seen, action[None], self._reward_weights, terminated, steps_left)
+    def _outputs(self, obs, reward, terms, errors, clearance, collision, terminated, truncated, diverged):
+        """Per-agent observations, rewards and infos (the keys of :data:`INFO_KEYS`) from the batch's
+        arrays of one step (leading axis: the one episode)."""
+        obs = obs.copy()  # the batch's is read-only; a caller may edit its own in place
         reward, terms = reward[0].tolist(), terms[0].tolist()
-        errors = seen.errors[0]
-        own, hit = seen.clearance[0], seen.collision[0].tolist()
+        errors = errors[0]
+        own, hit = clearance[0], collision[0].tolist()
         common = {
-            "t": float(self._state.t),
+            "t": float(self.batch.t[0]),
             "formation_error": float(errors[0]),
             "formation_error_m": float(errors[1]),
             "velocity_consensus_error": float(errors[2]),
@@ -332,9 +275,9 @@ class AUVFormationParallelEnv(ParallelEnv):
         }
         own = own.tolist()
         ends = {"diverged": bool(diverged[0]), "TimeLimit.truncated": bool(truncated[0])}
-        obs, rewards_out, info = {}, {}, {}
+        obs_out, rewards_out, info = {}, {}, {}
         for i, agent in enumerate(self.possible_agents):
-            obs[agent] = seen.obs[0, i]
+            obs_out[agent] = obs[i]
             rewards_out[agent] = float(reward[i])
             info[agent] = {
                 "reward": reward[i],
@@ -344,27 +287,28 @@ class AUVFormationParallelEnv(ParallelEnv):
                 "collision": hit[i],
                 **ends,
             }
-        return obs, rewards_out, info
+        return obs_out, rewards_out, info
 
     # ---- state for centralised critics and scripted policies ----------------------------------
+    def _check_started(self, name: str) -> None:
+        if not self._started:
+            raise RuntimeError(f"{name}() before reset(): call reset() first")
+
     def state(self) -> np.ndarray:
-        if self._state is None:
-            raise RuntimeError("state() before reset(): call reset() first")
-        return self._state.to_vector().astype(np.float32)
+        self._check_started("state")
+        return self.batch.state(0).to_vector().astype(np.float32)
 
     def perceived_state(self) -> FleetState:
         """The state the last observation was computed from: the true state plus the scenario's sensing
         noise (the true state when it has none). What a scripted policy should act on. Copies, so a
         policy that edits them cannot move the fleet."""
-        if self._state is None:
-            raise RuntimeError("perceived_state() before reset(): call reset() first")
-        return self._perceived.copy()
+        self._check_started("perceived_state")
+        return self.batch.perceived_state(0)
 
     def fleet_state(self) -> FleetState:
         """The exact (float64) state; copies, so the env's own state cannot be changed through it."""
-        if self._state is None:
-            raise RuntimeError("fleet_state() before reset(): call reset() first")
-        return self._state.copy()
+        self._check_started("fleet_state")
+        return self.batch.state(0)
 
     # ---- rendering -------------------------------------------------------------------------------
     def render(self, mode: str | None = None):
@@ -380,8 +324,7 @@ class AUVFormationParallelEnv(ParallelEnv):
                 "render() called without a render_mode; pass render_mode='rgb_array' or 'human'"
             )
             return None
-        if self._state is None:
-            raise RuntimeError("render() before reset(): call reset() first")
+        self._check_started("render")
         from auv_env.env.render import FleetView, human_figure
 
         if self.render_mode == "human" and self._no_display:
@@ -394,7 +337,7 @@ class AUVFormationParallelEnv(ParallelEnv):
                     self._no_display = True
                     return None
             self._view = FleetView(self.scenario, figure=self._figure)
-        self._view.frame(self._state)
+        self._view.frame(self.batch.state(0))
         if self.render_mode == "rgb_array":
             return self._view.image()
         self._view.show()
@@ -415,6 +358,6 @@ class AUVFormationParallelEnv(ParallelEnv):
         return d
 
 
-def parallel_env(scenario: str | Scenario = "multi_obstacle", **kwargs) -> AUVFormationParallelEnv:
+def parallel_env(scenario="multi_obstacle", **kwargs) -> AUVFormationParallelEnv:
     """Make ``auv_formation_v1`` (see :class:`AUVFormationParallelEnv` for the arguments)."""
     return AUVFormationParallelEnv(scenario=scenario, **kwargs)

@@ -1,11 +1,14 @@
-"""The environments' shared arguments, validated once for the ParallelEnv and the batched fleet.
+"""The environments' settings, one signature for the batched fleet, the ParallelEnv and the Gymnasium env.
 
-:class:`EnvSettings` turns the keyword arguments both take (scenario, episode length, observation and
-reward settings, action scale) into validated values, each a clear ``ValueError`` naming the argument.
+:meth:`EnvSettings.from_arguments` is the only place the keyword arguments are spelled (scenario,
+episode length, observation and reward settings, action scale): the envs take ``**settings`` and hand
+them over, so a new setting is added here once. Each bad value is a clear ``ValueError`` naming the
+argument; an unknown one a ``TypeError`` listing the known ones.
 """
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass
 
 import gymnasium
@@ -13,11 +16,10 @@ import numpy as np
 
 from auv_env.checks import is_integer, is_real
 from auv_env.env.core import FORMATION_CAP, VELOCITY_CAP, ObservationContext, action_scale_for, reward_weights
-from auv_env.sim import episode_steps
 from auv_env.world.registry import GENERATED, GeneratedScenario, is_generated, load_scenario
-from auv_env.world.scenario import Scenario
+from auv_env.world.scenario import MAX_STEPS, Scenario
 
-__all__ = ["MAX_WEIGHT", "EnvSettings"]
+__all__ = ["MAX_WEIGHT", "SETTING_NAMES", "EnvSettings", "episode_steps"]
 
 #: Largest reward weight, cap or sensing range: beyond it a reward overflows to -inf over an episode.
 MAX_WEIGHT = 1e6
@@ -27,6 +29,40 @@ def _bounded(name: str, value) -> float:
     if not (is_real(value) and 0 <= value <= MAX_WEIGHT):
         raise ValueError(f"{name} must be a finite number in [0, {MAX_WEIGHT:g}], got {value!r}")
     return float(value)
+
+
+def episode_steps(scenario: Scenario, max_cycles=None, duration=None) -> int:
+    """Control steps in an episode: ``max_cycles``, else ``duration`` (s), else the scenario's duration.
+
+    ``max_cycles`` is an integer >= 1; a duration is a positive whole number of control steps; both
+    given must agree. The one check behind ``simulate`` and the envs.
+    """
+    steps = None
+    if max_cycles is not None:
+        if not is_integer(max_cycles) or max_cycles < 1:
+            raise ValueError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
+        steps = int(max_cycles)
+    if duration is None and steps is not None:
+        return steps
+    seconds = scenario.duration if duration is None else duration
+    if not (is_real(seconds) and seconds > 0):
+        raise ValueError(f"duration must be a positive number of seconds, got {seconds!r}")
+    if seconds / scenario.control_dt > MAX_STEPS:
+        raise ValueError(
+            f"duration {seconds} s is {seconds / scenario.control_dt:.3g} control steps of "
+            f"{scenario.control_dt} s; at most {MAX_STEPS:,} are supported"
+        )
+    n = round(seconds / scenario.control_dt)
+    if n < 1 or abs(n * scenario.control_dt - seconds) > 1e-9 * max(1.0, seconds):
+        raise ValueError(
+            f"duration {seconds} s is not a whole number of control steps of {scenario.control_dt} s"
+        )
+    if steps is not None and steps != n:
+        raise ValueError(
+            f"max_cycles={steps} and duration={seconds} s ({n} steps of {scenario.control_dt} s) "
+            "conflict; give one of them"
+        )
+    return n
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,6 +101,7 @@ class EnvSettings:
         velocity_cap=VELOCITY_CAP,
         random_field=None,
     ) -> EnvSettings:
+        """Validated settings; the arguments are the ParallelEnv's (its docstring describes them)."""
         if not is_integer(n_obstacle_observations) or n_obstacle_observations < 0:
             raise ValueError(
                 f"n_obstacle_observations must be an integer >= 0, got {n_obstacle_observations!r}"
@@ -99,6 +136,17 @@ class EnvSettings:
             action_scale=action_scale_for(scn, action_scale),
         )
 
+    @classmethod
+    def of(cls, scenario, settings: dict, owner: str) -> EnvSettings:
+        """:meth:`from_arguments` of ``settings``, the keyword arguments an env was given, with an
+        unknown one a ``TypeError`` that names ``owner`` and lists :data:`SETTING_NAMES`."""
+        unknown = sorted(set(settings) - set(SETTING_NAMES))
+        if unknown:
+            raise TypeError(
+                f"{owner} got unknown setting(s) {unknown}; the settings are {list(SETTING_NAMES)}"
+            )
+        return cls.from_arguments(scenario, **settings)
+
     @property
     def reward_weights(self) -> np.ndarray:
         """The weights as the reward kernel takes them."""
@@ -117,3 +165,11 @@ class EnvSettings:
             gymnasium.spaces.Box(-np.inf, np.inf, (size,), np.float32),
             gymnasium.spaces.Box(-1.0, 1.0, (6,), np.float32),
         )
+
+
+#: The settings every env takes as keyword arguments (those of :meth:`EnvSettings.from_arguments`).
+SETTING_NAMES = tuple(
+    name
+    for name, p in inspect.signature(EnvSettings.from_arguments).parameters.items()
+    if p.kind is inspect.Parameter.KEYWORD_ONLY
+)

@@ -5,11 +5,11 @@ to a wrench, saturate it at the vehicle's limits, integrate (RKMK4), keep the la
 episode that blew up, move the obstacles and the clock, perceive (sensing noise), observe, then the
 episode's ending and rewards; then the episodes that ended have their final rows copied and, for one
 scenario (no random field), restart. Each of those is the element or range kernel the generic calls use
-(:func:`auv_env.sim.saturated`, :func:`auv_env.dynamics.rigid_body._advance_range`,
+(:func:`auv_env.dynamics.saturated`, :func:`auv_env.dynamics.rigid_body._advance_range`,
 :func:`auv_env.world.disturbance.perceive_vehicle_into`, :func:`auv_env.env.core.observe_range`,
-:func:`~auv_env.env.core.episode_ending_into`, :func:`~auv_env.env.core.episode_rewards_into`), so the
-numbers are those of ``advance`` + ``observe`` + ``episode_endings`` + ``rewards`` bit for bit (tested);
-one call instead of a dozen saves the Python and NumPy between them. Chunks of episodes run on all
+:func:`~auv_env.env.core.episode_ending_into`, :func:`~auv_env.env.core.episode_rewards_into`): the
+numbers are those of ``rkmk4_step`` + ``observe`` + ``rewards`` bit for bit (tested against them); one
+call instead of a dozen saves the Python and NumPy between them. Chunks of episodes run on all
 cores in two passes: the dynamics (whose state inputs it checks), then the rest; the few ended
 episodes take one thread.
 
@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from auv_env.dynamics.limits import saturated
 from auv_env.dynamics.rigid_body import STATUS_BAD_INPUT, STATUS_OK, _advance_range
 from auv_env.env.core import (
     PARALLEL_EPISODES,
@@ -37,7 +38,6 @@ from auv_env.env.core import (
     observe_scratch,
 )
 from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_kernel
-from auv_env.sim import saturated
 from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.disturbance import Disturbance, perceive_vehicle_into
 
@@ -77,7 +77,9 @@ class StepSettings(NamedTuple):
     max_angular_rate: float  # rad/s, beyond which an episode has diverged
     max_speed: float  # m/s, likewise
     reward_weights: np.ndarray  # (6,) from auv_env.env.core.reward_weights
-    restart: bool  # one initial state (no random field): ended episodes restart inside the step
+    wrench_actions: bool  # actions are body wrenches (N m, N): saturated, neither clipped nor scaled
+    terminate: bool  # a collision or a divergence ends the episode (else only the time limit does)
+    restart: bool  # one initial state (no random field), auto-reset: ended episodes restart in the step
     restart_observed: bool  # ... and, without sensing noise, get their first observation there too
     initial_pose: np.ndarray  # (N, 4, 4) the initial state a restart copies
     initial_twist: np.ndarray  # (N, 6)
@@ -109,7 +111,7 @@ class StepOutputs(NamedTuple):
     ``n_done`` rows out (a few rows, where a fresh ``(E, ...)`` array per step would stay alive with
     every step's result a caller keeps)."""
 
-    action: np.ndarray  # (E, N, 6) float64, the actions clipped to [-1, 1]
+    action: np.ndarray  # (E, N, 6) float64, the actions clipped to [-1, 1] (wrench actions: divided by scale)
     wrench: np.ndarray  # (E, N, 6) the body wrench applied (N m, N)
     t: np.ndarray  # (E,) s
     pose: np.ndarray  # (E, N, 4, 4)
@@ -121,7 +123,7 @@ class StepOutputs(NamedTuple):
     perceived_twist: np.ndarray  # (E, N, 6), likewise
     steps: np.ndarray  # (E,) int64, the episodes' step counts, incremented in place
     collided: np.ndarray  # (E,) bool
-    diverged: np.ndarray  # (E,) bool
+    diverged: np.ndarray  # (E,) bool, a step overflowed or an AUV left the envelope
     terminated: np.ndarray  # (E,) bool
     truncated: np.ndarray  # (E,) bool
     ended: np.ndarray  # (E,) bool, terminated or truncated
@@ -152,7 +154,6 @@ class StepOutputs(NamedTuple):
             "status": np.empty((e, n), dtype=np.int8),
             "finite": np.empty((e, n), dtype=np.bool_),
             "collided": np.empty(e, dtype=np.bool_),
-            "diverged": np.empty(e, dtype=np.bool_),
             "ended": np.empty(e, dtype=np.bool_),
             "done": np.empty(e, dtype=np.int64),
             "draws": np.empty((e, n_draws)),
@@ -187,6 +188,7 @@ def _handed_over(e: int, n: int, k: int, size: int) -> dict[str, np.ndarray]:
         "pose": np.empty((e, n, 4, 4)),
         "twist": np.empty((e, n, 6)),
         "centers": np.empty((e, k, 3)),
+        "diverged": np.empty(e, dtype=np.bool_),
         "terminated": np.empty(e, dtype=np.bool_),
         "truncated": np.empty(e, dtype=np.bool_),
         "terms": np.empty((e, n, 5)),
@@ -206,18 +208,23 @@ def draw_normals(generators, episodes, out):
 
 @noalloc_kernel
 def _dynamics_range(lo, hi, inp, cfg, out):
-    """Episodes ``lo <= e < hi``: the wrenches (the clipped action, scaled, saturated) and RKMK4;
-    returns RKMK4's worst status, or ``STATUS_BAD_ACTIONS`` (then it integrates nothing). No reference
-    counts (:mod:`auv_env.jit`)."""
+    """Episodes ``lo <= e < hi``: the wrenches (the clipped action, scaled, saturated; or the wrench
+    action, saturated) and RKMK4; returns RKMK4's worst status, or ``STATUS_BAD_ACTIONS`` (then it
+    integrates nothing). No reference counts (:mod:`auv_env.jit`)."""
     n = inp.pose.shape[1]
     finite = True
     for e in range(lo, hi):
         for i in range(n):
             for j in range(6):
                 finite &= np.isfinite(inp.actions[e, i, j])  # no early exit: the loop stays simple
-                a = min(max(np.float64(inp.actions[e, i, j]), -1.0), 1.0)
-                out.action[e, i, j] = a
-                out.wrench[e, i, j] = saturated(a * cfg.scale[j], cfg.saturation[j])
+                if cfg.wrench_actions:
+                    w = np.float64(inp.actions[e, i, j])
+                    out.action[e, i, j] = w / cfg.scale[j]  # what the control reward charges
+                    out.wrench[e, i, j] = saturated(w, cfg.saturation[j])
+                else:
+                    a = min(max(np.float64(inp.actions[e, i, j]), -1.0), 1.0)
+                    out.action[e, i, j] = a
+                    out.wrench[e, i, j] = saturated(a * cfg.scale[j], cfg.saturation[j])
     if not finite:
         return STATUS_BAD_ACTIONS
     vehicles = inp.pose.shape[0] * n
@@ -270,7 +277,7 @@ def _outcome_range(lo, hi, work, inp, cfg, ctx, out, obs):
             e, obs.collision, out.finite, out.twist, cfg.max_angular_rate, cfg.max_speed, out.collided,
             out.diverged,
         )  # fmt: skip
-        terminated = out.collided[e] or out.diverged[e]
+        terminated = cfg.terminate and (out.collided[e] or out.diverged[e])
         out.terminated[e] = terminated
         out.truncated[e] = not terminated and out.steps[e] >= cfg.max_cycles
         out.ended[e] = terminated or out.truncated[e]

@@ -12,6 +12,7 @@ import inspect
 import math
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
 from auv_env.checks import is_integer, is_real
@@ -195,11 +196,6 @@ def _draw_fields(rngs, episodes, args, start, surge, centers, radii, heading, sp
     return centers.shape[1]
 
 
-@kernel
-def _draw_one(rng, args, start, surge, centers, radii, heading, speed):
-    return _draw_field(rng, args, start[0], surge[0], centers[0], radii[0], heading[0], speed[0])
-
-
 class FieldSampler:
     """Draws random fields with fixed parameters (validated once); ``sampler(rng)`` is one field.
 
@@ -299,10 +295,9 @@ class FieldSampler:
         return cls(**draw)
 
     def __call__(self, rng: np.random.Generator) -> FieldDraw:
-        """One field from ``rng`` (arrays without a leading axis)."""
-        out = self._outputs(1)
-        self._check(_draw_one(rng, self._args, *out))
-        return FieldDraw(*(a[0] for a in self._finish(out)))
+        """One field from ``rng`` (arrays without a leading axis): :meth:`draw_many`'s, the one draw."""
+        draw = self.draw_many(numba.typed.List([rng]), np.zeros(1, dtype=np.int64))
+        return FieldDraw(*(a[0] for a in draw))
 
     def draw_many(self, rngs, episodes: np.ndarray) -> FieldDraw:
         """Field ``j`` from ``rngs[episodes[j]]``, for all ``j`` in one compiled call: arrays with a
@@ -310,6 +305,36 @@ class FieldSampler:
         out = self._outputs(len(episodes))
         self._check(_draw_fields(rngs, episodes, self._args, *out))
         return FieldDraw(*self._finish(out))
+
+    def scenario_dict(
+        self,
+        field: FieldDraw,
+        *,
+        duration: float = 50.0,
+        controller: dict | None = None,
+        vehicle: dict | None = None,
+        disturbance: dict | None = None,
+    ) -> dict:
+        """The TOML-shaped scenario of one drawn ``field`` (arrays without a leading axis), flown by
+        ``vehicle`` under ``controller`` in ``disturbance`` (tables of the scenario schema)."""
+        raw = {
+            "name": f"random_field_{self.shape}_{self.n_auvs}",
+            "description": "random formation crossing a field of spheres",
+            "duration": float(duration),
+            "formation": {"topology": "complete", "slots": [{"position": p.tolist()} for p in self.slots]},
+            "auv": [
+                {"position": p.tolist(), "twist": [0.0, 0.0, 0.0, float(u), 0.0, 0.0]}
+                for p, u in zip(field.start, field.surge, strict=True)
+            ],
+            "obstacle": [
+                {"center": c.tolist(), "radius": float(r), "velocity": v.tolist()}
+                for c, r, v in zip(field.centers, field.radii, field.velocities, strict=True)
+            ],
+        }
+        for name, table in (("controller", controller), ("vehicle", vehicle), ("disturbance", disturbance)):
+            if table:
+                raw[name] = dict(table)
+        return raw
 
     def _outputs(self, m: int):
         n, k = self.n_auvs, self.n_obstacles
@@ -377,24 +402,6 @@ def random_field_raw(
     """
     sampler = FieldSampler.checked(draw)
     field = sampler(np.random.default_rng(seed) if rng is None else rng)
-    raw = {
-        "name": f"random_field_{sampler.shape}_{sampler.n_auvs}",
-        "description": "random formation crossing a field of spheres",
-        "duration": float(duration),
-        "formation": {"topology": "complete", "slots": [{"position": p.tolist()} for p in sampler.slots]},
-        "auv": [
-            {"position": p.tolist(), "twist": [0.0, 0.0, 0.0, float(u), 0.0, 0.0]}
-            for p, u in zip(field.start, field.surge, strict=True)
-        ],
-        "obstacle": [
-            {"center": c.tolist(), "radius": float(r), "velocity": v.tolist()}
-            for c, r, v in zip(field.centers, field.radii, field.velocities, strict=True)
-        ],
-    }
-    if controller:
-        raw["controller"] = dict(controller)
-    if vehicle:
-        raw["vehicle"] = dict(vehicle)
-    if disturbance:
-        raw["disturbance"] = dict(disturbance)
-    return raw
+    return sampler.scenario_dict(
+        field, duration=duration, controller=controller, vehicle=vehicle, disturbance=disturbance
+    )

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-__all__ = ["FleetState", "state_size"]
+if TYPE_CHECKING:
+    from auv_env.world.scenario import Scenario
+
+__all__ = ["FleetState", "initial_state", "state_size"]
 
 _STILL_WATER = np.zeros(3)
 _STILL_WATER.setflags(write=False)
@@ -83,3 +86,17 @@ class FleetState(NamedTuple):
             v[cut[4] : cut[5]].copy(),
             v[cut[5] :].copy(),
         )
+
+
+def initial_state(scenario: Scenario) -> FleetState:
+    """The scenario's state at ``t = 0`` (copies of its arrays)."""
+    obs = scenario.obstacles
+    return FleetState(
+        0.0,
+        scenario.initial_pose.copy(),
+        scenario.initial_twist.copy(),
+        obs.centers.copy(),
+        obs.velocities.copy(),
+        obs.radii.copy(),
+        scenario.disturbance.current.copy(),
+    )
