@@ -16,8 +16,8 @@ import numpy as np
 from bench_batched import fleet_rate
 from bench_sim import fleet_scenario
 
-from auv_env.world.state import initial_state
 from auv_env.threads import print_thread_settings
+from auv_env.world.state import initial_state
 from baselines import ConsensusGyroPolicy
 
 EPISODES = (1, 16, 256, 1024, 4096)

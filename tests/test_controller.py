@@ -7,8 +7,8 @@ import auv_env
 from auv_env import lie
 from auv_env.dynamics import body_acceleration
 from auv_env.metrics import rollout_metrics
-from auv_env.world.state import initial_state
 from auv_env.world.scenario import scenario_from_dict
+from auv_env.world.state import initial_state
 from baselines import ConsensusGyroPolicy
 from baselines.gains import linearised_poles, tuned_gains
 from baselines.gyroscopic import gyroscopic_rate, inter_agent_direction

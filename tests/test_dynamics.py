@@ -289,8 +289,7 @@ def test_saturate_is_a_per_axis_clip_and_leaves_unlimited_axes_alone():
 
 
 def test_rkmk4_step_where_matches_rkmk4_step_on_the_masked_vehicles_and_leaves_the_others():
-    from auv_env.dynamics import rkmk4_step_where
-    from auv_env.dynamics import saturate
+    from auv_env.dynamics import rkmk4_step_where, saturate
 
     vehicle = VehicleParams.paper(max_force=[300.0, 300.0, 300.0], max_torque=[50.0, 50.0, 50.0])
     rng = np.random.default_rng(5)

@@ -5,9 +5,9 @@ import numba
 import numpy as np
 import pytest
 
-from auv_env.world.state import initial_state
 from auv_env.world.random_field import FieldSampler, formation_shape, initial_state_of, random_field_raw
 from auv_env.world.scenario import ScenarioError, scenario_from_dict
+from auv_env.world.state import initial_state
 
 
 def numpy_draw(rng, *, n_auvs=3, shape="wedge", spacing=10.0, n_obstacles=5, radius_range=(1.0, 2.5),

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import auv_env
-from auv_env.world.state import initial_state
 from auv_env.metrics import rollout_metrics
+from auv_env.world.state import initial_state
 from baselines import ConsensusGyroPolicy, ControllerMemory
 
 DISTURBED_OBSTACLES = ["multi_obstacle_disturbed", "moving_obstacle_disturbed"]
