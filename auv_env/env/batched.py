@@ -19,7 +19,7 @@ from gymnasium.utils import seeding
 
 from auv_env.checks import is_integer
 from auv_env.dynamics.rigid_body import STATUS_BAD_INPUT, STATUS_OVERFLOW
-from auv_env.env.core import MAX_ANGULAR_RATE, MAX_SPEED, ObservationBuffers, observe
+from auv_env.env.core import MAX_ANGULAR_RATE, MAX_SPEED, PARALLEL_EPISODES, ObservationBuffers, observe
 from auv_env.env.settings import EnvSettings
 from auv_env.env.step import (
     STATUS_BAD_ACTIONS,
@@ -269,6 +269,15 @@ class BatchedFleet:
             initial_obs=first,
         )  # fmt: skip
         self._wrench_settings = self._step_settings._replace(wrench_actions=True)
+        self._none_ended = (
+            FinalObservations(np.zeros(0, dtype=np.int64), np.zeros((0, n, self.layout.size), np.float32)),
+            FinalStates(
+                np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, n, 4, 4)), np.zeros((0, n, 6)),
+                np.zeros((0, k, 3)), np.zeros((0, k, 3)), np.zeros((0, k)), np.zeros((0, 3)),
+            ),
+        )  # fmt: skip
+        for a in (*self._none_ended[1]._arrays, self._none_ended[1]._t, self._none_ended[0]._obs):
+            a.setflags(write=False)
         self._still_water = np.zeros((e, n, 3))  # the current a step holds without one (never written)
         # the step's scratch; renewed() gives each step fresh arrays for what it hands over
         n_draws = n_current + (n * dist.SENSING_DRAWS if dist.noisy else 0)
@@ -501,6 +510,8 @@ class BatchedFleet:
 
         With ``AUV_ENV_THREADS`` unset, each step runs the parallel or the serial kernels, whichever
         its :class:`~auv_env.threads.Governor` measured faster lately (the same numbers either way)."""
+        if self.n_episodes < PARALLEL_EPISODES:  # always the serial kernels: nothing to choose
+            return self._step(actions, self._step_settings)
         with self._governor.step():
             return self._step(actions, self._step_settings)
 
@@ -508,6 +519,8 @@ class BatchedFleet:
         """:meth:`step` under body wrenches ``(E, N, 6)`` (N m, N; ``(tau, u)`` order), saturated at the
         vehicle's limits, neither clipped nor scaled: what scripted controllers command. The control
         reward charges ``wrench / action_scale``."""
+        if self.n_episodes < PARALLEL_EPISODES:
+            return self._step(wrench, self._wrench_settings)
         with self._governor.step():
             return self._step(wrench, self._wrench_settings)
 
@@ -540,17 +553,20 @@ class BatchedFleet:
             self.current = dist.next_current(self.current, self.scenario.control_dt, normals)
         done = out.done[:n_done].copy()
         obs = seen.obs
-        final = FinalObservations(done, out.final_obs[:n_done].copy())  # the final rows are scratch
-        final_perceived = FinalStates(
-            done,
-            out.final_t[:n_done].copy(),
-            out.final_pose[:n_done].copy(),
-            out.final_twist[:n_done].copy(),
-            out.final_centers[:n_done].copy(),
-            out.final_velocities[:n_done].copy(),
-            out.final_radii[:n_done].copy(),
-            self.current[done],
-        )
+        if n_done:
+            final = FinalObservations(done, out.final_obs[:n_done].copy())  # the final rows are scratch
+            final_perceived = FinalStates(
+                done,
+                out.final_t[:n_done].copy(),
+                out.final_pose[:n_done].copy(),
+                out.final_twist[:n_done].copy(),
+                out.final_centers[:n_done].copy(),
+                out.final_velocities[:n_done].copy(),
+                out.final_radii[:n_done].copy(),
+                self.current[done],
+            )
+        else:  # most steps: the empty mappings, which nothing can change
+            final, final_perceived = self._none_ended
         reset_error = None
         if n_done and not self.autoreset:  # they stay as they ended until reset
             self._unrestarted(done, None)

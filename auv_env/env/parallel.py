@@ -216,7 +216,8 @@ class AUVFormationParallelEnv(ParallelEnv):
         return obs, info
 
     def _validated_actions(self, actions) -> np.ndarray:
-        """``(1, N, 6)`` float64 actions, or a typed error naming what was expected."""
+        """``(1, N, 6)`` float actions, or a typed error naming what was expected (non-finite entries:
+        the batch refuses them, and :meth:`step` names the agents)."""
         if not isinstance(actions, dict):
             raise TypeError(
                 f"actions must be a dict {{agent: array of shape (6,)}}, got {type(actions).__name__}"
@@ -233,18 +234,23 @@ class AUVFormationParallelEnv(ParallelEnv):
                 raise TypeError(f"action of {agent} must be a float array of shape (6,), got dtype {a.dtype}")
             if a.shape != (6,):
                 raise ValueError(f"action of {agent} must have shape (6,), got {a.shape}")
-        out = np.array(values, dtype=np.float64)[None]
-        if not np.isfinite(out).all():
-            bad = [a for a, v in zip(self.possible_agents, out[0], strict=True) if not np.isfinite(v).all()]
-            raise ValueError(f"actions of {bad} have non-finite entries (NaN or inf)")
-        return out
+        return np.array(values, dtype=np.float64)[None]
 
     def step(self, actions):
         if not self._started:
             raise RuntimeError("step() before reset(): call reset() first")
         if self._done:
             raise RuntimeError("the episode has ended (agents is empty): call reset() first")
-        r = self.batch.step(self._validated_actions(actions))
+        action = self._validated_actions(actions)
+        try:
+            r = self.batch.step(action)
+        except ValueError:
+            bad = [
+                a for a, v in zip(self.possible_agents, action[0], strict=True) if not np.isfinite(v).all()
+            ]
+            if not bad:
+                raise
+            raise ValueError(f"actions of {bad} have non-finite entries (NaN or inf)") from None
         out = self._outputs(
             r.obs[0], r.reward, r.terms, r.errors, r.clearance, r.collision, r.terminated, r.truncated,
             r.diverged,
@@ -263,31 +269,17 @@ class AUVFormationParallelEnv(ParallelEnv):
         """Per-agent observations, rewards and infos (the keys of :data:`INFO_KEYS`) from the batch's
         arrays of one step (leading axis: the one episode)."""
         obs = obs.copy()  # the batch's is read-only; a caller may edit its own in place
-        reward, terms = reward[0].tolist(), terms[0].tolist()
-        errors = errors[0]
-        own, hit = clearance[0], collision[0].tolist()
-        common = {
-            "t": float(self.batch.t[0]),
-            "formation_error": float(errors[0]),
-            "formation_error_m": float(errors[1]),
-            "velocity_consensus_error": float(errors[2]),
-            "min_clearance": float(own.min()),
-        }
+        reward, terms, own, hit = reward[0].tolist(), terms[0].tolist(), clearance[0], collision[0].tolist()
+        formation, formation_m, velocity = errors[0].tolist()
+        fleet = (float(self.batch.t[0]), formation, formation_m, velocity, float(own.min()))
+        ends = (bool(diverged[0]), bool(truncated[0]))
         own = own.tolist()
-        ends = {"diverged": bool(diverged[0]), "TimeLimit.truncated": bool(truncated[0])}
-        obs_out, rewards_out, info = {}, {}, {}
-        for i, agent in enumerate(self.possible_agents):
-            obs_out[agent] = obs[i]
-            rewards_out[agent] = float(reward[i])
-            info[agent] = {
-                "reward": reward[i],
-                **dict(zip(REWARD_TERMS, terms[i], strict=True)),
-                **common,
-                "clearance": own[i],
-                "collision": hit[i],
-                **ends,
-            }
-        return obs_out, rewards_out, info
+        agents = self.possible_agents
+        info = {
+            agent: dict(zip(INFO_KEYS, (reward[i], *terms[i], *fleet, own[i], hit[i], *ends), strict=True))
+            for i, agent in enumerate(agents)
+        }
+        return dict(zip(agents, obs, strict=True)), dict(zip(agents, reward, strict=True)), info
 
     # ---- state for centralised critics and scripted policies ----------------------------------
     def _check_started(self, name: str) -> None:
