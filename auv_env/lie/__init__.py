@@ -19,8 +19,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from auv_env.jit import kernel
 from auv_env.lie import kernels as _k
 
 __all__ = [
@@ -50,7 +50,7 @@ ORTHONORMALITY_TOLERANCE = 1e-8
 
 
 def _unary_loop(core):
-    @njit(cache=True)
+    @kernel
     def loop(x, out):
         for n in range(x.shape[0]):
             core(x[n], out[n])
@@ -59,7 +59,7 @@ def _unary_loop(core):
 
 
 def _binary_loop(core):
-    @njit(cache=True)
+    @kernel
     def loop(a, b, out):
         for n in range(a.shape[0]):
             core(a[n], b[n], out[n])
@@ -67,12 +67,12 @@ def _binary_loop(core):
     return loop
 
 
-@njit(cache=True)
+@kernel
 def _dexp_inv_core(u, a, out):
     _k.dexp_inv_into(u, a, np.empty(6), out)
 
 
-@njit(cache=True)
+@kernel
 def _dexp_inv_body_core(u, a, out):
     _k.dexp_inv_body_into(u, a, np.empty(6), out)
 
@@ -120,7 +120,7 @@ def _checked(name: str, arg: str, x, core_shape: tuple[int, ...]) -> np.ndarray:
     return x
 
 
-@njit(cache=True)
+@kernel
 def _group_defect(m, is_pose):
     """Largest ``|R^T R - I|`` entry of a batch ``(n, k, k)``; inf if ``det R <= 0`` or a bad last row."""
     worst = 0.0
