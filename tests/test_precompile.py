@@ -16,10 +16,11 @@ JOB = """
 import json, sys
 from auv_env.cli import main
 from auv_env.dynamics import rigid_body
+from auv_env.env import step
 from auv_env import metrics
 main(["simulate", "multi_obstacle", "--out", sys.argv[1], "--quiet", "--no-figures"])
 kernels = {
-    "rkmk4": rigid_body._advance_range,
+    "the env's step (RKMK4 inside)": step._step_serial,
     "twins' rkmk4": rigid_body._rkmk4_where,
     "fleet errors": metrics._fleet_errors_loop,
 }
