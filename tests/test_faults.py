@@ -83,9 +83,9 @@ def test_a_truncated_cache_file_is_recompiled_with_a_warning(tmp_path):
     env = {"PYTHONPATH": str(copy)}
     run = "import auv_env; auv_env.simulate('formation', duration=1.0); print('ran')"
     assert _python(run, env=env, cwd=tmp_path).returncode == 0
-    cache = copy / "auv_env" / "dynamics" / "__pycache__"
-    index = next(cache.glob("rigid_body._advance_range-*.nbi"))
-    data = next(cache.glob("rigid_body._advance_range-*.nbc"))
+    cache = copy / "auv_env" / "env" / "__pycache__"  # the env's step, which simulate runs
+    index = next(cache.glob("step._step_serial-*.nbi"))
+    data = next(cache.glob("step._step_serial-*.nbc"))
     index.write_bytes(index.read_bytes()[:20])  # a run killed while numba wrote them
     data.write_bytes(data.read_bytes()[:100])
     second = _python(run, env=env, cwd=tmp_path)
