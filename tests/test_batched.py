@@ -1,5 +1,6 @@
 """The batched simulator and its SB3 VecEnv: equivalence with auv_formation_v1, VecEnv contract, bad input."""
 
+import copy
 import pickle
 import warnings
 
@@ -8,6 +9,9 @@ import pytest
 
 import auv_env
 from auv_env.env.batched import BatchedFleet
+from auv_env.env.settings import EnvSettings
+from auv_env.metrics import rollout_metrics
+from auv_env.world.scenario import scenario_from_dict
 from auv_env.world.state import FleetState
 from training.vec_env import AUVFormationVecEnv
 
@@ -326,3 +330,135 @@ def test_one_non_finite_action_changes_nothing_in_any_episode():
         fleet.step(actions)
     assert pickle.dumps(state) == snapshot
     assert pickle.dumps([g.bit_generator.state for g in fleet._rngs]) == generators  # nothing drawn
+
+
+# ---- one step path: the options the views use -----------------------------------------------------
+def _snapshot(fleet):
+    arrays = (fleet.t, fleet.pose, fleet.twist, fleet.obstacle_center, fleet.current, fleet.steps)
+    return pickle.dumps(([a.copy() for a in arrays], [g.bit_generator.state for g in fleet._rngs]))
+
+
+def test_without_autoreset_an_ended_episode_waits_for_its_reset_and_nothing_moves():
+    fleet = BatchedFleet("multi_obstacle", 2, autoreset=False, max_cycles=3)
+    fleet.reset(seeds=[3, 4])
+    for _ in range(3):
+        result = fleet.step(np.zeros((2, 3, 6)))
+    assert result.truncated.tolist() == [True, True] and sorted(result.final_obs) == [0, 1]
+    assert fleet.steps.tolist() == [3, 3]  # they stay as they ended
+    before = _snapshot(fleet)
+    with pytest.raises(RuntimeError, match=r"episode\(s\) \[0, 1\] have ended"):
+        fleet.step(np.zeros((2, 3, 6)))
+    fleet.reset(episodes=[0])
+    with pytest.raises(RuntimeError, match=r"episode\(s\) \[1\] have ended"):
+        fleet.step(np.zeros((2, 3, 6)))
+    assert fleet.steps.tolist() == [0, 3]
+    fleet.reset(episodes=[1])
+    fleet.step(np.zeros((2, 3, 6)))
+    assert fleet.steps.tolist() == [1, 1] and before != _snapshot(fleet)
+
+
+def _obstacle_ahead():
+    """multi_obstacle with a sphere 2 m ahead of AUV 0's safety sphere, on its line of travel."""
+    scn = auv_env.load_scenario("multi_obstacle")
+    raw = copy.deepcopy(scn.raw)
+    start, heading = scn.initial_pose[0, :3, 3], scn.initial_pose[0, :3, :3] @ scn.initial_twist[0, 3:]
+    ahead = start + heading / np.linalg.norm(heading) * (1.0 + scn.controller.safety_radius + 2.0)
+    raw["obstacle"][0] = {"center": ahead.tolist(), "radius": 1.0}
+    return scenario_from_dict(raw)
+
+
+def test_without_terminate_on_failure_a_collision_is_reported_and_the_episode_goes_on():
+    scn = _obstacle_ahead()
+    ending, going_on = (BatchedFleet(scn, 1, terminate_on_failure=flag) for flag in (True, False))
+    for fleet in (ending, going_on):
+        fleet.reset(seeds=0)
+    for _ in range(30):
+        a, b = (fleet.step(np.zeros((1, 3, 6))) for fleet in (ending, going_on))
+        assert np.array_equal(a.collision, b.collision) and not b.terminated.any()
+        if a.terminated[0]:
+            break
+    assert a.terminated[0] and b.collision[0, 0] and b.terms[0, 0, 2] < 0  # charged, not ended
+    assert ending.steps[0] == 0 and going_on.steps[0] > 0  # the one restarted, the other flies on
+    rollout = auv_env.simulate(scn, "zero", duration=10.0)  # simulate records the whole run
+    assert len(rollout.t) == 101 and rollout_metrics(rollout)["collisions"] >= 1
+
+
+def test_step_wrench_is_step_under_the_wrench_of_the_action():
+    """Where the action is a wrench of the scale, both give the same state bit for bit; beyond the
+    scale, the wrench is not clipped (only the vehicle's limits bind)."""
+    normalised, wrenched = BatchedFleet("multi_obstacle", 2), BatchedFleet("multi_obstacle", 2)
+    for fleet in (normalised, wrenched):
+        fleet.reset(seeds=[1, 2])
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        action = rng.uniform(-1, 1, (2, 3, 6))
+        a, b = normalised.step(action), wrenched.step_wrench(action * normalised.action_scale)
+        assert normalised.pose.tobytes() == wrenched.pose.tobytes()
+        assert a.obs.tobytes() == b.obs.tobytes()
+        np.testing.assert_allclose(a.reward, b.reward, rtol=1e-12)
+    twice = BatchedFleet("multi_obstacle", 1)
+    twice.reset(seeds=0)
+    clipped = BatchedFleet("multi_obstacle", 1)
+    clipped.reset(seeds=0)
+    twice.step_wrench(2.0 * np.ones((1, 3, 6)) * twice.action_scale)
+    clipped.step(2.0 * np.ones((1, 3, 6)))
+    assert not np.array_equal(twice.twist, clipped.twist)
+
+
+def test_settings_are_one_signature_and_bad_ones_are_typed_errors():
+    with pytest.raises(TypeError, match=r"unknown setting\(s\) \['max_cycle'\]; the settings are \["):
+        BatchedFleet("multi_obstacle", 1, max_cycle=5)
+    with pytest.raises(TypeError, match="auv_formation_v1 got unknown setting"):
+        auv_env.parallel_env("multi_obstacle", sensing=3.0)
+    settings = EnvSettings.from_arguments("multi_obstacle", max_cycles=7)
+    assert BatchedFleet(settings, 1).max_cycles == 7
+    with pytest.raises(TypeError, match="beside an EnvSettings"):
+        BatchedFleet(settings, 1, max_cycles=8)
+    for flag in ("autoreset", "terminate_on_failure"):
+        with pytest.raises(TypeError, match=flag):
+            BatchedFleet("multi_obstacle", 1, **{flag: 1})
+
+
+def test_reset_takes_ordered_seeds_or_generators_and_a_refusal_changes_nothing():
+    fleet = BatchedFleet("multi_obstacle_disturbed", 2)
+    fleet.reset(seeds=[5, 6])
+    fleet.step(np.zeros((2, 3, 6)))
+    before = _snapshot(fleet)
+    for kwargs, error in (
+        ({"seeds": {5, 6}}, TypeError),
+        ({"generators": [np.random.default_rng(0)]}, TypeError),
+        ({"generators": [0, 1]}, TypeError),
+        ({"seeds": [1, 2], "generators": [np.random.default_rng(1), np.random.default_rng(2)]}, ValueError),
+    ):
+        with pytest.raises(error):
+            fleet.reset(**kwargs)
+        assert _snapshot(fleet) == before
+    mine = [np.random.default_rng(9), np.random.default_rng(10)]
+    seeded = BatchedFleet("multi_obstacle_disturbed", 2)
+    fleet.reset(generators=mine)
+    seeded.reset(seeds=[9, 10])  # gymnasium's seeding and numpy's default_rng: one stream per seed
+    assert fleet._rngs[0] is mine[0]
+    assert fleet.perceived_pose.tobytes() == seeded.perceived_pose.tobytes()
+
+
+def test_the_env_is_a_view_of_its_batch(monkeypatch):
+    """Every step of the ParallelEnv is one step of its one-episode batch, and what it reports is the
+    batch's state; the scenario it shows is the one the batch drew."""
+    from auv_env.env import batched
+
+    env = auv_env.parallel_env("random_field_disturbed")
+    calls = []
+    step = batched.step_batch
+    monkeypatch.setattr(batched, "step_batch", lambda *a: calls.append(1) or step(*a))
+    env.reset(seed=3)
+    for k in range(3):
+        env.step({a: np.full(6, 0.2, dtype=np.float32) for a in env.agents})
+        assert len(calls) == k + 1
+    state, batch = env.fleet_state(), env.batch.state(0)
+    assert all(np.array_equal(a, b) for a, b in zip(state, batch, strict=True))
+    assert env.batch.n_episodes == 1 and not env.batch.autoreset
+    drawn = env.batch.episode_scenario(0)
+    assert np.array_equal(env.scenario.obstacles.centers, drawn.obstacles.centers)
+    fresh = auv_env.load_scenario("random_field_disturbed", seed=3)  # the same draw by the registry
+    assert np.array_equal(env.scenario.obstacles.centers, fresh.obstacles.centers)
+    assert np.array_equal(env.scenario.initial_pose, fresh.initial_pose)
