@@ -274,17 +274,19 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_study(args) -> int:
-    from training import study
     from training.protocol import TEST_SEEDS, VALIDATION_SEEDS
 
     if args.action == "ship":
-        shipped = study.ship(args.sweep, args.models)
+        from training.shipping import ship
+
+        shipped = ship(args.sweep, args.models)
         print(f"shipped {len(shipped)} seeds to {args.models} ({Path(args.models) / 'selection.md'})")
         return 0
     if args.action == "ablation":
         from auv_env.io import write_text
+        from training.ablation import ablation
 
-        text = study.ablation(args.sweeps, args.full, seeds=args.seeds)
+        text = ablation(args.sweeps, args.full, seeds=args.seeds)
         write_text(Path(args.out), text)
         print(text + f"wrote {args.out}")
         return 0
@@ -292,9 +294,10 @@ def _cmd_study(args) -> int:
         if not 1 <= args.seeds <= len(VALIDATION_SEEDS):
             raise ValueError(f"--seeds must be in [1, {len(VALIDATION_SEEDS)}], got {args.seeds}")
         from auv_env.io import write_text
+        from training.filter_selection import filter_markdown, select_filter
 
         seeds = VALIDATION_SEEDS[: args.seeds]
-        text = study.filter_markdown(study.select_filter(seeds, progress=not args.quiet), seeds)
+        text = filter_markdown(select_filter(seeds, progress=not args.quiet), seeds)
         path = Path(args.out) / "filter_selection.md"
         path.parent.mkdir(parents=True, exist_ok=True)
         write_text(path, text)
@@ -304,6 +307,8 @@ def _cmd_study(args) -> int:
         raise ValueError(f"--test-seeds must be in [1, {len(TEST_SEEDS)}], got {args.test_seeds}")
     if args.workers < 0:
         raise ValueError(f"--workers must be >= 0 (0 with no --address: serial), got {args.workers}")
+    from training import study
+
     known = {c.name: c for c in study.CONTENDERS}
     unknown = sorted(set(args.contenders) - set(known))
     if unknown:

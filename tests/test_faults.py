@@ -190,23 +190,23 @@ def test_debug_shows_the_traceback():
 def test_models_carry_their_metadata_and_refuse_the_wrong_kind(tmp_path):
     pytest.importorskip("stable_baselines3")
     from training.checkpoint import read_metadata
-    from training.evaluate import load_policy
+    from training.contenders import load_contender
 
     plain = ROOT / "training" / "models" / "plain_field" / "seed0.zip"
     with pytest.raises(ValueError, match="trained with mode = 'plain': evaluate it as ppo:"):
-        load_policy(f"residual:{plain}")
+        load_contender(f"residual:{plain}")
     bare = tmp_path / "bare.zip"  # SB3's members only, no .toml beside: no silent default beta
     with zipfile.ZipFile(plain) as src, zipfile.ZipFile(bare, "w") as dst:
         for member in src.namelist():
             if member != "auv_env.json":
                 dst.writestr(member, src.read(member))
     with pytest.raises(ValueError, match="carries no training metadata"):
-        load_policy(f"ppo:{bare}")
+        load_contender(f"ppo:{bare}")
     assert read_metadata(ROOT / "training" / "models" / "residual_robust" / "seed0.zip")["beta"] == 0.3
     broken = tmp_path / "broken.zip"
     broken.write_bytes(b"")  # what a kill during an in-place write used to leave
     with pytest.raises(ValueError, match="not a model file"):
-        load_policy(f"ppo:{broken}")
+        load_contender(f"ppo:{broken}")
 
 
 @pytest.mark.slow

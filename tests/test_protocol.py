@@ -55,9 +55,10 @@ def test_the_evaluation_charges_a_colliding_episode():
     """Drifting (the zero policy) through random field 1 hits a sphere: the episode ends early, and its
     error is the charged one, equal to recomputing it from the error series held to the horizon."""
     import auv_env
-    from training.evaluate import load_policy, run_episode
+    from training.contenders import load_contender
+    from training.episodes import run_episode
 
-    m = run_episode(load_policy("zero"), "random_field", 1)
+    m = run_episode(load_contender("zero"), "random_field", 1)
     assert m["failed"] == 1.0 and m["collisions"] == 1.0
     env = auv_env.parallel_env("random_field")
     _, infos = env.reset(seed=1)
@@ -126,7 +127,7 @@ def test_held_out_layouts_lie_outside_every_training_range():
 def test_the_bootstrap_interval_of_the_iqm_matches_its_known_spread():
     """Uniform(0, 1) scores: the IQM is 0.5 and its standard error sqrt(winsorised variance /
     (0.25 n)) = sqrt(0.1667 / n); the 95% interval must contain 0.5 and be 2 x 1.96 of that wide."""
-    from training.study import bootstrap_iqm
+    from training.statistics import bootstrap_iqm
 
     rng = np.random.default_rng(1)
     n = 1000
@@ -144,7 +145,7 @@ def test_the_bootstrap_interval_of_the_iqm_matches_its_known_spread():
 
 
 def test_a_performance_profile_counts_the_runs_at_or_below_each_threshold():
-    from training.study import performance_profile
+    from training.statistics import performance_profile
 
     ratios = np.array([[0.5], [1.0], [2.0], [4.0]])
     profile, (low, high) = performance_profile(ratios, taus=[0.25, 1.0, 3.0, 10.0], reps=500)
@@ -164,7 +165,7 @@ def _summary_row(scenario, group, contender, change, effort=1.0, collisions=(0,)
 
 
 def test_targets_are_judged_on_the_median_seed_and_the_stated_thresholds():
-    from training.study import targets
+    from training.statistics import targets
 
     rows = [
         _summary_row("a", "disturbed", "residual_robust", -0.35),
@@ -203,9 +204,9 @@ def test_a_tiny_study_writes_its_table_targets_and_figures_and_rereads_them(tmp_
 
 
 def test_the_fast_deterministic_actor_equals_sb3_predict():
-    from training.evaluate import deterministic_actor, load_policy
+    from training.contenders import deterministic_actor, load_contender
 
     for kind, path in (("residual", "residual_robust/seed0"), ("ppo", "plain_field/seed0")):
-        model = load_policy(f"{kind}:{ROOT / 'training' / 'models' / path}").model
+        model = load_contender(f"{kind}:{ROOT / 'training' / 'models' / path}").model
         x = np.random.default_rng(0).normal(size=(7,) + model.observation_space.shape).astype(np.float32) * 3
         assert np.array_equal(deterministic_actor(model)(x), model.predict(x, deterministic=True)[0])

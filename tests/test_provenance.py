@@ -120,9 +120,9 @@ def test_reference_is_the_one_name_and_the_old_ones_stay(tmp_path):
     assert metrics(tmp_path / "a")["policy"] == metrics(tmp_path / "b")["policy"] == "reference"
     a, b = (np.load(tmp_path / d / "rollout.npz")["pose"] for d in "ab")
     assert np.array_equal(a, b)
-    from training.evaluate import load_policy
+    from training.contenders import load_contender
 
-    assert load_policy("consensus_gyro").kind == load_policy("reference").kind == "reference"
+    assert load_contender("consensus_gyro").kind == load_contender("reference").kind == "reference"
 
 
 def test_every_help_lists_every_policy_and_default():

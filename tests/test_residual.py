@@ -204,20 +204,22 @@ def test_evaluation_is_deterministic_and_writes_its_table(tmp_path):
 def test_the_shipped_models_load_are_small_and_evaluate_deterministically():
     from pathlib import Path
 
-    from training.evaluate import load_policy, run_episode
+    from training.contenders import load_contender
+    from training.episodes import run_episode
 
     models = Path(__file__).resolve().parent.parent / "training" / "models"
     for name in ("residual", "residual_robust", "plain_field"):
         shipped = sorted((models / name).glob("seed*.zip"))
         assert len(shipped) == 5 and all(p.stat().st_size < 1_000_000 for p in shipped)
-    residual = load_policy(f"residual:{models / 'residual_robust' / 'seed0'}")  # the .zip suffix is optional
+    # the .zip suffix is optional
+    residual = load_contender(f"residual:{models / 'residual_robust' / 'seed0'}")
     assert residual.beta == 0.3 and residual.kind == "residual" and residual.spec.gate == "obstacles"
     a = run_episode(residual, "moving_obstacle_disturbed", 1000)
     b = run_episode(residual, "moving_obstacle_disturbed", 1000)
     assert a == b and a["collisions"] == 0.0  # deterministic
-    reference = run_episode(load_policy("reference"), "moving_obstacle_disturbed", 1000)
+    reference = run_episode(load_contender("reference"), "moving_obstacle_disturbed", 1000)
     assert a["rms_formation_error"] != reference["rms_formation_error"]  # the residual acts
-    plain = load_policy(f"ppo:{models / 'plain_field' / 'seed0.zip'}")
+    plain = load_contender(f"ppo:{models / 'plain_field' / 'seed0.zip'}")
     assert plain.kind == "ppo" and run_episode(plain, "moving_obstacle_disturbed", 1000) != a
 
 
@@ -294,7 +296,7 @@ def test_the_obstacle_gate_leaves_open_water_to_the_base_exactly():
 
 def test_calibration_normalises_frames_and_is_stored_with_the_model(tmp_path):
     from training.checkpoint import read_metadata
-    from training.evaluate import load_policy
+    from training.contenders import load_contender
     from training.residual import ResidualSpec
     from training.train import load_config, make_venv, train
 
@@ -315,7 +317,7 @@ def test_calibration_normalises_frames_and_is_stored_with_the_model(tmp_path):
     stored = ResidualSpec.from_metadata(meta)
     assert stored == spec  # the same measured normalisation, the same settings
     assert meta["train_seconds"] > 0 and meta["timesteps_per_second"] > 0
-    policy = load_policy(f"residual:{path}")
+    policy = load_contender(f"residual:{path}")
     assert policy.spec == spec
     bad_values = [
         (dict(units="newtons"), "units"),

@@ -107,14 +107,15 @@ def test_bad_filter_settings_are_named(kwargs, match):
 
 def test_the_filtered_reference_beats_the_reference_on_the_noise_floor():
     """formation_disturbed: the reference's error is mostly its response to sensing noise."""
-    from training.evaluate import load_policy, run_episode
+    from training.contenders import load_contender
+    from training.episodes import run_episode
 
     ref = [
-        run_episode(load_policy("reference"), "formation_disturbed", s)["rms_formation_error"]
+        run_episode(load_contender("reference"), "formation_disturbed", s)["rms_formation_error"]
         for s in (5000, 5001)
     ]
     fil = [
-        run_episode(load_policy("filtered"), "formation_disturbed", s)["rms_formation_error"]
+        run_episode(load_contender("filtered"), "formation_disturbed", s)["rms_formation_error"]
         for s in (5000, 5001)
     ]
     assert np.mean(fil) < 0.8 * np.mean(ref)

@@ -331,7 +331,7 @@ def test_ship_copies_every_seeds_kept_checkpoint_with_its_record(tmp_path):
     import csv
 
     from training.checkpoint import read_metadata
-    from training.study import ship
+    from training.shipping import ship
     from training.sweep import RELATIVE, run_trial
     from training.train import load_config
 

@@ -19,7 +19,7 @@ validation seeds, gathered into one table that names the best model of each conf
     [validation]                      # how a trial is scored, and so which seed is "best"
     scenarios = ["multi_obstacle_disturbed"]
     seeds = [5000, 5001, 5002, 5003]  # evaluation seeds (env.reset(seed=...))
-    metric = "rms_formation_error"    # any of training.evaluate.METRICS, or relative_rms_formation_error
+    metric = "rms_formation_error"    # any of training.episodes.METRICS, or relative_rms_formation_error
                                       # (the mean over scenarios of RMS / the reference's RMS)
     select = "final"                  # or "checkpoint": every checkpoint and the final model are
                                       # scored, the trial keeps the one with the fewest collisions, then
@@ -188,7 +188,7 @@ def load_sweep(path: str | Path) -> Sweep:
     """Read and check a sweep file; every trial's training config is validated here, before Ray
     starts, so a bad value is a ``ValueError`` naming it rather than a failed trial."""
     from training.distributed import absolute_scenario
-    from training.evaluate import METRICS
+    from training.episodes import METRICS
     from training.train import load_config
 
     path = Path(path)
@@ -523,7 +523,7 @@ def _one_line(error: BaseException) -> str:
 
 def _rows(sweep: Sweep, errors: dict) -> list[dict]:
     """One row per trial, in the sweep's order; a trial without a result is charged as failed."""
-    from training.evaluate import METRICS
+    from training.episodes import METRICS
 
     rows = []
     for t in sweep.trials:

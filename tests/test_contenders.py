@@ -1,0 +1,219 @@
+"""Every contender through one interface: built from its spec by ``make_contender``, acting like the
+hand-driven residual path it replaced, in its declared units; bad specs named; no import cycle in
+``training/``."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import auv_env
+from training.contender import SPEC_FORMS, UNITS, Contender, Seen, SpecError, env_action, parse_spec
+
+ROOT = Path(__file__).resolve().parent.parent
+MODELS = ROOT / "training" / "models"
+SPECS = (
+    "reference",
+    "filtered",
+    "zero",
+    f"residual:{MODELS / 'residual_robust' / 'seed0.zip'}",
+    f"residual:{MODELS / 'residual' / 'seed0.zip'}",
+    f"ppo:{MODELS / 'plain_field' / 'seed0.zip'}",
+)
+
+
+def _old_actions(spec: str, scenario: str, seed: int, steps: int) -> list[np.ndarray]:
+    """The env actions of the hand-driven loop ``training/evaluate.py`` ran before contenders (0.11.0):
+    base actions, gate, frames, history, actor and applied action, one call each, every step."""
+    from baselines.state_filter import ACCELERATION_NOISE, ANGULAR_ACCELERATION_NOISE
+    from training.checkpoint import read_metadata
+    from training.contenders import deterministic_actor
+    from training.residual import History, ResidualAdapter, ResidualSpec
+
+    env = auv_env.parallel_env(scenario)
+    obs, _ = env.reset(seed=seed)
+    agents = env.possible_agents
+    model = None
+    if spec == "reference":
+        rspec = ResidualSpec(base="reference")
+    elif spec == "filtered":
+        rspec = ResidualSpec(base="filtered", filter_noise=(ACCELERATION_NOISE, ANGULAR_ACCELERATION_NOISE))
+    elif spec == "zero":
+        rspec = None
+    else:
+        from stable_baselines3 import PPO
+
+        path = Path(spec.partition(":")[2])
+        rspec, model = ResidualSpec.from_metadata(read_metadata(path)), PPO.load(path, device="cpu")
+    adapter = None if rspec is None else ResidualAdapter(rspec, env.scenario, env.action_scale, env.layout)
+    memory = None if adapter is None else adapter.initial_memory(1)
+    actor = None if model is None else deterministic_actor(model)
+    history = History(1 if rspec is None else rspec.history)
+    out = []
+    for _ in range(steps):
+        if adapter is None:
+            action = np.zeros((len(agents), 6))
+        else:
+            seen = np.stack([obs[a] for a in agents])
+            state = env.perceived_state()
+            batch = type(state)(np.array([state.t]), *(np.asarray(a)[None] for a in state[1:]))
+            base, memory = adapter.base_actions(batch, memory)
+            gate = adapter.gate(memory, seen[None])
+            base, gate = base[0], None if gate is None else gate[0]
+            residual = np.zeros((len(agents), 6))
+            if actor is not None:
+                frames = adapter.frames(seen, base, gate)
+                x = history.start(frames) if history.frames is None else history.push(frames)
+                residual = actor(x)
+            action = adapter.applied(base, residual, gate)
+        out.append(action)
+        obs, *_ = env.step({a: np.asarray(action[i], dtype=np.float64) for i, a in enumerate(agents)})
+    return out
+
+
+def _new_actions(spec: str, scenario: str, seed: int, steps: int) -> tuple[list[np.ndarray], Contender]:
+    from training.contenders import make_contender
+
+    env = auv_env.parallel_env(scenario)
+    obs, _ = env.reset(seed=seed)
+    agents = env.possible_agents
+    contender = make_contender(spec, env)
+    memory = contender.initial_memory(1)
+    out = []
+    for _ in range(steps):
+        state = env.perceived_state()
+        batch = type(state)(np.array([state.t]), *(np.asarray(a)[None] for a in state[1:]))
+        action, memory = contender.act(Seen(batch, np.stack([obs[a] for a in agents])[None]), memory)
+        assert action.shape == (1, len(agents), 6)
+        action = env_action(action[0], contender.units, env.action_scale)
+        out.append(action)
+        obs, *_ = env.step({a: np.asarray(action[i], dtype=np.float64) for i, a in enumerate(agents)})
+    return out, contender
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=lambda s: s.split("models/")[-1])
+def test_each_contender_acts_as_the_hand_driven_path_did(spec):
+    pytest.importorskip("stable_baselines3")
+    # moving_obstacle_disturbed, seed 1: an obstacle is sensed at step 10, so residual_robust's
+    # obstacle gate opens within these steps and its residual acts
+    old = _old_actions(spec, "moving_obstacle_disturbed", 1, 16)
+    new, contender = _new_actions(spec, "moving_obstacle_disturbed", 1, 16)
+    assert isinstance(contender, Contender) and contender.units in UNITS
+    assert contender.units == ("normalised" if ":" in spec else "wrench")
+    for k, (a, b) in enumerate(zip(old, new, strict=True)):
+        assert np.array_equal(a, b), f"step {k}"  # bit for bit
+    if ":" in spec:  # a learned one's own action, not its base's alone
+        reference = _new_actions("reference", "moving_obstacle_disturbed", 1, 16)[0]
+        assert any(not np.array_equal(a, b) for a, b in zip(new, reference, strict=True))
+
+
+def test_a_scripted_contender_acts_on_a_batch_as_on_each_episode_alone():
+    from training.contenders import make_contender
+
+    scenario = auv_env.load_scenario("multi_obstacle")
+    states = []
+    for seed in (0, 1):
+        env = auv_env.parallel_env("multi_obstacle")
+        env.reset(seed=seed)
+        states.append(env.perceived_state())
+    batch = type(states[0])(
+        np.array([s.t for s in states]), *(np.stack(a) for a in zip(*(s[1:] for s in states), strict=True))
+    )
+    for spec in ("reference", "filtered", "zero"):
+        contender = make_contender(spec, scenario)  # a Scenario is enough for a scripted contender
+        both, _ = contender.act(Seen(batch), contender.initial_memory(2))
+        for e, state in enumerate(states):
+            one = type(state)(np.array([state.t]), *(np.asarray(a)[None] for a in state[1:]))
+            alone, _ = contender.act(Seen(one), contender.initial_memory(1))
+            assert np.array_equal(both[e], alone[0]), spec
+
+
+@pytest.mark.parametrize(
+    "spec",
+    ["", "residual", "residual:", "ppo", "sac:model.zip", "reference:model.zip", "Reference", 3],
+)
+def test_a_bad_spec_is_a_typed_error_naming_the_valid_forms(spec):
+    with pytest.raises(SpecError) as err:
+        parse_spec(spec)
+    assert isinstance(err.value, ValueError)  # the CLI reports it as bad input (exit status 2)
+    if spec != "reference:model.zip":
+        assert SPEC_FORMS in str(err.value)
+
+
+def test_specs_parse_with_their_old_names():
+    assert parse_spec("consensus_gyro") == parse_spec("reference")
+    assert parse_spec("none").kind == "zero"
+    parsed = parse_spec("residual:training/models/residual/seed0")
+    assert parsed.kind == "residual" and parsed.path == Path("training/models/residual/seed0")
+    assert str(parsed) == "residual:training/models/residual/seed0"
+
+
+def test_a_learned_contender_refuses_a_step_without_observations():
+    pytest.importorskip("stable_baselines3")
+    from training.contenders import make_contender
+
+    env = auv_env.parallel_env("random_field")
+    env.reset(seed=0)
+    contender = make_contender(SPECS[3], env)
+    state = env.perceived_state()
+    one = type(state)(np.array([state.t]), *(np.asarray(a)[None] for a in state[1:]))
+    with pytest.raises(ValueError, match="reads the env's observation"):
+        contender.act(Seen(one), contender.initial_memory(1))
+
+
+def test_env_action_keeps_each_contenders_units():
+    scale = np.array([1.0, 2.0, 4.0, 10.0, 20.0, 40.0])
+    wrench = np.array([0.5, -1.0, 8.0, 5.0, -10.0, 0.0])
+    assert np.array_equal(env_action(wrench, "wrench", scale), np.clip(wrench / scale, -1, 1))
+    assert np.array_equal(env_action(wrench, "normalised", scale), np.clip(wrench, -1, 1))
+    with pytest.raises(ValueError, match="units"):
+        env_action(wrench, "newtons", scale)
+
+
+def _imports(path: Path) -> set[str]:
+    """The ``training`` modules a file imports, at its top or inside a function."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        else:
+            continue
+        found |= {n for n in names if n.startswith("training.") and n.count(".") == 1}
+    return found
+
+
+def test_training_has_no_import_cycle():
+    package = ROOT / "training"
+    modules = {f"training.{p.stem}" for p in package.glob("*.py") if p.stem != "__init__"}
+    graph = {m: _imports(package / f"{m.split('.')[1]}.py") & modules for m in modules}
+    state: dict[str, str] = {}
+
+    def visit(m: str, trail: list[str]) -> None:
+        state[m] = "open"
+        for n in sorted(graph[m]):
+            if state.get(n) == "open":
+                cycle = [*trail[trail.index(n) :], n] if n in trail else [m, n]
+                raise AssertionError("import cycle: " + " -> ".join(cycle))
+            if n not in state:
+                visit(n, [*trail, n])
+        state[m] = "done"
+
+    for m in sorted(modules):
+        if m not in state:
+            visit(m, [m])
+
+
+def test_the_spec_module_imports_no_learning_library():
+    code = (
+        "import sys, training.contender\n"
+        "heavy = [m for m in ('torch', 'stable_baselines3', 'ray', 'matplotlib') if m in sys.modules]\n"
+        "assert not heavy, heavy"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)

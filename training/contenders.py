@@ -1,0 +1,248 @@
+"""The contenders: every policy an evaluation, the study or a sweep runs, built from its spec string
+(:mod:`training.contender`) and driven through one interface, ``act(seen, memory) -> (action,
+memory)`` over a batch of episodes.
+
+* :class:`ScriptedContender`: ``reference``, ``filtered`` and ``zero``; a body wrench (N m, N) from
+  the perceived state.
+* :class:`LearnedContender`: ``residual:PATH`` and ``ppo:PATH``; the env's normalised action from the
+  observation (and, for a residual, the base policy's action on the perceived state), through the
+  model's :class:`~training.residual.ResidualAdapter`, the same one that trained it.
+
+:func:`load_contender` reads a spec (and its model, once); the :class:`ContenderFactory` it returns
+builds the contender for a scenario or an env. :func:`make_contender` does both.
+
+Imports torch and stable-baselines3 (as :mod:`training.residual` does): the command line and the
+simulator reach this module only for a contender, through :mod:`training.contender`'s specs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+
+from auv_env.env.core import action_scale_for
+from baselines import ConsensusGyroPolicy, ControllerMemory
+from baselines.state_filter import (
+    ACCELERATION_NOISE,
+    ANGULAR_ACCELERATION_NOISE,
+    FilteredPolicy,
+    FilterMemory,
+    KalmanStateFilter,
+)
+from training.checkpoint import read_metadata
+from training.contender import Contender, ContenderSpec, Seen, SpecError, parse_spec
+from training.residual import History, ResidualAdapter, ResidualSpec
+
+__all__ = [
+    "ContenderFactory",
+    "LearnedContender",
+    "ScriptedContender",
+    "deterministic_actor",
+    "load_contender",
+    "make_contender",
+]
+
+#: The Kalman filter's process noise (m^2/s^3, rad^2/s^3) of the ``filtered`` contender: the validated
+#: defaults of :mod:`baselines.state_filter` (``auv-env study select-filter``).
+FILTER_NOISE = (ACCELERATION_NOISE, ANGULAR_ACCELERATION_NOISE)
+
+
+class _Bound(NamedTuple):
+    """What a contender is built for: the scenario, the env's action scale and observation layout."""
+
+    scenario: Any
+    action_scale: np.ndarray
+    layout: Any
+
+
+def _bound(target) -> _Bound:
+    """An env (anything with ``scenario``, ``action_scale`` and ``layout``, as ``auv_env.parallel_env``)
+    or a :class:`~auv_env.world.scenario.Scenario` (the env's default action scale, no layout: enough
+    for the scripted contenders and for learned ones without an observation gate)."""
+    if hasattr(target, "scenario") and hasattr(target, "action_scale"):
+        return _Bound(target.scenario, np.asarray(target.action_scale), getattr(target, "layout", None))
+    if hasattr(target, "controller_model") and hasattr(target, "n_auvs"):
+        return _Bound(target, action_scale_for(target), None)
+    raise TypeError(f"a contender is built for a Scenario or an env, got {type(target).__name__}")
+
+
+class ScriptedContender:
+    """A scripted policy as a contender: ``reference``, ``filtered`` (``filter_noise``: the Kalman
+    filter's process noise) or ``zero``. Acts in ``"wrench"`` units on ``seen.state``."""
+
+    units = "wrench"
+
+    def __init__(self, kind: str, scenario, *, filter_noise: tuple = FILTER_NOISE, name: str | None = None):
+        self.kind, self.name = kind, name or kind
+        self.n = scenario.n_auvs
+        if kind == "zero":
+            self.policy = None
+        elif kind == "reference":
+            self.policy = ConsensusGyroPolicy(scenario)
+        elif kind == "filtered":
+            q, q_w = filter_noise
+            noise = {"acceleration_noise": q, "angular_acceleration_noise": q_w}
+            state_filter = KalmanStateFilter.for_scenario(scenario, **noise)
+            self.policy = FilteredPolicy(ConsensusGyroPolicy(scenario), state_filter)
+        else:
+            raise SpecError(f"{kind!r} is no scripted contender; expected reference, filtered or zero")
+
+    def initial_memory(self, episodes: int):
+        if self.kind == "zero":
+            return None
+        controller = ControllerMemory.initial(self.n, episodes)
+        if self.kind == "filtered":
+            return controller, FilterMemory.initial((episodes, self.n))
+        return controller
+
+    def act(self, seen: Seen, memory):
+        if self.policy is None:
+            return np.zeros(seen.state.twist.shape[:2] + (6,)), memory
+        return self.policy.act_batch(seen.state, memory)
+
+
+class LearnedMemory(NamedTuple):
+    """A learned contender's memory: its base policy's, and the frames its model saw last
+    (``(E * N, history, F)``, newest first; ``None`` before the first step)."""
+
+    base: Any
+    frames: np.ndarray | None
+
+
+class LearnedContender:
+    """A trained model as a contender (``residual:PATH`` or ``ppo:PATH``): each step, the base
+    policy's action on ``seen.state`` (none for plain PPO), the gate, the model's frame stack of
+    ``seen.observation`` and the base, the model's deterministic residual, and the applied
+    ``clip(base + delta(residual))``: ``"normalised"`` units, as the env takes them."""
+
+    units = "normalised"
+
+    def __init__(self, name: str, model, spec: ResidualSpec, bound: _Bound) -> None:
+        self.name, self.model, self.spec = name, model, spec
+        self.adapter = ResidualAdapter(spec, bound.scenario, bound.action_scale, bound.layout)
+        self.actor = deterministic_actor(model)
+
+    def check_observation(self, size: int, where: str) -> None:
+        """Refuse an env whose observations (``size`` entries per AUV) the model was not trained on."""
+        want = (size + self.adapter.base_size) * self.spec.history
+        have = self.model.observation_space.shape
+        if have != (want,):
+            raise ValueError(
+                f"{self.name} takes observations of {have[0]} entries, but {where} gives {want}: it was "
+                "trained on another fleet or obstacle count"
+            )
+
+    def initial_memory(self, episodes: int) -> LearnedMemory:
+        return LearnedMemory(self.adapter.initial_memory(episodes), None)
+
+    def act(self, seen: Seen, memory: LearnedMemory):
+        if seen.observation is None:
+            raise ValueError(f"{self.name} reads the env's observation: give Seen(state, observation)")
+        obs = np.asarray(seen.observation)
+        base, base_memory = self.adapter.base_actions(seen.state, memory.base)
+        gate = self.adapter.gate(base_memory, obs)
+        rows = obs.shape[0] * obs.shape[1]
+        frames = self.adapter.frames(
+            obs.reshape(rows, -1), base.reshape(rows, 6), None if gate is None else gate.reshape(rows)
+        )
+        history = History(self.spec.history)
+        if memory.frames is None:
+            x = history.start(frames)
+        else:
+            history.frames = memory.frames
+            x = history.push(frames)
+        residual = self.actor(x).reshape(base.shape)
+        return self.adapter.applied(base, residual, gate), LearnedMemory(base_memory, history.frames)
+
+
+def deterministic_actor(model):
+    """``x (rows, F) -> actions (rows, 6)``: ``model.predict(x, deterministic=True)`` without its
+    per-call overhead (mode switches, checks): the same operations, so the same numbers
+    (``tests/test_protocol.py``), in a third of the time."""
+    policy = model.policy
+    policy.set_training_mode(False)
+    low, high = model.action_space.low, model.action_space.high
+
+    def act(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            obs = torch.as_tensor(np.asarray(x, dtype=np.float32))
+            features = policy.extract_features(obs, policy.pi_features_extractor)
+            mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
+        return np.clip(mean.numpy(), low, high)
+
+    return act
+
+
+@dataclass
+class ContenderFactory:
+    """A spec read once (its model loaded): ``factory(env_or_scenario)`` builds the contender.
+
+    ``kind`` in reference / filtered / zero / residual / ppo; ``model`` the SB3 model of a learned one
+    and ``spec`` the :class:`ResidualSpec` its input and output follow; ``filter_noise`` the process
+    noise of ``filtered``."""
+
+    name: str
+    kind: str
+    model: object = None
+    spec: ResidualSpec = field(default_factory=ResidualSpec)
+    filter_noise: tuple = FILTER_NOISE
+
+    @property
+    def beta(self) -> float:
+        return self.spec.beta
+
+    def __call__(self, target) -> Contender:
+        bound = _bound(target)
+        if self.model is None:
+            noise = self.filter_noise
+            return ScriptedContender(self.kind, bound.scenario, filter_noise=noise, name=self.name)
+        return LearnedContender(self.name, self.model, self.spec, bound)
+
+
+def load_contender(spec: str) -> ContenderFactory:
+    """The factory of a spec (:func:`training.contender.parse_spec`): ``reference``, ``filtered``,
+    ``zero``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``; a learned one's model is loaded here, and
+    refused if it carries no training metadata or was trained as the other kind."""
+    parsed = parse_spec(spec)
+    if parsed.path is None:
+        return ContenderFactory(parsed.kind, parsed.kind)
+    return _load_model(parsed)
+
+
+def _load_model(parsed: ContenderSpec) -> ContenderFactory:
+    kind, path = parsed.kind, parsed.path
+    if not path.exists() and path.with_suffix(".zip").exists():
+        path = path.with_suffix(".zip")
+    if not path.exists():
+        raise ValueError(f"no model at {str(path)!r}")
+    meta = read_metadata(path)
+    if meta is None:
+        raise ValueError(
+            f"{path} carries no training metadata (mode, beta) and has no {path.with_suffix('.toml').name} "
+            "beside it; models written by auv-env train carry both"
+        )
+    mode = meta.get("mode", "residual")
+    if (kind == "residual") != (mode == "residual"):
+        want = "residual" if mode == "residual" else "ppo"
+        raise ValueError(f"{path} was trained with mode = {mode!r}: evaluate it as {want}:{path}")
+    if kind == "residual" and "beta" not in meta:
+        raise ValueError(f"{path}: its metadata gives no beta (the residual's scale)")
+    model = PPO.load(path, device="cpu")
+    return ContenderFactory(f"{kind}:{path.stem}", kind, model, ResidualSpec.from_metadata(meta))
+
+
+def make_contender(spec: str, target) -> Contender:
+    """The contender of ``spec`` (see :mod:`training.contender`) for ``target``: an env (its scenario,
+    ``action_scale`` and observation ``layout``) or a :class:`~auv_env.world.scenario.Scenario`.
+    A bad spec is a :class:`~training.contender.SpecError` naming the valid forms."""
+    return load_contender(spec)(target)
+
+
+def model_path(spec: str) -> Path | None:
+    """The model file a spec names (``None`` for a scripted one)."""
+    return parse_spec(spec).path

@@ -1,0 +1,155 @@
+"""The one episode runner of ``evaluate``, the study and the sweeps: a contender (any spec of
+:mod:`training.contender`) through ``auv_formation_v1`` from ``reset(seed=s)``, serially here or spread
+over Ray workers, with the same numbers either way.
+
+A contender acts on what the env shows (:class:`~training.contender.Seen`: the perceived state and the
+observations); its action, in its own units, becomes the env's normalised action through
+:func:`~training.contender.env_action`. The per-episode figures are
+:func:`auv_env.metrics.episode_metrics`'s, with failures charged (an episode that ends early holds its
+last formation error to the horizon): ``rms_formation_error``, ``time_to_formation`` (s; the horizon if
+it never settles), ``effort`` (kN^2 s), ``min_clearance`` (m), ``collisions`` and ``failed`` (0 or 1).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+import auv_env
+from auv_env.metrics import episode_metrics
+from auv_env.threads import for_training
+from auv_env.world.state import FleetState
+from training.contender import Seen, absolute_spec, env_action
+from training.contenders import ContenderFactory, LearnedContender, load_contender
+from training.distributed import absolute_scenario, cluster_cpus, connect, require_ray, worker_threads
+
+__all__ = ["METRICS", "TASKS_PER_WORKER", "run_episode", "run_episodes"]
+
+METRICS = ("rms_formation_error", "time_to_formation", "effort", "min_clearance", "collisions", "failed")
+#: Episodes per Ray task are chosen so each worker gets about this many tasks (a dead worker's task is
+#: retried whole, and the progress bar moves per task).
+TASKS_PER_WORKER = 4
+
+
+def _batch_of_one(state: FleetState) -> FleetState:
+    return FleetState(np.array([state.t]), *(np.asarray(a)[None] for a in state[1:]))
+
+
+def run_episode(factory: ContenderFactory, scenario: str, seed: int, random_field: dict | None = None):
+    """One episode of ``factory``'s contender from ``reset(seed=seed)``; returns the per-episode metrics
+    (module docstring). ``random_field``: generator arguments of a generated scenario (the study's
+    held-out layouts)."""
+    env = auv_env.parallel_env(scenario, **({"random_field": random_field} if random_field else {}))
+    obs, infos = env.reset(seed=seed)
+    agents = env.possible_agents
+    scale = env.action_scale
+    contender = factory(env)
+    if isinstance(contender, LearnedContender):
+        contender.check_observation(env.observation_space(agents[0]).shape[0], repr(scenario))
+    memory = contender.initial_memory(1)
+    first = infos[agents[0]]
+    t, error, clearance, force = [first["t"]], [first["formation_error"]], [first["min_clearance"]], []
+    collided = False
+    while env.agents:
+        seen = Seen(_batch_of_one(env.perceived_state()), np.stack([obs[a] for a in agents])[None])
+        action, memory = contender.act(seen, memory)
+        action = env_action(action[0], contender.units, scale)
+        obs, _, terms, truncs, infos = env.step(
+            {a: np.asarray(action[i], dtype=np.float64) for i, a in enumerate(agents)}
+        )
+        info = infos[agents[0]]
+        force.append(np.clip(action, -1, 1)[:, 3:] * scale[3:])
+        t.append(info["t"])
+        error.append(info["formation_error"])
+        clearance.append(info["min_clearance"])
+        collided |= any(infos[a]["collision"] for a in agents)
+    dt = env.scenario.control_dt
+    return episode_metrics(t, error, np.array(force), clearance, collided, dt, env.max_cycles * dt)
+
+
+def _episode_chunk(items: list[tuple], factories: dict | None = None, bar=None) -> list[dict]:
+    """Episodes ``(spec, scenario, seed[, random_field])`` in order, each spec loaded once (``factories``
+    maps specs to factories already loaded, and gains the ones loaded here)."""
+    factories = {} if factories is None else factories
+    out = []
+    for spec, scenario, seed, *field in items:
+        if spec not in factories:
+            factories[spec] = load_contender(spec)
+        out.append(run_episode(factories[spec], scenario, seed, *field))
+        if bar is not None:
+            bar.update()
+    return out
+
+
+def _remote_chunk(items: list[tuple]) -> list[dict]:
+    """A Ray task: its episodes on one thread, as the serial run computes them."""
+    with worker_threads(1):
+        return _episode_chunk(items)
+
+
+def run_episodes(
+    episodes: list[tuple],
+    *,
+    workers: int = 0,
+    address: str | None = None,
+    progress: bool = True,
+    desc: str = "evaluate",
+    loaded: dict | None = None,
+) -> list[dict]:
+    """Per-episode metrics of ``episodes`` ``(spec, scenario, seed[, random_field])`` in their order.
+
+    Serially here (on one thread unless ``AUV_ENV_THREADS`` says otherwise; ``loaded`` maps specs to
+    factories already loaded), or with ``workers > 0`` or an ``address`` by up to ``workers`` Ray tasks
+    at once (0: one per CPU of the cluster). Every episode runs the same code on one thread there, so
+    the results are identical, bit for bit. A task whose worker dies is retried (Ray's default: 3
+    times); a task that raises stops the run with its error."""
+    if workers < 0:
+        raise ValueError(f"--workers must be >= 0 (0: one per CPU of the cluster), got {workers}")
+    if workers or address:
+        items = [(absolute_spec(s), absolute_scenario(scn), seed, *rest) for s, scn, seed, *rest in episodes]
+        return _run_remote(items, workers, address, progress, desc)
+    bar = _bar(len(episodes), desc) if progress else None
+    try:
+        with for_training():
+            return _episode_chunk(episodes, dict(loaded or {}), bar)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _bar(total: int, desc: str):
+    from tqdm import tqdm  # a progress bar's library only when one is shown
+
+    return tqdm(total=total, unit="episode", desc=desc)
+
+
+def _run_remote(episodes: list[tuple], workers: int, address: str | None, progress: bool, desc: str):
+    ray = require_ray()
+    connect(address)
+    workers = workers or max(1, cluster_cpus())
+    bar = _bar(len(episodes), f"{desc} ({workers} workers)") if progress else None
+    size = max(1, math.ceil(len(episodes) / (workers * TASKS_PER_WORKER)))
+    chunks = [episodes[i : i + size] for i in range(0, len(episodes), size)]
+    task = ray.remote(num_cpus=1)(_remote_chunk)
+    results: list = [None] * len(chunks)
+    pending: dict = {}
+    queue = list(enumerate(chunks))
+    try:
+        while queue or pending:
+            while queue and len(pending) < workers:  # at most `workers` tasks in flight
+                k, chunk = queue.pop(0)
+                pending[task.remote(chunk)] = k
+            done, _ = ray.wait(list(pending), num_returns=1)
+            k = pending.pop(done[0])
+            results[k] = ray.get(done[0])
+            if bar is not None:
+                bar.update(len(chunks[k]))
+    except ray.exceptions.RayTaskError as err:
+        raise RuntimeError(f"an evaluation task failed: {err.cause!r}") from err.cause
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        if bar is not None:
+            bar.close()
+    return [r for chunk in results for r in chunk]
