@@ -12,7 +12,7 @@ import auv_env
 from auv_env import lie
 from auv_env.env.batched import BatchedFleet
 from auv_env.world.random_field import FieldSampler
-from auv_env.world.scenario import ScenarioError, _read_raw, load_scenario, scenario_from_dict
+from auv_env.world.scenario import ScenarioError, _read_raw, load_scenario_file, scenario_from_dict
 
 
 @pytest.mark.parametrize(
@@ -39,7 +39,7 @@ from auv_env.world.scenario import ScenarioError, _read_raw, load_scenario, scen
 )
 def test_the_loader_rejects_finite_values_whose_results_are_not(key, value, match):
     with pytest.raises(ScenarioError, match=match):
-        load_scenario("formation", [f"{key}={value}"])
+        load_scenario_file("formation", [f"{key}={value}"])
 
 
 @pytest.mark.parametrize(
@@ -52,18 +52,18 @@ def test_the_loader_rejects_finite_values_whose_results_are_not(key, value, matc
 )
 def test_obstacles_take_bounded_values(key, value):
     with pytest.raises(ScenarioError, match=r"obstacle\[0\]"):
-        load_scenario("moving_obstacle", [f"{key}={value}"])
+        load_scenario_file("moving_obstacle", [f"{key}={value}"])
 
 
 def test_the_bounds_leave_every_builtin_scenario_valid():
     for name in ("formation", "moving_obstacle", "multi_obstacle", "multi_obstacle_disturbed"):
-        assert load_scenario(name).n_auvs == 3
-    assert load_scenario("formation", ["physics_dt=0.001"]).substeps == 100
+        assert load_scenario_file(name).n_auvs == 3
+    assert load_scenario_file("formation", ["physics_dt=0.001"]).substeps == 100
 
 
 def test_duplicate_slots_are_rejected():
     with pytest.raises(ScenarioError, match=r"formation.slots\[1\].position: 0 m from slot 0"):
-        load_scenario("formation", ["formation.slots.1.position=[0,0,0]"])
+        load_scenario_file("formation", ["formation.slots.1.position=[0,0,0]"])
 
 
 def _with_adjacency(adjacency):

@@ -5,25 +5,25 @@ import pytest
 
 import auv_env
 from auv_env.world.disturbance import Disturbance
-from auv_env.world.scenario import ScenarioError, load_scenario
+from auv_env.world.scenario import ScenarioError, load_scenario_file
 
 
 # ---- disturbances ------------------------------------------------------------------------------------
 def test_disturbed_variants_exist_and_the_paper_scenarios_stay_undisturbed():
     for name in ("formation", "multi_obstacle", "moving_obstacle"):
-        assert not load_scenario(name).disturbance.active
-        d = load_scenario(name + "_disturbed")
+        assert not load_scenario_file(name).disturbance.active
+        d = load_scenario_file(name + "_disturbed")
         assert d.disturbance.active and d.vehicle.max_force is not None and d.vehicle.damping_quadratic.any()
 
 
 def test_constant_current_carries_a_drifting_fleet():
     # heavy damping (time constant M / D = 11 s) so that the water's pull shows within 60 s
     heavy = ["vehicle.damping=[500.0, 500.0, 500.0, 500.0, 500.0, 500.0]"]
-    scn = load_scenario("formation", [*heavy, "disturbance.current=[0.0, 0.3, 0.0]"])
+    scn = load_scenario_file("formation", [*heavy, "disturbance.current=[0.0, 0.3, 0.0]"])
     drift = auv_env.simulate(scn, policy="none", duration=60.0)
     v = np.einsum("nij,nj->ni", drift.pose[-1, :, :3, :3], drift.twist[-1, :, 3:])
     assert np.allclose(v, [0.0, 0.3, 0.0], atol=0.01)  # drifting AUVs end up moving with the water
-    still = auv_env.simulate(load_scenario("formation", heavy), policy="none", duration=60.0)
+    still = auv_env.simulate(load_scenario_file("formation", heavy), policy="none", duration=60.0)
     assert np.abs(np.einsum("nij,nj->ni", still.pose[-1, :, :3, :3], still.twist[-1, :, 3:])).max() < 0.01
 
 
@@ -39,7 +39,7 @@ def test_gauss_markov_current_has_its_stationary_spread_and_is_seeded():
     assert abs(samples[-1].std() - 0.05) < 0.005 and abs(samples[-1].mean() - 0.1) < 0.005
     lag = np.corrcoef(samples[-1], samples[-11])[0, 1]  # 1 s apart: exp(-1/5)
     assert abs(lag - np.exp(-0.2)) < 0.05
-    scn = load_scenario("multi_obstacle_disturbed")
+    scn = load_scenario_file("multi_obstacle_disturbed")
     a, b = auv_env.simulate(scn, seed=3, duration=5.0), auv_env.simulate(scn, seed=3, duration=5.0)
     assert np.array_equal(a.pose, b.pose)
     assert not np.array_equal(a.pose, auv_env.simulate(scn, seed=4, duration=5.0).pose)
@@ -55,7 +55,7 @@ def test_sensing_noise_reaches_the_observation_not_the_truth():
 
 
 def test_model_error_and_no_quadratic_damping_in_the_controllers_model():
-    scn = load_scenario("multi_obstacle_disturbed")
+    scn = load_scenario_file("multi_obstacle_disturbed")
     model = scn.controller_model
     assert np.allclose(model.mass, 1.15 * scn.vehicle.mass) and np.allclose(
         model.damping, 0.5 * scn.vehicle.damping
@@ -75,7 +75,7 @@ def test_model_error_and_no_quadratic_damping_in_the_controllers_model():
 )
 def test_invalid_disturbances_name_the_key(override, key):
     with pytest.raises(ScenarioError, match=key):
-        load_scenario("multi_obstacle", [override])
+        load_scenario_file("multi_obstacle", [override])
 
 
 # ---- the residual wrapper ------------------------------------------------------------------------------
@@ -255,7 +255,7 @@ def test_an_acceleration_residual_is_the_same_physical_correction_on_any_vehicle
     spec = ResidualSpec(beta=0.2, units="acceleration")
     r = np.linspace(-1, 1, 18).reshape(3, 6)
     for name in ("multi_obstacle", "multi_obstacle_disturbed"):  # unlimited (30 m/s^2 scale) and limited
-        scn = load_scenario(name)
+        scn = load_scenario_file(name)
         env = auv_env.parallel_env(name)
         adapter = ResidualAdapter(spec, scn, env.action_scale)
         wrench = (adapter.applied(np.zeros((3, 6)), r) - 0.0) * env.action_scale

@@ -45,7 +45,7 @@ def test_the_shipped_config_loads():
         ({"ppo": {"learning_rate": 1e-3}}, "ppo.learning_rate: not a PPO setting"),
         ({"ppo": {"lr": -1}}, "ppo.lr: expected a number > 0"),
         ({"ppo": {"minibatch_size": 9000}}, "must not exceed"),
-        ({"model": {"fcnet_hiddens": []}}, "model: expected only fcnet_hiddens"),
+        ({"model": {"fcnet_hiddens": []}}, "model.fcnet_hiddens: expected a non-empty list of layer widths"),
         ({"ppo": 3}, "ppo: expected a table"),
     ],
 )

@@ -6,7 +6,7 @@ import pytest
 import auv_env
 from auv_env.metrics import pair_slots_inverse
 from auv_env.world.formation import Formation, adjacency_matrix, normalised_adjacency
-from auv_env.world.scenario import ScenarioError, apply_overrides, load_scenario, scenario_from_dict
+from auv_env.world.scenario import ScenarioError, apply_overrides, load_scenario_file, scenario_from_dict
 
 BASE = {
     "name": "t",
@@ -30,12 +30,12 @@ def with_(**changes):
 
 def test_builtins_load_with_the_papers_set_up():
     assert set(auv_env.builtin_scenarios()) >= {"formation", "multi_obstacle", "moving_obstacle"}
-    scn = load_scenario("multi_obstacle")
+    scn = load_scenario_file("multi_obstacle")
     assert scn.n_auvs == 3 and len(scn.obstacles) == 3 and scn.duration == 50.0
     assert np.allclose(scn.initial_pose[:, :3, 3], [[1, 1, -5], [-1, -1, -5], [0, 0, -5]])
     assert np.allclose(scn.initial_twist[0], [0, 0, 0, 2, 0, 0])
     assert np.allclose(scn.formation.weights, (np.ones((3, 3)) - np.eye(3)) / 2)
-    moving = load_scenario("moving_obstacle")
+    moving = load_scenario_file("moving_obstacle")
     assert np.allclose(moving.obstacles.velocities, [[0, 0.65, 0]])
     assert np.allclose(scn.vehicle.mass, np.diag([5454.5324, 5454.485, 5454.3]))
 
@@ -47,7 +47,7 @@ def test_a_toml_file_loads_like_a_builtin(tmp_path):
         "slots = [{ position = [0, 0, 0] }, { position = [-3, 0, 0] }]\n"
         "[[auv]]\nposition = [0, 0, 0]\n[[auv]]\nposition = [-2, 0, 0]\n"
     )
-    scn = load_scenario(path)
+    scn = load_scenario_file(path)
     assert scn.name == "mine" and scn.controller.k1 == 0.5 and scn.formation.topology == "line"
     assert len(scn.obstacles) == 0
 
@@ -116,13 +116,13 @@ def test_missing_auvs_and_unknown_names_and_files():
     with pytest.raises(ScenarioError, match="auv"):
         scenario_from_dict({"name": "x"})
     with pytest.raises(ScenarioError, match="built-ins are"):
-        load_scenario("multi_obstacles")
+        load_scenario_file("multi_obstacles")
     with pytest.raises(ScenarioError, match="does not exist"):
-        load_scenario("nowhere/at_all.toml")
+        load_scenario_file("nowhere/at_all.toml")
 
 
 def test_overrides_set_nested_keys_and_reject_bad_ones():
-    scn = load_scenario(
+    scn = load_scenario_file(
         "multi_obstacle",
         [
             "controller.k1=0.5",
@@ -136,9 +136,9 @@ def test_overrides_set_nested_keys_and_reject_bad_ones():
     assert scn.controller.avoidance_plane == "vertical" and scn.initial_twist[0, 3] == 1.0
     for bad in (["controller.k1"], ["obstacle.7.radius=1"], ["controller.k1=fast"]):
         with pytest.raises(ScenarioError):
-            load_scenario("multi_obstacle", bad)
+            load_scenario_file("multi_obstacle", bad)
     # the scenario the overrides were applied to is unchanged
-    assert load_scenario("multi_obstacle").controller.k1 == 1.5
+    assert load_scenario_file("multi_obstacle").controller.k1 == 1.5
 
 
 def test_named_topologies():

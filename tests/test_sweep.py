@@ -102,7 +102,7 @@ def _rows(out: Path) -> dict[str, dict]:
             "validation.metric",
         ),
         (lambda t: t.replace("max_failures = 1", "max_failures = -1"), "resources.max_failures"),
-        (lambda t: t.replace("max_concurrent = 2", "gpus = 1"), r"\[resources\]: unknown key"),
+        (lambda t: t.replace("max_concurrent = 2", "gpus = 1"), r"unknown key\(s\) resources\.gpus"),
         (lambda t: t.replace('name = "tiny"', ""), "missing 'name'"),
         (lambda t: t.replace("[set]", "[set"), "not valid TOML"),
     ],

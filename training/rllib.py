@@ -32,9 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from auv_env.checks import is_integer as _integer
-from auv_env.checks import is_real as _real
-from training.config_file import check_values, read_config
+from auv_env.checks import is_integer
+from auv_env.tables import Check, TableError, check_table, choice, integer, number, text
+from training.config_file import load_config_file
 
 __all__ = ["DEFAULTS", "build_algorithm", "load_config", "require_rllib", "train_rllib"]
 
@@ -59,44 +59,51 @@ DEFAULTS = {
     "model": {"fcnet_hiddens": [64, 64]},
 }
 PPO_KEYS = {
-    "lr": ("a number > 0", lambda v: _real(v) and v > 0),
-    "train_batch_size_per_learner": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
-    "minibatch_size": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
-    "num_epochs": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
-    "gamma": ("a number in (0, 1]", lambda v: _real(v) and 0 < v <= 1),
-    "lambda_": ("a number in [0, 1]", lambda v: _real(v) and 0 <= v <= 1),
-    "clip_param": ("a number > 0", lambda v: _real(v) and v > 0),
-    "entropy_coeff": ("a number >= 0", lambda v: _real(v) and v >= 0),
-    "vf_loss_coeff": ("a number >= 0", lambda v: _real(v) and v >= 0),
-    "grad_clip": ("a number > 0", lambda v: _real(v) and v > 0),
+    "lr": number(0, low_open=True),
+    "train_batch_size_per_learner": integer(1),
+    "minibatch_size": integer(1),
+    "num_epochs": integer(1),
+    "gamma": number(0, 1, low_open=True),
+    "lambda_": number(0, 1),
+    "clip_param": number(0, low_open=True),
+    "entropy_coeff": number(0),
+    "vf_loss_coeff": number(0),
+    "grad_clip": number(0, low_open=True),
 }
 CHECKS = {
-    "name": ("a non-empty name", lambda v: isinstance(v, str) and v != "" and "/" not in v),
-    "scenario": ("a scenario name or a .toml path", lambda v: isinstance(v, str) and v != ""),
-    "policies": ("'shared' or 'per_agent'", lambda v: v in ("shared", "per_agent")),
-    "iterations": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
-    "seed": ("an integer >= 0", lambda v: _integer(v) and v >= 0),
-    "out": ("a directory path", lambda v: isinstance(v, str) and v != ""),
-    "env_runners": ("an integer >= 0", lambda v: _integer(v) and v >= 0),
+    "name": text("a non-empty name", lambda v: "/" not in v and v != ""),
+    "scenario": text("a scenario name or a .toml path"),
+    "policies": choice("shared", "per_agent"),
+    "iterations": integer(1),
+    "seed": integer(0),
+    "out": text("a directory path"),
+    "env_runners": integer(0),
+}
+#: The ``[model]`` table's one key.
+MODEL_KEYS = {
+    "fcnet_hiddens": Check(
+        "a non-empty list of layer widths >= 1",
+        lambda v: isinstance(v, list) and bool(v) and all(is_integer(w) and w >= 1 for w in v),
+    ),
 }
 #: The fleet metrics logged per episode, under the SB3 training's TensorBoard names.
 ENV_METRICS = ("formation_error", "velocity_consensus_error", "min_clearance", "collision_rate")
 
 
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:
-    """Defaults, updated by a TOML file and a dictionary; an invalid key or value is a ``ValueError``."""
-    config = read_config(DEFAULTS, path, overrides, "RLlib", "training/configs/rllib.toml")
-    check_values(config, CHECKS)
-    check_values(config["ppo"], PPO_KEYS, "ppo.", unknown="not a PPO setting this entry point passes")
-    unknown = sorted(set(config["model"]) - {"fcnet_hiddens"})
-    hidden = config["model"].get("fcnet_hiddens")
-    if unknown or not (isinstance(hidden, list) and hidden and all(_integer(w) and w >= 1 for w in hidden)):
-        raise ValueError(
-            f"model: expected only fcnet_hiddens, a list of layer widths >= 1, got {config['model']!r}"
-        )
+    """Defaults, updated by a TOML file and a dictionary; an invalid key or value is a
+    :class:`~auv_env.tables.TableError` (a ``ValueError``) naming it, and the file it came from."""
+    return load_config_file(DEFAULTS, path, overrides, "RLlib", "training/configs/rllib.toml", _validate)
+
+
+def _validate(config: dict) -> None:
+    check_table(config, CHECKS, closed=False)
+    check_table(config["ppo"], PPO_KEYS, "ppo", unknown="not a PPO setting this entry point passes")
+    check_table(config["model"], MODEL_KEYS, "model", what="key (only fcnet_hiddens)")
     if config["ppo"]["minibatch_size"] > config["ppo"]["train_batch_size_per_learner"]:
-        raise ValueError("ppo.minibatch_size must not exceed ppo.train_batch_size_per_learner")
-    return config
+        raise TableError(
+            "ppo.minibatch_size must not exceed ppo.train_batch_size_per_learner", key="ppo.minibatch_size"
+        )
 
 
 def require_rllib():

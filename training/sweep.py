@@ -51,8 +51,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
-from auv_env.checks import is_integer
+from auv_env.io import DirectoryLock, atomic_file, write_json, write_text
+from auv_env.tables import Check, TableError, check_keys, check_seeds, check_table, choice, integer, text
+from training.checkpoint import checkpoint_models, latest_checkpoint
+from training.distributed import absolute_scenario, connect, worker_threads
+from training.episodes import METRICS
+from training.evaluate import evaluate
+from training.train import DEFAULTS as TRAINING_KEYS
+from training.train import load_config, train
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -67,6 +75,22 @@ VALIDATION = {"scenarios": None, "seeds": None, "metric": "rms_formation_error",
 #: the reference policy on the same seeds; averaged over the scenarios (scales differ 100x between them).
 RELATIVE = "relative_rms_formation_error"
 RESOURCES = {"cpus_per_trial": 1, "max_concurrent": 0, "max_failures": 1}
+#: The checks of the top-level values, of ``[validation]`` and of ``[resources]``.
+TOP = {
+    "name": text("a non-empty name without '/'", lambda v: v != "" and "/" not in v),
+    "base": text("a training config's path"),
+    "out": text("a directory path"),
+}
+VALIDATION_CHECKS = {
+    "scenarios": Check(
+        "a non-empty list of scenarios",
+        lambda v: isinstance(v, list) and bool(v) and all(isinstance(s, str) for s in v),
+    ),
+    "seeds": Check("a non-empty list of integers >= 0", lambda v: True),  # check_seeds says what is wrong
+    "metric": choice(*METRICS, RELATIVE),
+    "select": choice("final", "checkpoint"),
+}
+RESOURCE_CHECKS = {"cpus_per_trial": integer(1), "max_concurrent": integer(0), "max_failures": integer(0)}
 #: Keys a sweep sets itself in every trial's training config.
 OWNED = ("name", "out", "seed")
 #: Whether a larger value of an evaluation metric is better (chooses the best seed).
@@ -137,45 +161,30 @@ def _nest(flat: dict) -> dict:
     return nested
 
 
-def _seed_list(value, what: str) -> list[int]:
-    if not isinstance(value, list) or not value:
-        raise ValueError(f"{what}: expected a non-empty list of integers >= 0, got {value!r}")
-    bad = [v for v in value if not (is_integer(v) and v >= 0)]
-    if bad:
-        raise ValueError(f"{what}: expected integers >= 0, got {bad[0]!r} in {value!r}")
-    if len(set(value)) < len(value):
-        raise ValueError(f"{what}: a seed is listed twice in {value!r}")
-    return [int(v) for v in value]
-
-
-def _table(raw: dict, key: str, defaults: dict) -> dict:
-    value = raw.get(key, {})
-    if not isinstance(value, dict):
-        raise ValueError(f"{key}: expected a table [{key}], got {value!r}")
-    unknown = sorted(set(value) - set(defaults))
-    if unknown:
-        raise ValueError(f"[{key}]: unknown key(s) {unknown}; expected {sorted(defaults)}")
-    return {**defaults, **value}
-
-
 def _configurations(raw: dict) -> list[dict]:
     """The configurations' overrides (flat dotted keys), from ``[grid]`` or ``[[configs]]``."""
     if "grid" in raw and "configs" in raw:
-        raise ValueError("give either [grid] or [[configs]], not both")
+        raise TableError("give either [grid] or [[configs]], not both", key="configs")
     if "configs" in raw:
         configs = raw["configs"]
         if not isinstance(configs, list) or not configs or not all(isinstance(c, dict) for c in configs):
-            raise ValueError(f"configs: expected a non-empty list of tables [[configs]], got {configs!r}")
+            raise TableError(
+                f"configs: expected a non-empty list of tables [[configs]], got {configs!r}", key="configs"
+            )
         return [_flatten(c) for c in configs]
     if "grid" not in raw:
         return [{}]  # one configuration, the base: a seed-only sweep
     grid = raw["grid"]
     if not isinstance(grid, dict) or not grid:
-        raise ValueError("[grid] is empty: give each key a list of values, e.g. beta = [0.2, 0.4]")
+        raise TableError(
+            "[grid] is empty: give each key a list of values, e.g. beta = [0.2, 0.4]", key="grid"
+        )
     grid = _flatten(grid)
     for key, values in grid.items():
         if not isinstance(values, list) or not values:
-            raise ValueError(f"grid.{key}: expected a non-empty list of values, got {values!r}")
+            raise TableError(
+                f"grid.{key}: expected a non-empty list of values, got {values!r}", key=f"grid.{key}"
+            )
     keys = list(grid)
     return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*grid.values())]
 
@@ -186,11 +195,8 @@ def _label(overrides: dict) -> str:
 
 def load_sweep(path: str | Path) -> Sweep:
     """Read and check a sweep file; every trial's training config is validated here, before Ray
-    starts, so a bad value is a ``ValueError`` naming it rather than a failed trial."""
-    from training.distributed import absolute_scenario
-    from training.episodes import METRICS
-    from training.train import load_config
-
+    starts, so a bad value is a :class:`~auv_env.tables.TableError` (a ``ValueError``) naming the file
+    and the key, rather than a failed trial."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"sweep config {str(path)!r} does not exist (see training/configs/sweep.toml)")
@@ -198,44 +204,30 @@ def load_sweep(path: str | Path) -> Sweep:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"{path}: not valid TOML: {err}") from err
-    unknown = sorted(set(raw) - set(KEYS))
-    if unknown:
-        raise ValueError(f"{path}: unknown key(s) {unknown}; expected {sorted(KEYS)}")
+    try:
+        return _sweep(raw, path)
+    except TableError as err:
+        raise err.located(path) from None
+
+
+def _sweep(raw: dict, path: Path) -> Sweep:
+    check_keys(raw, KEYS)
     for key in ("name", "seeds", "out"):
         if key not in raw:
-            raise ValueError(f"{path}: missing {key!r}")
-    name = raw["name"]
-    if not isinstance(name, str) or not name or "/" in name:
-        raise ValueError(f"name: expected a non-empty name without '/', got {name!r}")
-    seeds = _seed_list(raw["seeds"], "seeds")
+            raise TableError(f"missing {key!r}", key=key)
+    check_table(raw, TOP, closed=False)
+    seeds = check_seeds(raw["seeds"], "seeds")
     base = raw.get("base")
     if base is not None:
-        if not isinstance(base, str) or not base:
-            raise ValueError(f"base: expected a training config's path, got {base!r}")
         base = path.parent / base
-    fixed = raw.get("set", {})
-    if not isinstance(fixed, dict):
-        raise ValueError(f"set: expected a table [set], got {fixed!r}")
-    fixed = _flatten(fixed)
+    fixed = _flatten(check_keys(raw.get("set", {}), TRAINING_KEYS, "set", what="training key"))
     configurations = _configurations(raw)
     for key in {k for c in configurations for k in c} | set(fixed):
         if key.partition(".")[0] in OWNED:
-            raise ValueError(f"{key}: the sweep sets each trial's {', '.join(OWNED)} itself")
-    validation = _table(raw, "validation", VALIDATION)
-    scenarios = validation["scenarios"]
-    if not isinstance(scenarios, list) or not scenarios or not all(isinstance(s, str) for s in scenarios):
-        raise ValueError(f"validation.scenarios: expected a non-empty list of scenarios, got {scenarios!r}")
-    validation_seeds = _seed_list(validation["seeds"], "validation.seeds")
-    if validation["metric"] not in (*METRICS, RELATIVE):
-        raise ValueError(
-            f"validation.metric: expected one of {[*METRICS, RELATIVE]}, got {validation['metric']!r}"
-        )
-    if validation["select"] not in ("final", "checkpoint"):
-        raise ValueError(f"validation.select: expected 'final' or 'checkpoint', got {validation['select']!r}")
-    resources = _table(raw, "resources", RESOURCES)
-    for key, low in (("cpus_per_trial", 1), ("max_concurrent", 0), ("max_failures", 0)):
-        if not (is_integer(resources[key]) and resources[key] >= low):
-            raise ValueError(f"resources.{key}: expected an integer >= {low}, got {resources[key]!r}")
+            raise TableError(f"{key}: the sweep sets each trial's {', '.join(OWNED)} itself", key=key)
+    validation = {**VALIDATION, **check_table(raw.get("validation", {}), VALIDATION_CHECKS, "validation")}
+    validation_seeds = check_seeds(validation["seeds"], "validation.seeds")
+    resources = {**RESOURCES, **check_table(raw.get("resources", {}), RESOURCE_CHECKS, "resources")}
 
     out = Path(raw["out"]).resolve()
     trials = []
@@ -248,18 +240,18 @@ def load_sweep(path: str | Path) -> Sweep:
                 config = load_config(
                     base, _nest({**fixed, **overrides, "name": "model", "seed": seed, "out": "-"})
                 )
-            except ValueError as err:
-                raise ValueError(f"{where}: {err}") from None
+            except TableError as err:
+                raise TableError(f"{where}: {err}", key=err.key) from None
             config["out"] = str(out / "trials" / trial)
             config["scenario"] = absolute_scenario(config["scenario"])
             trials.append(Trial(trial, _label(overrides), overrides, seed, config))
     keys = list(dict.fromkeys(k for c in configurations for k in c))
     return Sweep(
-        name=name,
+        name=raw["name"],
         out=out,
         trials=trials,
         keys=keys,
-        scenarios=[absolute_scenario(s) for s in scenarios],
+        scenarios=[absolute_scenario(s) for s in validation["scenarios"]],
         validation_seeds=validation_seeds,
         metric=validation["metric"],
         select=validation["select"],
@@ -275,12 +267,6 @@ def load_sweep(path: str | Path) -> Sweep:
 def run_trial(spec: dict) -> dict:
     """Train ``spec["config"]`` (or continue it from its checkpoint), evaluate the model on the
     validation seeds and write ``result.json``; a trial that already has one returns it."""
-    from auv_env.io import write_json, write_text
-    from training.checkpoint import checkpoint_models, latest_checkpoint
-    from training.distributed import worker_threads
-    from training.evaluate import evaluate
-    from training.train import train
-
     config = spec["config"]
     directory = Path(config["out"])
     done = directory / "result.json"
@@ -387,8 +373,6 @@ def _score(result: dict, metric: str) -> float:
 def _claim(sweep: Sweep, resume: bool, write: bool = True) -> None:
     """``OUT`` is this sweep's: a fresh directory, or (with ``resume``) one that holds this very sweep.
     With ``write``, a fresh directory records the sweep."""
-    from auv_env.io import write_json
-
     record = sweep.out / SWEEP_FILE
     if record.is_file():
         before = json.loads(record.read_text())
@@ -410,7 +394,7 @@ def _claim(sweep: Sweep, resume: bool, write: bool = True) -> None:
 
 
 def _progress(total: int):
-    from ray import tune
+    from ray import tune  # Ray is an optional extra: a sweep file is checked without it
     from tqdm import tqdm
 
     class Progress(tune.Callback):
@@ -452,9 +436,6 @@ def _progress(total: int):
 def run_sweep(sweep: Sweep, address: str | None = None, resume: bool = False, progress: bool = True) -> dict:
     """Run the sweep's trials on Ray (in-process here, or the cluster at ``address``) and write its
     table; returns ``{"rows", "best", "paths", "seconds"}``."""
-    from auv_env.io import DirectoryLock
-    from training.distributed import connect
-
     _claim(sweep, resume, write=False)  # refuse before the lock creates anything
     with DirectoryLock(sweep.out, "sweep", sweep.name):
         _claim(sweep, resume)
@@ -523,8 +504,6 @@ def _one_line(error: BaseException) -> str:
 
 def _rows(sweep: Sweep, errors: dict) -> list[dict]:
     """One row per trial, in the sweep's order; a trial without a result is charged as failed."""
-    from training.episodes import METRICS
-
     rows = []
     for t in sweep.trials:
         row = {"trial": t.name, "configuration": t.label, **{k: t.overrides.get(k, "") for k in sweep.keys}}
@@ -577,8 +556,6 @@ def _best(sweep: Sweep, rows: list[dict]) -> dict:
 
 
 def _write(sweep: Sweep, rows, best, seconds: float, where: str) -> list[Path]:
-    from auv_env.io import atomic_file, write_json, write_text
-
     out = sweep.out
     columns = list(dict.fromkeys(k for r in rows for k in r))
     with atomic_file(out / "results.csv", "w") as f:
@@ -628,8 +605,6 @@ def _write(sweep: Sweep, rows, best, seconds: float, where: str) -> list[Path]:
 def _figure(sweep: Sweep, rows: list[dict]):
     """Each configuration's validation scores, one dot per seed and a bar at the median; a failed
     seed is a red cross at the panel's edge, so it cannot hide."""
-    from matplotlib.figure import Figure
-
     labels = list(dict.fromkeys(r["configuration"] for r in rows))
     fig = Figure(figsize=(6.4, 0.9 + 0.42 * len(labels)), layout="constrained")
     ax = fig.subplots()

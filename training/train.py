@@ -38,9 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-from auv_env.checks import is_integer as _integer
-from auv_env.checks import is_real as _real
-from training.config_file import check_values, read_config
+from auv_env.checks import is_integer, is_real
+from auv_env.tables import Check, TableError, boolean, check_table, choice, integer, number, table, text
+from training.config_file import load_config_file
 
 __all__ = ["DEFAULTS", "load_config", "make_model", "make_venv", "train"]
 
@@ -80,85 +80,77 @@ DEFAULTS = {
 
 #: PPO arguments a config's ``[ppo]`` table may set, with the check each value must pass.
 PPO_KEYS = {
-    "learning_rate": ("a number > 0", lambda v: _real(v) and v > 0),
-    "n_steps": ("an integer >= 2", lambda v: _integer(v) and v >= 2),
-    "batch_size": ("an integer >= 2", lambda v: _integer(v) and v >= 2),
-    "n_epochs": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
-    "gamma": ("a number in (0, 1]", lambda v: _real(v) and 0 < v <= 1),
-    "gae_lambda": ("a number in [0, 1]", lambda v: _real(v) and 0 <= v <= 1),
-    "clip_range": ("a number > 0", lambda v: _real(v) and v > 0),
-    "clip_range_vf": ("a number > 0", lambda v: _real(v) and v > 0),
-    "normalize_advantage": ("true or false", lambda v: isinstance(v, bool)),
-    "ent_coef": ("a number >= 0", lambda v: _real(v) and v >= 0),
-    "vf_coef": ("a number >= 0", lambda v: _real(v) and v >= 0),
-    "max_grad_norm": ("a number > 0", lambda v: _real(v) and v > 0),
-    "target_kl": ("a number > 0", lambda v: _real(v) and v > 0),
+    "learning_rate": number(0, low_open=True),
+    "n_steps": integer(2),
+    "batch_size": integer(2),
+    "n_epochs": integer(1),
+    "gamma": number(0, 1, low_open=True),
+    "gae_lambda": number(0, 1),
+    "clip_range": number(0, low_open=True),
+    "clip_range_vf": number(0, low_open=True),
+    "normalize_advantage": boolean(),
+    "ent_coef": number(0),
+    "vf_coef": number(0),
+    "max_grad_norm": number(0, low_open=True),
+    "target_kl": number(0, low_open=True),
 }
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 #: The top-level keys' checks (the tables are checked key by key).
 CHECKS = {
-    "name": (
-        "a non-empty file name (letters, digits, - _ .)",
-        lambda v: isinstance(v, str) and _NAME.fullmatch(v),
-    ),
-    "mode": ("'residual' or 'plain'", lambda v: v in ("residual", "plain")),
-    "scenario": ("a scenario name or a .toml path", lambda v: isinstance(v, str) and v != ""),
-    "n_episodes": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
-    "total_timesteps": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
-    "seed": ("an integer >= 0", lambda v: _integer(v) and v >= 0),
-    "beta": ("a number > 0", lambda v: _real(v) and v > 0),
-    "out": ("a directory path", lambda v: isinstance(v, str) and v != ""),
-    "checkpoint_every": ("an integer >= 0 (0: no checkpoints)", lambda v: _integer(v) and v >= 0),
-    "units": ("'normalised' or 'acceleration'", lambda v: v in ("normalised", "acceleration")),
-    "base": ("'reference' or 'filtered'", lambda v: v in ("reference", "filtered")),
-    "history": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
-    "filter_noise": (
+    "name": text("a non-empty file name (letters, digits, - _ .)", _NAME.fullmatch),
+    "mode": choice("residual", "plain"),
+    "scenario": text("a scenario name or a .toml path"),
+    "n_episodes": integer(1),
+    "total_timesteps": integer(1),
+    "seed": integer(0),
+    "beta": number(0, low_open=True),
+    "out": text("a directory path"),
+    "checkpoint_every": integer(0, note="0: no checkpoints"),
+    "units": choice("normalised", "acceleration"),
+    "base": choice("reference", "filtered"),
+    "history": integer(1),
+    "filter_noise": Check(
         "two numbers > 0 (m^2/s^3, rad^2/s^3)",
-        lambda v: isinstance(v, list) and len(v) == 2 and all(_real(x) and x > 0 for x in v),
+        lambda v: isinstance(v, list) and len(v) == 2 and all(is_real(x) and x > 0 for x in v),
     ),
-    "gate": ("'none', 'avoidance' or 'obstacles'", lambda v: v in ("none", "avoidance", "obstacles")),
-    "calibrate": ("an integer >= 0 (0: no normalisation)", lambda v: _integer(v) and v >= 0),
-    "residual_weight": ("a number >= 0", lambda v: _real(v) and v >= 0),
-    "critic_warmup": ("an integer >= 0 (0: none)", lambda v: _integer(v) and v >= 0),
+    "gate": choice("none", "avoidance", "obstacles"),
+    "calibrate": integer(0, note="0: no normalisation"),
+    "residual_weight": number(0),
+    "critic_warmup": integer(0, note="0: none"),
 }
 #: The keys of a ``[[mix]]`` entry.
 MIX_KEYS = {
-    "scenario": ("a scenario name or a .toml path", lambda v: isinstance(v, str) and v != ""),
-    "n_episodes": ("an integer >= 1", lambda v: _integer(v) and v >= 1),
-    "random_field": ("a table of generator arguments", lambda v: isinstance(v, dict)),
+    "scenario": text("a scenario name or a .toml path"),
+    "n_episodes": integer(1),
+    "random_field": table("a table of generator arguments"),
 }
-_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+#: The keys of the ``[policy]`` table.
+POLICY_KEYS = {
+    "net_arch": Check(
+        "a list of layer widths >= 1, e.g. [64, 64]",
+        lambda v: isinstance(v, list) and all(is_integer(w) and w >= 1 for w in v),
+    ),
+    "log_std_init": number(what="a finite number"),
+    "layer_norm": boolean(),
+}
 
 
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:
-    """Defaults, updated by a TOML file and a dictionary; any invalid key or value is a ``ValueError``
-    naming it."""
-    config = read_config(DEFAULTS, path, overrides, "training", "training/configs/")
-    _validate(config)
-    return config
+    """Defaults, updated by a TOML file and a dictionary; any invalid key or value is a
+    :class:`~auv_env.tables.TableError` (a ``ValueError``) naming it, and the file it came from."""
+    return load_config_file(DEFAULTS, path, overrides, "training", "training/configs/", _validate)
 
 
 def _validate(config: dict) -> None:
-    check_values(config, CHECKS)
-    check_values(config["ppo"], PPO_KEYS, "ppo.", unknown="not a PPO argument this project passes")
-    policy = config["policy"]
-    unknown = sorted(set(policy) - {"net_arch", "log_std_init", "layer_norm"})
-    if unknown:
-        raise ValueError(f"policy: unknown key(s) {unknown}; expected net_arch, log_std_init and layer_norm")
-    if not isinstance(policy.get("layer_norm", False), bool):
-        raise ValueError(f"policy.layer_norm: expected true or false, got {policy['layer_norm']!r}")
-    arch = policy["net_arch"]
-    if not isinstance(arch, list) or not all(_integer(w) and w >= 1 for w in arch):
-        raise ValueError(
-            f"policy.net_arch: expected a list of layer widths >= 1, e.g. [64, 64], got {arch!r}"
-        )
-    if not _real(policy["log_std_init"]):
-        raise ValueError(f"policy.log_std_init: expected a finite number, got {policy['log_std_init']!r}")
+    check_table(config, CHECKS, closed=False)
+    check_table(config["ppo"], PPO_KEYS, "ppo", unknown="not a PPO argument this project passes")
+    check_table(config["policy"], POLICY_KEYS, "policy")
     if not isinstance(config["mix"], list):
-        raise ValueError("mix: expected a list of tables ([[mix]] entries)")
+        raise TableError("mix: expected a list of tables ([[mix]] entries)", key="mix")
     for k, part in enumerate(config["mix"]):
         if not isinstance(part, dict) or "scenario" not in part:
-            raise ValueError(f"mix[{k}]: expected a table with at least a scenario")
-        check_values(part, MIX_KEYS, f"mix[{k}].", unknown="not a key of a mix entry")
+            raise TableError(f"mix[{k}]: expected a table with at least a scenario", key=f"mix[{k}]")
+        check_table(part, MIX_KEYS, f"mix[{k}]", unknown="not a key of a mix entry")
 
 
 def make_venv(config: dict, *, calibrate: bool = True):

@@ -31,6 +31,7 @@ import numpy as np
 
 from auv_env.checks import is_real
 from auv_env.jit import element_kernel, noalloc_kernel
+from auv_env.tables import TableError, check_keys, check_table, number
 
 __all__ = ["Disturbance"]
 
@@ -42,11 +43,25 @@ MAX_MAGNITUDE = 1e3
 
 def _vector3(path: str, value) -> np.ndarray:
     if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(map(is_real, value)):
-        raise ValueError(f"{path}: expected a list of 3 finite numbers, got {value!r}")
+        raise TableError(f"{path}: expected a list of 3 finite numbers, got {value!r}", key=path)
     out = np.array([float(v) for v in value])
     if np.abs(out).max() > MAX_MAGNITUDE:
-        raise ValueError(f"{path}: expected magnitudes of at most {MAX_MAGNITUDE:g}, got {value!r}")
+        raise TableError(f"{path}: expected magnitudes of at most {MAX_MAGNITUDE:g}, got {value!r}", key=path)
     return out
+
+
+#: The checks of the ``[disturbance]`` table's numbers (``current`` is a vector: :func:`_vector3`): a
+#: level or a time constant is at least 0 (tau above it), a model error above -0.9 (the model keeps a
+#: tenth of the vehicle's mass or damping), none of magnitude beyond :data:`MAX_MAGNITUDE`.
+CHECKS = {
+    "current_sigma": number(0, MAX_MAGNITUDE),
+    "current_tau": number(0, MAX_MAGNITUDE, low_open=True),
+    "position_noise": number(0, MAX_MAGNITUDE),
+    "velocity_noise": number(0, MAX_MAGNITUDE),
+    "angular_rate_noise": number(0, MAX_MAGNITUDE),
+    "model_mass_error": number(-0.9, MAX_MAGNITUDE),
+    "model_damping_error": number(-0.9, MAX_MAGNITUDE),
+}
 
 
 @element_kernel
@@ -102,31 +117,12 @@ class Disturbance:
 
     @classmethod
     def from_table(cls, table: dict) -> Disturbance:
-        """Validate a ``[disturbance]`` table (``ValueError`` naming the key)."""
-        unknown = sorted(set(table) - set(cls.KEYS))
-        if unknown:
-            raise ValueError(
-                f"unknown key(s) {', '.join('disturbance.' + k for k in unknown)}; "
-                f"expected one of {', '.join(cls.KEYS)}"
-            )
-        kwargs = {}
+        """Validate a ``[disturbance]`` table (:class:`~auv_env.tables.TableError` naming the key)."""
+        check_keys(table, cls.KEYS, "disturbance")
+        check_table(table, CHECKS, "disturbance", closed=False)
+        kwargs = {k: float(table[k]) for k in cls.KEYS[1:] if k in table}
         if "current" in table:
             kwargs["current"] = _vector3("disturbance.current", table["current"])
-        for key in cls.KEYS[1:]:
-            if key not in table:
-                continue
-            value = table[key]
-            if not is_real(value) or abs(value) > MAX_MAGNITUDE:
-                raise ValueError(
-                    f"disturbance.{key}: expected a finite number of magnitude at most {MAX_MAGNITUDE:g}, "
-                    f"got {value!r}"
-                )
-            minimum = -0.9 if key.startswith("model_") else 0.0
-            if key == "current_tau" and value <= 0 or value < minimum:
-                raise ValueError(
-                    f"disturbance.{key}: expected a number >= {minimum} (tau > 0), got {value!r}"
-                )
-            kwargs[key] = float(value)
         return cls(**kwargs)
 
     @property

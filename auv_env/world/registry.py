@@ -58,7 +58,7 @@ def _field_defaults() -> dict:
 
 def _disturbed_defaults() -> dict:
     """Random fields flown by ``multi_obstacle_disturbed``'s vehicle in its water, with its sensors."""
-    raw = _files.load_scenario("multi_obstacle_disturbed").raw
+    raw = _files.load_scenario_file("multi_obstacle_disturbed").raw
     return {"n_auvs": 3, "vehicle": raw["vehicle"], "disturbance": raw["disturbance"]}
 
 
@@ -84,7 +84,7 @@ def is_generated(source) -> bool:
 
 def builtin_scenarios() -> dict[str, str]:
     """Names of every registered scenario (files and generated families) and their descriptions."""
-    return {**_files.builtin_scenarios(), **{g.name: g.description for g in GENERATED.values()}}
+    return {**_files.scenario_files(), **{g.name: g.description for g in GENERATED.values()}}
 
 
 def load_scenario(
@@ -102,10 +102,10 @@ def load_scenario(
         return family.draw(rng, family.arguments(), overrides)
     if (
         isinstance(source, str)
-        and source not in _files.builtin_scenarios()
+        and source not in _files.scenario_files()
         and not (source.endswith(".toml") or Path(source).exists())
     ):
         raise ScenarioError(
             f"unknown scenario {source!r}; registered: {sorted(builtin_scenarios())}, or give a .toml path"
         )
-    return _files.load_scenario(source, overrides)
+    return _files.load_scenario_file(source, overrides)

@@ -22,6 +22,7 @@ import numpy as np
 from auv_env import lie
 from auv_env.checks import is_real
 from auv_env.dynamics import VehicleParams
+from auv_env.tables import TableError, check_keys
 from auv_env.world.disturbance import Disturbance
 from auv_env.world.formation import TOPOLOGIES, Formation, adjacency_matrix
 from auv_env.world.obstacles import PLANES, Obstacles, auv_gaps, clearance
@@ -36,15 +37,15 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "apply_overrides",
-    "builtin_scenarios",
     "builtin_toml",
-    "load_scenario",
+    "load_scenario_file",
+    "scenario_files",
     "scenario_from_dict",
 ]
 
 
-class ScenarioError(ValueError):
-    """An invalid scenario: the message names the key and says what was expected."""
+class ScenarioError(TableError):
+    """An invalid scenario: the message names the key (and the file) and says what was expected."""
 
 
 # Largest magnitudes a scenario takes. Beyond them float64 physics overflows, or a step takes minutes
@@ -155,7 +156,8 @@ class ControllerConfig:
 
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """Everything a simulation needs; build it with :func:`load_scenario` or :func:`scenario_from_dict`.
+    """Everything a simulation needs; build it with :func:`auv_env.load_scenario` (or
+    :func:`scenario_from_dict`).
 
     Attributes:
         name: scenario name.
@@ -232,15 +234,7 @@ _OBSTACLE_KEYS = ("center", "radius", "velocity")
 
 
 def _table(value: Any, path: str, allowed: tuple[str, ...]) -> dict:
-    if not isinstance(value, dict):
-        raise ScenarioError(f"{path}: expected a table, got {type(value).__name__}")
-    unknown = sorted(set(value) - set(allowed))
-    if unknown:
-        where = f"{path}." if path else ""
-        raise ScenarioError(
-            f"unknown key(s) {', '.join(where + k for k in unknown)}; expected one of {', '.join(allowed)}"
-        )
-    return value
+    return check_keys(value, allowed, path, error=ScenarioError)
 
 
 def _tables(value: Any, path: str, allowed: tuple[str, ...]) -> list[dict]:
@@ -372,8 +366,8 @@ def _disturbance(raw) -> Disturbance:
         raise ScenarioError(f"disturbance: expected a table, got {type(raw).__name__}")
     try:
         return Disturbance.from_table(raw)
-    except ValueError as err:
-        raise ScenarioError(str(err)) from err
+    except TableError as err:
+        raise ScenarioError(err.reason, key=err.key) from err
 
 
 def _check_stiffness(scn: Scenario) -> None:
@@ -574,8 +568,9 @@ def apply_overrides(raw: dict, assignments) -> dict:
 # ---- loading ---------------------------------------------------------------------------------------
 
 
-def builtin_scenarios() -> dict[str, str]:
-    """Names of the built-in scenarios and their one-line descriptions."""
+def scenario_files() -> dict[str, str]:
+    """Names of the built-in scenario files (``auv_env/scenarios/*.toml``) and their one-line
+    descriptions; :func:`auv_env.world.registry.builtin_scenarios` adds the generated families."""
     out = {}
     for entry in sorted(resources.files("auv_env.scenarios").iterdir(), key=lambda p: p.name):
         if entry.name.endswith(".toml"):
@@ -586,7 +581,7 @@ def builtin_scenarios() -> dict[str, str]:
 
 def builtin_toml(name: str) -> str:
     """The TOML text of built-in scenario ``name``, to start a scenario file of one's own from."""
-    names = builtin_scenarios()
+    names = scenario_files()
     if name not in names:
         raise ScenarioError(
             f"{name!r} is not a built-in scenario file; the files are {sorted(names)} (the generated "
@@ -597,7 +592,7 @@ def builtin_toml(name: str) -> str:
 
 def _read_raw(source: str | Path) -> dict:
     path = Path(source)
-    is_name = isinstance(source, str) and source in builtin_scenarios()  # a name beats a local file
+    is_name = isinstance(source, str) and source in scenario_files()  # a name beats a local file
     if not is_name and (path.suffix == ".toml" or path.exists()):
         if path.is_dir():
             raise ScenarioError(
@@ -607,7 +602,7 @@ def _read_raw(source: str | Path) -> dict:
             raise ScenarioError(f"scenario file {str(path)!r} does not exist")
         text = path.read_text()
     else:
-        names = builtin_scenarios()
+        names = scenario_files()
         if str(source) not in names:
             raise ScenarioError(
                 f"unknown scenario {str(source)!r}; built-ins are {sorted(names)}, or give a .toml path"
@@ -619,8 +614,15 @@ def _read_raw(source: str | Path) -> dict:
         raise ScenarioError(f"{source}: not valid TOML: {err}") from err
 
 
-def load_scenario(source: str | Path | Scenario, overrides=()) -> Scenario:
-    """A built-in scenario by name, or a TOML file by path, with optional ``KEY=VALUE`` overrides."""
+def load_scenario_file(source: str | Path | Scenario, overrides=()) -> Scenario:
+    """A built-in scenario file by name, or a TOML file by path, with optional ``KEY=VALUE`` overrides
+    (an error in a file names it). :func:`auv_env.world.registry.load_scenario` also knows the
+    generated families."""
     if isinstance(source, Scenario):
         return source.with_overrides(*overrides) if overrides else source
-    return scenario_from_dict(apply_overrides(_read_raw(source), overrides))
+    raw = _read_raw(source)
+    try:
+        return scenario_from_dict(apply_overrides(raw, overrides))
+    except ScenarioError as err:
+        named = isinstance(source, str) and source in scenario_files()
+        raise err.located(None if named else source) from None
