@@ -192,7 +192,7 @@ def _overrides(items: list[str]) -> dict:
 
 
 def _cmd_train(args) -> int:
-    from training.train import Interrupted, load_config, train
+    from training.train_config import load_config  # a bad config is refused before torch loads
 
     if args.resume is not None:
         if args.config is not None or args.set or args.overwrite:
@@ -209,6 +209,8 @@ def _cmd_train(args) -> int:
             f"-> {config['out']}/{config['name']}.zip"
         )
         run = {"config": config, "overwrite": args.overwrite}
+    from training.train import Interrupted, train
+
     try:
         path = train(progress=not args.quiet, **run)
     except Interrupted as stop:
@@ -254,7 +256,7 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from training.sweep import load_sweep, run_sweep
+    from training.sweep_config import load_sweep  # a bad sweep file is refused before torch and Ray load
 
     sweep = load_sweep(args.config)
     configurations = len({t.label for t in sweep.trials})
@@ -263,6 +265,8 @@ def _cmd_sweep(args) -> int:
         f"seed(s) = {len(sweep.trials)} trials, validated on {len(sweep.validation_seeds)} seeds "
         f"-> {sweep.out}"
     )
+    from training.sweep import run_sweep
+
     result = run_sweep(sweep, address=args.address, resume=args.resume, progress=not args.quiet)
     print((sweep.out / "results.md").read_text())
     print("wrote " + ", ".join(str(p) for p in result["paths"]))

@@ -112,6 +112,33 @@ def test_each_contender_acts_as_the_hand_driven_path_did(spec):
         assert any(not np.array_equal(a, b) for a, b in zip(new, reference, strict=True))
 
 
+#: Per-episode figures written by ``auv-env study run --test-seeds 1 --contenders reference filtered
+#: residual_robust`` at c843188 (before contenders): multi_obstacle_disturbed, test seed 7100.
+ON_RECORD = {
+    "reference": (1.6590262903914328, 2612.5515729709646, 0.0, 0.0, 0.5906876542003157, 50.0),
+    "filtered": (1.715663763515422, 1948.9226629873926, 0.0, 0.0, 0.5783998136331348, 49.800000000000004),
+    f"residual:{MODELS / 'residual_robust' / 'seed0.zip'}": (
+        0.17633832236232155,
+        692.2874863369263,
+        0.0,
+        0.0,
+        1.6195240152417147,
+        49.900000000000006,
+    ),
+}
+
+
+@pytest.mark.parametrize("spec", ON_RECORD, ids=lambda s: s.split("models/")[-1])
+def test_the_numbers_on_record_stay_bit_for_bit(spec):
+    pytest.importorskip("stable_baselines3")
+    from training.contenders import load_contender
+    from training.episodes import run_episode
+
+    m = run_episode(load_contender(spec), "multi_obstacle_disturbed", 7100)
+    keys = ("rms_formation_error", "effort", "collisions", "failed", "min_clearance", "time_to_formation")
+    assert tuple(float(m[k]) for k in keys) == ON_RECORD[spec]
+
+
 def test_a_scripted_contender_acts_on_a_batch_as_on_each_episode_alone():
     from training.contenders import make_contender
 
@@ -210,9 +237,10 @@ def test_training_has_no_import_cycle():
             visit(m, [m])
 
 
-def test_the_spec_module_imports_no_learning_library():
+def test_specs_and_config_schemas_import_no_learning_library():
+    """The CLI parses a spec and refuses a bad training or sweep file before torch, SB3 or Ray load."""
     code = (
-        "import sys, training.contender\n"
+        "import sys, training.contender, training.train_config, training.sweep_config\n"
         "heavy = [m for m in ('torch', 'stable_baselines3', 'ray', 'matplotlib') if m in sys.modules]\n"
         "assert not heavy, heavy"
     )

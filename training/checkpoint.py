@@ -17,12 +17,20 @@ import json
 import pickle
 import random
 import re
+import sys
 import zipfile
+from collections import deque
 from pathlib import Path
 
 import numpy as np
+import torch
 
-from auv_env.io import atomic_file
+from auv_env.io import atomic_file, write_text
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 __all__ = [
     "checkpointed_runs",
@@ -51,8 +59,6 @@ def save_model(model, path: str | Path, metadata: dict) -> Path:
 def write_summary(model_path: str | Path, metadata: dict) -> Path:
     """A human-readable copy of a model's flat metadata beside it, ``NAME.toml`` (the config and the
     residual spec stay inside the model)."""
-    from auv_env.io import write_text
-
     path = Path(model_path).with_suffix(".toml")
     flat = {k: v for k, v in metadata.items() if k not in ("config", "residual")}
     write_text(path, "".join(f"{k} = {_toml(v)}\n" for k, v in flat.items()))
@@ -78,16 +84,12 @@ def read_metadata(path: str | Path) -> dict | None:
         raise ValueError(f"{path} is not a model file (not a zip archive): {err}") from err
     beside = path.with_suffix(".toml")
     if beside.is_file():
-        from auv_env.world.scenario import tomllib
-
         return tomllib.loads(beside.read_text())
     return None
 
 
 def training_state(model, venv) -> dict:
     """What SB3's zip lacks for an exact continuation, taken between two rollouts."""
-    import torch
-
     return {
         "venv": pickle.dumps(venv.venv),  # VecMonitor itself holds unpicklable class attributes
         "monitor": {k: getattr(venv, k) for k in ("episode_returns", "episode_lengths", "episode_count")},
@@ -108,10 +110,6 @@ def training_state(model, venv) -> dict:
 
 def restore_training_state(model, venv, state: dict) -> None:
     """Put a loaded ``model`` and a fresh ``venv`` (``VecMonitor``) back where :func:`training_state` was."""
-    from collections import deque
-
-    import torch
-
     venv.venv = pickle.loads(state["venv"])
     for k, v in state["monitor"].items():
         setattr(venv, k, v)

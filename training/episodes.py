@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from tqdm import tqdm
 
 import auv_env
 from auv_env.metrics import episode_metrics
@@ -23,10 +24,10 @@ from auv_env.world.state import FleetState
 from training.contender import Seen, absolute_spec, env_action
 from training.contenders import ContenderFactory, LearnedContender, load_contender
 from training.distributed import absolute_scenario, cluster_cpus, connect, require_ray, worker_threads
+from training.protocol import METRICS
 
 __all__ = ["METRICS", "TASKS_PER_WORKER", "run_episode", "run_episodes"]
 
-METRICS = ("rms_formation_error", "time_to_formation", "effort", "min_clearance", "collisions", "failed")
 #: Episodes per Ray task are chosen so each worker gets about this many tasks (a dead worker's task is
 #: retried whole, and the progress bar moves per task).
 TASKS_PER_WORKER = 4
@@ -119,8 +120,6 @@ def run_episodes(
 
 
 def _bar(total: int, desc: str):
-    from tqdm import tqdm  # a progress bar's library only when one is shown
-
     return tqdm(total=total, unit="episode", desc=desc)
 
 

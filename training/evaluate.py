@@ -3,7 +3,7 @@
 Contenders: any spec of :mod:`training.contender` (``reference``, ``filtered``, ``zero``,
 ``residual:PATH``, ``ppo:PATH``), each episode run by :func:`training.episodes.run_episode` from
 ``reset(seed=s)``, serially or on Ray workers, with the per-episode figures of
-:data:`training.episodes.METRICS`.
+:data:`training.protocol.METRICS`.
 
 The table gives the mean over seeds and the half-width of its 95% t-interval; ``training.study`` gives
 the interquartile means with bootstrap intervals over training and test seeds.
@@ -16,6 +16,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 from scipy import stats
 
 from auv_env.io import atomic_file, write_text
@@ -92,8 +93,6 @@ def _figure(rows: list[dict]):
     a horizontal bar per policy: the mean RMS formation error and its 95% interval. A policy without a
     value (no episode reached the settling time) is written out, not left as a silent gap; on a log
     axis an interval reaching below zero is drawn down to the axis' edge and marked as cut."""
-    from matplotlib.figure import Figure
-
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
     policies = list(dict.fromkeys(r["policy"] for r in rows))
     columns = min(3, len(scenarios))

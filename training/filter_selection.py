@@ -8,6 +8,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+from tqdm import tqdm
 
 from training.contenders import ContenderFactory, load_contender
 from training.episodes import run_episode
@@ -33,8 +34,6 @@ def select_filter(
     combos = list(itertools.product(*grid.values()))
     bar = None
     if progress:
-        from tqdm import tqdm  # a progress bar's library only when one is shown
-
         bar = tqdm(total=len(combos), unit="setting", desc="filter settings")
     rows = []
     for combo in combos:

@@ -11,13 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from training.protocol import PART_SEED_STRIDE
 from training.residual import ResidualSpec, ResidualVecEnv
 from training.vec_env import InProcessVecEnv
 
 __all__ = ["MixedVecEnv", "StepSummary"]
-
-#: part ``k`` seeds its episodes from ``seed + k * PART_SEED_STRIDE`` (so no two parts share a draw)
-PART_SEED_STRIDE = 100_000
 
 
 class StepSummary:

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 __all__ = [
     "HELD_OUT",
+    "METRICS",
+    "PART_SEED_STRIDE",
     "SCENARIOS",
     "TEST_SEEDS",
     "TRAINING_SEEDS",
@@ -28,6 +30,14 @@ __all__ = [
     "training_episode_seeds",
 ]
 
+#: A training run's part ``k`` (the main scenario, then its ``[[mix]]`` entries, :mod:`training.mixed`)
+#: seeds its episodes from ``seed + k * PART_SEED_STRIDE`` (so no two parts share a draw).
+PART_SEED_STRIDE = 100_000
+
+#: The per-episode figures every evaluation reports (:func:`auv_env.metrics.episode_metrics`, failures
+#: charged): RMS formation error, time to formation (s), effort (kN^2 s), least clearance (m),
+#: collisions and failed episodes (0 or 1).
+METRICS = ("rms_formation_error", "time_to_formation", "effort", "min_clearance", "collisions", "failed")
 TRAINING_SEEDS = (0, 1, 2, 3, 4)
 VALIDATION_SEEDS = tuple(range(5000, 5016))
 TEST_SEEDS = tuple(range(7100, 7120))
@@ -87,8 +97,6 @@ def training_episode_seeds(config: dict) -> set[int]:
     part ``k`` (the main scenario, then the ``[[mix]]`` entries) gets ``seed + k * 100000 + e`` (see
     :class:`~training.vec_env.AUVFormationVecEnv` and :mod:`training.mixed`). Restarted episodes go on
     drawing from their own generator, so these are all of them."""
-    from training.mixed import PART_SEED_STRIDE
-
     parts = [config["n_episodes"], *(p["n_episodes"] for p in config.get("mix", []))]
     return {
         int(config["seed"]) + k * PART_SEED_STRIDE + e for k, n in enumerate(parts) for e in range(int(n))

@@ -31,10 +31,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+import auv_env
 from auv_env.checks import is_integer
+from auv_env.io import DirectoryLock, atomic_file
 from auv_env.tables import Check, TableError, check_table, choice, integer, number, text
 from training.config_file import load_config_file
+from training.distributed import absolute_scenario, connect
 
 __all__ = ["DEFAULTS", "build_algorithm", "load_config", "require_rllib", "train_rllib"]
 
@@ -117,10 +121,13 @@ def require_rllib():
         ) from err
 
 
+# RLlib lives in an environment of its own (it pins gymnasium): ``auv-env rllib`` reads and checks a
+# config in any environment, so every ``ray`` import below (and TensorBoard's writer, of the same
+# extra) is deferred to the function that needs it.
+
+
 def _make_env(env_config: dict):
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
-
-    import auv_env
 
     return ParallelPettingZooEnv(auv_env.parallel_env(env_config["scenario"]))
 
@@ -166,9 +173,6 @@ def build_algorithm(config: dict):
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
     from ray.tune.registry import register_env
-
-    import auv_env
-    from training.distributed import absolute_scenario
 
     scenario = absolute_scenario(config["scenario"])
     agents = auv_env.parallel_env(scenario).possible_agents  # also checks the scenario, here
@@ -223,9 +227,6 @@ def train_rllib(config: dict, progress: bool = True, address: str | None = None)
     require_rllib()
     import ray
 
-    from auv_env.io import DirectoryLock, atomic_file
-    from training.distributed import connect
-
     out = Path(config["out"]).resolve() / config["name"]
     with DirectoryLock(out, "RLlib run", "rllib"):
         opened = not ray.is_initialized()
@@ -237,8 +238,6 @@ def train_rllib(config: dict, progress: bool = True, address: str | None = None)
         rows = []
         bar = None
         if progress:
-            from tqdm import tqdm
-
             bar = tqdm(total=config["iterations"], unit="iter", desc="rllib")
         try:
             start = time.perf_counter()

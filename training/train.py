@@ -1,4 +1,5 @@
-"""Training: PPO with one policy shared by all AUVs, residual on the reference policy or plain.
+"""Training: PPO with one policy shared by all AUVs, residual on the reference policy or plain (the SB3
+runner; the config's schema and checks are :mod:`training.train_config`).
 
 ``auv-env train --config training/configs/residual.toml`` reads a TOML file:
 
@@ -31,126 +32,42 @@ its log-std low, so the first rollouts fly the paper's controller with small exp
 
 from __future__ import annotations
 
-import re
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.vec_env import VecMonitor
+from torch.nn import functional
+from tqdm import tqdm
 
-from auv_env.checks import is_integer, is_real
-from auv_env.tables import Check, TableError, boolean, check_table, choice, integer, number, table, text
-from training.config_file import load_config_file
+from auv_env.io import DirectoryLock
+from auv_env.threads import for_training
+from auv_env.world.registry import is_generated
+from training.checkpoint import (
+    checkpoint_files,
+    checkpoint_paths,
+    checkpointed_runs,
+    latest_checkpoint,
+    read_metadata,
+    read_state,
+    restore_training_state,
+    save_model,
+    training_state,
+    write_state,
+    write_summary,
+)
+from training.mixed import MixedVecEnv
+from training.policies import LayerNormPolicy
+from training.residual import ResidualSpec, ResidualVecEnv
+from training.train_config import DEFAULTS, load_config, validate
 
-__all__ = ["DEFAULTS", "load_config", "make_model", "make_venv", "train"]
-
-DEFAULTS = {
-    "name": "residual",
-    "mode": "residual",
-    "scenario": "random_field",
-    "n_episodes": 16,
-    "total_timesteps": 1_000_000,
-    "seed": 0,
-    "beta": 0.5,
-    "units": "normalised",
-    "base": "reference",
-    "filter_noise": [0.1, 1e-5],
-    "history": 1,
-    "gate": "none",
-    "calibrate": 0,
-    "residual_weight": 0.0,
-    "critic_warmup": 0,
-    "out": "runs/train",
-    "checkpoint_every": 200_000,
-    "random_field": {},
-    "mix": [],
-    "ppo": {
-        "learning_rate": 3e-4,
-        "n_steps": 128,
-        "batch_size": 1024,
-        "n_epochs": 5,
-        "gamma": 0.99,
-        "gae_lambda": 0.95,
-        "clip_range": 0.2,
-        "ent_coef": 0.0,
-    },
-    "policy": {"net_arch": [64, 64], "log_std_init": -2.5},
-}
-
-
-#: PPO arguments a config's ``[ppo]`` table may set, with the check each value must pass.
-PPO_KEYS = {
-    "learning_rate": number(0, low_open=True),
-    "n_steps": integer(2),
-    "batch_size": integer(2),
-    "n_epochs": integer(1),
-    "gamma": number(0, 1, low_open=True),
-    "gae_lambda": number(0, 1),
-    "clip_range": number(0, low_open=True),
-    "clip_range_vf": number(0, low_open=True),
-    "normalize_advantage": boolean(),
-    "ent_coef": number(0),
-    "vf_coef": number(0),
-    "max_grad_norm": number(0, low_open=True),
-    "target_kl": number(0, low_open=True),
-}
-_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
-#: The top-level keys' checks (the tables are checked key by key).
-CHECKS = {
-    "name": text("a non-empty file name (letters, digits, - _ .)", _NAME.fullmatch),
-    "mode": choice("residual", "plain"),
-    "scenario": text("a scenario name or a .toml path"),
-    "n_episodes": integer(1),
-    "total_timesteps": integer(1),
-    "seed": integer(0),
-    "beta": number(0, low_open=True),
-    "out": text("a directory path"),
-    "checkpoint_every": integer(0, note="0: no checkpoints"),
-    "units": choice("normalised", "acceleration"),
-    "base": choice("reference", "filtered"),
-    "history": integer(1),
-    "filter_noise": Check(
-        "two numbers > 0 (m^2/s^3, rad^2/s^3)",
-        lambda v: isinstance(v, list) and len(v) == 2 and all(is_real(x) and x > 0 for x in v),
-    ),
-    "gate": choice("none", "avoidance", "obstacles"),
-    "calibrate": integer(0, note="0: no normalisation"),
-    "residual_weight": number(0),
-    "critic_warmup": integer(0, note="0: none"),
-}
-#: The keys of a ``[[mix]]`` entry.
-MIX_KEYS = {
-    "scenario": text("a scenario name or a .toml path"),
-    "n_episodes": integer(1),
-    "random_field": table("a table of generator arguments"),
-}
-#: The keys of the ``[policy]`` table.
-POLICY_KEYS = {
-    "net_arch": Check(
-        "a list of layer widths >= 1, e.g. [64, 64]",
-        lambda v: isinstance(v, list) and all(is_integer(w) and w >= 1 for w in v),
-    ),
-    "log_std_init": number(what="a finite number"),
-    "layer_norm": boolean(),
-}
-
-
-def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:
-    """Defaults, updated by a TOML file and a dictionary; any invalid key or value is a
-    :class:`~auv_env.tables.TableError` (a ``ValueError``) naming it, and the file it came from."""
-    return load_config_file(DEFAULTS, path, overrides, "training", "training/configs/", _validate)
-
-
-def _validate(config: dict) -> None:
-    check_table(config, CHECKS, closed=False)
-    check_table(config["ppo"], PPO_KEYS, "ppo", unknown="not a PPO argument this project passes")
-    check_table(config["policy"], POLICY_KEYS, "policy")
-    if not isinstance(config["mix"], list):
-        raise TableError("mix: expected a list of tables ([[mix]] entries)", key="mix")
-    for k, part in enumerate(config["mix"]):
-        if not isinstance(part, dict) or "scenario" not in part:
-            raise TableError(f"mix[{k}]: expected a table with at least a scenario", key=f"mix[{k}]")
-        check_table(part, MIX_KEYS, f"mix[{k}]", unknown="not a key of a mix entry")
+__all__ = ["DEFAULTS", "Interrupted", "load_config", "make_model", "make_venv", "train"]
 
 
 def make_venv(config: dict, *, calibrate: bool = True):
@@ -158,11 +75,6 @@ def make_venv(config: dict, *, calibrate: bool = True):
     :class:`~training.residual.ResidualVecEnv`, or a :class:`~training.mixed.MixedVecEnv` of it and the
     ``[[mix]]`` parts; with ``calibrate`` and ``calibrate > 0`` its observation normalisation is
     measured on the base policy first (a resumed run restores it instead)."""
-    from stable_baselines3.common.vec_env import VecMonitor
-
-    from training.mixed import MixedVecEnv
-    from training.residual import ResidualSpec
-
     spec = ResidualSpec(
         beta=float(config["beta"]),
         units=config["units"],
@@ -187,9 +99,6 @@ def make_venv(config: dict, *, calibrate: bool = True):
 
 
 def _part(part: dict, spec, weight: float, where: str):
-    from auv_env.world.registry import is_generated
-    from training.residual import ResidualVecEnv
-
     generated = is_generated(part["scenario"])
     field = part.get("random_field") or {}
     if field and not generated:
@@ -203,17 +112,11 @@ def _part(part: dict, spec, weight: float, where: str):
 
 def make_model(config: dict, venv, tensorboard_log: str | None = None):
     """PPO with the residual's zero-initialised action head (``mode = "residual"``)."""
-    from stable_baselines3 import PPO
-
     policy_kwargs = {
         "net_arch": list(config["policy"]["net_arch"]),
         "log_std_init": float(config["policy"]["log_std_init"]),
     }
-    policy_class = "MlpPolicy"
-    if config["policy"].get("layer_norm", False):
-        from training.policies import LayerNormPolicy
-
-        policy_class = LayerNormPolicy
+    policy_class = LayerNormPolicy if config["policy"].get("layer_norm", False) else "MlpPolicy"
     model = PPO(
         policy_class,
         venv,
@@ -224,31 +127,28 @@ def make_model(config: dict, venv, tensorboard_log: str | None = None):
         **config["ppo"],
     )
     if config["mode"] == "residual":
-        import torch
-
         with torch.no_grad():  # start exactly at the reference policy: residual mean 0
             model.policy.action_net.weight.zero_()
             model.policy.action_net.bias.zero_()
     return model
 
 
-def _progress_bar(total: int):
-    """A tqdm bar over timesteps as an SB3 callback (SB3's own needs ``rich``)."""
-    from stable_baselines3.common.callbacks import BaseCallback
-    from tqdm import tqdm
+class ProgressBar(BaseCallback):
+    """A tqdm bar over ``total`` timesteps as an SB3 callback (SB3's own needs ``rich``)."""
 
-    class ProgressBar(BaseCallback):
-        def _on_training_start(self):
-            self.bar = tqdm(total=total, unit="step", desc="train", mininterval=1.0)
+    def __init__(self, total: int) -> None:
+        super().__init__()
+        self.total = total
 
-        def _on_step(self):
-            self.bar.update(self.num_timesteps - self.bar.n)
-            return True
+    def _on_training_start(self):
+        self.bar = tqdm(total=self.total, unit="step", desc="train", mininterval=1.0)
 
-        def _on_training_end(self):
-            self.bar.close()
+    def _on_step(self):
+        self.bar.update(self.num_timesteps - self.bar.n)
+        return True
 
-    return ProgressBar()
+    def _on_training_end(self):
+        self.bar.close()
 
 
 class Interrupted(Exception):
@@ -275,9 +175,6 @@ def train(config: dict | None = None, progress: bool = True, *, resume: str | Pa
     SIGINT stops at once. A model of the same name that a different config trained is not replaced
     unless ``overwrite``; a fresh run removes the old run's checkpoints of its name. ``callbacks`` are
     extra SB3 callbacks."""
-    from auv_env.io import DirectoryLock
-    from auv_env.threads import for_training
-
     if (config is None) == (resume is None):
         raise ValueError("give either a training config or a run directory to resume, not both")
     out, name = (Path(config["out"]), config["name"]) if resume is None else _resume_target(Path(resume))
@@ -290,8 +187,6 @@ def train(config: dict | None = None, progress: bool = True, *, resume: str | Pa
 def _replace_run(config: dict, out: Path, name: str, overwrite: bool) -> None:
     """Before a fresh run: refuse to replace another config's model, and clear the old checkpoints of
     this name (a later --resume must never pick one up)."""
-    from training.checkpoint import checkpoint_files, read_metadata
-
     previous = out / f"{name}.zip"
     if previous.is_file() and not overwrite:
         recorded = (read_metadata(previous) or {}).get("config")
@@ -323,8 +218,6 @@ def _differing(before: dict, now: dict, prefix: str = "") -> list[str]:
 
 def _resume_target(path: Path) -> tuple[Path, str]:
     """``(out, name)`` of the run to resume: ``path`` is its output directory or ``OUT/NAME``."""
-    from training.checkpoint import checkpointed_runs
-
     if path.is_dir():
         names = checkpointed_runs(path / "checkpoints")
         if len(names) == 1:
@@ -340,21 +233,13 @@ def _resume_target(path: Path) -> tuple[Path, str]:
 
 
 def _train(config, out: Path, name: str, progress: bool, threads: int, extra: list) -> Path:
-    import signal
-    import threading
-
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CallbackList
-
-    from training.checkpoint import latest_checkpoint, read_metadata, read_state, restore_training_state
-
     resume = config is None
     started = time.perf_counter()
     if resume:
         model_path, state_path = latest_checkpoint(out / "checkpoints", name)
         config = read_metadata(model_path)["config"]
         config["out"] = str(out)
-        _validate(config)
+        validate(config)
         venv = make_venv(config, calibrate=False)  # the checkpoint's env carries its normalisation
         model = PPO.load(model_path, env=venv, device="cpu", tensorboard_log=str(out / "tensorboard"))
         restore_training_state(model, venv, read_state(state_path))
@@ -365,12 +250,12 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
     warmed = not resume and bool(config.get("critic_warmup", 0))
     if warmed:
         warm_up_critic(model, min(int(config["critic_warmup"]), total))
-    checkpointer = _checkpointer(config, out, threads, started)
+    checkpointer = Checkpointer(config, out, threads, started)
     if resume:  # the wall time before the interruption counts too
         checkpointer.earlier_seconds = float(read_metadata(model_path).get("train_seconds", 0.0))
-    callbacks = [checkpointer, _env_metrics(), *extra]
+    callbacks = [checkpointer, EnvMetrics(), *extra]
     if progress:
-        callbacks.insert(0, _progress_bar(total))
+        callbacks.insert(0, ProgressBar(total))
     # Only the main thread may set a handler; elsewhere (a Ray Tune trial runs in a thread) the
     # caller owns interruption, and the periodic checkpoints are what a restart resumes from.
     handle_sigint = threading.current_thread() is threading.main_thread()
@@ -398,9 +283,6 @@ def warm_up_critic(model, timesteps: int) -> None:
     the base policy with PPO's small exploration around it), so the first policy updates are driven by
     advantages of a trained critic rather than a random one. The actor is not updated; the timesteps
     count towards the run's total."""
-    import torch
-    from torch.nn import functional
-
     total, callback = model._setup_learn(
         timesteps, callback=None, reset_num_timesteps=True, tb_log_name="warmup"
     )
@@ -430,52 +312,39 @@ class _Stop(Exception):
     pass
 
 
-def _checkpointer(config: dict, out: Path, threads: int, started: float):
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class Checkpointer(_CheckpointerMixin, BaseCallback):
-        pass
-
-    return Checkpointer(config, out, threads, started)
-
-
-def _env_metrics():
+class EnvMetrics(BaseCallback):
     """An SB3 callback logging the fleet's own metrics per rollout to TensorBoard (``env/...``), beside
     SB3's return and loss curves: a return can rise while the formation gets worse (design section 12)."""
-    from stable_baselines3.common.callbacks import BaseCallback
 
-    class EnvMetrics(BaseCallback):
-        def _on_rollout_start(self) -> None:
-            self.sums = np.zeros(2)
-            self.steps = 0
-            self.clearance = np.inf
-            self.ended = self.collided = 0
+    def _on_rollout_start(self) -> None:
+        self.sums = np.zeros(2)
+        self.steps = 0
+        self.clearance = np.inf
+        self.ended = self.collided = 0
 
-        def _on_step(self) -> bool:
-            step = self.training_env.venv.fleet_step
-            self.sums += step.errors[:, [0, 2]].mean(axis=0)
-            self.steps += 1
-            self.clearance = min(self.clearance, float(step.clearance.min()))
-            ended = step.terminated | step.truncated
-            self.ended += int(ended.sum())
-            self.collided += int((step.terminated & step.collision.any(axis=1)).sum())
-            return True
+    def _on_step(self) -> bool:
+        step = self.training_env.venv.fleet_step
+        self.sums += step.errors[:, [0, 2]].mean(axis=0)
+        self.steps += 1
+        self.clearance = min(self.clearance, float(step.clearance.min()))
+        ended = step.terminated | step.truncated
+        self.ended += int(ended.sum())
+        self.collided += int((step.terminated & step.collision.any(axis=1)).sum())
+        return True
 
-        def _on_rollout_end(self) -> None:
-            if not self.steps:
-                return
-            formation, velocity = self.sums / self.steps
-            self.logger.record("env/formation_error", formation)
-            self.logger.record("env/velocity_consensus_error", velocity)
-            if np.isfinite(self.clearance):
-                self.logger.record("env/min_clearance", self.clearance)
-            self.logger.record("env/episodes_ended", self.ended)
-            self.logger.record("env/collision_rate", self.collided / max(self.ended, 1))
-
-    return EnvMetrics()
+    def _on_rollout_end(self) -> None:
+        if not self.steps:
+            return
+        formation, velocity = self.sums / self.steps
+        self.logger.record("env/formation_error", formation)
+        self.logger.record("env/velocity_consensus_error", velocity)
+        if np.isfinite(self.clearance):
+            self.logger.record("env/min_clearance", self.clearance)
+        self.logger.record("env/episodes_ended", self.ended)
+        self.logger.record("env/collision_rate", self.collided / max(self.ended, 1))
 
 
-class _CheckpointerMixin:
+class Checkpointer(BaseCallback):
     """Checkpoints between rollouts (the one point where the whole state is on hand), every
     ``checkpoint_every`` timesteps and on SIGINT; writes the final model with its metadata."""
 
@@ -489,8 +358,6 @@ class _CheckpointerMixin:
         self._started = started  # from building the env on (time.perf_counter)
 
     def request_stop(self, signum, frame) -> None:
-        import signal
-
         self.stop_requested = True
         signal.signal(signal.SIGINT, signal.default_int_handler)  # a second Ctrl-C stops at once
         print("\nstopping at the end of this rollout (Ctrl-C again to abort without saving)", file=sys.stderr)
@@ -526,8 +393,6 @@ class _CheckpointerMixin:
         return meta
 
     def save_checkpoint(self) -> None:
-        from training.checkpoint import checkpoint_paths, save_model, training_state, write_state
-
         directory = self.out / "checkpoints"
         directory.mkdir(parents=True, exist_ok=True)
         model_path, state_path = checkpoint_paths(directory, self.config["name"], self.model.num_timesteps)
@@ -535,8 +400,6 @@ class _CheckpointerMixin:
         write_state(state_path, training_state(self.model, self.model.get_env()))  # last: marks it complete
 
     def save_model(self, model, complete: bool) -> Path:
-        from training.checkpoint import save_model, write_summary
-
         path = self.out / f"{self.config['name']}.zip"
         meta = self.metadata(complete)
         save_model(model, path, meta)
@@ -545,6 +408,4 @@ class _CheckpointerMixin:
 
 
 def _torch_cpu() -> str:
-    import torch
-
     return str(torch.backends.cpu.get_cpu_capability())
