@@ -173,6 +173,10 @@ def test_a_bad_spec_is_a_typed_error_naming_the_valid_forms(spec):
 
 
 def test_specs_parse_with_their_old_names():
+    from auv_env.sim import ALIASES as SIMULATOR_ALIASES
+    from training.contender import ALIASES
+
+    assert ALIASES == SIMULATOR_ALIASES  # the same old names as the simulator's registry
     assert parse_spec("consensus_gyro") == parse_spec("reference")
     assert parse_spec("none").kind == "zero"
     parsed = parse_spec("residual:training/models/residual/seed0")
