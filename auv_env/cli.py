@@ -192,7 +192,7 @@ def _overrides(items: list[str]) -> dict:
 
 
 def _cmd_train(args) -> int:
-    from training.train import Interrupted, load_config, train
+    from training.train_config import load_config  # a bad config is refused before torch loads
 
     if args.resume is not None:
         if args.config is not None or args.set or args.overwrite:
@@ -209,6 +209,8 @@ def _cmd_train(args) -> int:
             f"-> {config['out']}/{config['name']}.zip"
         )
         run = {"config": config, "overwrite": args.overwrite}
+    from training.train import Interrupted, train
+
     try:
         path = train(progress=not args.quiet, **run)
     except Interrupted as stop:
@@ -254,7 +256,7 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from training.sweep import load_sweep, run_sweep
+    from training.sweep_config import load_sweep  # a bad sweep file is refused before torch and Ray load
 
     sweep = load_sweep(args.config)
     configurations = len({t.label for t in sweep.trials})
@@ -263,6 +265,8 @@ def _cmd_sweep(args) -> int:
         f"seed(s) = {len(sweep.trials)} trials, validated on {len(sweep.validation_seeds)} seeds "
         f"-> {sweep.out}"
     )
+    from training.sweep import run_sweep
+
     result = run_sweep(sweep, address=args.address, resume=args.resume, progress=not args.quiet)
     print((sweep.out / "results.md").read_text())
     print("wrote " + ", ".join(str(p) for p in result["paths"]))
@@ -274,17 +278,19 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_study(args) -> int:
-    from training import study
     from training.protocol import TEST_SEEDS, VALIDATION_SEEDS
 
     if args.action == "ship":
-        shipped = study.ship(args.sweep, args.models)
+        from training.shipping import ship
+
+        shipped = ship(args.sweep, args.models)
         print(f"shipped {len(shipped)} seeds to {args.models} ({Path(args.models) / 'selection.md'})")
         return 0
     if args.action == "ablation":
         from auv_env.io import write_text
+        from training.ablation import ablation
 
-        text = study.ablation(args.sweeps, args.full, seeds=args.seeds)
+        text = ablation(args.sweeps, args.full, seeds=args.seeds)
         write_text(Path(args.out), text)
         print(text + f"wrote {args.out}")
         return 0
@@ -292,9 +298,10 @@ def _cmd_study(args) -> int:
         if not 1 <= args.seeds <= len(VALIDATION_SEEDS):
             raise ValueError(f"--seeds must be in [1, {len(VALIDATION_SEEDS)}], got {args.seeds}")
         from auv_env.io import write_text
+        from training.filter_selection import filter_markdown, select_filter
 
         seeds = VALIDATION_SEEDS[: args.seeds]
-        text = study.filter_markdown(study.select_filter(seeds, progress=not args.quiet), seeds)
+        text = filter_markdown(select_filter(seeds, progress=not args.quiet), seeds)
         path = Path(args.out) / "filter_selection.md"
         path.parent.mkdir(parents=True, exist_ok=True)
         write_text(path, text)
@@ -304,6 +311,8 @@ def _cmd_study(args) -> int:
         raise ValueError(f"--test-seeds must be in [1, {len(TEST_SEEDS)}], got {args.test_seeds}")
     if args.workers < 0:
         raise ValueError(f"--workers must be >= 0 (0 with no --address: serial), got {args.workers}")
+    from training import study
+
     known = {c.name: c for c in study.CONTENDERS}
     unknown = sorted(set(args.contenders) - set(known))
     if unknown:

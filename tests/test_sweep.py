@@ -102,7 +102,7 @@ def _rows(out: Path) -> dict[str, dict]:
             "validation.metric",
         ),
         (lambda t: t.replace("max_failures = 1", "max_failures = -1"), "resources.max_failures"),
-        (lambda t: t.replace("max_concurrent = 2", "gpus = 1"), r"\[resources\]: unknown key"),
+        (lambda t: t.replace("max_concurrent = 2", "gpus = 1"), r"unknown key\(s\) resources\.gpus"),
         (lambda t: t.replace('name = "tiny"', ""), "missing 'name'"),
         (lambda t: t.replace("[set]", "[set"), "not valid TOML"),
     ],
@@ -331,7 +331,7 @@ def test_ship_copies_every_seeds_kept_checkpoint_with_its_record(tmp_path):
     import csv
 
     from training.checkpoint import read_metadata
-    from training.study import ship
+    from training.shipping import ship
     from training.sweep import RELATIVE, run_trial
     from training.train import load_config
 

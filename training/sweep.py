@@ -19,7 +19,7 @@ validation seeds, gathered into one table that names the best model of each conf
     [validation]                      # how a trial is scored, and so which seed is "best"
     scenarios = ["multi_obstacle_disturbed"]
     seeds = [5000, 5001, 5002, 5003]  # evaluation seeds (env.reset(seed=...))
-    metric = "rms_formation_error"    # any of training.evaluate.METRICS, or relative_rms_formation_error
+    metric = "rms_formation_error"    # any of training.protocol.METRICS, or relative_rms_formation_error
                                       # (the mean over scenarios of RMS / the reference's RMS)
     select = "final"                  # or "checkpoint": every checkpoint and the final model are
                                       # scored, the trial keeps the one with the fewest collisions, then
@@ -41,232 +41,31 @@ from __future__ import annotations
 
 import copy
 import csv
-import itertools
 import json
 import math
 import os
-import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
+from tqdm import tqdm
 
-from auv_env.checks import is_integer
+from auv_env.io import DirectoryLock, atomic_file, write_json, write_text
+from training.checkpoint import checkpoint_models, latest_checkpoint
+from training.distributed import connect, worker_threads
+from training.evaluate import evaluate
+from training.protocol import METRICS
+from training.sweep_config import RELATIVE, Sweep, Trial, load_sweep
+from training.train import train
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+# Ray is an optional extra (pip install -e ".[ray]"): only the functions that run trials import it.
 
-__all__ = ["Sweep", "Trial", "load_sweep", "run_sweep", "run_trial"]
+__all__ = ["RELATIVE", "Sweep", "Trial", "load_sweep", "run_sweep", "run_trial"]
 
-KEYS = ("name", "base", "seeds", "out", "set", "grid", "configs", "validation", "resources")
-VALIDATION = {"scenarios": None, "seeds": None, "metric": "rms_formation_error", "select": "final"}
-#: A metric of the sweep alone: per scenario, the trial's mean RMS formation error over the mean RMS of
-#: the reference policy on the same seeds; averaged over the scenarios (scales differ 100x between them).
-RELATIVE = "relative_rms_formation_error"
-RESOURCES = {"cpus_per_trial": 1, "max_concurrent": 0, "max_failures": 1}
-#: Keys a sweep sets itself in every trial's training config.
-OWNED = ("name", "out", "seed")
 #: Whether a larger value of an evaluation metric is better (chooses the best seed).
 HIGHER_IS_BETTER = {"min_clearance": True}
 SWEEP_FILE = "sweep.json"
-
-
-@dataclass(frozen=True)
-class Trial:
-    """One training run of a sweep: configuration ``label`` (its overrides) with training ``seed``."""
-
-    name: str
-    label: str
-    overrides: dict
-    seed: int
-    config: dict = field(repr=False)
-
-
-@dataclass
-class Sweep:
-    """A validated sweep: its trials in table order, and how each is scored and scheduled."""
-
-    name: str
-    out: Path
-    trials: list[Trial]
-    keys: list[str]
-    scenarios: list[str]
-    validation_seeds: list[int]
-    metric: str
-    select: str
-    cpus_per_trial: int
-    max_concurrent: int
-    max_failures: int
-
-    def identity(self) -> dict:
-        """What makes two sweeps the same (resources may change between a run and its resume)."""
-        return {
-            "name": self.name,
-            "trials": [{"name": t.name, "config": t.config} for t in self.trials],
-            "validation": {
-                "scenarios": self.scenarios,
-                "seeds": self.validation_seeds,
-                "metric": self.metric,
-                "select": self.select,
-            },
-        }
-
-
-def _flatten(table: dict, prefix: str = "") -> dict:
-    """``{"ppo": {"learning_rate": x}}`` -> ``{"ppo.learning_rate": x}`` (TOML's dotted keys nest)."""
-    flat = {}
-    for key, value in table.items():
-        if isinstance(value, dict) and not prefix:
-            flat.update(_flatten(value, f"{key}."))
-        else:
-            flat[prefix + key] = value
-    return flat
-
-
-def _nest(flat: dict) -> dict:
-    nested: dict = {}
-    for key, value in flat.items():
-        head, sep, tail = key.partition(".")
-        if sep:
-            nested.setdefault(head, {})[tail] = value
-        else:
-            nested[key] = value
-    return nested
-
-
-def _seed_list(value, what: str) -> list[int]:
-    if not isinstance(value, list) or not value:
-        raise ValueError(f"{what}: expected a non-empty list of integers >= 0, got {value!r}")
-    bad = [v for v in value if not (is_integer(v) and v >= 0)]
-    if bad:
-        raise ValueError(f"{what}: expected integers >= 0, got {bad[0]!r} in {value!r}")
-    if len(set(value)) < len(value):
-        raise ValueError(f"{what}: a seed is listed twice in {value!r}")
-    return [int(v) for v in value]
-
-
-def _table(raw: dict, key: str, defaults: dict) -> dict:
-    value = raw.get(key, {})
-    if not isinstance(value, dict):
-        raise ValueError(f"{key}: expected a table [{key}], got {value!r}")
-    unknown = sorted(set(value) - set(defaults))
-    if unknown:
-        raise ValueError(f"[{key}]: unknown key(s) {unknown}; expected {sorted(defaults)}")
-    return {**defaults, **value}
-
-
-def _configurations(raw: dict) -> list[dict]:
-    """The configurations' overrides (flat dotted keys), from ``[grid]`` or ``[[configs]]``."""
-    if "grid" in raw and "configs" in raw:
-        raise ValueError("give either [grid] or [[configs]], not both")
-    if "configs" in raw:
-        configs = raw["configs"]
-        if not isinstance(configs, list) or not configs or not all(isinstance(c, dict) for c in configs):
-            raise ValueError(f"configs: expected a non-empty list of tables [[configs]], got {configs!r}")
-        return [_flatten(c) for c in configs]
-    if "grid" not in raw:
-        return [{}]  # one configuration, the base: a seed-only sweep
-    grid = raw["grid"]
-    if not isinstance(grid, dict) or not grid:
-        raise ValueError("[grid] is empty: give each key a list of values, e.g. beta = [0.2, 0.4]")
-    grid = _flatten(grid)
-    for key, values in grid.items():
-        if not isinstance(values, list) or not values:
-            raise ValueError(f"grid.{key}: expected a non-empty list of values, got {values!r}")
-    keys = list(grid)
-    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*grid.values())]
-
-
-def _label(overrides: dict) -> str:
-    return ", ".join(f"{k}={v}" for k, v in overrides.items()) or "base"
-
-
-def load_sweep(path: str | Path) -> Sweep:
-    """Read and check a sweep file; every trial's training config is validated here, before Ray
-    starts, so a bad value is a ``ValueError`` naming it rather than a failed trial."""
-    from training.distributed import absolute_scenario
-    from training.evaluate import METRICS
-    from training.train import load_config
-
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"sweep config {str(path)!r} does not exist (see training/configs/sweep.toml)")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise ValueError(f"{path}: not valid TOML: {err}") from err
-    unknown = sorted(set(raw) - set(KEYS))
-    if unknown:
-        raise ValueError(f"{path}: unknown key(s) {unknown}; expected {sorted(KEYS)}")
-    for key in ("name", "seeds", "out"):
-        if key not in raw:
-            raise ValueError(f"{path}: missing {key!r}")
-    name = raw["name"]
-    if not isinstance(name, str) or not name or "/" in name:
-        raise ValueError(f"name: expected a non-empty name without '/', got {name!r}")
-    seeds = _seed_list(raw["seeds"], "seeds")
-    base = raw.get("base")
-    if base is not None:
-        if not isinstance(base, str) or not base:
-            raise ValueError(f"base: expected a training config's path, got {base!r}")
-        base = path.parent / base
-    fixed = raw.get("set", {})
-    if not isinstance(fixed, dict):
-        raise ValueError(f"set: expected a table [set], got {fixed!r}")
-    fixed = _flatten(fixed)
-    configurations = _configurations(raw)
-    for key in {k for c in configurations for k in c} | set(fixed):
-        if key.partition(".")[0] in OWNED:
-            raise ValueError(f"{key}: the sweep sets each trial's {', '.join(OWNED)} itself")
-    validation = _table(raw, "validation", VALIDATION)
-    scenarios = validation["scenarios"]
-    if not isinstance(scenarios, list) or not scenarios or not all(isinstance(s, str) for s in scenarios):
-        raise ValueError(f"validation.scenarios: expected a non-empty list of scenarios, got {scenarios!r}")
-    validation_seeds = _seed_list(validation["seeds"], "validation.seeds")
-    if validation["metric"] not in (*METRICS, RELATIVE):
-        raise ValueError(
-            f"validation.metric: expected one of {[*METRICS, RELATIVE]}, got {validation['metric']!r}"
-        )
-    if validation["select"] not in ("final", "checkpoint"):
-        raise ValueError(f"validation.select: expected 'final' or 'checkpoint', got {validation['select']!r}")
-    resources = _table(raw, "resources", RESOURCES)
-    for key, low in (("cpus_per_trial", 1), ("max_concurrent", 0), ("max_failures", 0)):
-        if not (is_integer(resources[key]) and resources[key] >= low):
-            raise ValueError(f"resources.{key}: expected an integer >= {low}, got {resources[key]!r}")
-
-    out = Path(raw["out"]).resolve()
-    trials = []
-    width = len(str(len(configurations) - 1))
-    for index, overrides in enumerate(configurations):
-        for seed in seeds:
-            trial = f"c{index:0{width}d}-seed{seed}"
-            where = f"configuration {index} ({_label(overrides)})"
-            try:
-                config = load_config(
-                    base, _nest({**fixed, **overrides, "name": "model", "seed": seed, "out": "-"})
-                )
-            except ValueError as err:
-                raise ValueError(f"{where}: {err}") from None
-            config["out"] = str(out / "trials" / trial)
-            config["scenario"] = absolute_scenario(config["scenario"])
-            trials.append(Trial(trial, _label(overrides), overrides, seed, config))
-    keys = list(dict.fromkeys(k for c in configurations for k in c))
-    return Sweep(
-        name=name,
-        out=out,
-        trials=trials,
-        keys=keys,
-        scenarios=[absolute_scenario(s) for s in scenarios],
-        validation_seeds=validation_seeds,
-        metric=validation["metric"],
-        select=validation["select"],
-        cpus_per_trial=int(resources["cpus_per_trial"]),
-        max_concurrent=int(resources["max_concurrent"]),
-        max_failures=int(resources["max_failures"]),
-    )
 
 
 # ---- one trial (runs on a Ray worker) -----------------------------------------------------------
@@ -275,12 +74,6 @@ def load_sweep(path: str | Path) -> Sweep:
 def run_trial(spec: dict) -> dict:
     """Train ``spec["config"]`` (or continue it from its checkpoint), evaluate the model on the
     validation seeds and write ``result.json``; a trial that already has one returns it."""
-    from auv_env.io import write_json, write_text
-    from training.checkpoint import checkpoint_models, latest_checkpoint
-    from training.distributed import worker_threads
-    from training.evaluate import evaluate
-    from training.train import train
-
     config = spec["config"]
     directory = Path(config["out"])
     done = directory / "result.json"
@@ -387,8 +180,6 @@ def _score(result: dict, metric: str) -> float:
 def _claim(sweep: Sweep, resume: bool, write: bool = True) -> None:
     """``OUT`` is this sweep's: a fresh directory, or (with ``resume``) one that holds this very sweep.
     With ``write``, a fresh directory records the sweep."""
-    from auv_env.io import write_json
-
     record = sweep.out / SWEEP_FILE
     if record.is_file():
         before = json.loads(record.read_text())
@@ -410,8 +201,7 @@ def _claim(sweep: Sweep, resume: bool, write: bool = True) -> None:
 
 
 def _progress(total: int):
-    from ray import tune
-    from tqdm import tqdm
+    from ray import tune  # Ray is an optional extra: a sweep file is checked without it
 
     class Progress(tune.Callback):
         """Trials done out of all, with the running, retried and failed counts."""
@@ -452,9 +242,6 @@ def _progress(total: int):
 def run_sweep(sweep: Sweep, address: str | None = None, resume: bool = False, progress: bool = True) -> dict:
     """Run the sweep's trials on Ray (in-process here, or the cluster at ``address``) and write its
     table; returns ``{"rows", "best", "paths", "seconds"}``."""
-    from auv_env.io import DirectoryLock
-    from training.distributed import connect
-
     _claim(sweep, resume, write=False)  # refuse before the lock creates anything
     with DirectoryLock(sweep.out, "sweep", sweep.name):
         _claim(sweep, resume)
@@ -523,8 +310,6 @@ def _one_line(error: BaseException) -> str:
 
 def _rows(sweep: Sweep, errors: dict) -> list[dict]:
     """One row per trial, in the sweep's order; a trial without a result is charged as failed."""
-    from training.evaluate import METRICS
-
     rows = []
     for t in sweep.trials:
         row = {"trial": t.name, "configuration": t.label, **{k: t.overrides.get(k, "") for k in sweep.keys}}
@@ -577,8 +362,6 @@ def _best(sweep: Sweep, rows: list[dict]) -> dict:
 
 
 def _write(sweep: Sweep, rows, best, seconds: float, where: str) -> list[Path]:
-    from auv_env.io import atomic_file, write_json, write_text
-
     out = sweep.out
     columns = list(dict.fromkeys(k for r in rows for k in r))
     with atomic_file(out / "results.csv", "w") as f:
@@ -628,8 +411,6 @@ def _write(sweep: Sweep, rows, best, seconds: float, where: str) -> list[Path]:
 def _figure(sweep: Sweep, rows: list[dict]):
     """Each configuration's validation scores, one dot per seed and a bar at the median; a failed
     seed is a red cross at the panel's edge, so it cannot hide."""
-    from matplotlib.figure import Figure
-
     labels = list(dict.fromkeys(r["configuration"] for r in rows))
     fig = Figure(figsize=(6.4, 0.9 + 0.42 * len(labels)), layout="constrained")
     ax = fig.subplots()
