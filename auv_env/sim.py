@@ -22,8 +22,19 @@ from auv_env.env.batched import BatchedFleet
 from auv_env.env.settings import episode_steps
 from auv_env.world.registry import load_scenario
 from auv_env.world.scenario import Scenario
+from auv_env.world.state import Seen
 
-__all__ = ["ALIASES", "POLICIES", "Rollout", "canonical_policy", "make_policy", "register_policy", "simulate"]
+__all__ = [
+    "ALIASES",
+    "CONTENDERS",
+    "POLICIES",
+    "Rollout",
+    "canonical_policy",
+    "is_contender",
+    "make_policy",
+    "register_policy",
+    "simulate",
+]
 
 #: Policy names and their factories: an entry point ``"module:factory"`` (imported only when asked for,
 #: so that the simulator never depends on a policy package) or a callable ``factory(scenario)``.
@@ -31,6 +42,11 @@ POLICIES: dict[str, object] = {
     "reference": "baselines.consensus_gyro:ConsensusGyroPolicy",
     "zero": "baselines.zero:ZeroPolicy",
 }
+#: The contender specs of the evaluations that name more than a scripted policy (``filtered``: the
+#: reference on the Kalman filter's estimate; ``residual:PATH``, ``ppo:PATH``: trained models), built by
+#: this entry point, imported only when one is asked for: ``factory(spec, env)``.
+CONTENDERS = "training.contenders:make_contender"
+CONTENDER_KINDS = ("filtered", "residual", "ppo")
 #: Old names still accepted: ``none`` was ``simulate``'s name for ``zero`` before 0.3, and
 #: ``consensus_gyro`` its name for the reference (the paper's controller) before 0.11.
 ALIASES = {"none": "zero", "consensus_gyro": "reference"}
@@ -64,13 +80,31 @@ def register_policy(name: str, factory) -> None:
     POLICIES[name] = factory
 
 
-def make_policy(policy, scenario: Scenario):
-    """A policy from a registered name, from an entry point ``"module:factory"`` (called with the
-    scenario), or ``policy`` itself if it is already a policy object (callable)."""
-    if callable(policy) and not isinstance(policy, str):
+def _load(entry_point: str):
+    module, name = entry_point.split(":")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"policy entry point {entry_point!r} cannot be loaded: {err}") from err
+
+
+def is_contender(policy) -> bool:
+    """Whether ``policy`` follows the contender protocol (``training.contender``): ``act(seen, memory)
+    -> (action (E, N, 6), memory)`` in its ``units``, from ``initial_memory(E)``."""
+    return all(hasattr(policy, a) for a in ("act", "initial_memory", "units"))
+
+
+def make_policy(policy, scenario: Scenario, env=None):
+    """A policy from a registered name, from a contender spec (``filtered``, ``residual:PATH``,
+    ``ppo:PATH``, built for ``env``, the batch it will fly), from an entry point ``"module:factory"``
+    (called with the scenario), or ``policy`` itself if it is already a policy object (callable, or a
+    contender)."""
+    if (callable(policy) or is_contender(policy)) and not isinstance(policy, str):
         return policy
     if not isinstance(policy, str):
         raise TypeError(f"policy must be a name, a 'module:factory' string or a policy, got {policy!r}")
+    if policy.partition(":")[0] in CONTENDER_KINDS:
+        return _load(CONTENDERS)(policy, scenario if env is None else env)
     factory = POLICIES.get(ALIASES.get(policy, policy))
     if factory is None and _entry_point(policy):
         factory = policy
@@ -79,11 +113,7 @@ def make_policy(policy, scenario: Scenario):
             f"unknown policy {policy!r}; registered: {sorted(POLICIES)}, or an entry point 'module:factory'"
         )
     if isinstance(factory, str):
-        module, name = factory.split(":")
-        try:
-            factory = getattr(importlib.import_module(module), name)
-        except (ImportError, AttributeError) as err:
-            raise ValueError(f"policy entry point {factory!r} cannot be loaded: {err}") from err
+        factory = _load(factory)
     return factory(scenario)
 
 
@@ -158,9 +188,12 @@ def simulate(
 
     Args:
         scenario: a :class:`Scenario`, a built-in name or a path to a TOML file.
-        policy: a registered name (``"reference"``, ``"zero"``), an entry point ``"module:factory"``
-            (``factory(scenario)`` builds the policy), or a policy object:
-            ``policy(state: FleetState) -> wrench (N, 6)``, with an optional ``reset(state)``.
+        policy: a registered name (``"reference"``, ``"zero"``), a contender spec of the evaluations
+            (``"filtered"``, ``"residual:PATH"``, ``"ppo:PATH"``; needs the ``rl`` extra for a model),
+            an entry point ``"module:factory"`` (``factory(scenario)`` builds the policy), or a
+            policy object: ``policy(state: FleetState) -> wrench (N, 6)``, with an optional
+            ``reset(state)``, or a contender (``act(seen, memory)`` in its ``units``). A contender in
+            normalised units is stepped as the env steps it, one in wrenches as the reference is.
         duration: simulated seconds; a whole number of control steps.
         progress: show a progress bar.
         overrides: ``KEY=VALUE`` scenario overrides.
@@ -171,9 +204,13 @@ def simulate(
     rng = np.random.default_rng(seed)
     scn = load_scenario(scenario, overrides, rng=rng)
     steps = episode_steps(scn, duration=duration)
-    pol = make_policy(policy, scn)
     fleet = BatchedFleet(scn, 1, autoreset=False, terminate_on_failure=False, max_cycles=steps)
-    fleet.reset(generators=[rng])  # the draws go on from the field's: the env's after reset(seed=seed)
+    pol = make_policy(policy, scn, env=fleet)
+    contender = is_contender(pol)
+    if hasattr(pol, "check_observation"):  # a learned contender: trained on this observation?
+        pol.check_observation(fleet.layout.size, repr(scn.name))
+    obs = fleet.reset(generators=[rng])  # the draws go on from the field's: the env's after reset(seed)
+    memory = pol.initial_memory(1) if contender else None
     if hasattr(pol, "reset"):
         pol.reset(fleet.state(0))
     n, k, T = scn.n_auvs, len(scn.obstacles), steps + 1
@@ -196,17 +233,26 @@ def simulate(
         if s == steps:
             wrench[s] = wrench[s - 1]
             break
-        u = np.asarray(pol(fleet.perceived_state(0)), dtype=np.float64)
+        if contender:  # on the batch: what the env shows, and the action in its units
+            action, memory = pol.act(Seen(fleet.perceived_states(), obs), memory)
+            u = np.asarray(action, dtype=np.float64).reshape((-1, 6))
+            normalised = pol.units == "normalised"
+        else:
+            u = np.asarray(pol(fleet.perceived_state(0)), dtype=np.float64)
+            normalised = False
         if u.shape != (n, 6):
-            raise ValueError(f"policy returned a wrench of shape {u.shape}; expected ({n}, 6)")
+            raise ValueError(f"policy returned an action of shape {u.shape}; expected ({n}, 6)")
         if not np.isfinite(u).all():
-            raise ValueError(f"policy returned a non-finite wrench at t = {t[s]:g} s")
-        wrench[s] = saturate(u, scn.vehicle)
+            raise ValueError(f"policy returned a non-finite action at t = {t[s]:g} s")
+        applied = np.clip(u, -1.0, 1.0) * fleet.action_scale if normalised else u
+        wrench[s] = saturate(applied, scn.vehicle)
         diag = getattr(pol, "diagnostics", None) or {}
         if diag:
             twin[s], avoiding[s], rate[s] = diag["twin_active"], diag["avoiding"], diag["gyro_rate"]
-        if fleet.step_wrench(u[None]).overflowed:
+        result = fleet.step(u[None]) if normalised else fleet.step_wrench(u[None])
+        if result.overflowed:
             raise FloatingPointError(f"the state overflowed in the step from t = {t[s]:g} s")
+        obs = result.obs
         if bar is not None:
             if s == 0:  # the first step may have compiled: keep it out of the rate
                 bar.reset()

@@ -4,7 +4,6 @@ hand-driven residual path it replaced, in its declared units; bad specs named; n
 
 from __future__ import annotations
 
-import ast
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +12,7 @@ import numpy as np
 import pytest
 
 import auv_env
+from auv_env.world.state import FleetState
 from training.contender import SPEC_FORMS, UNITS, Contender, Seen, SpecError, env_action, parse_spec
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -206,39 +206,31 @@ def test_env_action_keeps_each_contenders_units():
         env_action(wrench, "newtons", scale)
 
 
-def _imports(path: Path) -> set[str]:
-    """The ``training`` modules a file imports, at its top or inside a function."""
-    found = set()
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
-        elif isinstance(node, ast.Import):
-            names = [a.name for a in node.names]
-        else:
-            continue
-        found |= {n for n in names if n.startswith("training.") and n.count(".") == 1}
-    return found
+def test_simulate_flies_a_learned_contender_as_the_env_does():
+    """``simulate(..., "residual:PATH")`` is the ParallelEnv's episode under the same contender, bit
+    for bit (the whole package's import graph: tests/test_imports.py)."""
+    from training.contenders import make_contender
 
-
-def test_training_has_no_import_cycle():
-    package = ROOT / "training"
-    modules = {f"training.{p.stem}" for p in package.glob("*.py") if p.stem != "__init__"}
-    graph = {m: _imports(package / f"{m.split('.')[1]}.py") & modules for m in modules}
-    state: dict[str, str] = {}
-
-    def visit(m: str, trail: list[str]) -> None:
-        state[m] = "open"
-        for n in sorted(graph[m]):
-            if state.get(n) == "open":
-                cycle = [*trail[trail.index(n) :], n] if n in trail else [m, n]
-                raise AssertionError("import cycle: " + " -> ".join(cycle))
-            if n not in state:
-                visit(n, [*trail, n])
-        state[m] = "done"
-
-    for m in sorted(modules):
-        if m not in state:
-            visit(m, [m])
+    spec = f"residual:{MODELS / 'residual_robust' / 'seed0.zip'}"
+    rollout = auv_env.simulate("multi_obstacle_disturbed", spec, duration=2.0, seed=4)
+    env = auv_env.parallel_env("multi_obstacle_disturbed")
+    obs, _ = env.reset(seed=4)
+    contender, agents = make_contender(spec, env), env.possible_agents
+    memory = contender.initial_memory(1)
+    for step in range(20):
+        state = env.perceived_state()
+        batch = FleetState(np.array([state.t]), *(np.asarray(a)[None] for a in state[1:]))
+        action, memory = contender.act(Seen(batch, np.stack([obs[a] for a in agents])[None]), memory)
+        assert rollout.pose[step].tobytes() == env.fleet_state().pose.tobytes()
+        obs = env.step({a: action[0, i] for i, a in enumerate(agents)})[0]
+    assert rollout.pose[20].tobytes() == env.fleet_state().pose.tobytes()
+    applied = np.clip(action[0], -1, 1) * env.action_scale
+    np.testing.assert_array_equal(
+        rollout.wrench[19],
+        np.clip(applied, -env.scenario.vehicle.saturation, env.scenario.vehicle.saturation),
+    )
+    with pytest.raises(SpecError, match="takes no model"):
+        auv_env.simulate("multi_obstacle", "filtered:x.zip", duration=1.0)
 
 
 def test_specs_and_config_schemas_import_no_learning_library():

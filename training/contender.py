@@ -31,9 +31,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+
+from auv_env.world.state import Seen
 
 __all__ = [
     "ALIASES",
@@ -63,20 +65,6 @@ SPEC_FORMS = "reference (or consensus_gyro), filtered, zero (or none), residual:
 
 class SpecError(ValueError):
     """A spec string that names no contender; the message lists the valid forms."""
-
-
-class Seen(NamedTuple):
-    """What a batch of ``E`` episodes shows a contender at one control step.
-
-    Attributes:
-        state: the perceived :class:`~auv_env.world.state.FleetState` as a batch (``pose (E, N, 4, 4)``,
-            ``twist (E, N, 6)``, obstacles ``(E, K, ...)``): what a scripted policy acts on.
-        observation: the env's observations ``(E, N, d)``: what a learned policy reads (``None`` for a
-            caller without an env: the scripted contenders do not need it).
-    """
-
-    state: Any
-    observation: np.ndarray | None = None
 
 
 @runtime_checkable

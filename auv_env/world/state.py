@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 if TYPE_CHECKING:
     from auv_env.world.scenario import Scenario
 
-__all__ = ["FleetState", "initial_state", "state_size"]
+__all__ = ["FleetState", "Seen", "initial_state", "state_size"]
 
 _STILL_WATER = np.zeros(3)
 _STILL_WATER.setflags(write=False)
@@ -100,3 +100,17 @@ def initial_state(scenario: Scenario) -> FleetState:
         obs.radii.copy(),
         scenario.disturbance.current.copy(),
     )
+
+
+class Seen(NamedTuple):
+    """What a batch of ``E`` episodes shows a contender at one control step.
+
+    Attributes:
+        state: the perceived :class:`~auv_env.world.state.FleetState` as a batch (``pose (E, N, 4, 4)``,
+            ``twist (E, N, 6)``, obstacles ``(E, K, ...)``): what a scripted policy acts on.
+        observation: the env's observations ``(E, N, d)``: what a learned policy reads (``None`` for a
+            caller without an env: the scripted contenders do not need it).
+    """
+
+    state: Any
+    observation: np.ndarray | None = None
