@@ -1,30 +1,8 @@
 """Training: PPO with one policy shared by all AUVs, residual on the reference policy or plain (the SB3
 runner; the config's schema and checks are :mod:`training.train_config`).
 
-``auv-env train --config training/configs/residual.toml`` reads a TOML file:
-
-    name = "residual"            # run name: the model is written to OUT/NAME.zip
-    mode = "residual"            # or "plain" (no base policy)
-    scenario = "random_field"    # any registered scenario (auv-env scenarios) or a TOML path
-    n_episodes = 16              # parallel episodes (x N AUVs environments)
-    total_timesteps = 1_000_000  # AUV-environment steps
-    seed = 0
-    beta = 0.5                   # residual scale (a fraction of the limits, or rad/s^2 and m/s^2)
-    units = "normalised"         # or "acceleration": the residual as a body acceleration (transfers)
-    base = "reference"           # or "filtered": the reference on the Kalman filter's estimate
-    filter_noise = [0.1, 1e-5]   # that filter's process noise (m^2/s^3, rad^2/s^3)
-    history = 1                  # frames (observation + base) the policy sees, newest first
-    gate = "none"                # "avoidance" / "obstacles": where the residual acts (training/residual.py)
-    calibrate = 0                # steps of the base policy that fix the observation normalisation (0: none)
-    residual_weight = 0.0        # a training cost on the residual's size, w |r|^2 / 6 per step
-    critic_warmup = 0            # timesteps of base-policy rollouts that fit only the critic first
-    out = "runs/train"           # models, checkpoints, TensorBoard logs
-    checkpoint_every = 200_000   # timesteps between checkpoints (0: none)
-    [random_field]               # generator arguments, with a generated scenario (random_field...)
-    [[mix]]                      # more scenarios trained at once (domain randomisation), each with
-                                 # scenario, n_episodes and optionally [mix.random_field]
-    [ppo]                        # PPO arguments: learning_rate, n_steps, batch_size, n_epochs, gamma, ...
-    [policy]                     # net_arch = [64, 64], log_std_init = -2.5, layer_norm = false
+``auv-env train --config training/configs/residual.toml`` trains from a TOML file, whose keys
+:mod:`training.train_config` lists and checks.
 
 The residual policy starts exactly at the reference: its action head is zero at initialisation and
 its log-std low, so the first rollouts fly the paper's controller with small exploration around it.
