@@ -209,6 +209,8 @@ def simulate(
     contender = is_contender(pol)
     if hasattr(pol, "check_observation"):  # a learned contender: trained on this observation?
         pol.check_observation(fleet.layout.size, repr(scn.name))
+    if contender and pol.units not in ("wrench", "normalised"):
+        raise ValueError(f"a contender's units are 'wrench' or 'normalised', got {pol.units!r}")
     obs = fleet.reset(generators=[rng])  # the draws go on from the field's: the env's after reset(seed)
     memory = pol.initial_memory(1) if contender else None
     if hasattr(pol, "reset"):
@@ -235,7 +237,8 @@ def simulate(
             break
         if contender:  # on the batch: what the env shows, and the action in its units
             action, memory = pol.act(Seen(fleet.perceived_states(), obs), memory)
-            u = np.asarray(action, dtype=np.float64).reshape((-1, 6))
+            u = np.asarray(action, dtype=np.float64)
+            u = u[0] if u.shape == (1, n, 6) else u  # a batch of the one episode, or its (N, 6)
             normalised = pol.units == "normalised"
         else:
             u = np.asarray(pol(fleet.perceived_state(0)), dtype=np.float64)

@@ -11,7 +11,7 @@ import auv_env
 from auv_env.env.batched import BatchedFleet
 from auv_env.env.settings import EnvSettings
 from auv_env.metrics import rollout_metrics
-from auv_env.world.scenario import scenario_from_dict
+from auv_env.world.scenario import ScenarioError, scenario_from_dict
 from auv_env.world.state import FleetState
 from training.vec_env import AUVFormationVecEnv
 
@@ -426,7 +426,7 @@ def test_reset_takes_ordered_seeds_or_generators_and_a_refusal_changes_nothing()
     before = _snapshot(fleet)
     for kwargs, error in (
         ({"seeds": {5, 6}}, TypeError),
-        ({"generators": [np.random.default_rng(0)]}, TypeError),
+        ({"generators": [np.random.default_rng(0)]}, ValueError),
         ({"generators": [0, 1]}, TypeError),
         ({"seeds": [1, 2], "generators": [np.random.default_rng(1), np.random.default_rng(2)]}, ValueError),
     ):
@@ -462,3 +462,35 @@ def test_the_env_is_a_view_of_its_batch(monkeypatch):
     fresh = auv_env.load_scenario("random_field_disturbed", seed=3)  # the same draw by the registry
     assert np.array_equal(env.scenario.obstacles.centers, fresh.obstacles.centers)
     assert np.array_equal(env.scenario.initial_pose, fresh.initial_pose)
+
+
+def test_a_refused_generator_or_draw_changes_nothing_the_caller_owns_either():
+    env = auv_env.parallel_env("multi_obstacle")
+    env.reset(seed=1)
+    env.step({a: np.zeros(6) for a in env.agents})  # the compiled generator list exists now
+    kept = env.np_random
+    with pytest.raises(TypeError, match="numpy.random.Generator"):
+        env.np_random = np.random.RandomState(0)
+    assert env.np_random is kept and env.batch._generators()[0] is kept
+    hard = {"n_obstacles": 5, "max_tries": 3, "corridor": 12.0, "radius_range": (2.0, 3.0)}
+    fleet = BatchedFleet("random_field", 1, random_field=hard)
+    mine = np.random.default_rng(3)
+    state = mine.bit_generator.state
+    with pytest.raises(ScenarioError):
+        fleet.reset(generators=[mine])
+    assert mine.bit_generator.state == state  # restored, as the batch's own are
+    with pytest.raises(ValueError, match="2 generators for 1 episodes"):
+        fleet.reset(generators=[mine, np.random.default_rng(4)])
+    with pytest.raises(RuntimeError, match="before reset"):
+        fleet.episode_scenario(0)
+    with pytest.raises(IndexError):
+        fleet.episode_scenario(-1)
+
+
+def test_a_wrench_step_costs_at_most_what_a_normalised_step_can():
+    """Charged on the applied (saturated) wrench over the scale, clipped as an action is: the bound
+    that prices a terminated episode's remaining steps holds for wrench steps too."""
+    fleet = BatchedFleet("multi_obstacle_disturbed", 1)
+    fleet.reset(seeds=0)
+    result = fleet.step_wrench(100.0 * np.ones((1, 3, 6)) * fleet.action_scale)
+    assert np.allclose(result.terms[0, :, 3], -fleet.weights["control"])

@@ -124,7 +124,8 @@ class StepResult:
     ):
         self.obs, self.reward, self.terms = obs, reward, terms
         self.terminated, self.truncated = terminated, truncated
-        #: ``(E,)``: a step overflowed or an AUV left the envelope (it terminates the episode)
+        #: ``(E,)``: a step overflowed or an AUV left the envelope (which terminates the episode,
+        #: unless the batch was made with ``terminate_on_failure=False``)
         self.diverged = diverged
         #: whether some episode's step overflowed (it kept its last finite state)
         self.overflowed = overflowed
@@ -313,8 +314,10 @@ class BatchedFleet:
             raise ValueError("give seeds or generators, not both")
         if generators is not None:
             generators = list(generators)
-            if len(generators) != len(idx) or not all(isinstance(g, np.random.Generator) for g in generators):
-                raise TypeError(f"generators must be {len(idx)} numpy.random.Generator, got {generators!r}")
+            if not all(isinstance(g, np.random.Generator) for g in generators):
+                raise TypeError(f"generators must be numpy.random.Generator, got {generators!r}")
+            if len(generators) != len(idx):
+                raise ValueError(f"{len(generators)} generators for {len(idx)} episodes")
         if seeds is not None:
             if isinstance(seeds, (set, frozenset)):
                 raise TypeError("seeds must be ordered (a list or an array): a set has no order")
@@ -333,6 +336,7 @@ class BatchedFleet:
                     raise ValueError(f"seeds must be non-negative ints, got {s!r}")
         # a random field that cannot be drawn leaves the generators as they were (a few, off the hot path)
         kept = {int(e): (self._rngs[e], self._rngs[e].bit_generator.state) for e in idx}
+        given = [(g, g.bit_generator.state) for g in generators or ()]  # the caller's, drawn from too
         if seeds is not None:
             generators = [seeding.np_random(int(s))[0] for s in seeds]
         if generators is not None:
@@ -344,6 +348,8 @@ class BatchedFleet:
             for e, (rng, state) in kept.items():
                 rng.bit_generator.state = state
                 self._set_generator(e, rng)
+            for rng, state in given:
+                rng.bit_generator.state = state
             raise
         self._unrestarted_episodes = np.setdiff1d(self._unrestarted_episodes, idx)
         if self._last_obs is None:
@@ -376,8 +382,12 @@ class BatchedFleet:
     def episode_scenario(self, e: int) -> Scenario:
         """The scenario episode ``e`` flies: the drawn one for a generated family (built when asked
         for, from its field), else the batch's scenario."""
+        if not (is_integer(e) and 0 <= e < self.n_episodes):
+            raise IndexError(f"episode {e!r} does not exist; there are {self.n_episodes}")
         if self._fields is None:
             return self.scenario
+        if not self._started:
+            raise RuntimeError("episode_scenario() before reset(): the fields are drawn at reset")
         args = self._random_field
         tables = {
             key: args[key] for key in ("duration", "controller", "vehicle", "disturbance") if key in args
@@ -390,9 +400,13 @@ class BatchedFleet:
         self.current[idx] = self.scenario.disturbance.current
 
     def _set_generator(self, e: int, rng: np.random.Generator) -> None:
-        self._rngs[e] = rng
+        if not isinstance(rng, np.random.Generator):  # what the compiled step draws from
+            raise TypeError(
+                f"an episode's generator must be a numpy.random.Generator, got {type(rng).__name__}"
+            )
         if self._typed_rngs is not None:
             self._typed_rngs[e] = rng
+        self._rngs[e] = rng
 
     def _generators(self) -> numba.typed.List:
         """The episodes' generators (the same objects) as a list compiled code takes in one call."""
@@ -518,7 +532,8 @@ class BatchedFleet:
     def step_wrench(self, wrench) -> StepResult:
         """:meth:`step` under body wrenches ``(E, N, 6)`` (N m, N; ``(tau, u)`` order), saturated at the
         vehicle's limits, neither clipped nor scaled: what scripted controllers command. The control
-        reward charges ``wrench / action_scale``."""
+        reward charges the applied wrench over ``action_scale``, clipped to [-1, 1] as an action is (so
+        a step costs at most what a normalised one can)."""
         if self.n_episodes < PARALLEL_EPISODES:
             return self._step(wrench, self._wrench_settings)
         with self._governor.step():

@@ -111,7 +111,8 @@ class StepOutputs(NamedTuple):
     ``n_done`` rows out (a few rows, where a fresh ``(E, ...)`` array per step would stay alive with
     every step's result a caller keeps)."""
 
-    action: np.ndarray  # (E, N, 6) float64, the actions clipped to [-1, 1] (wrench actions: divided by scale)
+    action: np.ndarray  # (E, N, 6) float64, the actions clipped to [-1, 1] (wrench actions: the applied
+    # wrench divided by the scale, clipped likewise)
     wrench: np.ndarray  # (E, N, 6) the body wrench applied (N m, N)
     t: np.ndarray  # (E,) s
     pose: np.ndarray  # (E, N, 4, 4)
@@ -218,9 +219,10 @@ def _dynamics_range(lo, hi, inp, cfg, out):
             for j in range(6):
                 finite &= np.isfinite(inp.actions[e, i, j])  # no early exit: the loop stays simple
                 if cfg.wrench_actions:
-                    w = np.float64(inp.actions[e, i, j])
-                    out.action[e, i, j] = w / cfg.scale[j]  # what the control reward charges
-                    out.wrench[e, i, j] = saturated(w, cfg.saturation[j])
+                    w = saturated(np.float64(inp.actions[e, i, j]), cfg.saturation[j])
+                    out.wrench[e, i, j] = w
+                    # the control reward charges the applied wrench as an action: bounded as one is
+                    out.action[e, i, j] = min(max(w / cfg.scale[j], -1.0), 1.0)
                 else:
                     a = min(max(np.float64(inp.actions[e, i, j]), -1.0), 1.0)
                     out.action[e, i, j] = a
