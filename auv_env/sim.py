@@ -189,7 +189,7 @@ def simulate(
     Args:
         scenario: a :class:`Scenario`, a built-in name or a path to a TOML file.
         policy: a registered name (``"reference"``, ``"zero"``), a contender spec of the evaluations
-            (``"filtered"``, ``"residual:PATH"``, ``"ppo:PATH"``; needs the ``rl`` extra for a model),
+            (``"filtered"``, ``"residual:PATH"``, ``"ppo:PATH"``, through ``training``: the ``rl`` extra),
             an entry point ``"module:factory"`` (``factory(scenario)`` builds the policy), or a
             policy object: ``policy(state: FleetState) -> wrench (N, 6)``, with an optional
             ``reset(state)``, or a contender (``act(seen, memory)`` in its ``units``). A contender in
