@@ -433,8 +433,8 @@ def build_parser() -> argparse.ArgumentParser:
         default="reference",
         help="reference (the paper's controller; old name consensus_gyro), zero (free drift), filtered "
         "(the reference on the Kalman filter's estimate), residual:PATH or ppo:PATH (a trained model; "
-        "these three need the rl extra), a policy registered with auv_env.sim.register_policy, or an entry point "
-        "module:factory (factory(scenario) returns the policy)",
+        "these three need the rl extra), a policy registered with auv_env.sim.register_policy, or an "
+        "entry point module:factory (factory(scenario) returns the policy)",
     )
     p.add_argument(
         "--seed",
