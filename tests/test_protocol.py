@@ -203,6 +203,20 @@ def test_a_tiny_study_writes_its_table_targets_and_figures_and_rereads_them(tmp_
     assert again["targets"] == result["targets"]
 
 
+def test_a_study_of_one_test_seed_writes_every_figure(tmp_path):
+    """One run per scenario has no bootstrap band: the profile is left out, not a crash after the
+    tables (it was, in 0.11.0)."""
+    from training.protocol import SCENARIOS
+    from training.study import CONTENDERS, run_study
+
+    scenarios = [s for s in SCENARIOS if s.name == "formation_disturbed"]
+    scripted = [c for c in CONTENDERS if c.directory is None]
+    run_study(tmp_path, contenders=scripted, scenarios=scenarios, test_seeds=[7100], learned="filtered",
+              progress=False)  # fmt: skip
+    for name in ("summary.csv", "table.md", "intervals.png", "profiles.png", "seeds.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+
+
 def test_the_fast_deterministic_actor_equals_sb3_predict():
     from training.contenders import deterministic_actor, load_contender
 

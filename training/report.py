@@ -193,8 +193,8 @@ def _profiles(episodes, summary, contenders, colors):
         names = [s for s in scenarios if any(r["scenario"] == s and r["group"] == group for r in summary)]
         for c in contenders:
             columns = [_ratios(episodes, c, s) for s in names]
-            if not columns or any(len(col) == 0 for col in columns) or len({len(col) for col in columns}) > 1:
-                continue
+            if not columns or len({len(col) for col in columns}) > 1 or len(columns[0]) < 2:
+                continue  # a profile's bootstrap band needs two runs or more per scenario
             profile, (low, high) = performance_profile(np.stack(columns, axis=1))
             ax.plot(TAUS, profile, color=colors[c], label=c)
             ax.fill_between(TAUS, low, high, color=colors[c], alpha=0.2, lw=0)
