@@ -31,7 +31,7 @@ from auv_env.env.step import (
     step_batch,
 )
 from auv_env.threads import Governor, share_with_torch
-from auv_env.world.random_field import FieldDraw, FieldSampler, initial_state_of
+from auv_env.world.random_field import SCENARIO_ARGUMENTS, FieldDraw, FieldSampler, initial_state_of
 from auv_env.world.scenario import Scenario, ScenarioError, scenario_from_dict
 from auv_env.world.state import FleetState, initial_state
 
@@ -341,13 +341,13 @@ class BatchedFleet:
             generators = [seeding.np_random(int(s))[0] for s in seeds]
         if generators is not None:
             for e, rng in zip(idx, generators, strict=True):
-                self._set_generator(e, rng)
+                self.set_generator(e, rng)
         try:
             self._reset_episodes(idx)
         except ScenarioError:
             for e, (rng, state) in kept.items():
                 rng.bit_generator.state = state
-                self._set_generator(e, rng)
+                self.set_generator(e, rng)
             for rng, state in given:
                 rng.bit_generator.state = state
             raise
@@ -389,9 +389,7 @@ class BatchedFleet:
         if not self._started:
             raise RuntimeError("episode_scenario() before reset(): the fields are drawn at reset")
         args = self._random_field
-        tables = {
-            key: args[key] for key in ("duration", "controller", "vehicle", "disturbance") if key in args
-        }
+        tables = {key: args[key] for key in SCENARIO_ARGUMENTS if key in args}
         field = FieldDraw(*(a[e] for a in self._fields))
         return scenario_from_dict(self._sampler.scenario_dict(field, **tables))
 
@@ -399,7 +397,12 @@ class BatchedFleet:
         """The current of episodes ``idx``, just restarted (the step restarts the rest itself)."""
         self.current[idx] = self.scenario.disturbance.current
 
-    def _set_generator(self, e: int, rng: np.random.Generator) -> None:
+    def generator(self, e: int) -> np.random.Generator:
+        """Episode ``e``'s generator (its random fields, current and sensing noise), drawn from in place."""
+        return self._rngs[e]
+
+    def set_generator(self, e: int, rng: np.random.Generator) -> None:
+        """Give episode ``e`` the generator ``rng`` (a ``TypeError`` for anything else, changing nothing)."""
         if not isinstance(rng, np.random.Generator):  # what the compiled step draws from
             raise TypeError(
                 f"an episode's generator must be a numpy.random.Generator, got {type(rng).__name__}"

@@ -168,11 +168,11 @@ class AUVFormationParallelEnv(ParallelEnv):
     @property
     def np_random(self) -> np.random.Generator:
         """The episode's generator (the batch's): random fields, the current and the sensing noise."""
-        return self.batch._rngs[0]
+        return self.batch.generator(0)
 
     @np_random.setter
     def np_random(self, rng: np.random.Generator) -> None:
-        self.batch._set_generator(0, rng)
+        self.batch.set_generator(0, rng)
 
     @property
     def action_scale(self) -> np.ndarray:

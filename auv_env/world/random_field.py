@@ -23,6 +23,7 @@ from auv_env.world.state import FleetState
 
 __all__ = [
     "FORMATION_SHAPES",
+    "SCENARIO_ARGUMENTS",
     "FieldDraw",
     "FieldSampler",
     "formation_shape",
@@ -32,6 +33,9 @@ __all__ = [
 ]
 
 FORMATION_SHAPES = ("wedge", "line", "column", "circle", "grid")
+#: The generator's arguments that shape the scenario around a field, not the field's draw
+#: (:meth:`FieldSampler.scenario_dict`'s keywords).
+SCENARIO_ARGUMENTS = ("duration", "controller", "vehicle", "disturbance")
 
 
 def formation_shape(shape: str, n: int, spacing: float) -> np.ndarray:
@@ -278,7 +282,7 @@ class FieldSampler:
     @classmethod
     def of(cls, random_field_arguments: dict) -> FieldSampler:
         """The sampler of :func:`random_field_raw`'s keyword arguments (ignoring the scenario's own)."""
-        scenario_only = ("duration", "controller", "vehicle", "disturbance", "seed", "rng")
+        scenario_only = (*SCENARIO_ARGUMENTS, "seed", "rng")
         draw = {k: v for k, v in random_field_arguments.items() if k not in scenario_only}
         return cls.checked(draw)
 
