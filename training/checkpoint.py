@@ -11,13 +11,10 @@ state exists, so a run killed mid-write resumes from the previous one.
 
 from __future__ import annotations
 
-import glob
 import io
 import json
 import pickle
 import random
-import re
-import sys
 import zipfile
 from collections import deque
 from pathlib import Path
@@ -26,23 +23,14 @@ import numpy as np
 import torch
 
 from auv_env.io import atomic_file, write_text
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from training.model_file import METADATA, ModelFileError, read_metadata
 
 __all__ = [
-    "checkpointed_runs",
-    "latest_checkpoint",
     "read_metadata",
     "restore_training_state",
     "save_model",
     "training_state",
 ]
-
-METADATA = "auv_env.json"
-_STEPS = re.compile(r"_(\d+)_steps\.state\.pkl$")
 
 
 def save_model(model, path: str | Path, metadata: dict) -> Path:
@@ -59,7 +47,8 @@ def save_model(model, path: str | Path, metadata: dict) -> Path:
 def write_summary(model_path: str | Path, metadata: dict) -> Path:
     """A human-readable copy of a model's flat metadata beside it, ``NAME.toml`` (the config and the
     residual spec stay inside the model)."""
-    path = Path(model_path).with_suffix(".toml")
+    path = Path(model_path)
+    path = path.parent / f"{path.name.removesuffix('.zip')}.toml"
     flat = {k: v for k, v in metadata.items() if k not in ("config", "residual")}
     write_text(path, "".join(f"{k} = {_toml(v)}\n" for k, v in flat.items()))
     return path
@@ -71,21 +60,6 @@ def _toml(value) -> str:
     if isinstance(value, str):
         return json.dumps(value)
     return repr(value)
-
-
-def read_metadata(path: str | Path) -> dict | None:
-    """The metadata inside a model, else its ``.toml`` beside it (models from before 0.3), else ``None``."""
-    path = Path(path)
-    try:
-        with zipfile.ZipFile(path) as archive:
-            if METADATA in archive.namelist():
-                return json.loads(archive.read(METADATA))
-    except zipfile.BadZipFile as err:
-        raise ValueError(f"{path} is not a model file (not a zip archive): {err}") from err
-    beside = path.with_suffix(".toml")
-    if beside.is_file():
-        return tomllib.loads(beside.read_text())
-    return None
 
 
 def training_state(model, venv) -> dict:
@@ -125,53 +99,22 @@ def restore_training_state(model, venv, state: dict) -> None:
     torch.set_rng_state(state["rng"]["torch"])
 
 
-def checkpoint_paths(directory: Path, name: str, steps: int) -> tuple[Path, Path]:
-    stem = directory / f"{name}_{steps}_steps"
-    return stem.with_suffix(".zip"), Path(f"{stem}.state.pkl")
-
-
-def checkpointed_runs(directory: str | Path) -> list[str]:
-    """Names of the runs with a complete checkpoint in ``directory``."""
-    names = set()
-    for state in Path(directory).glob("*_steps.state.pkl"):
-        match = _STEPS.search(state.name)
-        if match and Path(str(state)[: -len(".state.pkl")] + ".zip").is_file():
-            names.add(state.name[: match.start()])
-    return sorted(names)
-
-
-def checkpoint_files(directory: str | Path, name: str) -> list[Path]:
-    """Every checkpoint file of run ``name`` in ``directory`` (not those of a run ``name_other``)."""
-    pattern = re.compile(rf"{re.escape(name)}_\d+_steps\.(zip|state\.pkl)")
-    return sorted(p for p in Path(directory).glob(f"{glob.escape(name)}_*") if pattern.fullmatch(p.name))
-
-
-def checkpoint_models(directory: str | Path, name: str) -> list[Path]:
-    """Run ``name``'s checkpoint models in ``directory``, the earliest first."""
-    pattern = re.compile(rf"{re.escape(name)}_(\d+)_steps\.zip")
-    found = [(pattern.fullmatch(p.name), p) for p in Path(directory).glob(f"{glob.escape(name)}_*_steps.zip")]
-    return [p for _, p in sorted((int(m.group(1)), p) for m, p in found if m)]
-
-
-def latest_checkpoint(directory: str | Path, name: str) -> tuple[Path, Path] | None:
-    """The (model, state) pair of run ``name``'s most advanced complete checkpoint in ``directory``."""
-    found = []
-    for state in Path(directory).glob(f"{glob.escape(name)}_*_steps.state.pkl"):
-        match = _STEPS.search(state.name)
-        model = Path(str(state)[: -len(".state.pkl")] + ".zip")
-        if match and state.name[: match.start()] == name and model.is_file():
-            found.append((int(match.group(1)), model, state))
-    if not found:
-        return None
-    _, model, state = max(found)
-    return model, state
-
-
 def write_state(path: Path, state: dict) -> None:
     with atomic_file(path) as f:
         pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def read_state(path: Path) -> dict:
-    with open(path, "rb") as f:
-        return pickle.load(f)
+    """A checkpoint's training state; one that cannot be unpickled is a :class:`ModelFileError`."""
+    try:
+        with open(path, "rb") as f:
+            state = pickle.load(f)
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, ValueError) as err:
+        raise ModelFileError(
+            path, f"the checkpoint's training state cannot be read ({type(err).__name__})"
+        ) from None
+    if not isinstance(state, dict):
+        raise ModelFileError(
+            path, f"the checkpoint's training state is a {type(state).__name__}, not a table"
+        )
+    return state

@@ -17,13 +17,13 @@ simulator reach this module only for a contender, through :mod:`training.contend
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch
-from stable_baselines3 import PPO
 
 from auv_env.env.core import action_scale_for
 from baselines import ConsensusGyroPolicy, ControllerMemory
@@ -34,12 +34,13 @@ from baselines.state_filter import (
     FilterMemory,
     KalmanStateFilter,
 )
-from training.checkpoint import read_metadata
 from training.contender import Contender, ContenderSpec, Seen, SpecError, parse_spec
+from training.model_file import METADATA, ModelFileError, check_model_file, load_model
 from training.residual import History, ResidualAdapter, ResidualSpec
 
 __all__ = [
     "ContenderFactory",
+    "IncompleteModelWarning",
     "LearnedContender",
     "ScriptedContender",
     "deterministic_actor",
@@ -216,24 +217,48 @@ def load_contender(spec: str) -> ContenderFactory:
 
 def _load_model(parsed: ContenderSpec) -> ContenderFactory:
     kind, path = parsed.kind, parsed.path
-    if not path.exists() and path.with_suffix(".zip").exists():
-        path = path.with_suffix(".zip")
+    with_zip = path.parent / f"{path.name}.zip"  # not with_suffix: run names may hold dots
+    if not path.exists() and with_zip.exists():
+        path = with_zip
     if not path.exists():
         raise ValueError(f"no model at {str(path)!r}")
-    meta = read_metadata(path)
+    meta = check_model_file(path)
     if meta is None:
-        raise ValueError(
-            f"{path} carries no training metadata (mode, beta) and has no {path.with_suffix('.toml').name} "
-            "beside it; models written by auv-env train carry both"
+        raise ModelFileError(
+            path,
+            f"carries no training metadata ({METADATA}: mode, beta, the residual spec) and has no "
+            f"{path.name.removesuffix('.zip')}.toml beside it; models written by auv-env train carry both",
         )
     mode = meta.get("mode", "residual")
     if (kind == "residual") != (mode == "residual"):
         want = "residual" if mode == "residual" else "ppo"
         raise ValueError(f"{path} was trained with mode = {mode!r}: evaluate it as {want}:{path}")
     if kind == "residual" and "beta" not in meta:
-        raise ValueError(f"{path}: its metadata gives no beta (the residual's scale)")
-    model = PPO.load(path, device="cpu")
-    return ContenderFactory(f"{kind}:{path.stem}", kind, model, ResidualSpec.from_metadata(meta))
+        raise ModelFileError(path, "its metadata gives no beta (the residual's scale)", METADATA)
+    try:
+        spec = ResidualSpec.from_metadata(meta)
+    except (TypeError, ValueError) as err:
+        raise ModelFileError(path, f"its residual spec cannot be read: {err}", METADATA) from None
+    name = f"{kind}:{path.name.removesuffix('.zip')}"
+    if meta.get("complete") is False:  # an interrupted run's model, or a checkpoint: say so in its row
+        name += f" (incomplete: {_timesteps(meta)})"
+        warnings.warn(
+            f"{path} is from a run that did not finish ({_timesteps(meta)}); its rows say incomplete",
+            IncompleteModelWarning,
+            stacklevel=2,
+        )
+    return ContenderFactory(name, kind, load_model(path, device="cpu"), spec)
+
+
+class IncompleteModelWarning(UserWarning):
+    """A model whose metadata says its run did not complete (``complete = false``)."""
+
+
+def _timesteps(meta: dict) -> str:
+    done, total = meta.get("timesteps"), meta.get("total_timesteps")
+    if isinstance(done, int) and isinstance(total, int):
+        return f"{done:,} of {total:,} timesteps"
+    return "timesteps unknown"
 
 
 def make_contender(spec: str, target) -> Contender:

@@ -98,10 +98,14 @@ class ResidualSpec:
 
     @classmethod
     def from_metadata(cls, meta: dict) -> ResidualSpec:
-        """The spec of a model's metadata; models from before 0.5 carry only ``mode`` and ``beta``."""
+        """The spec of a model's metadata (its ``residual`` table). A model without one is refused,
+        not read as a default spec: how it reads its input and scales its output would be a guess."""
         stored = meta.get("residual")
-        if stored is None:
-            return cls(beta=float(meta.get("beta", 1.0)), plain=meta.get("mode") == "plain")
+        if not isinstance(stored, dict):
+            raise ValueError(
+                "no 'residual' table (the spec every model written since 0.5 carries: inputs, scale, "
+                "base); retrain it, or restore its auv_env.json"
+            )
         stored = dict(stored)
         for k in ("obs_mean", "obs_std"):
             stored[k] = None if stored.get(k) is None else tuple(stored[k])
