@@ -17,11 +17,17 @@ still need code of our own.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, NamedTuple
 
 from auv_env.checks import is_integer, is_real
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 __all__ = [
     "Check",
@@ -89,10 +95,19 @@ def number(low=None, high=None, *, low_open: bool = False, high_open: bool = Fal
     return Check(what + _range(low, high, low_open, high_open), ok)
 
 
-def integer(minimum: int | None = None, *, note: str = "") -> Check:
-    """An integer (not a bool) of at least ``minimum``; ``note`` is added to the message."""
-    expected = "an integer" + ("" if minimum is None else f" >= {minimum}") + (f" ({note})" if note else "")
-    return Check(expected, lambda v: is_integer(v) and (minimum is None or v >= minimum))
+def integer(minimum: int | None = None, *, maximum: int | None = None, note: str = "") -> Check:
+    """An integer (not a bool) of at least ``minimum`` (and at most ``maximum``); ``note`` is added to
+    the message."""
+    if minimum is not None and maximum is not None:
+        expected = f"an integer in [{minimum}, {maximum}]"
+    else:
+        expected = "an integer" + ("" if minimum is None else f" >= {minimum}")
+    expected += f" ({note})" if note else ""
+
+    def ok(v) -> bool:
+        return is_integer(v) and (minimum is None or v >= minimum) and (maximum is None or v <= maximum)
+
+    return Check(expected, ok)
 
 
 def choice(*values) -> Check:
@@ -189,3 +204,29 @@ def check_table(
             path = _path(where, key)
             raise error(f"{path}: expected {check.expected}, got {values[key]!r}", key=path, source=source)
     return values
+
+
+def parse_toml(text: str, source: str | Path | None = None, error: type[TableError] = TableError) -> dict:
+    """``text`` parsed as TOML; bad TOML, or TOML nested past what the parser's recursion reaches, is
+    one ``error`` naming ``source``."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise error(f"not valid TOML: {err}", source=source) from None
+    except RecursionError:
+        raise error(
+            "not valid TOML here: its arrays or tables are nested too deeply", source=source
+        ) from None
+
+
+def read_toml(path: str | Path, error: type[TableError] = TableError) -> dict:
+    """The TOML file at ``path`` (UTF-8, as TOML requires); a file that is not UTF-8 or not valid TOML
+    is one ``error`` naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise error(
+            f"not UTF-8 text (byte {err.start}: {err.reason}); TOML files are UTF-8", source=path
+        ) from None
+    return parse_toml(text, path, error)

@@ -45,6 +45,7 @@ import json
 import math
 import os
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -52,10 +53,12 @@ from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from auv_env.io import DirectoryLock, atomic_file, write_json, write_text
-from training.checkpoint import checkpoint_models, latest_checkpoint
+from training.contenders import IncompleteModelWarning
 from training.distributed import connect, worker_threads
 from training.evaluate import evaluate
+from training.model_file import read_metadata
 from training.protocol import METRICS
+from training.run_files import RunFiles
 from training.sweep_config import RELATIVE, Sweep, Trial, load_sweep
 from training.train import train
 
@@ -84,17 +87,21 @@ def run_trial(spec: dict) -> dict:
     attempts = int(attempts_file.read_text()) + 1 if attempts_file.is_file() else 1
     write_text(attempts_file, f"{attempts}\n")
     write_text(directory / "worker.pid", f"{os.getpid()}\n")
-    with worker_threads(spec["cpus"]) as threads:
-        start = time.perf_counter()
-        if latest_checkpoint(directory / "checkpoints", config["name"]) is not None:
-            model = train(resume=directory / config["name"], progress=False)
+    files = RunFiles(directory, config["name"])
+    with worker_threads(spec["cpus"]) as threads, warnings.catch_warnings():
+        # the checkpoints are candidates on purpose: that they are incomplete is no news here
+        warnings.simplefilter("ignore", IncompleteModelWarning)
+        if files.latest_checkpoint() is not None:
+            model = train(resume=files.target, progress=False)
         else:
             model = train(copy.deepcopy(config), progress=False, overwrite=True)
-        trained = time.perf_counter() - start
+        # the run's wall time over every attempt that led to the model, as the model records it (the
+        # time of this attempt alone would make a resumed trial look fast)
+        meta = read_metadata(model)
         kind = "residual" if config["mode"] == "residual" else "ppo"
         candidates = [model]
         if spec.get("select") == "checkpoint":
-            candidates = [*checkpoint_models(directory / "checkpoints", config["name"]), model]
+            candidates = [*files.checkpoint_models(), model]
         reference = None
         if spec["metric"] == RELATIVE:
             reference = _by_scenario(
@@ -127,8 +134,8 @@ def run_trial(spec: dict) -> dict:
         "threads": threads,
         "model": str(chosen),
         "final_model": str(model),
-        "train_seconds": trained,
-        "timesteps_per_second": config["total_timesteps"] / trained,
+        "train_seconds": float(meta["train_seconds"]),
+        "timesteps_per_second": float(meta["timesteps_per_second"]),
         "validation": validation,
         "candidates": {str(c[2]): {"collisions": c[0], "score": _mean(c[3], spec["metric"])} for c in scored},
     }

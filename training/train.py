@@ -14,25 +14,24 @@ import signal
 import sys
 import threading
 import time
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+from stable_baselines3.common.utils import get_latest_run_id
 from stable_baselines3.common.vec_env import VecMonitor
 from torch.nn import functional
+from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from auv_env.io import DirectoryLock
 from auv_env.threads import for_training
 from auv_env.world.registry import is_generated
 from training.checkpoint import (
-    checkpoint_files,
-    checkpoint_paths,
-    checkpointed_runs,
-    latest_checkpoint,
-    read_metadata,
     read_state,
     restore_training_state,
     save_model,
@@ -41,11 +40,13 @@ from training.checkpoint import (
     write_summary,
 )
 from training.mixed import MixedVecEnv
+from training.model_file import METADATA, ModelFileError, load_model, read_metadata
 from training.policies import LayerNormPolicy
 from training.residual import ResidualSpec, ResidualVecEnv
+from training.run_files import RunFiles, checkpointed_runs
 from training.train_config import DEFAULTS, load_config, validate
 
-__all__ = ["DEFAULTS", "Interrupted", "load_config", "make_model", "make_venv", "train"]
+__all__ = ["DEFAULTS", "Interrupted", "RunConflict", "load_config", "make_model", "make_venv", "train"]
 
 
 def make_venv(config: dict, *, calibrate: bool = True):
@@ -132,12 +133,12 @@ class ProgressBar(BaseCallback):
 class Interrupted(Exception):
     """Training stopped on SIGINT at a rollout boundary; ``checkpoint`` resumes it exactly."""
 
-    def __init__(self, out: Path, timesteps: int, model: Path) -> None:
+    def __init__(self, files: RunFiles, timesteps: int, model: Path) -> None:
         super().__init__(
             f"interrupted at {timesteps:,} timesteps; wrote {model} and a checkpoint: resume with "
-            f"auv-env train --resume {model.with_suffix('')}"
+            f"auv-env train --resume {files.target}"
         )
-        self.out, self.timesteps, self.model = out, timesteps, model
+        self.out, self.timesteps, self.model = files.out, timesteps, model
 
 
 def train(config: dict | None = None, progress: bool = True, *, resume: str | Path | None = None,
@@ -148,38 +149,66 @@ def train(config: dict | None = None, progress: bool = True, *, resume: str | Pa
 
     Runs on one thread unless ``AUV_ENV_THREADS`` says otherwise (:mod:`auv_env.threads`); PPO's
     weights depend on the thread count, so the model records it. The run's name is locked in its
-    output directory (runs of other names may share it). On SIGINT the run stops at the next rollout
-    boundary, writes the model so far and a checkpoint, and raises :class:`Interrupted`; a second
-    SIGINT stops at once. A model of the same name that a different config trained is not replaced
-    unless ``overwrite``; a fresh run removes the old run's checkpoints of its name. ``callbacks`` are
-    extra SB3 callbacks."""
+    output directory (runs of other names may share it), and the temporary files a killed write of
+    this run left there are removed. On SIGINT the run stops at the next rollout boundary, writes the
+    model so far and a checkpoint, and raises :class:`Interrupted`; a second SIGINT stops at once.
+
+    A fresh run does not replace a model, or the checkpoints of an unfinished run, that a different
+    config made (:class:`RunConflict`) unless ``overwrite``; the old checkpoints of its name are
+    removed only once the new run is built, so a config that fails at once deletes nothing.
+    ``callbacks`` are extra SB3 callbacks."""
     if (config is None) == (resume is None):
         raise ValueError("give either a training config or a run directory to resume, not both")
-    out, name = (Path(config["out"]), config["name"]) if resume is None else _resume_target(Path(resume))
-    with DirectoryLock(out, "training run", name), for_training() as threads:
-        if config is not None:
-            _replace_run(config, out, name, overwrite)
-        return _train(config, out, name, progress, threads, list(callbacks))
+    if resume is None:
+        files = RunFiles(Path(config["out"]), config["name"])
+    else:
+        files = RunFiles(*_resume_target(Path(resume)))
+    lock = DirectoryLock(files.out, "training run", files.name)
+    with lock, for_training() as threads, _quiet_writer_threads():
+        for stale in files.temporaries():
+            stale.unlink(missing_ok=True)
+        replaced = [] if config is None else _replaced_files(config, files, overwrite)
+        return _train(config, files, progress, threads, list(callbacks), replaced)
 
 
-def _replace_run(config: dict, out: Path, name: str, overwrite: bool) -> None:
-    """Before a fresh run: refuse to replace another config's model, and clear the old checkpoints of
-    this name (a later --resume must never pick one up)."""
-    previous = out / f"{name}.zip"
-    if previous.is_file() and not overwrite:
-        recorded = (read_metadata(previous) or {}).get("config")
-        fix = "choose another name (--set name=NAME) or directory (--set out=DIR), or pass --overwrite"
-        if recorded is None:
-            raise ValueError(f"{previous} exists and does not record the config that trained it; {fix}")
-        before = {k: v for k, v in recorded.items() if k != "out"}
-        now = {k: v for k, v in config.items() if k != "out"}
-        changed = _differing(before, now)
-        if changed:
-            raise ValueError(
-                f"{previous} exists from a run with another config (differing in {'; '.join(changed)}); {fix}"
-            )
-    for old in checkpoint_files(out / "checkpoints", name):
-        old.unlink()
+class RunConflict(ValueError):
+    """A fresh run whose name in its directory holds another config's model or checkpoints."""
+
+
+def _replaced_files(config: dict, files: RunFiles, overwrite: bool) -> list[Path]:
+    """Before a fresh run: refuse to replace another config's model or an unfinished run's
+    checkpoints (comparing against the checkpoints' own metadata); returns the old checkpoint files,
+    which the new run removes once it is built (a later --resume must never pick one up)."""
+    old = files.checkpoint_files()
+    if overwrite:
+        return old
+    fix = "choose another name (--set name=NAME) or directory (--set out=DIR), or pass --overwrite"
+    if files.model.is_file():
+        _same_config(config, files.model, f"{files.model} exists", fix)
+    models = files.checkpoint_models()
+    if models:
+        what = (
+            f"{files.checkpoints} holds {len(old)} checkpoint file(s) of run {files.name!r} "
+            f"({models[0].name} .. {models[-1].name})"
+        )
+        resume = f"continue that run with auv-env train --resume {files.target}, or {fix}"
+        _same_config(config, models[-1], what, resume)
+    return old
+
+
+def _same_config(config: dict, model: Path, what: str, fix: str) -> None:
+    """Refuse unless ``model`` records ``config`` (the output directory aside)."""
+    try:
+        recorded = (read_metadata(model) or {}).get("config")
+    except ModelFileError as err:
+        raise RunConflict(f"{what}, and its config cannot be read ({err}); {fix}") from None
+    if not isinstance(recorded, dict):
+        raise RunConflict(f"{what} and does not record the config that made it; {fix}")
+    before = {k: v for k, v in recorded.items() if k != "out"}
+    now = {k: v for k, v in config.items() if k != "out"}
+    changed = _differing(before, now)
+    if changed:
+        raise RunConflict(f"{what} from a run with another config (differing in {'; '.join(changed)}); {fix}")
 
 
 def _differing(before: dict, now: dict, prefix: str = "") -> list[str]:
@@ -210,27 +239,36 @@ def _resume_target(path: Path) -> tuple[Path, str]:
     return out, name
 
 
-def _train(config, out: Path, name: str, progress: bool, threads: int, extra: list) -> Path:
+def _train(config, files: RunFiles, progress: bool, threads: int, extra: list, replaced: list) -> Path:
     resume = config is None
     started = time.perf_counter()
+    tensorboard = str(files.tensorboard)
     if resume:
-        model_path, state_path = latest_checkpoint(out / "checkpoints", name)
-        config = read_metadata(model_path)["config"]
-        config["out"] = str(out)
+        model_path, state_path = files.latest_checkpoint()
+        meta = read_metadata(model_path) or {}
+        config = meta.get("config")
+        if not isinstance(config, dict):
+            raise ModelFileError(
+                model_path, "records no training config, so the run cannot be resumed", METADATA
+            )
+        config = {**config, "out": str(files.out)}
         validate(config)
         venv = make_venv(config, calibrate=False)  # the checkpoint's env carries its normalisation
-        model = PPO.load(model_path, env=venv, device="cpu", tensorboard_log=str(out / "tensorboard"))
+        model = load_model(model_path, env=venv, device="cpu", tensorboard_log=tensorboard)
         restore_training_state(model, venv, read_state(state_path))
     else:
         venv = make_venv(config)
-        model = make_model(config, venv, tensorboard_log=str(out / "tensorboard"))
+        model = make_model(config, venv, tensorboard_log=tensorboard)
+    model.set_logger(_logger(files, model.num_timesteps if resume else None))
+    for old in replaced:  # the new run is built: the old run's checkpoints may go
+        old.unlink(missing_ok=True)
     total = int(config["total_timesteps"])
     warmed = not resume and bool(config.get("critic_warmup", 0))
     if warmed:
         warm_up_critic(model, min(int(config["critic_warmup"]), total))
-    checkpointer = Checkpointer(config, out, threads, started)
+    checkpointer = Checkpointer(config, files, threads, started)
     if resume:  # the wall time before the interruption counts too
-        checkpointer.earlier_seconds = float(read_metadata(model_path).get("train_seconds", 0.0))
+        checkpointer.earlier_seconds = float(meta.get("train_seconds", 0.0))
     callbacks = [checkpointer, EnvMetrics(), *extra]
     if progress:
         callbacks.insert(0, ProgressBar(total))
@@ -241,19 +279,82 @@ def _train(config, out: Path, name: str, progress: bool, threads: int, extra: li
         previous = signal.getsignal(signal.SIGINT)
         signal.signal(signal.SIGINT, checkpointer.request_stop)
     try:
-        model.learn(
-            total - model.num_timesteps,
-            callback=CallbackList(callbacks),
-            tb_log_name=config["name"],
-            reset_num_timesteps=not (resume or warmed),
-        )
+        try:
+            model.learn(
+                total - model.num_timesteps,
+                callback=CallbackList(callbacks),
+                tb_log_name=config["name"],
+                reset_num_timesteps=not (resume or warmed),
+            )
+        except BaseException:
+            with suppress(OSError):  # the logs' own error would hide the one to report
+                model.logger.close()
+            raise
+        model.logger.close()  # every point written while the writer thread's errors are caught
     except _Stop:
         path = checkpointer.save_model(model, complete=False)
-        raise Interrupted(out, model.num_timesteps, path) from None
+        raise Interrupted(files, model.num_timesteps, path) from None
     finally:
         if handle_sigint:
             signal.signal(signal.SIGINT, previous)
     return checkpointer.save_model(model, complete=True)
+
+
+def _logger(files: RunFiles, resumed_at: int | None):
+    """SB3's logger, writing to TensorBoard where SB3's own would (``tensorboard/NAME_K``: a new K for
+    a fresh run, the last one for a resumed run). A resumed session's writer has ``purge_step`` just
+    past its checkpoint: the points the interrupted session logged after it are hidden, so no (tag,
+    step) appears twice."""
+    latest = get_latest_run_id(str(files.tensorboard), files.name)
+    run = max(latest, 1) if resumed_at is not None else latest + 1
+    purge = None if resumed_at is None else resumed_at + 1
+    return Logger(None, output_formats=[_TensorBoard(files.tensorboard / f"{files.name}_{run}", purge)])
+
+
+class _TensorBoard(TensorBoardOutputFormat):
+    """SB3's TensorBoard output with a ``purge_step``, whose errors name its log directory (its
+    writer thread's error, a full disk, reaches the main thread without a file name)."""
+
+    def __init__(self, folder: Path, purge_step: int | None) -> None:
+        self.folder = folder
+        with _named(folder):
+            self.writer = SummaryWriter(log_dir=str(folder), purge_step=purge_step)
+        self._is_closed = False
+
+    def write(self, *args, **kwargs) -> None:
+        with _named(self.folder):
+            super().write(*args, **kwargs)
+
+    def close(self) -> None:
+        with _named(self.folder):
+            super().close()
+
+
+@contextmanager
+def _named(folder: Path):
+    try:
+        yield
+    except OSError as err:
+        if err.filename is not None:
+            raise
+        raise OSError(err.errno, err.strerror or str(err), f"{folder} (the TensorBoard log)") from None
+
+
+@contextmanager
+def _quiet_writer_threads():
+    """TensorBoard's writer thread prints its error's traceback when it dies (a full disk), and the
+    main thread raises the same error at its next write: keep the one error, drop the traceback."""
+    previous = threading.excepthook
+
+    def hook(args) -> None:
+        if type(args.thread).__name__ != "_AsyncWriterThread":
+            previous(args)
+
+    threading.excepthook = hook
+    try:
+        yield
+    finally:
+        threading.excepthook = previous
 
 
 def warm_up_critic(model, timesteps: int) -> None:
@@ -326,9 +427,9 @@ class Checkpointer(BaseCallback):
     """Checkpoints between rollouts (the one point where the whole state is on hand), every
     ``checkpoint_every`` timesteps and on SIGINT; writes the final model with its metadata."""
 
-    def __init__(self, config: dict, out: Path, threads: int, started: float) -> None:
+    def __init__(self, config: dict, files: RunFiles, threads: int, started: float) -> None:
         super().__init__()
-        self.config, self.out, self.threads = config, out, threads
+        self.config, self.files, self.threads = config, files, threads
         self.every = int(config["checkpoint_every"])
         self.stop_requested = False
         self._last = None
@@ -371,14 +472,13 @@ class Checkpointer(BaseCallback):
         return meta
 
     def save_checkpoint(self) -> None:
-        directory = self.out / "checkpoints"
-        directory.mkdir(parents=True, exist_ok=True)
-        model_path, state_path = checkpoint_paths(directory, self.config["name"], self.model.num_timesteps)
+        self.files.checkpoints.mkdir(parents=True, exist_ok=True)
+        model_path, state_path = self.files.checkpoint(self.model.num_timesteps)
         save_model(self.model, model_path, self.metadata(complete=False))
         write_state(state_path, training_state(self.model, self.model.get_env()))  # last: marks it complete
 
     def save_model(self, model, complete: bool) -> Path:
-        path = self.out / f"{self.config['name']}.zip"
+        path = self.files.model
         meta = self.metadata(complete)
         save_model(model, path, meta)
         write_summary(path, meta)

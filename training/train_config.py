@@ -3,13 +3,13 @@ the SB3 runner (:mod:`training.train`) so that a config is read and refused with
 
 ``auv-env train --config training/configs/residual.toml`` reads a TOML file:
 
-    name = "residual"            # run name: the model is written to OUT/NAME.zip
+    name = "residual"            # run name: the model is written to OUT/NAME.zip (training/run_files.py)
     mode = "residual"            # or "plain" (no base policy)
     scenario = "random_field"    # any registered scenario (auv-env scenarios) or a TOML path
     n_episodes = 16              # parallel episodes (x N AUVs environments)
     total_timesteps = 1_000_000  # AUV-environment steps
-    seed = 0
-    beta = 0.5                   # residual scale (a fraction of the limits, or rad/s^2 and m/s^2)
+    seed = 0                     # 0 .. 2**32 - 1
+    beta = 0.5                   # residual scale (a fraction of the limits, or rad/s^2 and m/s^2), <= 100
     units = "normalised"         # or "acceleration": the residual as a body acceleration (transfers)
     base = "reference"           # or "filtered": the reference on the Kalman filter's estimate
     filter_noise = [0.1, 1e-5]   # that filter's process noise (m^2/s^3, rad^2/s^3)
@@ -24,7 +24,7 @@ the SB3 runner (:mod:`training.train`) so that a config is read and refused with
     [[mix]]                      # more scenarios trained at once (domain randomisation), each with
                                  # scenario, n_episodes and optionally [mix.random_field]
     [ppo]                        # PPO arguments: learning_rate, n_steps, batch_size, n_epochs, gamma, ...
-    [policy]                     # net_arch = [64, 64], log_std_init = -2.5, layer_norm = false
+    [policy]                     # net_arch = [64, 64], log_std_init = -2.5 (in [-20, 5]), layer_norm = false
 
 Every key and value is checked with :mod:`auv_env.tables`: an unknown key or a bad value is a
 :class:`~auv_env.tables.TableError` naming it, and the file it came from.
@@ -32,12 +32,12 @@ Every key and value is checked with :mod:`auv_env.tables`: an unknown key or a b
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 from auv_env.checks import is_integer, is_real
 from auv_env.tables import Check, TableError, boolean, check_table, choice, integer, number, table, text
 from training.config_file import load_config_file
+from training.run_files import is_run_name, run_name_rule
 
 __all__ = ["CHECKS", "DEFAULTS", "MIX_KEYS", "POLICY_KEYS", "PPO_KEYS", "load_config", "validate"]
 
@@ -91,16 +91,23 @@ PPO_KEYS = {
     "max_grad_norm": number(0, low_open=True),
     "target_kl": number(0, low_open=True),
 }
-_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+#: Seeds NumPy, torch and Python all take (NumPy refuses 2**32 and above).
+MAX_SEED = 2**32 - 1
+#: The residual's scale: at most 100 (rad/s^2 and m/s^2 in acceleration units; in normalised units
+#: anything past 1 already spans the whole action range, and past this the clip hides every gradient).
+MAX_BETA = 100.0
+#: The policy's initial log standard deviation: exp(-20) to exp(5) (2e-9 to 148 on actions in [-1, 1]);
+#: past these PPO's float32 Gaussian log-probabilities overflow and its first update is NaN.
+LOG_STD_RANGE = (-20.0, 5.0)
 #: The top-level keys' checks (the tables are checked key by key).
 CHECKS = {
-    "name": text("a non-empty file name (letters, digits, - _ .)", _NAME.fullmatch),
+    "name": text(run_name_rule, is_run_name),
     "mode": choice("residual", "plain"),
     "scenario": text("a scenario name or a .toml path"),
     "n_episodes": integer(1),
     "total_timesteps": integer(1),
-    "seed": integer(0),
-    "beta": number(0, low_open=True),
+    "seed": integer(0, maximum=MAX_SEED),
+    "beta": number(0, MAX_BETA, low_open=True),
     "out": text("a directory path"),
     "checkpoint_every": integer(0, note="0: no checkpoints"),
     "units": choice("normalised", "acceleration"),
@@ -127,7 +134,7 @@ POLICY_KEYS = {
         "a list of layer widths >= 1, e.g. [64, 64]",
         lambda v: isinstance(v, list) and all(is_integer(w) and w >= 1 for w in v),
     ),
-    "log_std_init": number(what="a finite number"),
+    "log_std_init": number(*LOG_STD_RANGE),
     "layer_norm": boolean(),
 }
 
