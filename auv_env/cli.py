@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 __all__ = ["main"]
@@ -48,20 +49,11 @@ def _default_out(scenario: str, seed: int) -> Path:
     return Path("runs") / (name if seed == 0 else f"{name}-seed{seed}")
 
 
-def _writable(out: Path) -> None:
-    """Create ``out`` (and its parents) and check that files can be made in it, before the run."""
-    import os
-
-    out.mkdir(parents=True, exist_ok=True)
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise PermissionError(13, "no permission to write there", str(out))
-
-
 def _cmd_simulate(args) -> int:
-    from auv_env.io import write_json
+    from auv_env.io import check_writable
     from auv_env.metrics import rollout_metrics
     from auv_env.precompile import start_helper
-    from auv_env.provenance import check_output_dir, previous_outputs, provenance
+    from auv_env.provenance import check_output_dir, provenance
     from auv_env.sim import canonical_policy, simulate
     from auv_env.world.registry import load_scenario
 
@@ -85,11 +77,8 @@ def _cmd_simulate(args) -> int:
     )
     out = Path(args.out) if args.out is not None else _default_out(args.scenario, args.seed)
     if not video_only:
-        ours = _simulate_outputs()
-        check_output_dir(out, record, ours, overwrite=args.overwrite)
-        _writable(out)
-        # the files of the set being replaced, removed once the new set is whole
-        stale = {*previous_outputs(out), *(p.name for p in out.iterdir() if p.name in ours and p.is_file())}
+        check_output_dir(out, record, _simulate_outputs(), overwrite=args.overwrite)
+        check_writable(out)  # before the run, creating nothing
     helper = start_helper(args.scenario, args.set, args.seed)  # a first run: compile on a second core
     try:
         rollout = simulate(
@@ -106,29 +95,11 @@ def _cmd_simulate(args) -> int:
             helper.stop()
     written = []
     if not video_only:
-        # the replaced set's metrics.json goes before its first file is replaced: it must never vouch
-        # for a file of this run if this run stops half way
-        (out / "metrics.json").unlink(missing_ok=True)
-        written.append(rollout.save(out / "rollout.npz", provenance=record))
-        if not args.no_figures:
-            from auv_env.plots import write_figures
-
-            written += write_figures(rollout, out)
+        written = _write_simulate_set(args, out, rollout, metrics, record)
     if args.video is not None:
         from auv_env.env.render import write_video
 
-        video = write_video(rollout, scenario, args.video, fps=args.fps, progress=not args.quiet)
-    if not video_only:
-        # metrics.json last: a set whose metrics.json lists a file holds that file from this run
-        names = [p.name for p in written if p.parent.resolve() == out.resolve()]
-        written.append(
-            write_json(out / "metrics.json", {**metrics, "provenance": {**record, "outputs": names}})
-        )
-        for name in sorted(stale - {*names, "metrics.json"}):
-            if (out / name).is_file():
-                (out / name).unlink()  # the replaced set's files this run did not write
-    if args.video is not None:
-        written.append(video)
+        written.append(write_video(rollout, scenario, args.video, fps=args.fps, progress=not args.quiet))
     if not args.quiet:
         if metrics is not None:
             print(_summary(metrics))
@@ -136,6 +107,33 @@ def _cmd_simulate(args) -> int:
             print("  (no --out: only the video is written)")
         print("  wrote " + ", ".join(str(p) for p in written))
     return 0
+
+
+def _write_simulate_set(args, out: Path, rollout, metrics: dict, record: dict) -> list[Path]:
+    """The output set in ``out``, written as one (:func:`auv_env.io.output_set`): a full disk or a
+    kill leaves the previous set whole, and the replaced set's files this run does not write go.
+    ``metrics.json`` lists the set and goes in last, so a set whose ``metrics.json`` lists a file
+    holds that file from this run."""
+    from auv_env.io import DirectoryLock, output_set, write_json
+    from auv_env.provenance import previous_outputs
+
+    ours = _simulate_outputs()
+    with DirectoryLock(out, "simulate run", "simulate"):
+        replaced = {
+            *previous_outputs(out),
+            *(p.name for p in out.iterdir() if p.name in ours and p.is_file()),
+        }
+        with output_set(out, replaced, last="metrics.json", kind="simulate") as stage:
+            staged = [rollout.save(stage / "rollout.npz", provenance=record)]
+            if not args.no_figures:
+                from auv_env.plots import write_figures
+
+                staged += write_figures(rollout, stage)
+            names = [p.name for p in staged]
+            staged.append(
+                write_json(stage / "metrics.json", {**metrics, "provenance": {**record, "outputs": names}})
+            )
+    return [out / p.name for p in staged]
 
 
 def _record(args, out: Path, written, **inputs) -> Path:
@@ -221,7 +219,8 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_evaluate(args) -> int:
-    from training.evaluate import evaluate, write_table
+    from auv_env.io import DirectoryLock, check_writable, output_set
+    from training.evaluate import EVALUATION_FILES, evaluate, write_table
     from training.protocol import TEST_SEEDS
 
     if args.first_seed is None:
@@ -239,6 +238,7 @@ def _cmd_evaluate(args) -> int:
         seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     if args.workers < 0:
         raise ValueError(f"--workers must be >= 0 (0 with no --address: serial), got {args.workers}")
+    out = check_writable(Path(args.out))  # before the episodes, creating nothing
     rows = evaluate(
         args.policies,
         args.scenarios,
@@ -247,10 +247,15 @@ def _cmd_evaluate(args) -> int:
         workers=args.workers,
         address=args.address,
     )
-    written = write_table(rows, args.out)
     inputs = {"policies": args.policies, "scenarios": args.scenarios, "seeds": seeds}
-    written.append(_record(args, Path(args.out), written, **inputs))
-    print((Path(args.out) / "evaluation.md").read_text())
+    # the table, its figure and provenance.json as one set: a full disk leaves the previous set whole
+    with DirectoryLock(out, "evaluation", "evaluate"):
+        replaced = [*EVALUATION_FILES, "provenance.json"]
+        with output_set(out, replaced, last="provenance.json", kind="evaluate") as stage:
+            staged = write_table(rows, stage)
+            staged.append(_record(args, stage, staged, **inputs))
+    written = [out / p.name for p in staged]
+    print((out / "evaluation.md").read_text())
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
@@ -646,12 +651,33 @@ def _describe(err: BaseException) -> tuple[str, int]:
     return f"internal error: {type(err).__name__}: {err} (rerun with --debug for the traceback)", 1
 
 
+#: The packages whose warnings are the user's business: shown as one line each, every time.
+_OURS = ("auv_env", "training", "baselines")
+
+
+def _warn_in_one_line(command: str) -> None:
+    """This package's warnings as ``auv-env COMMAND: warning: ...`` lines (not Python's two-line form
+    with a source line), each time they are raised; other libraries' warnings as Python shows them."""
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if category.__module__.split(".")[0] in _OURS:
+            print(f"auv-env {command}: warning: {message}", file=sys.stderr)
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    warnings.filterwarnings("always", category=UserWarning, module=r"(auv_env|training|baselines)\.")
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     args.argv = argv  # recorded in the outputs' provenance
     try:
-        return args.func(args)
+        with warnings.catch_warnings():
+            _warn_in_one_line(args.command)
+            return args.func(args)
     except KeyboardInterrupt:
         if args.debug:
             raise

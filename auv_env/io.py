@@ -10,13 +10,22 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
 
-__all__ = ["DirectoryLock", "atomic_file", "atomic_path", "write_json", "write_text"]
+__all__ = [
+    "DirectoryLock",
+    "atomic_file",
+    "atomic_path",
+    "check_writable",
+    "output_set",
+    "write_json",
+    "write_text",
+]
 
 
 def _umask() -> int:
@@ -41,6 +50,11 @@ def atomic_file(path: str | Path, mode: str = "wb") -> Iterator[IO]:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as err:
+        Path(tmp).unlink(missing_ok=True)
+        if err.filename is None:  # a write's error (a full disk) names no file: name the one written
+            raise OSError(err.errno, err.strerror or str(err), str(path)) from err
+        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -60,6 +74,62 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def check_writable(directory: str | Path) -> Path:
+    """Refuse, before any work, a ``directory`` no file can be made in: one that exists read-only (a
+    read-only mount, which ``os.access`` does not see for root), or whose nearest existing parent is.
+    Tried by making a file there and removing it; nothing is created otherwise."""
+    directory = Path(directory)
+    folder = directory
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise NotADirectoryError(20, f"{folder} is not a directory", str(directory))
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".write-test.", suffix=".tmp")
+    except OSError as err:
+        raise OSError(err.errno, f"cannot write there ({err.strerror})", str(directory)) from None
+    os.close(fd)
+    os.unlink(probe)
+    return directory
+
+
+@contextmanager
+def output_set(out: str | Path, replaced=(), *, last: str, kind: str = "set") -> Iterator[Path]:
+    """``with output_set(out, old_names, last="metrics.json") as stage: write files into stage``
+    writes a set of files into ``out`` as one. The files are staged in a hidden directory inside
+    ``out`` and moved into place only once every one is written: ``last`` (the file that vouches for
+    the set) is removed first and moved in after the others, and the files of the replaced set
+    (``replaced``) that the new one lacks are removed. A write that fails (a full disk) leaves the
+    previous set whole; its error names the file as it would be in ``out``. Hold ``out``'s
+    :class:`DirectoryLock` around it: the stages other runs of ``kind`` left (killed) are removed."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(f".{kind}-*.tmp"):
+        if stale.is_dir():
+            shutil.rmtree(stale, ignore_errors=True)
+    stage = Path(tempfile.mkdtemp(dir=out, prefix=f".{kind}-", suffix=".tmp"))
+    try:
+        try:
+            yield stage
+        except OSError as err:
+            inside = err.filename is not None and Path(err.filename).parent == stage
+            if inside:
+                name = Path(err.filename).name
+                if name.startswith(".") and name.endswith(".tmp"):  # atomic_file's temporary
+                    name = name[1:].rsplit(".", 2)[0]
+                raise OSError(err.errno, err.strerror or str(err), str(out / name)) from err
+            raise
+        names = sorted(p.name for p in stage.iterdir())
+        (out / last).unlink(missing_ok=True)
+        for name in [n for n in names if n != last] + [n for n in names if n == last]:
+            os.replace(stage / name, out / name)
+        for name in sorted(set(replaced) - set(names)):
+            if (out / name).is_file():
+                (out / name).unlink()
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def write_text(path: str | Path, text: str) -> Path:

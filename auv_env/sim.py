@@ -114,7 +114,27 @@ def make_policy(policy, scenario: Scenario, env=None):
         )
     if isinstance(factory, str):
         factory = _load(factory)
-    return factory(scenario)
+    return _built(policy, factory, scenario)
+
+
+def _built(policy: str, factory, scenario: Scenario):
+    """``factory(scenario)``, refused in one line naming ``policy`` when the factory is not callable,
+    fails on a Scenario, or returns something that is no policy (``os:system`` is an entry point)."""
+    where = f"policy entry point {policy!r}" if ":" in policy else f"policy {policy!r}"
+    called = policy.replace(":", ".") if ":" in policy else getattr(factory, "__qualname__", repr(factory))
+    if not callable(factory):
+        raise TypeError(f"{where}: {called} is not callable; it must be factory(scenario)")
+    try:
+        built = factory(scenario)
+    except Exception as err:
+        first = (str(err).splitlines() or [""])[0]
+        raise TypeError(f"{where}: {called}(scenario) failed ({type(err).__name__}: {first})") from err
+    if not ((callable(built) and not isinstance(built, type)) or is_contender(built)):
+        raise TypeError(
+            f"{where}: {called}(scenario) returned a {type(built).__name__}, not a policy (a callable "
+            "policy(state) -> wrenches, or a contender)"
+        )
+    return built
 
 
 @dataclass

@@ -11,16 +11,10 @@ from __future__ import annotations
 
 import copy
 import re
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from auv_env.tables import TableError, check_keys
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from auv_env.tables import TableError, check_keys, read_toml
 
 __all__ = ["load_config_file", "read_config"]
 
@@ -61,10 +55,7 @@ def _updates(path, overrides, what: str, example: str) -> tuple[dict, dict]:
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"{what} config {str(path)!r} does not exist (see {example})")
-        try:
-            file = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as err:
-            raise ValueError(f"{path}: not valid TOML: {err}") from err
+        file = read_toml(path)
     return file, dict(overrides or {})
 
 

@@ -24,7 +24,10 @@ from auv_env.metrics import SETTLING_TIME
 from training.contenders import ContenderFactory, load_contender
 from training.episodes import METRICS, run_episodes
 
-__all__ = ["METRICS", "evaluate", "load_contenders", "write_table"]
+__all__ = ["EVALUATION_FILES", "METRICS", "evaluate", "load_contenders", "write_table"]
+
+#: The files :func:`write_table` writes.
+EVALUATION_FILES = ("evaluation.csv", "evaluation.md", "evaluation.png")
 
 
 def _interval(values: np.ndarray) -> tuple[float, float]:

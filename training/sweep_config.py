@@ -7,20 +7,24 @@ the key, raised before Ray starts.
 from __future__ import annotations
 
 import itertools
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from auv_env.tables import Check, TableError, check_keys, check_seeds, check_table, choice, integer, text
+from auv_env.tables import (
+    Check,
+    TableError,
+    check_keys,
+    check_seeds,
+    check_table,
+    choice,
+    integer,
+    read_toml,
+    text,
+)
 from training.distributed import absolute_scenario
 from training.protocol import METRICS
 from training.train_config import DEFAULTS as TRAINING_KEYS
 from training.train_config import load_config
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 __all__ = ["RELATIVE", "Sweep", "Trial", "load_sweep"]
 
@@ -152,10 +156,7 @@ def load_sweep(path: str | Path) -> Sweep:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"sweep config {str(path)!r} does not exist (see training/configs/sweep.toml)")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise ValueError(f"{path}: not valid TOML: {err}") from err
+    raw = read_toml(path)
     try:
         return _sweep(raw, path)
     except TableError as err:

@@ -190,7 +190,6 @@ def check_video_path(path) -> Path:
     """``path`` as a video path this machine can write, or a typed error, before any frame is drawn:
     ``.gif`` needs only Pillow (matplotlib's own dependency), ``.mp4`` imageio with imageio-ffmpeg."""
     import importlib.util
-    import os
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -198,11 +197,9 @@ def check_video_path(path) -> Path:
         raise ValueError(f"--video: give a .mp4 or .gif path, got {str(path)!r}")
     if suffix == ".mp4" and not all(importlib.util.find_spec(m) for m in ("imageio", "imageio_ffmpeg")):
         raise RuntimeError(f'--video {path}: writing .mp4 needs imageio-ffmpeg: pip install "auv-env[video]"')
-    folder = path.parent
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise PermissionError(13, "no permission to write there", str(folder))
+    from auv_env.io import check_writable
+
+    check_writable(path.parent)
     return path
 
 

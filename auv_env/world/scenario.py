@@ -22,7 +22,7 @@ import numpy as np
 from auv_env import lie
 from auv_env.checks import is_real
 from auv_env.dynamics import VehicleParams
-from auv_env.tables import TableError, check_keys
+from auv_env.tables import TableError, check_keys, parse_toml, read_toml
 from auv_env.world.disturbance import Disturbance
 from auv_env.world.formation import TOPOLOGIES, Formation, adjacency_matrix
 from auv_env.world.obstacles import PLANES, Obstacles, auv_gaps, clearance
@@ -523,6 +523,8 @@ def parse_value(text: str) -> Any:
     """A TOML value from the command line (``0.5``, ``[1, 2]``, ``true``); a bare word is a string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
+    except RecursionError:
+        raise ScenarioError(f"{text[:20]}...: a value nested too deeply") from None
     except tomllib.TOMLDecodeError:
         return text  # a bare word is a string: --set controller.avoidance_plane=vertical
 
@@ -600,18 +602,15 @@ def _read_raw(source: str | Path) -> dict:
             )
         if not path.is_file():
             raise ScenarioError(f"scenario file {str(path)!r} does not exist")
-        text = path.read_text()
+        return read_toml(path, ScenarioError)
     else:
         names = scenario_files()
         if str(source) not in names:
             raise ScenarioError(
                 f"unknown scenario {str(source)!r}; built-ins are {sorted(names)}, or give a .toml path"
             )
-        text = resources.files("auv_env.scenarios").joinpath(f"{source}.toml").read_text()
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{source}: not valid TOML: {err}") from err
+        text = resources.files("auv_env.scenarios").joinpath(f"{source}.toml").read_text(encoding="utf-8")
+    return parse_toml(text, source, ScenarioError)
 
 
 def load_scenario_file(source: str | Path | Scenario, overrides=()) -> Scenario:
