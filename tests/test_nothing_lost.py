@@ -65,7 +65,7 @@ def test_a_run_name_with_a_dot_keeps_every_checkpoint_and_resumes(killed, tmp_pa
 
 @pytest.mark.parametrize("name", ["x.zip", "x.toml", "checkpoints", "tensorboard", "x.state.pkl"])
 def test_run_names_that_cannot_be_resumed_are_refused(name):
-    with pytest.raises(TableError, match=r"name: expected a file name .* not end in \.zip"):
+    with pytest.raises(TableError, match=r"name: expected a non-empty file name .* not end in \.zip"):
         load_config(None, {"name": name})
 
 

@@ -54,7 +54,8 @@ def test_overwrite_replaces_the_whole_set(tmp_path):
     assert main(["simulate", "formation", *SHORT, "--out", str(tmp_path)]) == 2  # refused
     assert main(["simulate", "formation", *SHORT, "--out", str(tmp_path), "--overwrite"]) == 0
     listed = metrics(tmp_path)["provenance"]["outputs"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([*listed, "metrics.json"])
+    shown = [p.name for p in tmp_path.iterdir() if not p.name.startswith(".")]  # not the run's lock
+    assert sorted(shown) == sorted([*listed, "metrics.json"])
     assert not (tmp_path / "obstacle_distance.png").exists()  # formation has no obstacles: not stale
 
 

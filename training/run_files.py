@@ -30,7 +30,7 @@ _STEPS = re.compile(r"_(\d+)_steps\.state\.pkl$")
 _TEMP = r"\.[a-z0-9_]{8}\.tmp"
 
 run_name_rule = (
-    "a file name of letters, digits, - _ and . that does not end in "
+    "a non-empty file name of letters, digits, - _ and . that does not end in "
     f"{', '.join(_FILE_SUFFIXES)} and is not {' or '.join(RESERVED_NAMES)}"
 )
 
