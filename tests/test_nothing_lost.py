@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -107,18 +108,25 @@ def test_the_cli_names_the_checkpoints_and_the_keys_and_the_way_on(killed, tmp_p
 def test_a_model_of_an_unfinished_run_is_labelled_and_warned_about(killed, tmp_path, capsys):
     from auv_env.cli import main
 
-    checkpoint = killed / "checkpoints" / f"exp.1_{ROLLOUT}_steps.zip"
-    with pytest.warns(IncompleteModelWarning, match=f"{checkpoint} is from a run that did not finish"):
-        factory = load_contender(f"residual:{checkpoint}")
-    assert (
-        factory.name == f"residual:exp.1_{ROLLOUT}_steps (incomplete: {ROLLOUT} of {3 * ROLLOUT} timesteps)"
-    )
-    argv = ["evaluate", "--policies", f"residual:{checkpoint}", "--scenarios", "formation_disturbed",
+    cut = tmp_path / "exp.1.zip"  # what Ctrl-C (or an old killed run) leaves as the final model
+    cut.write_bytes((killed / "checkpoints" / f"exp.1_{ROLLOUT}_steps.zip").read_bytes())
+    with pytest.warns(IncompleteModelWarning, match=f"{cut} is from a run that did not finish"):
+        factory = load_contender(f"residual:{cut}")
+    assert factory.name == f"residual:exp.1 (incomplete: {ROLLOUT} of {3 * ROLLOUT} timesteps)"
+    argv = ["evaluate", "--policies", f"residual:{cut}", "--scenarios", "formation_disturbed",
             "--seeds", "1", "--first-seed", "0", "--out", str(tmp_path / "e"), "--quiet"]  # fmt: skip
     assert main(argv) == 0
     err = capsys.readouterr().err
-    assert f"auv-env evaluate: warning: {checkpoint} is from a run that did not finish" in err
+    assert f"auv-env evaluate: warning: {cut} is from a run that did not finish" in err
     assert "incomplete" in (tmp_path / "e" / "evaluation.csv").read_text()
+    # checkpoints and shipped selections are partial on purpose: no warning, no label
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert (
+            load_contender(f"residual:{killed / 'checkpoints' / 'exp.1_96_steps.zip'}").name
+            == "residual:exp.1_96_steps"
+        )
+        assert load_contender(f"residual:{SHIPPED}").name == "residual:seed0"
 
 
 # ---- 5. a resumed sweep trial's cost -------------------------------------------------------------

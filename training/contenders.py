@@ -17,6 +17,7 @@ simulator reach this module only for a contender, through :mod:`training.contend
 
 from __future__ import annotations
 
+import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -240,7 +241,7 @@ def _load_model(parsed: ContenderSpec) -> ContenderFactory:
     except (TypeError, ValueError) as err:
         raise ModelFileError(path, f"its residual spec cannot be read: {err}", METADATA) from None
     name = f"{kind}:{path.name.removesuffix('.zip')}"
-    if meta.get("complete") is False:  # an interrupted run's model, or a checkpoint: say so in its row
+    if meta.get("complete") is False and not _partial_on_purpose(path):  # an interrupted run's model
         name += f" (incomplete: {_timesteps(meta)})"
         warnings.warn(
             f"{path} is from a run that did not finish ({_timesteps(meta)}); its rows say incomplete",
@@ -248,6 +249,12 @@ def _load_model(parsed: ContenderSpec) -> ContenderFactory:
             stacklevel=2,
         )
     return ContenderFactory(name, kind, load_model(path, device="cpu"), spec)
+
+
+def _partial_on_purpose(path: Path) -> bool:
+    """A checkpoint (``NAME_STEPS_steps.zip``) or a shipped selection (listed by ``selection.json``
+    beside it) is partial by choice; another model whose run did not complete was interrupted."""
+    return re.search(r"_\d+_steps\.zip$", path.name) is not None or (path.parent / "selection.json").is_file()
 
 
 class IncompleteModelWarning(UserWarning):

@@ -45,7 +45,6 @@ import json
 import math
 import os
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +52,6 @@ from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from auv_env.io import DirectoryLock, atomic_file, write_json, write_text
-from training.contenders import IncompleteModelWarning
 from training.distributed import connect, worker_threads
 from training.evaluate import evaluate
 from training.model_file import read_metadata
@@ -88,9 +86,7 @@ def run_trial(spec: dict) -> dict:
     write_text(attempts_file, f"{attempts}\n")
     write_text(directory / "worker.pid", f"{os.getpid()}\n")
     files = RunFiles(directory, config["name"])
-    with worker_threads(spec["cpus"]) as threads, warnings.catch_warnings():
-        # the checkpoints are candidates on purpose: that they are incomplete is no news here
-        warnings.simplefilter("ignore", IncompleteModelWarning)
+    with worker_threads(spec["cpus"]) as threads:
         if files.latest_checkpoint() is not None:
             model = train(resume=files.target, progress=False)
         else:
