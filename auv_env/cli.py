@@ -338,6 +338,41 @@ def _cmd_study(args) -> int:
     return 0
 
 
+def _cmd_claims(args) -> int:
+    from training.claims import CLAIM_SEEDS
+    from training.protocol import VALIDATION_SEEDS
+
+    if args.action == "select-apf":
+        if not 1 <= args.seeds <= len(VALIDATION_SEEDS):
+            raise ValueError(f"--seeds must be in [1, {len(VALIDATION_SEEDS)}], got {args.seeds}")
+        from auv_env.io import write_text
+        from training.claims import apf_markdown, select_apf
+
+        seeds = VALIDATION_SEEDS[: args.seeds]
+        text = apf_markdown(select_apf(seeds, progress=not args.quiet), seeds)
+        path = Path(args.out) / "apf_selection.md"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text(path, text)
+        print(text + f"wrote {path}")
+        return 0
+    if not 1 <= args.seeds <= len(CLAIM_SEEDS):
+        raise ValueError(
+            f"--seeds must be in [1, {len(CLAIM_SEEDS)}] (the claims' test seeds), got {args.seeds}"
+        )
+    if args.workers < 0:
+        raise ValueError(f"--workers must be >= 0 (0 with no --address: serial), got {args.workers}")
+    from training.claims import run_claims
+
+    result = run_claims(
+        args.out, seeds=CLAIM_SEEDS[: args.seeds], max_density=args.max_density, workers=args.workers,
+        address=args.address, progress=not args.quiet,
+    )  # fmt: skip
+    print((Path(args.out) / "verdicts.md").read_text() + f"wrote {args.out}: " + ", ".join(
+        p.name for p in result["paths"]
+    ))  # fmt: skip
+    return 0
+
+
 def _cmd_rllib(args) -> int:
     from training.rllib import load_config, require_rllib, train_rllib
 
@@ -431,7 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy",
         default="reference",
-        help="reference (the paper's controller; old name consensus_gyro), zero (free drift), filtered "
+        help="reference (the paper's controller; old name consensus_gyro), zero (free drift), apf (the "
+        "artificial-potential-field baseline), filtered "
         "(the reference on the Kalman filter's estimate), residual:PATH or ppo:PATH (a trained model; "
         "these three need the rl extra), a policy registered with auv_env.sim.register_policy, or an "
         "entry point module:factory (factory(scenario) returns the policy)",
@@ -614,6 +650,44 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", default="runs/study", help="where filter_selection.md goes")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_study, action="select-filter")
+    p = sub.add_parser(
+        "claims",
+        parents=[common],
+        formatter_class=_Help,
+        help="the paper's claims against potential fields: traps, dense fields -> table, verdicts, figures",
+    )
+    actions = p.add_subparsers(dest="action", metavar="ACTION")
+    p.set_defaults(func=_cmd_claims, action="run")
+    run = actions.add_parser(
+        "run", parents=[common], formatter_class=_Help, help="run the claims (the default)"
+    )
+    for q in (p, run):
+        q.add_argument(
+            "--out", default="runs/claims", help="output directory (the committed one is docs/claims)"
+        )
+        q.add_argument(
+            "--seeds", type=int, default=20, help="use the first N of the 20 test seeds (7200-7219)"
+        )
+        q.add_argument(
+            "--max-density",
+            type=int,
+            default=80,
+            help="the density sweep stops here if not every contender failed",
+        )
+        q.add_argument("--workers", type=int, default=0, help="spread the episodes over N Ray workers")
+        _add_address(q)
+        q.add_argument("--quiet", action="store_true", help="no progress bar")
+        q.set_defaults(func=_cmd_claims, action="run")
+    q = actions.add_parser(
+        "select-apf",
+        parents=[common],
+        formatter_class=_Help,
+        help="choose the potential field's gains on validation seeds",
+    )
+    q.add_argument("--seeds", type=int, default=8, help="the first N validation seeds")
+    q.add_argument("--out", default="runs/claims", help="where apf_selection.md goes")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_cmd_claims, action="select-apf")
     p = sub.add_parser(
         "rllib",
         parents=[common],

@@ -41,6 +41,7 @@ __all__ = [
 POLICIES: dict[str, object] = {
     "reference": "baselines.consensus_gyro:ConsensusGyroPolicy",
     "zero": "baselines.zero:ZeroPolicy",
+    "apf": "baselines.potential_field:PotentialFieldPolicy",
 }
 #: The contender specs of the evaluations that name more than a scripted policy (``filtered``: the
 #: reference on the Kalman filter's estimate; ``residual:PATH``, ``ppo:PATH``: trained models), built by

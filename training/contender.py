@@ -10,6 +10,7 @@ A **spec** is one of:
 * ``reference`` (old name ``consensus_gyro``): the paper's controller on the perceived state;
 * ``filtered``: the reference on the Kalman filter's estimate (:mod:`baselines.state_filter`);
 * ``zero`` (old name ``none``): no action, the fleet drifts;
+* ``apf``: the artificial-potential-field baseline (:mod:`baselines.potential_field`);
 * ``residual:PATH[.zip]``: a base policy plus a trained residual (``auv-env train``, mode residual);
 * ``ppo:PATH[.zip]``: plain PPO (``auv-env train``, mode plain).
 
@@ -20,7 +21,7 @@ its action is, and each keeps its native units (converting would change the comm
 rounding):
 
 * ``"wrench"``: a body wrench ``(tau, u)`` in N m and N, before the vehicle's limits (the scripted
-  policies: ``reference``, ``filtered``, ``zero``);
+  policies: ``reference``, ``filtered``, ``zero``, ``apf``);
 * ``"normalised"``: the env's action in ``[-1, 1]^6``, which the env multiplies by its
   ``action_scale`` (the learned policies: ``residual:PATH``, ``ppo:PATH``).
 
@@ -54,13 +55,13 @@ __all__ = [
 #: What a contender's action is: a body wrench (N m, N) or the env's normalised action in [-1, 1].
 UNITS = ("wrench", "normalised")
 #: The kinds of contender: the scripted ones need no file, the learned ones name a model.
-SCRIPTED = ("reference", "filtered", "zero")
+SCRIPTED = ("reference", "filtered", "zero", "apf")
 LEARNED = ("residual", "ppo")
 KINDS = (*SCRIPTED, *LEARNED)
 #: Old names still accepted (as ``auv_env.sim.ALIASES``): the simulator's names before 0.3 and 0.11.
 ALIASES = {"consensus_gyro": "reference", "none": "zero"}
 #: The valid forms of a spec, as an error names them.
-SPEC_FORMS = "reference (or consensus_gyro), filtered, zero (or none), residual:PATH or ppo:PATH"
+SPEC_FORMS = "reference (or consensus_gyro), filtered, zero (or none), apf, residual:PATH or ppo:PATH"
 
 
 class SpecError(ValueError):

@@ -2,7 +2,7 @@
 (:mod:`training.contender`) and driven through one interface, ``act(seen, memory) -> (action,
 memory)`` over a batch of episodes.
 
-* :class:`ScriptedContender`: ``reference``, ``filtered`` and ``zero``; a body wrench (N m, N) from
+* :class:`ScriptedContender`: ``reference``, ``filtered``, ``zero`` and ``apf``; a body wrench (N m, N) from
   the perceived state.
 * :class:`LearnedContender`: ``residual:PATH`` and ``ppo:PATH``; the env's normalised action from the
   observation (and, for a residual, the base policy's action on the perceived state), through the
@@ -27,6 +27,7 @@ from stable_baselines3 import PPO
 
 from auv_env.env.core import action_scale_for
 from baselines import ConsensusGyroPolicy, ControllerMemory
+from baselines.potential_field import APF_GAINS, PotentialFieldGains, PotentialFieldPolicy
 from baselines.state_filter import (
     ACCELERATION_NOISE,
     ANGULAR_ACCELERATION_NOISE,
@@ -73,11 +74,21 @@ def _bound(target) -> _Bound:
 
 class ScriptedContender:
     """A scripted policy as a contender: ``reference``, ``filtered`` (``filter_noise``: the Kalman
-    filter's process noise) or ``zero``. Acts in ``"wrench"`` units on ``seen.state``."""
+    filter's process noise), ``zero`` or ``apf`` (``apf_gains``: its
+    :class:`~baselines.potential_field.PotentialFieldGains`). Acts in ``"wrench"`` units on
+    ``seen.state``."""
 
     units = "wrench"
 
-    def __init__(self, kind: str, scenario, *, filter_noise: tuple = FILTER_NOISE, name: str | None = None):
+    def __init__(
+        self,
+        kind: str,
+        scenario,
+        *,
+        filter_noise: tuple = FILTER_NOISE,
+        apf_gains: PotentialFieldGains = APF_GAINS,
+        name: str | None = None,
+    ):
         self.kind, self.name = kind, name or kind
         self.n = scenario.n_auvs
         if kind == "zero":
@@ -89,12 +100,16 @@ class ScriptedContender:
             noise = {"acceleration_noise": q, "angular_acceleration_noise": q_w}
             state_filter = KalmanStateFilter.for_scenario(scenario, **noise)
             self.policy = FilteredPolicy(ConsensusGyroPolicy(scenario), state_filter)
+        elif kind == "apf":
+            self.policy = PotentialFieldPolicy(scenario, apf_gains)
         else:
-            raise SpecError(f"{kind!r} is no scripted contender; expected reference, filtered or zero")
+            raise SpecError(f"{kind!r} is no scripted contender; expected reference, filtered, zero or apf")
 
     def initial_memory(self, episodes: int):
         if self.kind == "zero":
             return None
+        if self.kind == "apf":
+            return self.policy.initial_memory(episodes)
         controller = ControllerMemory.initial(self.n, episodes)
         if self.kind == "filtered":
             return controller, FilterMemory.initial((episodes, self.n))
@@ -182,15 +197,16 @@ def deterministic_actor(model):
 class ContenderFactory:
     """A spec read once (its model loaded): ``factory(env_or_scenario)`` builds the contender.
 
-    ``kind`` in reference / filtered / zero / residual / ppo; ``model`` the SB3 model of a learned one
+    ``kind`` in reference / filtered / zero / apf / residual / ppo; ``model`` the SB3 model of a learned one
     and ``spec`` the :class:`ResidualSpec` its input and output follow; ``filter_noise`` the process
-    noise of ``filtered``."""
+    noise of ``filtered``, ``apf_gains`` the repulsion's gains of ``apf``."""
 
     name: str
     kind: str
     model: object = None
     spec: ResidualSpec = field(default_factory=ResidualSpec)
     filter_noise: tuple = FILTER_NOISE
+    apf_gains: PotentialFieldGains = APF_GAINS
 
     @property
     def beta(self) -> float:
@@ -199,15 +215,17 @@ class ContenderFactory:
     def __call__(self, target) -> Contender:
         bound = _bound(target)
         if self.model is None:
-            noise = self.filter_noise
-            return ScriptedContender(self.kind, bound.scenario, filter_noise=noise, name=self.name)
+            return ScriptedContender(
+                self.kind, bound.scenario, filter_noise=self.filter_noise, apf_gains=self.apf_gains,
+                name=self.name,
+            )  # fmt: skip
         return LearnedContender(self.name, self.model, self.spec, bound)
 
 
 def load_contender(spec: str) -> ContenderFactory:
     """The factory of a spec (:func:`training.contender.parse_spec`): ``reference``, ``filtered``,
-    ``zero``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``; a learned one's model is loaded here, and
-    refused if it carries no training metadata or was trained as the other kind."""
+    ``zero``, ``apf``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``; a learned one's model is loaded
+    here, and refused if it carries no training metadata or was trained as the other kind."""
     parsed = parse_spec(spec)
     if parsed.path is None:
         return ContenderFactory(parsed.kind, parsed.kind)

@@ -26,7 +26,16 @@ from training.contenders import ContenderFactory, LearnedContender, load_contend
 from training.distributed import absolute_scenario, cluster_cpus, connect, require_ray, worker_threads
 from training.protocol import METRICS
 
-__all__ = ["METRICS", "TASKS_PER_WORKER", "run_episode", "run_episodes"]
+__all__ = [
+    "METRICS",
+    "FINAL_WINDOW",
+    "STALL_FRACTION",
+    "STALL_TIME",
+    "TASKS_PER_WORKER",
+    "motion_metrics",
+    "run_episode",
+    "run_episodes",
+]
 
 #: Episodes per Ray task are chosen so each worker gets about this many tasks (a dead worker's task is
 #: retried whole, and the progress bar moves per task).
@@ -37,10 +46,27 @@ def _batch_of_one(state: FleetState) -> FleetState:
     return FleetState(np.array([state.t]), *(np.asarray(a)[None] for a in state[1:]))
 
 
-def run_episode(factory: ContenderFactory, scenario: str, seed: int, random_field: dict | None = None):
+#: A fleet has stalled when its centroid's speed stays below this fraction of its initial speed ...
+STALL_FRACTION = 0.05
+#: ... for longer than this (s).
+STALL_TIME = 10.0
+#: The last seconds over which ``final_formation_error`` is averaged.
+FINAL_WINDOW = 10.0
+
+
+def run_episode(
+    factory: ContenderFactory,
+    scenario: str,
+    seed: int,
+    random_field: dict | None = None,
+    *,
+    motion: bool = False,
+):
     """One episode of ``factory``'s contender from ``reset(seed=seed)``; returns the per-episode metrics
     (module docstring). ``random_field``: generator arguments of a generated scenario (the study's
-    held-out layouts)."""
+    held-out layouts). ``motion`` adds how the fleet moved (:func:`motion_metrics`, from its true
+    state) and ``final_formation_error``, the mean formation error over the last :data:`FINAL_WINDOW`
+    seconds flown."""
     env = auv_env.parallel_env(scenario, **({"random_field": random_field} if random_field else {}))
     obs, infos = env.reset(seed=seed)
     agents = env.possible_agents
@@ -52,6 +78,7 @@ def run_episode(factory: ContenderFactory, scenario: str, seed: int, random_fiel
     first = infos[agents[0]]
     t, error, clearance, force = [first["t"]], [first["formation_error"]], [first["min_clearance"]], []
     collided = False
+    centroid = [_centroid_velocity(env.fleet_state())] if motion else None
     while env.agents:
         seen = Seen(_batch_of_one(env.perceived_state()), np.stack([obs[a] for a in agents])[None])
         action, memory = contender.act(seen, memory)
@@ -65,28 +92,68 @@ def run_episode(factory: ContenderFactory, scenario: str, seed: int, random_fiel
         error.append(info["formation_error"])
         clearance.append(info["min_clearance"])
         collided |= any(infos[a]["collision"] for a in agents)
+        if motion:
+            centroid.append(_centroid_velocity(env.fleet_state()))
     dt = env.scenario.control_dt
-    return episode_metrics(t, error, np.array(force), clearance, collided, dt, env.max_cycles * dt)
+    metrics = episode_metrics(t, error, np.array(force), clearance, collided, dt, env.max_cycles * dt)
+    if motion:
+        metrics.update(motion_metrics(np.array(centroid), dt))
+        flown = np.array(t)
+        metrics["final_formation_error"] = float(np.mean(np.array(error)[flown >= flown[-1] - FINAL_WINDOW]))
+    return metrics
 
 
-def _episode_chunk(items: list[tuple], factories: dict | None = None, bar=None) -> list[dict]:
+def _centroid_velocity(state: FleetState) -> np.ndarray:
+    """The fleet centroid's inertial velocity (m/s): the mean of ``R_i v_i``."""
+    return np.einsum("nij,nj->ni", state.pose[:, :3, :3], state.twist[:, 3:]).mean(axis=0)
+
+
+def motion_metrics(centroid_velocity: np.ndarray, dt: float) -> dict:
+    """How the fleet moved, from its centroid's velocity at each control step ``(T, 3)``: ``progress``
+    (m, its distance travelled along its initial direction of travel, charged: an episode that ends
+    early adds nothing after its end), the longest ``slow_time`` (s) its speed stayed below
+    :data:`STALL_FRACTION` of its initial speed, and ``stalled`` (1 if that exceeded :data:`STALL_TIME`
+    or the fleet ended behind its start)."""
+    v0 = centroid_velocity[0]
+    cruise = float(np.linalg.norm(v0))
+    if cruise == 0.0:
+        return {"progress": 0.0, "slow_time": 0.0, "stalled": 0}
+    along = centroid_velocity[:-1] @ (v0 / cruise)
+    progress = float(along.sum() * dt)
+    slow = np.linalg.norm(centroid_velocity, axis=1) < STALL_FRACTION * cruise
+    run, longest = 0, 0
+    for flag in slow:
+        run = run + 1 if flag else 0
+        longest = max(longest, run)
+    slow_time = longest * dt
+    return {
+        "progress": progress,
+        "slow_time": slow_time,
+        "stalled": int(slow_time > STALL_TIME or progress < 0),
+    }
+
+
+def _episode_chunk(
+    items: list[tuple], factories: dict | None = None, bar=None, motion: bool = False
+) -> list[dict]:
     """Episodes ``(spec, scenario, seed[, random_field])`` in order, each spec loaded once (``factories``
-    maps specs to factories already loaded, and gains the ones loaded here)."""
+    maps specs to factories already loaded, and gains the ones loaded here); ``motion``: see
+    :func:`run_episode`."""
     factories = {} if factories is None else factories
     out = []
     for spec, scenario, seed, *field in items:
         if spec not in factories:
             factories[spec] = load_contender(spec)
-        out.append(run_episode(factories[spec], scenario, seed, *field))
+        out.append(run_episode(factories[spec], scenario, seed, *field, motion=motion))
         if bar is not None:
             bar.update()
     return out
 
 
-def _remote_chunk(items: list[tuple]) -> list[dict]:
+def _remote_chunk(items: list[tuple], motion: bool = False) -> list[dict]:
     """A Ray task: its episodes on one thread, as the serial run computes them."""
     with worker_threads(1):
-        return _episode_chunk(items)
+        return _episode_chunk(items, motion=motion)
 
 
 def run_episodes(
@@ -97,6 +164,7 @@ def run_episodes(
     progress: bool = True,
     desc: str = "evaluate",
     loaded: dict | None = None,
+    motion: bool = False,
 ) -> list[dict]:
     """Per-episode metrics of ``episodes`` ``(spec, scenario, seed[, random_field])`` in their order.
 
@@ -104,16 +172,17 @@ def run_episodes(
     factories already loaded), or with ``workers > 0`` or an ``address`` by up to ``workers`` Ray tasks
     at once (0: one per CPU of the cluster). Every episode runs the same code on one thread there, so
     the results are identical, bit for bit. A task whose worker dies is retried (Ray's default: 3
-    times); a task that raises stops the run with its error."""
+    times); a task that raises stops the run with its error. ``motion``: add how each fleet moved
+    (:func:`motion_metrics`)."""
     if workers < 0:
         raise ValueError(f"--workers must be >= 0 (0: one per CPU of the cluster), got {workers}")
     if workers or address:
         items = [(absolute_spec(s), absolute_scenario(scn), seed, *rest) for s, scn, seed, *rest in episodes]
-        return _run_remote(items, workers, address, progress, desc)
+        return _run_remote(items, workers, address, progress, desc, motion)
     bar = _bar(len(episodes), desc) if progress else None
     try:
         with for_training():
-            return _episode_chunk(episodes, dict(loaded or {}), bar)
+            return _episode_chunk(episodes, dict(loaded or {}), bar, motion)
     finally:
         if bar is not None:
             bar.close()
@@ -123,7 +192,9 @@ def _bar(total: int, desc: str):
     return tqdm(total=total, unit="episode", desc=desc)
 
 
-def _run_remote(episodes: list[tuple], workers: int, address: str | None, progress: bool, desc: str):
+def _run_remote(
+    episodes: list[tuple], workers: int, address: str | None, progress: bool, desc: str, motion: bool = False
+):
     ray = require_ray()
     connect(address)
     workers = workers or max(1, cluster_cpus())
@@ -138,7 +209,7 @@ def _run_remote(episodes: list[tuple], workers: int, address: str | None, progre
         while queue or pending:
             while queue and len(pending) < workers:  # at most `workers` tasks in flight
                 k, chunk = queue.pop(0)
-                pending[task.remote(chunk)] = k
+                pending[task.remote(chunk, motion)] = k
             done, _ = ray.wait(list(pending), num_returns=1)
             k = pending.pop(done[0])
             results[k] = ray.get(done[0])
