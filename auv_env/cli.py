@@ -544,8 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=["reference", "zero"],
         help="reference (the paper's controller; old name consensus_gyro), filtered (the reference on a "
-        "Kalman filter's estimates), zero (free drift), residual:PATH (a residual model), ppo:PATH (a "
-        "plain PPO model)",
+        "Kalman filter's estimates), zero (free drift), apf (the artificial-potential-field baseline), "
+        "residual:PATH (a residual model), ppo:PATH (a plain PPO model)",
     )
     p.add_argument(
         "--scenarios",
@@ -671,7 +671,7 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument(
             "--max-density",
             type=int,
-            default=80,
+            default=60,
             help="the density sweep stops here if not every contender failed",
         )
         q.add_argument("--workers", type=int, default=0, help="spread the episodes over N Ray workers")

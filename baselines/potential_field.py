@@ -64,9 +64,9 @@ class PotentialFieldGains(NamedTuple):
     ``rho_0`` (m), the same for obstacles and for the other AUVs; the target's gain ``k_goal`` (1/s);
     the floor ``min_distance`` (m) on ``rho`` and the cap ``max_acceleration`` (m/s^2) on ``|a_rep|``."""
 
-    eta: float = 2.0
-    influence: float = 3.0
-    goal_gain: float = 0.5
+    eta: float = 0.125
+    influence: float = 5.0
+    goal_gain: float = 0.05
     min_distance: float = 0.05
     max_acceleration: float = 3.0
 

@@ -18,7 +18,8 @@ from baselines.potential_field import (
     PotentialFieldPolicy,
     repulsion,
 )
-from training.episodes import STALL_TIME, motion_metrics
+from training.claims import REACH_FRACTION
+from training.episodes import motion_metrics
 
 GAINS = PotentialFieldGains(eta=2.0, influence=3.0, goal_gain=0.5, min_distance=0.05, max_acceleration=1e6)
 
@@ -108,19 +109,28 @@ def _centroid_velocity(rollout):
     return np.einsum("tnij,tnj->tni", rollout.pose[..., :3, :3], rollout.twist[..., 3:]).mean(axis=1)
 
 
-def test_the_potential_field_stalls_in_the_sphere_trap_while_the_reference_passes():
-    sphere_x = load_scenario("trap_sphere").obstacles.centers[0, 0]
-    apf = simulate("trap_sphere", "apf")
-    ref = simulate("trap_sphere", "reference")
-    stalled = motion_metrics(_centroid_velocity(apf), 0.1)
-    assert stalled["stalled"] == 1 and stalled["slow_time"] > STALL_TIME
-    assert apf.pose[-1, 0, 0, 3] < sphere_x  # the leader never gets past the sphere
-    passed = motion_metrics(_centroid_velocity(ref), 0.1)
-    assert passed["stalled"] == 0
-    assert ref.pose[-1, :, 0, 3].min() > sphere_x  # every AUV is past it
+@pytest.mark.parametrize("trap", ["trap_sphere", "trap_concave", "trap_crossing"])
+def test_the_potential_field_is_held_in_the_trap_while_the_reference_passes(trap):
+    """The issue's stall: speed below 5% of cruise for > 10 s, or never getting there. The potential
+    field's fleet is held in front of the obstacle (or sent back and forth by it) to the end: its
+    leader never gets past the obstacle and the fleet covers under the claims' ``REACH_FRACTION`` of
+    the cruise distance.
+    The reference's fleet gets past, every AUV of it, at a speed that never drops that low for long."""
+    obstacles = load_scenario(trap).obstacles
+    far_side = (obstacles.centers[:, 0] + obstacles.radii).max()
+    apf = simulate(trap, "apf")
+    held = motion_metrics(_centroid_velocity(apf), 0.1, 60.0)
+    assert apf.pose[:, 0, 0, 3].max() < far_side  # the leader never gets past
+    assert held["stalled"] == 1 or held["progress_ratio"] < REACH_FRACTION
+    ref = simulate(trap, "reference")
+    passed = motion_metrics(_centroid_velocity(ref), 0.1, 60.0)
+    assert passed["stalled"] == 0 and passed["progress_ratio"] > 0.9
+    assert ref.pose[-1, : 2 if trap == "trap_crossing" else 1, 0, 3].min() > far_side  # the avoiders are past
     from auv_env.metrics import rollout_metrics
 
-    assert rollout_metrics(ref)["collisions"] == 0 and rollout_metrics(apf)["collisions"] == 0
+    assert rollout_metrics(apf)["collisions"] == 0
+    if trap != "trap_concave":  # the reference hits the U's wall: the claims table says so
+        assert rollout_metrics(ref)["collisions"] == 0
 
 
 def test_the_traps_are_registered_and_built_as_described():
@@ -151,13 +161,20 @@ def test_a_stall_is_more_than_ten_seconds_below_five_percent_of_cruise():
     cruise = np.array([[2 / 3, 0, 0]])
     slow = np.array([[0.04 * 2 / 3, 0, 0]])
     exactly = np.concatenate([cruise, np.repeat(slow, 100, 0), np.repeat(cruise, 50, 0)])
-    assert motion_metrics(exactly, 0.1)["stalled"] == 0  # 10.0 s is not more than 10 s
+    assert motion_metrics(exactly, 0.1, 15.1)["stalled"] == 0  # 10.0 s is not more than 10 s
     longer = np.concatenate([cruise, np.repeat(slow, 101, 0), np.repeat(cruise, 50, 0)])
-    m = motion_metrics(longer, 0.1)
+    m = motion_metrics(longer, 0.1, 15.2)
     assert m["stalled"] == 1 and math.isclose(m["slow_time"], 10.1)
     backwards = np.concatenate([cruise, np.repeat(-cruise, 20, 0)])
-    assert motion_metrics(backwards, 0.1)["stalled"] == 1  # ends behind its start
-    assert motion_metrics(np.zeros((5, 3)), 0.1) == {"progress": 0.0, "slow_time": 0.0, "stalled": 0}
+    assert motion_metrics(backwards, 0.1, 2.1)["stalled"] == 1  # ends behind its start
+    at_rest = {"progress": 0.0, "progress_ratio": 1.0, "slow_time": 0.0, "stalled": 0}
+    assert motion_metrics(np.zeros((5, 3)), 0.1, 0.5) == at_rest
+
+
+def test_progress_is_charged_to_the_horizon():
+    cruising = np.tile([[2 / 3, 0, 0]], (101, 1))  # 10 s flown, then the episode ended
+    m = motion_metrics(cruising, 0.1, 50.0)
+    assert math.isclose(m["progress"], 20 / 3) and math.isclose(m["progress_ratio"], 0.2)
 
 
 # ---- the point agent ---------------------------------------------------------------------------------
@@ -211,7 +228,7 @@ def test_apf_is_a_contender_and_a_simulate_policy(tmp_path, capsys):
 
     assert parse_spec("apf").kind == "apf"
     (row,) = run_episodes([("apf", "trap_sphere", 0)], progress=False, motion=True)
-    assert row["stalled"] == 1 and row["collisions"] == 0
+    assert row["progress_ratio"] < 0.5 and row["collisions"] == 0
     assert (
         main(["simulate", "trap_sphere", "--policy", "apf", "--out", str(tmp_path), "--duration", "5"]) == 0
     )
@@ -243,7 +260,7 @@ def test_claims_runs_end_to_end_on_a_small_budget(tmp_path):
     names = {p.name for p in tmp_path.iterdir()}
     assert {"episodes.csv", "table.md", "verdicts.md", "traps.png", "density.png", "point_agent.png"} <= names
     by = {(r["scenario"], r["contender"]): r for r in result["summary"]}
-    assert by[("trap_sphere", "apf")]["success"] == 0 and by[("trap_sphere", "apf")]["stalled"] == 1
+    assert by[("trap_sphere", "apf")]["success"] == 0 and by[("trap_sphere", "apf")]["reached"] == 0
     assert by[("trap_sphere", "reference")]["success"] == 1
     assert "| trap_sphere | 1/1 | 0/1 | wins |" in (tmp_path / "verdicts.md").read_text()
 

@@ -18,8 +18,10 @@ gyroscopic method wins, ties or loses against the potential field), ``traps.png`
 ``point_agent.png`` and ``claims.json`` (what produced it).
 
 **Success** is an episode without a collision, without a stall (the fleet's centroid below 5% of its
-initial speed for more than 10 s, or ending behind its start), whose formation has re-formed: its
-formation error over the last 10 s below :data:`REFORMED_TOLERANCE`.
+initial speed for more than 10 s, or ending behind its start), that got somewhere (its centroid
+covered at least :data:`REACH_FRACTION` of the distance its initial velocity would have, along that
+direction: every claims scenario is in still water, where cruising covers it all), and whose formation
+has re-formed: its formation error over the last 10 s below :data:`REFORMED_TOLERANCE`.
 
 ``auv-env claims select-apf`` chooses the potential field's gains on validation seeds
 (:func:`select_apf`; the choice on record is ``docs/claims/apf_selection.md``).
@@ -50,6 +52,7 @@ __all__ = [
     "APF_GRID",
     "CLAIM_SEEDS",
     "CONTENDERS",
+    "REACH_FRACTION",
     "REFORMED_TOLERANCE",
     "TRAPS",
     "ClaimScenario",
@@ -73,13 +76,16 @@ SENSING_NOISE = (
 #: Spheres in the random field's corridor: the sweep's first densities, then steps of 10 up to the max.
 DENSITIES = (0, 5, 10, 15, 20)
 DENSITY_STEP = 10
-MAX_DENSITY = 80
+MAX_DENSITY = 60
 #: The formation has re-formed when its error (design section 10's sum over pairs) averaged over the
 #: last 10 s is below this: 10x the noise floor of the reference in ``formation_disturbed``.
 REFORMED_TOLERANCE = 0.5
+#: The fraction of the cruise distance a successful fleet covers (a fleet held in front of an obstacle
+#: until the end covers well under half of it).
+REACH_FRACTION = 0.75
 #: The potential field's grid (:func:`select_apf`): Khatib's eta (m^4/s^2) and rho_0 (m), the target's
 #: gain (1/s).
-APF_GRID = {"eta": (0.5, 2.0, 8.0), "influence": (1.5, 3.0, 5.0), "goal_gain": (0.2, 0.5, 1.0)}
+APF_GRID = {"eta": (0.125, 0.5, 2.0, 8.0), "influence": (1.5, 3.0, 5.0), "goal_gain": (0.05, 0.1, 0.2, 0.5)}
 #: Where the grid is scored: scenarios in which a potential field is expected to work, none of the
 #: traps (they are the test).
 APF_SCENARIOS = ("multi_obstacle", "multi_obstacle_disturbed", "random_field", "random_field_disturbed")
@@ -152,9 +158,11 @@ def _run(jobs, workers, address, progress, desc) -> list[dict]:
     for job, result in zip(jobs, results, strict=True):
         row = {k: v for k, v in job.items() if not k.startswith("_")}
         row.update(result)
+        row["reached"] = int(result["progress_ratio"] >= REACH_FRACTION)
         row["success"] = int(
             not result["collisions"]
             and not result["stalled"]
+            and row["reached"]
             and result["final_formation_error"] < REFORMED_TOLERANCE
         )
         rows.append(row)
@@ -204,6 +212,7 @@ def run_claims(
                 "reformed_tolerance": REFORMED_TOLERANCE,
                 "stall_fraction": STALL_FRACTION,
                 "stall_time": STALL_TIME,
+                "reach_fraction": REACH_FRACTION,
             },  # fmt: skip
             "versions": {p: version(p) for p in ("numpy", "scipy", "stable-baselines3", "torch")},
         },
@@ -233,7 +242,7 @@ def summarise(rows: list[dict]) -> list[dict]:
             runs = [r for r in mine if r["contender"] == contender]
             row = {"scenario": scenario, "group": runs[0]["group"], "density": runs[0]["density"],
                    "contender": contender, "runs": len(runs)}  # fmt: skip
-            for key in ("success", "collisions", "stalled"):
+            for key in ("success", "collisions", "stalled", "reached"):
                 row[key] = int(sum(bool(r[key]) for r in runs))
             for key in FIGURES:
                 values = np.array([r[key] for r in runs], dtype=np.float64)
@@ -251,15 +260,15 @@ def table_markdown(summary: list[dict], seeds) -> str:
         f"formation re-formed (error over the last {FINAL_WINDOW:g} s below {REFORMED_TOLERANCE:g}). "
         "IQM [95% stratified-bootstrap CI]. Made by `auv-env claims`.",
         "",
-        "| scenario | contender | success | collisions | stalled | RMS formation error "
+        "| scenario | contender | success | collisions | stalled | got there | RMS formation error "
         "| time to formation (s) | least clearance (m) | effort (kN^2 s) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
         cells = [f"{fmt(r[k])} [{fmt(r[k + '_low'])}, {fmt(r[k + '_high'])}]" for k in FIGURES]
         lines.append(
             f"| {r['scenario']} | {r['contender']} | {r['success']}/{r['runs']} | {r['collisions']} | "
-            f"{r['stalled']} | " + " | ".join(cells) + " |"
+            f"{r['stalled']} | {r['reached']} | " + " | ".join(cells) + " |"
         )
     return "\n".join(lines) + "\n"
 
@@ -284,8 +293,8 @@ def verdicts_markdown(summary: list[dict]) -> str:
         "the exact traps are one deterministic run each).",
         "",
         "| scenario | reference success | apf success | gyroscopic method | reference collisions | apf "
-        "collisions | apf stalls |",
-        "|---|---|---|---|---|---|---|",
+        "collisions | apf stalls | apf got there |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     by = {(r["scenario"], r["contender"]): r for r in summary}
     for scenario in dict.fromkeys(r["scenario"] for r in summary):
@@ -294,7 +303,8 @@ def verdicts_markdown(summary: list[dict]) -> str:
             continue
         lines.append(
             f"| {scenario} | {ref['success']}/{ref['runs']} | {apf['success']}/{apf['runs']} | "
-            f"{verdict(ref, apf)} | {ref['collisions']} | {apf['collisions']} | {apf['stalled']} |"
+            f"{verdict(ref, apf)} | {ref['collisions']} | {apf['collisions']} | {apf['stalled']} | "
+            f"{apf['reached']}/{apf['runs']} |"
         )
     return "\n".join(lines) + "\n"
 

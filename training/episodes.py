@@ -97,7 +97,7 @@ def run_episode(
     dt = env.scenario.control_dt
     metrics = episode_metrics(t, error, np.array(force), clearance, collided, dt, env.max_cycles * dt)
     if motion:
-        metrics.update(motion_metrics(np.array(centroid), dt))
+        metrics.update(motion_metrics(np.array(centroid), dt, env.max_cycles * dt))
         flown = np.array(t)
         metrics["final_formation_error"] = float(np.mean(np.array(error)[flown >= flown[-1] - FINAL_WINDOW]))
     return metrics
@@ -108,18 +108,22 @@ def _centroid_velocity(state: FleetState) -> np.ndarray:
     return np.einsum("nij,nj->ni", state.pose[:, :3, :3], state.twist[:, 3:]).mean(axis=0)
 
 
-def motion_metrics(centroid_velocity: np.ndarray, dt: float) -> dict:
-    """How the fleet moved, from its centroid's velocity at each control step ``(T, 3)``: ``progress``
-    (m, its distance travelled along its initial direction of travel, charged: an episode that ends
-    early adds nothing after its end), the longest ``slow_time`` (s) its speed stayed below
-    :data:`STALL_FRACTION` of its initial speed, and ``stalled`` (1 if that exceeded :data:`STALL_TIME`
-    or the fleet ended behind its start)."""
+def motion_metrics(centroid_velocity: np.ndarray, dt: float, horizon: float) -> dict:
+    """How the fleet moved, from its centroid's velocity at each control step ``(T, 3)``:
+
+    * ``progress`` (m): its distance travelled along its initial direction of travel (an episode that
+      ends early adds nothing after its end), and ``progress_ratio``, that over the distance its initial
+      velocity would have covered by the ``horizon`` (s);
+    * ``slow_time`` (s): the longest time its speed stayed below :data:`STALL_FRACTION` of its initial
+      speed;
+    * ``stalled``: 1 if that exceeded :data:`STALL_TIME`, or the fleet ended behind its start.
+
+    A fleet that starts at rest has no direction: zeros (and ``progress_ratio`` 1: it owes nothing)."""
     v0 = centroid_velocity[0]
     cruise = float(np.linalg.norm(v0))
     if cruise == 0.0:
-        return {"progress": 0.0, "slow_time": 0.0, "stalled": 0}
-    along = centroid_velocity[:-1] @ (v0 / cruise)
-    progress = float(along.sum() * dt)
+        return {"progress": 0.0, "progress_ratio": 1.0, "slow_time": 0.0, "stalled": 0}
+    progress = float((centroid_velocity[:-1] @ (v0 / cruise)).sum() * dt)
     slow = np.linalg.norm(centroid_velocity, axis=1) < STALL_FRACTION * cruise
     run, longest = 0, 0
     for flag in slow:
@@ -128,6 +132,7 @@ def motion_metrics(centroid_velocity: np.ndarray, dt: float) -> dict:
     slow_time = longest * dt
     return {
         "progress": progress,
+        "progress_ratio": progress / (cruise * horizon),
         "slow_time": slow_time,
         "stalled": int(slow_time > STALL_TIME or progress < 0),
     }

@@ -57,9 +57,9 @@ MODELS = Path(__file__).resolve().parent / "models"
 
 @dataclass(frozen=True)
 class ContenderSet:
-    """A contender of the study: ``kind`` ``reference`` / ``filtered`` (scripted: one run per test seed)
-    or ``residual`` / ``ppo`` with one model per training seed, ``DIRECTORY/seed{k}.zip``; each runs
-    from its spec (:meth:`policy_spec`) like any other contender."""
+    """A contender of the study: ``kind`` ``reference`` / ``filtered`` / ``apf`` (scripted: one run
+    per test seed) or ``residual`` / ``ppo`` with one model per training seed,
+    ``DIRECTORY/seed{k}.zip``; each runs from its spec (:meth:`policy_spec`) like any other contender."""
 
     name: str
     kind: str
@@ -89,6 +89,7 @@ class ContenderSet:
 CONTENDERS = (
     ContenderSet("reference", "reference", label="the paper's controller"),
     ContenderSet("filtered", "filtered", label="reference on the Kalman filter's estimate"),
+    ContenderSet("apf", "apf", label="artificial potential field (not in the default run)"),
     ContenderSet("plain_field", "ppo", MODELS / "plain_field", "plain PPO (no base policy)"),
     ContenderSet("residual", "residual", MODELS / "residual", "residual, first design"),
     ContenderSet("residual_robust", "residual", MODELS / "residual_robust", "residual, robust design"),
