@@ -47,7 +47,7 @@ POLICIES: dict[str, object] = {
 #: reference on the Kalman filter's estimate; ``residual:PATH``, ``ppo:PATH``: trained models), built by
 #: this entry point, imported only when one is asked for: ``factory(spec, env)``.
 CONTENDERS = "training.contenders:make_contender"
-CONTENDER_KINDS = ("filtered", "residual", "ppo")
+CONTENDER_KINDS = ("filtered", "residual", "ppo", "shielded")
 #: Old names still accepted: ``none`` was ``simulate``'s name for ``zero`` before 0.3, and
 #: ``consensus_gyro`` its name for the reference (the paper's controller) before 0.11.
 ALIASES = {"none": "zero", "consensus_gyro": "reference"}

@@ -12,7 +12,8 @@ A **spec** is one of:
 * ``zero`` (old name ``none``): no action, the fleet drifts;
 * ``apf``: the artificial-potential-field baseline (:mod:`baselines.potential_field`);
 * ``residual:PATH[.zip]``: a base policy plus a trained residual (``auv-env train``, mode residual);
-* ``ppo:PATH[.zip]``: plain PPO (``auv-env train``, mode plain).
+* ``ppo:PATH[.zip]``: plain PPO (``auv-env train``, mode plain);
+* ``shielded:SPEC``: any of those with the safety shield (:mod:`baselines.shield`) on its wrench.
 
 A **contender** acts on a batch of ``E`` episodes of ``N`` AUVs:
 ``act(seen, memory) -> (action (E, N, 6), memory)``, with ``memory`` from ``initial_memory(E)``; it
@@ -41,6 +42,7 @@ from auv_env.world.state import Seen
 __all__ = [
     "ALIASES",
     "KINDS",
+    "SHIELDED",
     "SPEC_FORMS",
     "UNITS",
     "Contender",
@@ -61,7 +63,12 @@ KINDS = (*SCRIPTED, *LEARNED)
 #: Old names still accepted (as ``auv_env.sim.ALIASES``): the simulator's names before 0.3 and 0.11.
 ALIASES = {"consensus_gyro": "reference", "none": "zero"}
 #: The valid forms of a spec, as an error names them.
-SPEC_FORMS = "reference (or consensus_gyro), filtered, zero (or none), apf, residual:PATH or ppo:PATH"
+SPEC_FORMS = (
+    "reference (or consensus_gyro), filtered, zero (or none), apf, residual:PATH or ppo:PATH, each also as "
+    "shielded:SPEC"
+)
+#: The prefix that puts the safety shield on a spec.
+SHIELDED = "shielded:"
 
 
 class SpecError(ValueError):
@@ -86,13 +93,16 @@ class Contender(Protocol):
 
 @dataclass(frozen=True)
 class ContenderSpec:
-    """A parsed spec: ``kind`` in :data:`KINDS`, ``path`` the model of a learned one (else ``None``)."""
+    """A parsed spec: ``kind`` in :data:`KINDS`, ``path`` the model of a learned one (else ``None``),
+    ``shielded`` whether the safety shield filters its wrench."""
 
     kind: str
     path: Path | None = None
+    shielded: bool = False
 
     def __str__(self) -> str:
-        return self.kind if self.path is None else f"{self.kind}:{self.path}"
+        bare = self.kind if self.path is None else f"{self.kind}:{self.path}"
+        return SHIELDED + bare if self.shielded else bare
 
 
 def parse_spec(spec: str) -> ContenderSpec:
@@ -101,6 +111,14 @@ def parse_spec(spec: str) -> ContenderSpec:
     does, with the error that fits)."""
     if not isinstance(spec, str):
         raise SpecError(f"a contender spec is a string ({SPEC_FORMS}), got {spec!r}")
+    if spec.startswith(SHIELDED):
+        inner = spec.removeprefix(SHIELDED)
+        if inner.startswith(SHIELDED):
+            raise SpecError(f"{spec!r}: one shield is enough (shielded:SPEC, once)")
+        if not inner:
+            raise SpecError(f"{spec!r}: shielded: takes a spec, e.g. shielded:reference")
+        parsed = parse_spec(inner)
+        return ContenderSpec(parsed.kind, parsed.path, shielded=True)
     spec = ALIASES.get(spec, spec)
     if spec in SCRIPTED:
         return ContenderSpec(spec)
@@ -114,7 +132,9 @@ def parse_spec(spec: str) -> ContenderSpec:
 
 def absolute_spec(spec: str) -> str:
     """``residual:PATH`` and ``ppo:PATH`` with the path made absolute (a Ray worker does not share the
-    driver's working directory); other specs as they are."""
+    driver's working directory), shielded or not; other specs as they are."""
+    if spec.startswith(SHIELDED):
+        return SHIELDED + absolute_spec(spec.removeprefix(SHIELDED))
     kind, sep, path = spec.partition(":")
     if not sep or kind not in LEARNED:
         return spec

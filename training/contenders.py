@@ -17,7 +17,7 @@ simulator reach this module only for a contender, through :mod:`training.contend
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -28,6 +28,7 @@ from stable_baselines3 import PPO
 from auv_env.env.core import action_scale_for
 from baselines import ConsensusGyroPolicy, ControllerMemory
 from baselines.potential_field import APF_GAINS, PotentialFieldGains, PotentialFieldPolicy
+from baselines.shield import Shield, ShieldSettings
 from baselines.state_filter import (
     ACCELERATION_NOISE,
     ANGULAR_ACCELERATION_NOISE,
@@ -36,13 +37,14 @@ from baselines.state_filter import (
     KalmanStateFilter,
 )
 from training.checkpoint import read_metadata
-from training.contender import Contender, ContenderSpec, Seen, SpecError, parse_spec
+from training.contender import SHIELDED, Contender, ContenderSpec, Seen, SpecError, parse_spec
 from training.residual import History, ResidualAdapter, ResidualSpec
 
 __all__ = [
     "ContenderFactory",
     "LearnedContender",
     "ScriptedContender",
+    "ShieldedContender",
     "deterministic_actor",
     "load_contender",
     "make_contender",
@@ -175,6 +177,37 @@ class LearnedContender:
         return self.adapter.applied(base, residual, gate), LearnedMemory(base_memory, history.frames)
 
 
+class ShieldedContender:
+    """Any contender with the safety shield (:class:`baselines.shield.Shield`) on its action: the inner
+    contender's action as a wrench (a normalised one times the env's action scale, clipped as the env
+    clips it), then the closest wrench that keeps every safety sphere clear, within the env's action
+    scale (the limits the env applies). Acts in ``"wrench"`` units on ``seen.state``; its memory is the
+    inner contender's. :attr:`last_status` holds the shield's status per AUV of the last call."""
+
+    units = "wrench"
+
+    def __init__(self, inner, bound: _Bound, settings: ShieldSettings | None = None) -> None:
+        self.inner, self.name = inner, f"shielded:{inner.name}"
+        self.scale = np.asarray(bound.action_scale, dtype=np.float64)
+        self.shield = Shield(bound.scenario, settings, limit=self.scale)
+        self.last_status = None
+
+    def initial_memory(self, episodes: int):
+        return self.inner.initial_memory(episodes)
+
+    def act(self, seen: Seen, memory):
+        action, memory = self.inner.act(seen, memory)
+        if self.inner.units == "normalised":
+            wrench = np.clip(action, -1.0, 1.0) * self.scale
+        else:
+            wrench = np.clip(action, -self.scale, self.scale)
+        s = seen.state
+        wrench, self.last_status = self.shield(
+            s.pose, s.twist, wrench, s.obstacle_center, s.obstacle_velocity, s.obstacle_radius
+        )
+        return wrench, memory
+
+
 def deterministic_actor(model):
     """``x (rows, F) -> actions (rows, 6)``: ``model.predict(x, deterministic=True)`` without its
     per-call overhead (mode switches, checks): the same operations, so the same numbers
@@ -207,6 +240,7 @@ class ContenderFactory:
     spec: ResidualSpec = field(default_factory=ResidualSpec)
     filter_noise: tuple = FILTER_NOISE
     apf_gains: PotentialFieldGains = APF_GAINS
+    shielded: bool = False
 
     @property
     def beta(self) -> float:
@@ -214,6 +248,10 @@ class ContenderFactory:
 
     def __call__(self, target) -> Contender:
         bound = _bound(target)
+        contender = self._bare(bound)
+        return ShieldedContender(contender, bound) if self.shielded else contender
+
+    def _bare(self, bound: _Bound) -> Contender:
         if self.model is None:
             return ScriptedContender(
                 self.kind, bound.scenario, filter_noise=self.filter_noise, apf_gains=self.apf_gains,
@@ -227,6 +265,9 @@ def load_contender(spec: str) -> ContenderFactory:
     ``zero``, ``apf``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``; a learned one's model is loaded
     here, and refused if it carries no training metadata or was trained as the other kind."""
     parsed = parse_spec(spec)
+    if parsed.shielded:
+        bare = load_contender(str(ContenderSpec(parsed.kind, parsed.path)))
+        return replace(bare, name=SHIELDED + bare.name, shielded=True)
     if parsed.path is None:
         return ContenderFactory(parsed.kind, parsed.kind)
     return _load_model(parsed)

@@ -72,8 +72,9 @@ def run_episode(
     agents = env.possible_agents
     scale = env.action_scale
     contender = factory(env)
-    if isinstance(contender, LearnedContender):
-        contender.check_observation(env.observation_space(agents[0]).shape[0], repr(scenario))
+    learned = getattr(contender, "inner", contender)  # a shielded contender's own
+    if isinstance(learned, LearnedContender):
+        learned.check_observation(env.observation_space(agents[0]).shape[0], repr(scenario))
     memory = contender.initial_memory(1)
     first = infos[agents[0]]
     t, error, clearance, force = [first["t"]], [first["formation_error"]], [first["min_clearance"]], []

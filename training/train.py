@@ -64,8 +64,9 @@ def make_venv(config: dict, *, calibrate: bool = True):
     )
     main = {"scenario": config["scenario"], "n_episodes": config["n_episodes"],
             "random_field": config["random_field"]}  # fmt: skip
+    shield = bool(config.get("shield", False))
     parts = [
-        _part(p, spec, config["residual_weight"], "" if k == 0 else f"mix[{k - 1}]: ")
+        _part(p, spec, config["residual_weight"], "" if k == 0 else f"mix[{k - 1}]: ", shield)
         for k, p in enumerate([main, *config["mix"]])
     ]
     venv = parts[0] if len(parts) == 1 else MixedVecEnv(parts)
@@ -76,7 +77,7 @@ def make_venv(config: dict, *, calibrate: bool = True):
     return VecMonitor(venv)
 
 
-def _part(part: dict, spec, weight: float, where: str):
+def _part(part: dict, spec, weight: float, where: str, shield: bool = False):
     generated = is_generated(part["scenario"])
     field = part.get("random_field") or {}
     if field and not generated:
@@ -85,6 +86,8 @@ def _part(part: dict, spec, weight: float, where: str):
             "(random_field or random_field_disturbed)"
         )
     kwargs = {"random_field": field} if generated else {}
+    if shield:  # the safety shield in the env's step: PPO learns with it in the loop
+        kwargs["shield"] = True
     return ResidualVecEnv(part["scenario"], part["n_episodes"], spec=spec, residual_weight=weight, **kwargs)
 
 

@@ -18,6 +18,7 @@ the SB3 runner (:mod:`training.train`) so that a config is read and refused with
     calibrate = 0                # steps of the base policy that fix the observation normalisation (0: none)
     residual_weight = 0.0        # a training cost on the residual's size, w |r|^2 / 6 per step
     critic_warmup = 0            # timesteps of base-policy rollouts that fit only the critic first
+    shield = false               # the safety shield in the env's step (baselines/shield.py)
     out = "runs/train"           # models, checkpoints, TensorBoard logs
     checkpoint_every = 200_000   # timesteps between checkpoints (0: none)
     [random_field]               # generator arguments, with a generated scenario (random_field...)
@@ -57,6 +58,7 @@ DEFAULTS = {
     "calibrate": 0,
     "residual_weight": 0.0,
     "critic_warmup": 0,
+    "shield": False,
     "out": "runs/train",
     "checkpoint_every": 200_000,
     "random_field": {},
@@ -114,6 +116,7 @@ CHECKS = {
     "calibrate": integer(0, note="0: no normalisation"),
     "residual_weight": number(0),
     "critic_warmup": integer(0, note="0: none"),
+    "shield": boolean(),
 }
 #: The keys of a ``[[mix]]`` entry.
 MIX_KEYS = {

@@ -270,6 +270,14 @@ class BatchedFleet:
             initial_obs=first,
         )  # fmt: skip
         self._wrench_settings = self._step_settings._replace(wrench_actions=True)
+        #: the safety shield in the step (``shield=True``), and its status per AUV at the last step
+        #: (:mod:`baselines.shield`: 0 untouched, 1 modified, 2 infeasible); ``None`` without it
+        self.shield = None
+        self.shield_status = None
+        if settings.shield:
+            from baselines.shield import Shield  # the package above this one, only when asked for
+
+            self.shield = Shield(base, limit=self._scale)
         self._none_ended = (
             FinalObservations(np.zeros(0, dtype=np.int64), np.zeros((0, n, self.layout.size), np.float32)),
             FinalStates(
@@ -527,6 +535,8 @@ class BatchedFleet:
 
         With ``AUV_ENV_THREADS`` unset, each step runs the parallel or the serial kernels, whichever
         its :class:`~auv_env.threads.Governor` measured faster lately (the same numbers either way)."""
+        if self.shield is not None:  # the shield acts on the wrench the action asks for
+            return self.step_wrench(np.clip(self._checked(actions), -1.0, 1.0) * self._scale)
         if self.n_episodes < PARALLEL_EPISODES:  # always the serial kernels: nothing to choose
             return self._step(actions, self._step_settings)
         with self._governor.step():
@@ -536,11 +546,30 @@ class BatchedFleet:
         """:meth:`step` under body wrenches ``(E, N, 6)`` (N m, N; ``(tau, u)`` order), saturated at the
         vehicle's limits, neither clipped nor scaled: what scripted controllers command. The control
         reward charges the applied wrench over ``action_scale``, clipped to [-1, 1] as an action is (so
-        a step costs at most what a normalised one can)."""
+        a step costs at most what a normalised one can). With the shield, the shielded wrench is applied
+        (and charged)."""
+        if self.shield is not None:
+            wrench = self._shielded(self._checked(wrench))
         if self.n_episodes < PARALLEL_EPISODES:
             return self._step(wrench, self._wrench_settings)
         with self._governor.step():
             return self._step(wrench, self._wrench_settings)
+
+    def _shielded(self, wrench: np.ndarray) -> np.ndarray:
+        """The shield's wrench on what the AUVs perceive (their last perceived poses and twists) and
+        the obstacles; refuses (before anything changes) a step the batch would refuse."""
+        if not self._started:
+            raise RuntimeError("step() before reset(): call reset() first")
+        if self._unrestarted_episodes.size:
+            raise self._unrestarted_error()
+        if not np.isfinite(wrench).all():
+            raise self._bad_actions(wrench)
+        noisy = self.scenario.disturbance.noisy  # without noise the perceived arrays are not kept
+        shielded, self.shield_status = self.shield(
+            self.perceived_pose if noisy else self.pose, self.perceived_twist if noisy else self.twist,
+            wrench, self.obstacle_center, self.obstacle_velocity, self.obstacle_radius,
+        )  # fmt: skip
+        return shielded
 
     def _step(self, actions, cfg: StepSettings) -> StepResult:
         if not self._started:

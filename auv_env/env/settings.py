@@ -82,6 +82,7 @@ class EnvSettings:
     sensing_range: float
     weights: dict
     action_scale: np.ndarray
+    shield: bool = False
 
     @classmethod
     def from_arguments(
@@ -100,8 +101,11 @@ class EnvSettings:
         formation_cap=FORMATION_CAP,
         velocity_cap=VELOCITY_CAP,
         random_field=None,
+        shield=False,
     ) -> EnvSettings:
         """Validated settings; the arguments are the ParallelEnv's (its docstring describes them)."""
+        if not isinstance(shield, bool):
+            raise TypeError(f"shield must be True or False, got {shield!r}")
         if not is_integer(n_obstacle_observations) or n_obstacle_observations < 0:
             raise ValueError(
                 f"n_obstacle_observations must be an integer >= 0, got {n_obstacle_observations!r}"
@@ -134,6 +138,7 @@ class EnvSettings:
             sensing_range=_bounded("sensing_range", sensing_range),
             weights=weights,
             action_scale=action_scale_for(scn, action_scale),
+            shield=shield,
         )
 
     @classmethod

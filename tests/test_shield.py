@@ -1,0 +1,155 @@
+"""The safety shield (``baselines/shield.py``): barrier conditions step by step on constructed
+encounters, the infeasible case, the identity when nothing is near, the env option and the contender."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import auv_env
+from auv_env.env.batched import BatchedFleet
+from auv_env.world.registry import load_scenario
+from baselines.shield import INFEASIBLE, MODIFIED, UNTOUCHED, Shield, ShieldSettings
+
+ENCOUNTER = """
+name = "{name}"
+duration = 40.0
+control_dt = 0.1
+physics_dt = 0.1
+{vehicle}
+[formation]
+topology = "complete"
+slots = [{{ position = [0.0, 0.0, 0.0] }}, {{ position = [0.0, 30.0, 0.0] }}]
+
+[[auv]]
+position = [0.0, 0.0, -5.0]
+twist = [0.0, 0.0, 0.0, {speed}, 0.0, 0.0]
+
+[[auv]]
+position = {second}
+twist = {second_twist}
+{obstacle}
+"""
+SPHERE = "[[obstacle]]\ncenter = [15.0, 0.0, -5.0]\nradius = 2.0\n"
+
+
+def _scenario(tmp_path, name, *, speed=1.0, second="[0.0, 30.0, -5.0]", second_twist="[0, 0, 0, 0, 0, 0]",
+              obstacle=SPHERE, vehicle=""):  # fmt: skip
+    path = tmp_path / f"{name}.toml"
+    text = ENCOUNTER.format(name=name, speed=speed, second=second, second_twist=second_twist,
+                            obstacle=obstacle, vehicle=vehicle)  # fmt: skip
+    path.write_text(text)
+    return str(path)
+
+
+def _fly(scenario, steps, shield=True):
+    """Zero actions (the proposal: coast straight on) under the shield; the true states per step."""
+    fleet = BatchedFleet(scenario, 1, autoreset=False, terminate_on_failure=False, shield=shield)
+    fleet.reset(seeds=0)
+    poses, statuses = [fleet.pose.copy()], []
+    for _ in range(steps):
+        fleet.step(np.zeros((1, fleet.n_auvs, 6)))
+        poses.append(fleet.pose.copy())
+        statuses.append(fleet.shield_status.copy() if shield else None)
+    return fleet, np.array(poses)[:, 0], statuses
+
+
+def test_head_on_at_a_sphere_the_barrier_holds_at_every_step(tmp_path):
+    scenario = _scenario(tmp_path, "head_on")
+    fleet, poses, statuses = _fly(scenario, 300)
+    r_s = fleet.scenario.controller.safety_radius
+    clearance = np.linalg.norm(poses[:, 0, :3, 3] - [15.0, 0.0, -5.0], axis=1) - 2.0
+    assert clearance.min() >= r_s  # h >= 0 at every step: the safety sphere never touches
+    assert any(s[0, 0] == MODIFIED for s in statuses)  # it had to act
+    _, unshielded, _ = _fly(scenario, 300, shield=False)
+    free = np.linalg.norm(unshielded[:, 0, :3, 3] - [15.0, 0.0, -5.0], axis=1) - 2.0
+    assert free.min() < r_s  # without it, the coasting AUV hits the sphere
+
+
+def test_crossing_auvs_keep_their_safety_spheres_apart(tmp_path):
+    # AUV 2 comes down the y axis at AUV 1's crossing point: a collision course without the shield
+    scenario = _scenario(tmp_path, "crossing", speed=1.0, second="[15.0, 15.0, -5.0]",
+                         second_twist="[0, 0, 0, 0.0, -1.0, 0]", obstacle="")  # fmt: skip
+    fleet, poses, _ = _fly(scenario, 300)
+    gap = (
+        np.linalg.norm(poses[:, 0, :3, 3] - poses[:, 1, :3, 3], axis=1)
+        - 2 * fleet.scenario.controller.safety_radius
+    )
+    assert gap.min() >= 0.0
+    _, free, _ = _fly(scenario, 300, shield=False)
+    assert (np.linalg.norm(free[:, 0, :3, 3] - free[:, 1, :3, 3], axis=1) - 0.6).min() < 0.0
+
+
+def test_when_the_vehicle_cannot_brake_the_shield_says_so_and_stays_finite(tmp_path):
+    weak = "[vehicle]\nmax_torque = [10.0, 10.0, 10.0]\nmax_force = [5.0, 5.0, 5.0]\n"
+    scenario = _scenario(tmp_path, "weak", speed=2.0, vehicle=weak)
+    fleet, poses, statuses = _fly(scenario, 200)
+    status = np.array([s[0, 0] for s in statuses])
+    assert (status == INFEASIBLE).any()  # documented: the barrier rows kept, the limits given up ...
+    assert np.isfinite(poses).all()  # ... and the env's saturation clips the wrench: no NaN, no blow-up
+
+
+def test_nothing_near_is_the_identity_bit_for_bit():
+    scn = load_scenario("formation")
+    shield = Shield(scn)
+    rng = np.random.default_rng(0)
+    pose = np.tile(np.eye(4), (4, 3, 1, 1))
+    pose[..., :3, 3] = scn.formation.slots[:, :3, 3] * 3.0  # 30 m and more apart, beyond activation
+    twist = rng.normal(0, 0.1, (4, 3, 6))
+    wrench = rng.normal(0, 100.0, (4, 3, 6))
+    out, status = shield(pose, twist, wrench, np.zeros((4, 0, 3)), np.zeros((4, 0, 3)), np.zeros((4, 0)))
+    assert (status == UNTOUCHED).all()
+    np.testing.assert_array_equal(out, wrench)
+
+
+def test_the_shielded_batch_equals_the_shielded_parallel_env():
+    scenario = "multi_obstacle_disturbed"
+    env = auv_env.parallel_env(scenario, shield=True)
+    obs, _ = env.reset(seed=3)
+    batch = BatchedFleet(scenario, 1, autoreset=False, shield=True)
+    batch.reset(seeds=3)
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        action = rng.uniform(-1, 1, (3, 6))
+        env.step({a: action[i] for i, a in enumerate(env.agents)})
+        batch.step(action[None])
+        np.testing.assert_array_equal(env.batch.pose, batch.pose)
+        np.testing.assert_array_equal(env.batch.shield_status, batch.shield_status)
+
+
+def test_bad_input_is_refused_and_changes_nothing():
+    with pytest.raises(TypeError, match="shield"):
+        BatchedFleet("formation", 1, shield="yes")
+    with pytest.raises(ValueError, match="alpha_1"):
+        Shield(load_scenario("formation"), ShieldSettings(alpha_1=0.0))
+    with pytest.raises(ValueError, match="shield: expected"):
+        two = (np.zeros((1, 2, 4, 4)), np.zeros((1, 2, 6)), np.zeros((1, 2, 6)))
+        Shield(load_scenario("formation"))(*two, np.zeros((1, 0, 3)), np.zeros((1, 0, 3)), np.zeros((1, 0)))
+    batch = BatchedFleet("multi_obstacle", 1, autoreset=False, shield=True)
+    batch.reset(seeds=0)
+    before = (batch.pose.copy(), batch.twist.copy(), batch.t.copy())
+    with pytest.raises(ValueError):
+        batch.step(np.full((1, 3, 6), np.nan))
+    for a, b in zip(before, (batch.pose, batch.twist, batch.t), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_shielded_specs():
+    from training.contender import SpecError, parse_spec
+
+    spec = parse_spec("shielded:reference")
+    assert spec.kind == "reference" and spec.shielded and str(spec) == "shielded:reference"
+    assert parse_spec("shielded:residual:m.zip").path.name == "m.zip"
+    for bad in ("shielded:", "shielded:shielded:reference", "shielded:oracle"):
+        with pytest.raises(SpecError):
+            parse_spec(bad)
+
+
+def test_a_shielded_contender_runs_and_names_itself():
+    from training.contenders import load_contender
+    from training.episodes import run_episode
+
+    factory = load_contender("shielded:reference")
+    assert factory.name == "shielded:reference"
+    row = run_episode(factory, "random_field_disturbed", 5001)
+    assert row["collisions"] == 0 and np.isfinite(row["rms_formation_error"])
