@@ -307,6 +307,19 @@ def _cmd_study(args) -> int:
         write_text(path, text)
         print(text + f"wrote {path}")
         return 0
+    if args.action == "select-shield":
+        if not 1 <= args.seeds <= len(VALIDATION_SEEDS):
+            raise ValueError(f"--seeds must be in [1, {len(VALIDATION_SEEDS)}], got {args.seeds}")
+        from auv_env.io import write_text
+        from training.shield_selection import select_shield, shield_markdown
+
+        seeds = VALIDATION_SEEDS[: args.seeds]
+        text = shield_markdown(select_shield(seeds, progress=not args.quiet), seeds)
+        path = Path(args.out) / "shield_selection.md"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text(path, text)
+        print(text + f"wrote {path}")
+        return 0
     if not 1 <= args.test_seeds <= len(TEST_SEEDS):
         raise ValueError(f"--test-seeds must be in [1, {len(TEST_SEEDS)}], got {args.test_seeds}")
     if args.workers < 0:
@@ -650,6 +663,16 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", default="runs/study", help="where filter_selection.md goes")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_study, action="select-filter")
+    q = actions.add_parser(
+        "select-shield",
+        parents=[common],
+        formatter_class=_Help,
+        help="choose the safety shield's barrier rates and margin on validation seeds",
+    )
+    q.add_argument("--seeds", type=int, default=8, help="the first N validation seeds")
+    q.add_argument("--out", default="runs/shield", help="where shield_selection.md goes")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_cmd_study, action="select-shield")
     p = sub.add_parser(
         "claims",
         parents=[common],

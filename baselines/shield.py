@@ -59,9 +59,9 @@ class ShieldSettings(NamedTuple):
     the ``margin`` (m) added to each safety radius, the ``activation`` gap (m) beyond which an obstacle
     or an AUV adds no constraint, Hildreth's ``sweeps`` and the ``tolerance`` (m/s^2) on a constraint."""
 
-    alpha_1: float = 1.0
-    alpha_2: float = 1.0
-    margin: float = 0.1
+    alpha_1: float = 0.5
+    alpha_2: float = 0.5
+    margin: float = 0.2
     activation: float = 10.0
     sweeps: int = 200
     tolerance: float = 1e-9

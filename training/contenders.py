@@ -241,6 +241,7 @@ class ContenderFactory:
     filter_noise: tuple = FILTER_NOISE
     apf_gains: PotentialFieldGains = APF_GAINS
     shielded: bool = False
+    shield_settings: ShieldSettings | None = None
 
     @property
     def beta(self) -> float:
@@ -249,7 +250,7 @@ class ContenderFactory:
     def __call__(self, target) -> Contender:
         bound = _bound(target)
         contender = self._bare(bound)
-        return ShieldedContender(contender, bound) if self.shielded else contender
+        return ShieldedContender(contender, bound, self.shield_settings) if self.shielded else contender
 
     def _bare(self, bound: _Bound) -> Contender:
         if self.model is None:

@@ -92,6 +92,8 @@ def run_trial(spec: dict) -> dict:
             model = train(copy.deepcopy(config), progress=False, overwrite=True)
         trained = time.perf_counter() - start
         kind = "residual" if config["mode"] == "residual" else "ppo"
+        if config.get("shield"):  # trained with the shield in the loop: it flies with it
+            kind = f"shielded:{kind}"
         candidates = [model]
         if spec.get("select") == "checkpoint":
             candidates = [*checkpoint_models(directory / "checkpoints", config["name"]), model]
