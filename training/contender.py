@@ -10,8 +10,10 @@ A **spec** is one of:
 * ``reference`` (old name ``consensus_gyro``): the paper's controller on the perceived state;
 * ``filtered``: the reference on the Kalman filter's estimate (:mod:`baselines.state_filter`);
 * ``zero`` (old name ``none``): no action, the fleet drifts;
+* ``apf``: the artificial-potential-field baseline (:mod:`baselines.potential_field`);
 * ``residual:PATH[.zip]``: a base policy plus a trained residual (``auv-env train``, mode residual);
-* ``ppo:PATH[.zip]``: plain PPO (``auv-env train``, mode plain).
+* ``ppo:PATH[.zip]``: plain PPO (``auv-env train``, mode plain);
+* ``shielded:SPEC``: any of those with the safety shield (:mod:`baselines.shield`) on its wrench.
 
 A **contender** acts on a batch of ``E`` episodes of ``N`` AUVs:
 ``act(seen, memory) -> (action (E, N, 6), memory)``, with ``memory`` from ``initial_memory(E)``; it
@@ -20,7 +22,7 @@ its action is, and each keeps its native units (converting would change the comm
 rounding):
 
 * ``"wrench"``: a body wrench ``(tau, u)`` in N m and N, before the vehicle's limits (the scripted
-  policies: ``reference``, ``filtered``, ``zero``);
+  policies: ``reference``, ``filtered``, ``zero``, ``apf``);
 * ``"normalised"``: the env's action in ``[-1, 1]^6``, which the env multiplies by its
   ``action_scale`` (the learned policies: ``residual:PATH``, ``ppo:PATH``).
 
@@ -40,6 +42,7 @@ from auv_env.world.state import Seen
 __all__ = [
     "ALIASES",
     "KINDS",
+    "SHIELDED",
     "SPEC_FORMS",
     "UNITS",
     "Contender",
@@ -54,13 +57,18 @@ __all__ = [
 #: What a contender's action is: a body wrench (N m, N) or the env's normalised action in [-1, 1].
 UNITS = ("wrench", "normalised")
 #: The kinds of contender: the scripted ones need no file, the learned ones name a model.
-SCRIPTED = ("reference", "filtered", "zero")
+SCRIPTED = ("reference", "filtered", "zero", "apf")
 LEARNED = ("residual", "ppo")
 KINDS = (*SCRIPTED, *LEARNED)
 #: Old names still accepted (as ``auv_env.sim.ALIASES``): the simulator's names before 0.3 and 0.11.
 ALIASES = {"consensus_gyro": "reference", "none": "zero"}
 #: The valid forms of a spec, as an error names them.
-SPEC_FORMS = "reference (or consensus_gyro), filtered, zero (or none), residual:PATH or ppo:PATH"
+SPEC_FORMS = (
+    "reference (or consensus_gyro), filtered, zero (or none), apf, residual:PATH or ppo:PATH, each also as "
+    "shielded:SPEC"
+)
+#: The prefix that puts the safety shield on a spec.
+SHIELDED = "shielded:"
 
 
 class SpecError(ValueError):
@@ -85,13 +93,16 @@ class Contender(Protocol):
 
 @dataclass(frozen=True)
 class ContenderSpec:
-    """A parsed spec: ``kind`` in :data:`KINDS`, ``path`` the model of a learned one (else ``None``)."""
+    """A parsed spec: ``kind`` in :data:`KINDS`, ``path`` the model of a learned one (else ``None``),
+    ``shielded`` whether the safety shield filters its wrench."""
 
     kind: str
     path: Path | None = None
+    shielded: bool = False
 
     def __str__(self) -> str:
-        return self.kind if self.path is None else f"{self.kind}:{self.path}"
+        bare = self.kind if self.path is None else f"{self.kind}:{self.path}"
+        return SHIELDED + bare if self.shielded else bare
 
 
 def parse_spec(spec: str) -> ContenderSpec:
@@ -100,6 +111,14 @@ def parse_spec(spec: str) -> ContenderSpec:
     does, with the error that fits)."""
     if not isinstance(spec, str):
         raise SpecError(f"a contender spec is a string ({SPEC_FORMS}), got {spec!r}")
+    if spec.startswith(SHIELDED):
+        inner = spec.removeprefix(SHIELDED)
+        if inner.startswith(SHIELDED):
+            raise SpecError(f"{spec!r}: one shield is enough (shielded:SPEC, once)")
+        if not inner:
+            raise SpecError(f"{spec!r}: shielded: takes a spec, e.g. shielded:reference")
+        parsed = parse_spec(inner)
+        return ContenderSpec(parsed.kind, parsed.path, shielded=True)
     spec = ALIASES.get(spec, spec)
     if spec in SCRIPTED:
         return ContenderSpec(spec)
@@ -113,7 +132,9 @@ def parse_spec(spec: str) -> ContenderSpec:
 
 def absolute_spec(spec: str) -> str:
     """``residual:PATH`` and ``ppo:PATH`` with the path made absolute (a Ray worker does not share the
-    driver's working directory); other specs as they are."""
+    driver's working directory), shielded or not; other specs as they are."""
+    if spec.startswith(SHIELDED):
+        return SHIELDED + absolute_spec(spec.removeprefix(SHIELDED))
     kind, sep, path = spec.partition(":")
     if not sep or kind not in LEARNED:
         return spec

@@ -2,7 +2,7 @@
 (:mod:`training.contender`) and driven through one interface, ``act(seen, memory) -> (action,
 memory)`` over a batch of episodes.
 
-* :class:`ScriptedContender`: ``reference``, ``filtered`` and ``zero``; a body wrench (N m, N) from
+* :class:`ScriptedContender`: ``reference``, ``filtered``, ``zero`` and ``apf``; a body wrench (N m, N) from
   the perceived state.
 * :class:`LearnedContender`: ``residual:PATH`` and ``ppo:PATH``; the env's normalised action from the
   observation (and, for a residual, the base policy's action on the perceived state), through the
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import re
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -28,6 +28,8 @@ import torch
 
 from auv_env.env.core import action_scale_for
 from baselines import ConsensusGyroPolicy, ControllerMemory
+from baselines.potential_field import APF_GAINS, PotentialFieldGains, PotentialFieldPolicy
+from baselines.shield import Shield, ShieldSettings
 from baselines.state_filter import (
     ACCELERATION_NOISE,
     ANGULAR_ACCELERATION_NOISE,
@@ -35,7 +37,7 @@ from baselines.state_filter import (
     FilterMemory,
     KalmanStateFilter,
 )
-from training.contender import Contender, ContenderSpec, Seen, SpecError, parse_spec
+from training.contender import SHIELDED, Contender, ContenderSpec, Seen, SpecError, parse_spec
 from training.model_file import METADATA, ModelFileError, check_model_file, load_model
 from training.residual import History, ResidualAdapter, ResidualSpec
 
@@ -44,6 +46,7 @@ __all__ = [
     "IncompleteModelWarning",
     "LearnedContender",
     "ScriptedContender",
+    "ShieldedContender",
     "deterministic_actor",
     "load_contender",
     "make_contender",
@@ -75,11 +78,21 @@ def _bound(target) -> _Bound:
 
 class ScriptedContender:
     """A scripted policy as a contender: ``reference``, ``filtered`` (``filter_noise``: the Kalman
-    filter's process noise) or ``zero``. Acts in ``"wrench"`` units on ``seen.state``."""
+    filter's process noise), ``zero`` or ``apf`` (``apf_gains``: its
+    :class:`~baselines.potential_field.PotentialFieldGains`). Acts in ``"wrench"`` units on
+    ``seen.state``."""
 
     units = "wrench"
 
-    def __init__(self, kind: str, scenario, *, filter_noise: tuple = FILTER_NOISE, name: str | None = None):
+    def __init__(
+        self,
+        kind: str,
+        scenario,
+        *,
+        filter_noise: tuple = FILTER_NOISE,
+        apf_gains: PotentialFieldGains = APF_GAINS,
+        name: str | None = None,
+    ):
         self.kind, self.name = kind, name or kind
         self.n = scenario.n_auvs
         if kind == "zero":
@@ -91,12 +104,16 @@ class ScriptedContender:
             noise = {"acceleration_noise": q, "angular_acceleration_noise": q_w}
             state_filter = KalmanStateFilter.for_scenario(scenario, **noise)
             self.policy = FilteredPolicy(ConsensusGyroPolicy(scenario), state_filter)
+        elif kind == "apf":
+            self.policy = PotentialFieldPolicy(scenario, apf_gains)
         else:
-            raise SpecError(f"{kind!r} is no scripted contender; expected reference, filtered or zero")
+            raise SpecError(f"{kind!r} is no scripted contender; expected reference, filtered, zero or apf")
 
     def initial_memory(self, episodes: int):
         if self.kind == "zero":
             return None
+        if self.kind == "apf":
+            return self.policy.initial_memory(episodes)
         controller = ControllerMemory.initial(self.n, episodes)
         if self.kind == "filtered":
             return controller, FilterMemory.initial((episodes, self.n))
@@ -162,6 +179,37 @@ class LearnedContender:
         return self.adapter.applied(base, residual, gate), LearnedMemory(base_memory, history.frames)
 
 
+class ShieldedContender:
+    """Any contender with the safety shield (:class:`baselines.shield.Shield`) on its action: the inner
+    contender's action as a wrench (a normalised one times the env's action scale, clipped as the env
+    clips it), then the closest wrench that keeps every safety sphere clear, within the env's action
+    scale (the limits the env applies). Acts in ``"wrench"`` units on ``seen.state``; its memory is the
+    inner contender's. :attr:`last_status` holds the shield's status per AUV of the last call."""
+
+    units = "wrench"
+
+    def __init__(self, inner, bound: _Bound, settings: ShieldSettings | None = None) -> None:
+        self.inner, self.name = inner, f"shielded:{inner.name}"
+        self.scale = np.asarray(bound.action_scale, dtype=np.float64)
+        self.shield = Shield(bound.scenario, settings, limit=self.scale)
+        self.last_status = None
+
+    def initial_memory(self, episodes: int):
+        return self.inner.initial_memory(episodes)
+
+    def act(self, seen: Seen, memory):
+        action, memory = self.inner.act(seen, memory)
+        if self.inner.units == "normalised":
+            wrench = np.clip(action, -1.0, 1.0) * self.scale
+        else:
+            wrench = np.clip(action, -self.scale, self.scale)
+        s = seen.state
+        wrench, self.last_status = self.shield(
+            s.pose, s.twist, wrench, s.obstacle_center, s.obstacle_velocity, s.obstacle_radius
+        )
+        return wrench, memory
+
+
 def deterministic_actor(model):
     """``x (rows, F) -> actions (rows, 6)``: ``model.predict(x, deterministic=True)`` without its
     per-call overhead (mode switches, checks): the same operations, so the same numbers
@@ -184,15 +232,18 @@ def deterministic_actor(model):
 class ContenderFactory:
     """A spec read once (its model loaded): ``factory(env_or_scenario)`` builds the contender.
 
-    ``kind`` in reference / filtered / zero / residual / ppo; ``model`` the SB3 model of a learned one
+    ``kind`` in reference / filtered / zero / apf / residual / ppo; ``model`` the SB3 model of a learned one
     and ``spec`` the :class:`ResidualSpec` its input and output follow; ``filter_noise`` the process
-    noise of ``filtered``."""
+    noise of ``filtered``, ``apf_gains`` the repulsion's gains of ``apf``."""
 
     name: str
     kind: str
     model: object = None
     spec: ResidualSpec = field(default_factory=ResidualSpec)
     filter_noise: tuple = FILTER_NOISE
+    apf_gains: PotentialFieldGains = APF_GAINS
+    shielded: bool = False
+    shield_settings: ShieldSettings | None = None
 
     @property
     def beta(self) -> float:
@@ -200,17 +251,26 @@ class ContenderFactory:
 
     def __call__(self, target) -> Contender:
         bound = _bound(target)
+        contender = self._bare(bound)
+        return ShieldedContender(contender, bound, self.shield_settings) if self.shielded else contender
+
+    def _bare(self, bound: _Bound) -> Contender:
         if self.model is None:
-            noise = self.filter_noise
-            return ScriptedContender(self.kind, bound.scenario, filter_noise=noise, name=self.name)
+            return ScriptedContender(
+                self.kind, bound.scenario, filter_noise=self.filter_noise, apf_gains=self.apf_gains,
+                name=self.name,
+            )  # fmt: skip
         return LearnedContender(self.name, self.model, self.spec, bound)
 
 
 def load_contender(spec: str) -> ContenderFactory:
     """The factory of a spec (:func:`training.contender.parse_spec`): ``reference``, ``filtered``,
-    ``zero``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``; a learned one's model is loaded here, and
-    refused if it carries no training metadata or was trained as the other kind."""
+    ``zero``, ``apf``, ``residual:PATH[.zip]`` or ``ppo:PATH[.zip]``; a learned one's model is loaded
+    here, and refused if it carries no training metadata or was trained as the other kind."""
     parsed = parse_spec(spec)
+    if parsed.shielded:
+        bare = load_contender(str(ContenderSpec(parsed.kind, parsed.path)))
+        return replace(bare, name=SHIELDED + bare.name, shielded=True)
     if parsed.path is None:
         return ContenderFactory(parsed.kind, parsed.kind)
     return _load_model(parsed)

@@ -95,6 +95,8 @@ def run_trial(spec: dict) -> dict:
         # time of this attempt alone would make a resumed trial look fast)
         meta = read_metadata(model)
         kind = "residual" if config["mode"] == "residual" else "ppo"
+        if config.get("shield"):  # trained with the shield in the loop: it flies with it
+            kind = f"shielded:{kind}"
         candidates = [model]
         if spec.get("select") == "checkpoint":
             candidates = [*files.checkpoint_models(), model]
