@@ -320,6 +320,21 @@ def _cmd_study(args) -> int:
         write_text(path, text)
         print(text + f"wrote {path}")
         return 0
+    if args.action == "shield":
+        from training.shield_study import SHIELD_CONTENDERS, SHIELD_TEST_SEEDS
+        from training.study import run_study
+
+        if not 1 <= args.test_seeds <= len(SHIELD_TEST_SEEDS):
+            raise ValueError(f"--test-seeds must be in [1, {len(SHIELD_TEST_SEEDS)}], got {args.test_seeds}")
+        for learned in ("residual_shielded", "shielded_residual_robust"):
+            result = run_study(
+                Path(args.out) / learned if learned != "residual_shielded" else args.out,
+                contenders=SHIELD_CONTENDERS, test_seeds=SHIELD_TEST_SEEDS[: args.test_seeds],
+                learned=learned, workers=args.workers, address=args.address, progress=not args.quiet,
+                episodes_csv=None if learned == "residual_shielded" else Path(args.out) / "episodes.csv",
+            )  # fmt: skip
+        print(f"wrote {args.out}: " + ", ".join(p.name for p in result["paths"]))
+        return 0
     if not 1 <= args.test_seeds <= len(TEST_SEEDS):
         raise ValueError(f"--test-seeds must be in [1, {len(TEST_SEEDS)}], got {args.test_seeds}")
     if args.workers < 0:
@@ -663,6 +678,22 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", default="runs/study", help="where filter_selection.md goes")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_study, action="select-filter")
+    q = actions.add_parser(
+        "shield",
+        parents=[common],
+        formatter_class=_Help,
+        help="the shield's table: every contender with and without the safety shield, on fresh test seeds",
+    )
+    q.add_argument(
+        "--out", default="runs/shield", help="output directory (the committed one is docs/shield/study)"
+    )
+    q.add_argument(
+        "--test-seeds", type=int, default=20, help="the first N of the shield's 20 test seeds (7300-7319)"
+    )
+    q.add_argument("--workers", type=int, default=0, help="spread the episodes over N Ray workers")
+    _add_address(q)
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_cmd_study, action="shield")
     q = actions.add_parser(
         "select-shield",
         parents=[common],

@@ -268,3 +268,35 @@ def test_claims_runs_end_to_end_on_a_small_budget(tmp_path):
 def test_claims_cli_refuses_bad_seeds(capsys):
     assert main(["claims", "--seeds", "0", "--out", "/nonexistent/x"]) != 0
     assert "--seeds" in capsys.readouterr().err
+
+
+def test_claims_resume_the_groups_a_stopped_run_finished(tmp_path, monkeypatch):
+    from training import claims
+
+    calls = []
+    real = claims._run
+
+    def counting(jobs, *args):
+        calls.append({j["scenario"] for j in jobs})
+        if any(j["density"] == 5 for j in jobs):
+            raise KeyboardInterrupt  # stopped in the second density
+        return real(jobs, *args)
+
+    monkeypatch.setattr(claims, "_run", counting)
+    small = {"seeds": (7200,), "contenders": ("reference", "apf"), "densities": (0, 5), "max_density": 5}
+    with pytest.raises(KeyboardInterrupt):
+        claims.run_claims(tmp_path, progress=False, **small)
+    assert (tmp_path / "claims.partial.jsonl").is_file() and not (tmp_path / "table.md").exists()
+    calls.clear()
+    monkeypatch.setattr(claims, "_run", real)
+    result = claims.run_claims(tmp_path, progress=False, **small)
+    assert {r["density"] for r in result["rows"]} == {None, 0, 5}
+    assert not (tmp_path / "claims.partial.jsonl").exists()
+
+
+def test_the_density_sweep_ends_where_the_sampler_cannot_place_the_spheres(tmp_path):
+    from training import claims
+
+    limit = claims._undrawable(500, (7200,))
+    assert limit["density"] == 500 and "could not place" in limit["error"]
+    assert claims._undrawable(5, (7200, 7201)) is None

@@ -30,7 +30,9 @@ has re-formed: its formation error over the last 10 s below :data:`REFORMED_TOLE
 from __future__ import annotations
 
 import itertools
+import json
 import math
+import os
 from dataclasses import dataclass, field
 from importlib.metadata import version
 from pathlib import Path
@@ -40,7 +42,8 @@ from scipy import stats
 from tqdm import tqdm
 
 from auv_env.io import write_json, write_text
-from auv_env.world.registry import load_scenario
+from auv_env.world.registry import GENERATED, load_scenario
+from auv_env.world.scenario import ScenarioError
 from baselines.potential_field import APF_GAINS, PotentialFieldGains
 from training.contenders import ContenderFactory, load_contender
 from training.episodes import FINAL_WINDOW, STALL_FRACTION, STALL_TIME, run_episode, run_episodes
@@ -180,15 +183,32 @@ def run_claims(
     address: str | None = None,
     progress: bool = True,
 ) -> dict:
-    """Run the claims' episodes and write the table, verdicts and figures into ``out``."""
+    """Run the claims' episodes and write the table, verdicts and figures into ``out``.
+
+    Each finished group of episodes (the traps, then each density) is kept in ``out/claims.partial.jsonl``
+    as it ends, so a run that is stopped or fails resumes where it was (same seeds, contenders and gains;
+    another run starts that file afresh) and loses at most the group under way; the file goes once the
+    outputs are written. The density sweep ends where every contender failed every episode, at
+    ``max_density``, or at the first density whose fields the random-field sampler cannot place for
+    every seed (recorded as ``sampler_limit`` in ``claims.json``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     specs = contender_specs(contenders)
-    rows = _run(_episodes_of(trap_scenarios(), specs, seeds), workers, address, progress, "claims: traps")
-    n = None
+    identity = {"seeds": [int(k) for k in seeds], "contenders": specs, "apf_gains": APF_GAINS._asdict()}
+    done = _Progress(out / "claims.partial.jsonl", identity)
+    rows = done.get("traps") or done.add(
+        "traps",
+        _run(_episodes_of(trap_scenarios(), specs, seeds), workers, address, progress, "claims: traps"),
+    )
+    n, limit = None, None
     for n in _densities(densities, max_density):
-        level = _run(_episodes_of([density_scenario(n)], specs, seeds), workers, address, progress,
-                     f"claims: {n} spheres")  # fmt: skip
+        level = done.get(f"density {n}")
+        if level is None:
+            limit = _undrawable(n, seeds)
+            if limit is not None:
+                break
+            level = done.add(f"density {n}", _run(_episodes_of([density_scenario(n)], specs, seeds), workers,
+                                                   address, progress, f"claims: {n} spheres"))  # fmt: skip
         rows += level
         if n >= max(densities) and not any(r["success"] for r in level):
             break  # every contender failed every episode: the sweep has found its end
@@ -203,11 +223,9 @@ def run_claims(
     write_json(
         out / "claims.json",
         {
-            "seeds": list(seeds),
-            "contenders": specs,
-            "apf_gains": APF_GAINS._asdict(),
+            **identity,
             "densities": sorted({r["density"] for r in rows if r["density"] is not None}),
-            "last_density": n,
+            "sampler_limit": limit,
             "success": {
                 "reformed_tolerance": REFORMED_TOLERANCE,
                 "stall_fraction": STALL_FRACTION,
@@ -217,7 +235,52 @@ def run_claims(
             "versions": {p: version(p) for p in ("numpy", "scipy", "stable-baselines3", "torch")},
         },
     )
-    return {"rows": rows, "summary": summary, "paths": paths}
+    done.finish()
+    return {"rows": rows, "summary": summary, "paths": paths, "sampler_limit": limit}
+
+
+def _undrawable(n: int, seeds) -> dict | None:
+    """``None`` if the random field with ``n`` spheres can be drawn for every seed, else what failed."""
+    for seed in seeds:
+        try:
+            GENERATED["random_field"].draw(
+                np.random.default_rng(int(seed)), GENERATED["random_field"].arguments({"n_obstacles": n})
+            )
+        except ScenarioError as err:
+            return {"density": n, "seed": int(seed), "error": str(err)}
+    return None
+
+
+class _Progress:
+    """The groups of episodes a claims run has finished, kept in a JSON-lines file beside its outputs
+    (its first line the run's identity)."""
+
+    def __init__(self, path: Path, identity: dict) -> None:
+        self.path, self.groups = path, {}
+        lines = path.read_text().splitlines() if path.is_file() else []
+        if lines and json.loads(lines[0]) == identity:
+            for line in lines[1:]:
+                try:
+                    group = json.loads(line)
+                except json.JSONDecodeError:  # the line a kill cut short: that group runs again
+                    break
+                self.groups[group["name"]] = group["rows"]
+        else:
+            write_text(path, json.dumps(identity) + "\n")
+
+    def get(self, name: str) -> list[dict] | None:
+        return self.groups.get(name)
+
+    def add(self, name: str, rows: list[dict]) -> list[dict]:
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"name": name, "rows": rows}) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        self.groups[name] = rows
+        return rows
+
+    def finish(self) -> None:
+        self.path.unlink(missing_ok=True)
 
 
 def _densities(first, max_density):
