@@ -239,17 +239,18 @@ def _cmd_evaluate(args) -> int:
     if args.workers < 0:
         raise ValueError(f"--workers must be >= 0 (0 with no --address: serial), got {args.workers}")
     out = check_writable(Path(args.out))  # before the episodes, creating nothing
-    rows = evaluate(
-        args.policies,
-        args.scenarios,
-        seeds,
-        progress=not args.quiet,
-        workers=args.workers,
-        address=args.address,
-    )
     inputs = {"policies": args.policies, "scenarios": args.scenarios, "seeds": seeds}
+    # locked before the episodes (a second evaluate into OUT is refused at once, not after its run);
     # the table, its figure and provenance.json as one set: a full disk leaves the previous set whole
     with DirectoryLock(out, "evaluation", "evaluate"):
+        rows = evaluate(
+            args.policies,
+            args.scenarios,
+            seeds,
+            progress=not args.quiet,
+            workers=args.workers,
+            address=args.address,
+        )
         replaced = [*EVALUATION_FILES, "provenance.json"]
         with output_set(out, replaced, last="provenance.json", kind="evaluate") as stage:
             staged = write_table(rows, stage)

@@ -129,7 +129,8 @@ def _built(policy: str, factory, scenario: Scenario):
         built = factory(scenario)
     except Exception as err:
         first = (str(err).splitlines() or [""])[0]
-        raise TypeError(f"{where}: {called}(scenario) failed ({type(err).__name__}: {first})") from err
+        kind = ValueError if isinstance(err, ValueError) else TypeError  # a bad value stays one
+        raise kind(f"{where}: {called}(scenario) failed ({type(err).__name__}: {first})") from err
     if not ((callable(built) and not isinstance(built, type)) or is_contender(built)):
         raise TypeError(
             f"{where}: {called}(scenario) returned a {type(built).__name__}, not a policy (a callable "

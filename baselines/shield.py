@@ -23,10 +23,12 @@ unshielded axis is left alone), subject to
   pair keeps the whole);
 * the vehicle's wrench limits ``|w_m| <= L_m`` (12 half-planes in the same three unknowns).
 
-The constraints are half-planes in the three unknowns of the translational acceleration, so the QP is
-solved exactly enough by Hildreth's dual coordinate ascent (Hildreth 1957) in a few dozen sweeps, in
-the compiled core. When nothing is near, or the proposal already satisfies every barrier condition,
-the shield returns the proposal bit for bit (status 0). When the barrier conditions and the limits
+The constraints are half-planes in the three unknowns of the translational acceleration: Hildreth's
+dual coordinate ascent (Hildreth 1957) finds the active ones, and the KKT point of the best set of at
+most three of them makes the solution exact (cyclic projections alone converge slowly between nearly
+parallel rows, such as a head-on barrier and the surge limit), in the compiled core. When nothing is
+near, or the proposal already satisfies every barrier condition, the shield returns the proposal bit
+for bit (status 0). When the barrier conditions and the limits
 cannot all hold (the vehicle cannot brake hard enough), it keeps the barrier conditions alone and the
 env's saturation then clips the wrench (status 2, "infeasible": the one case without a guarantee).
 
@@ -57,7 +59,8 @@ UNTOUCHED, MODIFIED, INFEASIBLE = 0, 1, 2
 class ShieldSettings(NamedTuple):
     """The shield's settings (module docstring): the barrier's rates ``alpha_1``, ``alpha_2`` (1/s),
     the ``margin`` (m) added to each safety radius, the ``activation`` gap (m) beyond which an obstacle
-    or an AUV adds no constraint, Hildreth's ``sweeps`` and the ``tolerance`` (m/s^2) on a constraint."""
+    or an AUV adds no constraint, Hildreth's ``sweeps`` and the ``tolerance`` on a constraint (relative to
+    the largest bound, m/s^2)."""
 
     alpha_1: float = 0.5
     alpha_2: float = 0.5
@@ -83,32 +86,150 @@ SHIELD_SETTINGS = ShieldSettings()
 
 
 @noalloc_kernel
-def _hildreth(G, b, m, x0, x, lam, sweeps, tol):
-    """``x = argmin |x - x0|^2`` s.t. ``G[q] . x >= b[q]`` for ``q < m`` (3 unknowns), by Hildreth's
-    dual coordinate ascent from ``lam = 0``; returns whether every constraint holds within ``tol``."""
+def _normalise_rows(G, b, m):
+    """Scale each row ``G[q] . x >= b[q]`` to a unit normal (so one tolerance, in m/s^2, fits all); a
+    row without a normal constrains nothing here (a torque limit: the torques are the proposal's)."""
+    for q in range(m):
+        norm = math.sqrt(G[q, 0] * G[q, 0] + G[q, 1] * G[q, 1] + G[q, 2] * G[q, 2])
+        if norm == 0.0:
+            b[q] = -math.inf
+            continue
+        for j in range(3):
+            G[q, j] /= norm
+        b[q] /= norm
+
+
+@noalloc_kernel
+def _worst(G, b, m, x):
+    """The largest violation ``b[q] - G[q] . x`` over the rows (0 if none is violated)."""
+    worst = 0.0
+    for q in range(m):
+        worst = max(worst, b[q] - (G[q, 0] * x[0] + G[q, 1] * x[1] + G[q, 2] * x[2]))
+    return worst
+
+
+@noalloc_kernel
+def _kkt(G, b, m, x, lam, tol):
+    """Whether ``x = x0 + sum lam_q G[q]`` (``lam >= 0``) is the QP's solution: every row holds within
+    ``tol`` and every row with a multiplier is active (complementary slackness)."""
+    for q in range(m):
+        if b[q] == -math.inf:
+            continue
+        slack = b[q] - (G[q, 0] * x[0] + G[q, 1] * x[1] + G[q, 2] * x[2])
+        if slack > tol or (lam[q] > 0.0 and slack < -tol):
+            return False
+    return True
+
+
+@noalloc_kernel
+def _solve_active(G, b, rows, k, x0, x):
+    """``x = x0 + sum_r mu_r G[r]`` on the rows ``rows[:k]`` (k <= 3) held as equalities; returns
+    whether the system is regular and every ``mu >= 0`` (a KKT point of those rows)."""
+    g00 = g01 = g02 = g11 = g12 = g22 = 0.0
+    r0, r1, r2 = rows[0], rows[min(1, k - 1)], rows[min(2, k - 1)]
+    c0 = b[r0] - (G[r0, 0] * x0[0] + G[r0, 1] * x0[1] + G[r0, 2] * x0[2])
+    c1 = b[r1] - (G[r1, 0] * x0[0] + G[r1, 1] * x0[1] + G[r1, 2] * x0[2])
+    c2 = b[r2] - (G[r2, 0] * x0[0] + G[r2, 1] * x0[1] + G[r2, 2] * x0[2])
+    for j in range(3):
+        g00 += G[r0, j] * G[r0, j]
+        g01 += G[r0, j] * G[r1, j]
+        g02 += G[r0, j] * G[r2, j]
+        g11 += G[r1, j] * G[r1, j]
+        g12 += G[r1, j] * G[r2, j]
+        g22 += G[r2, j] * G[r2, j]
+    mu0 = mu1 = mu2 = 0.0
+    if k == 1:
+        mu0 = c0 / g00
+    elif k == 2:
+        det = g00 * g11 - g01 * g01
+        if abs(det) < 1e-12:
+            return False
+        mu0 = (c0 * g11 - g01 * c1) / det
+        mu1 = (g00 * c1 - g01 * c0) / det
+    else:
+        det = g00 * (g11 * g22 - g12 * g12) - g01 * (g01 * g22 - g12 * g02) + g02 * (g01 * g12 - g11 * g02)
+        if abs(det) < 1e-12:
+            return False
+        mu0 = (c0 * (g11 * g22 - g12 * g12) - g01 * (c1 * g22 - g12 * c2) + g02 * (c1 * g12 - g11 * c2)) / det
+        mu1 = (g00 * (c1 * g22 - g12 * c2) - c0 * (g01 * g22 - g12 * g02) + g02 * (g01 * c2 - c1 * g02)) / det
+        mu2 = (g00 * (g11 * c2 - c1 * g12) - g01 * (g01 * c2 - c1 * g02) + c0 * (g01 * g12 - g11 * g02)) / det
+    if mu0 < 0.0 or mu1 < 0.0 or mu2 < 0.0:
+        return False
+    for j in range(3):
+        x[j] = (
+            x0[j] + mu0 * G[r0, j] + (mu1 * G[r1, j] if k > 1 else 0.0) + (mu2 * G[r2, j] if k > 2 else 0.0)
+        )
+    return True
+
+
+@noalloc_kernel
+def _solve_qp(G, b, m, x0, x, lam, trial, candidates, sweeps, tol):
+    """``x = argmin |x - x0|^2`` s.t. ``G[q] . x >= b[q]`` (``q < m``, unit rows, 3 unknowns); returns
+    whether it exists. Hildreth's dual coordinate ascent (cyclic projections) finds the active rows;
+    since its convergence slows to ``cos^2`` of the angle between two active rows per sweep, the
+    solution is then made exact: the KKT point of every set of at most three of the rows Hildreth left
+    active or nearly so, the closest one that satisfies every row within ``tol`` (relative to the
+    rows' largest bound)."""
+    scale = 1.0
+    for q in range(m):
+        if b[q] != -math.inf:
+            scale = max(scale, abs(b[q]))
+    tol = tol * scale
     for j in range(3):
         x[j] = x0[j]
     for q in range(m):
         lam[q] = 0.0
     for _ in range(sweeps):
-        worst = 0.0
         for q in range(m):
-            gg = G[q, 0] * G[q, 0] + G[q, 1] * G[q, 1] + G[q, 2] * G[q, 2]
-            if gg == 0.0:
+            if b[q] == -math.inf:
                 continue
             slack = b[q] - (G[q, 0] * x[0] + G[q, 1] * x[1] + G[q, 2] * x[2])
-            worst = max(worst, slack)
-            new = max(0.0, lam[q] + slack / gg)
+            new = max(0.0, lam[q] + slack)
             step = new - lam[q]
             lam[q] = new
             for j in range(3):
                 x[j] += step * G[q, j]
-        if worst <= tol:
+        if _kkt(G, b, m, x, lam, tol):  # feasible alone is not optimal: complementary slackness too
             return True
-    worst = 0.0
+    # the candidate active rows: multipliers > 0 or violated, the (at most) six largest by either
+    n_c = 0
     for q in range(m):
-        worst = max(worst, b[q] - (G[q, 0] * x[0] + G[q, 1] * x[1] + G[q, 2] * x[2]))
-    return worst <= tol
+        if b[q] == -math.inf:
+            continue
+        score = max(lam[q], b[q] - (G[q, 0] * x[0] + G[q, 1] * x[1] + G[q, 2] * x[2]))
+        if score <= 0.0:
+            continue
+        if n_c < 6:
+            candidates[n_c] = q
+            n_c += 1
+        else:  # replace the weakest
+            weakest = 0
+            for c in range(1, 6):
+                qc, qw = candidates[c], candidates[weakest]
+                sc = max(lam[qc], b[qc] - (G[qc, 0] * x[0] + G[qc, 1] * x[1] + G[qc, 2] * x[2]))
+                sw = max(lam[qw], b[qw] - (G[qw, 0] * x[0] + G[qw, 1] * x[1] + G[qw, 2] * x[2]))
+                if sc < sw:
+                    weakest = c
+            candidates[weakest] = q
+    best = math.inf
+    rows = candidates[6:9]  # scratch: the set being tried
+    for a in range(n_c):
+        for c2 in range(a, n_c):
+            for c3 in range(c2, n_c):
+                k = 1 + (c2 > a) + (c3 > c2)
+                if c2 == a and c3 != c2:
+                    continue  # each set once: sizes 1 (a), 2 (a < c2 = c3), 3 (a < c2 < c3)
+                rows[0], rows[1], rows[2] = candidates[a], candidates[c2], candidates[c3]
+                if not _solve_active(G, b, rows, k, x0, trial):
+                    continue
+                if _worst(G, b, m, trial) > tol:
+                    continue
+                d = (trial[0] - x0[0]) ** 2 + (trial[1] - x0[1]) ** 2 + (trial[2] - x0[2]) ** 2
+                if d < best:
+                    best = d
+                    for j in range(3):
+                        x[j] = trial[j]
+    return best < math.inf
 
 
 @noalloc_kernel
@@ -142,7 +263,7 @@ def shield_kernel(pose, twist, wrench, centers, velocities, radii, model, limit,
     (``inf`` where none); writes ``out (E, N, 6)`` and ``status (E, N)``. ``work`` from
     :meth:`Shield.work`."""
     inertia, inertia_inv, damping, damping_quad = model
-    G, b, lam, zero, bias, acc, x0, sol, v_world, omega_x_v, x_other, v_other = work
+    G, b, lam, zero, bias, acc, x0, sol, v_world, omega_x_v, x_other, v_other, trial, candidates = work
     r_s = safety_radius + settings.margin
     n_auvs = pose.shape[1]
     for e in range(pose.shape[0]):
@@ -205,10 +326,15 @@ def shield_kernel(pose, twist, wrench, centers, velocities, radii, model, limit,
                 b[m] = c_r - limit[r]
                 b[m + 1] = -limit[r] - c_r
                 m += 2
-            feasible = _hildreth(G, b, m, x0, sol, lam, settings.sweeps, settings.tolerance)
+            _normalise_rows(G, b, m)
+            feasible = _solve_qp(
+                G, b, m, x0, sol, lam, trial, candidates, settings.sweeps, settings.tolerance
+            )
             status[e, i] = MODIFIED
             if not feasible:  # keep the barrier conditions; the env's saturation clips the wrench
-                _hildreth(G, b, n_barriers, x0, sol, lam, settings.sweeps, settings.tolerance)
+                _solve_qp(
+                    G, b, n_barriers, x0, sol, lam, trial, candidates, settings.sweeps, settings.tolerance
+                )
                 status[e, i] = INFEASIBLE
             for j in range(3):
                 acc[3 + j] = sol[j]
@@ -245,7 +371,8 @@ class Shield:
         rows = n_obstacles + self.n - 1 + 12
         return (
             np.empty((rows, 3)), np.empty(rows), np.empty(rows), np.zeros(6), np.empty(6), np.empty(6),
-            np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
+            np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
+            np.zeros(9, dtype=np.int64),
         )  # fmt: skip
 
     def __call__(self, pose, twist, wrench, centers, velocities, radii):

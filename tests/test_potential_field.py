@@ -237,13 +237,14 @@ def test_apf_is_a_contender_and_a_simulate_policy(tmp_path, capsys):
 def test_verdicts_follow_fishers_test():
     from training.claims import verdict
 
-    def row(success, runs=20):
-        return {"success": success, "runs": runs}
+    def row(success, runs=20, deterministic=False):
+        return {"success": success, "runs": runs, "deterministic": deterministic}
 
     assert verdict(row(20), row(5)) == "wins"
     assert verdict(row(5), row(20)) == "loses"
     assert verdict(row(12), row(10)) == "ties"  # two successes in 20 is noise
-    assert verdict(row(1, 1), row(0, 1)) == "wins"  # an exact trap: one deterministic run each
+    assert verdict(row(1, 1, True), row(0, 1, True)) == "wins"  # an exact trap: one deterministic run each
+    assert verdict(row(1, 1), row(0, 1)) == "ties"  # one noisy run each decides nothing
 
 
 def test_claims_runs_end_to_end_on_a_small_budget(tmp_path):

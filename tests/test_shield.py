@@ -153,3 +153,56 @@ def test_a_shielded_contender_runs_and_names_itself():
     assert factory.name == "shielded:reference"
     row = run_episode(factory, "random_field_disturbed", 5001)
     assert row["collisions"] == 0 and np.isfinite(row["rms_formation_error"])
+
+
+def test_the_qp_is_exact_between_nearly_parallel_active_rows():
+    """Cyclic projections crawl between rows a few degrees apart (a head-on barrier and the surge
+    limit); the exact finish gives the KKT point, checked against scipy's SLSQP."""
+    from scipy.optimize import minimize
+
+    from baselines.shield import _normalise_rows, _solve_qp
+
+    angle = np.radians(5.0)
+    G = np.array([[1.0, 0.0, 0.0], [np.cos(angle), np.sin(angle), 0.0], [0.0, 0.0, 5000.0]])
+    b = np.array([1.0, 1.2, -1e9])  # the third: a far-off limit row in newtons' scale
+    x0 = np.zeros(3)
+    x, lam, trial, candidates = np.empty(3), np.empty(3), np.empty(3), np.zeros(9, dtype=np.int64)
+    Gn, bn = G.copy(), b.copy()
+    _normalise_rows(Gn, bn, 3)
+    assert _solve_qp(Gn, bn, 3, x0, x, lam, trial, candidates, 200, 1e-9)
+    rows = [{"type": "ineq", "fun": lambda y, q=q: G[q] @ y - b[q]} for q in range(3)]
+    ref = minimize(lambda y: y @ y, np.array([2.0, 2.0, 0.0]), method="SLSQP", tol=1e-14, constraints=rows)
+    np.testing.assert_allclose(x, ref.x, atol=1e-7)
+    assert (G @ x >= b - 1e-9).all()
+    # infeasible: two opposite half-planes with a gap between them
+    Gi = np.array([[1.0, 0, 0], [-1.0, 0, 0]])
+    bi = np.array([1.0, 0.0])  # x >= 1 and x <= 0
+    assert not _solve_qp(Gi, bi, 2, x0, x, lam, trial, candidates, 200, 1e-9)
+
+
+def test_the_qp_matches_slsqp_on_random_problems():
+    from scipy.optimize import minimize
+
+    from baselines.shield import _normalise_rows, _solve_qp
+
+    rng = np.random.default_rng(7)
+    x, lam, trial, candidates = np.empty(3), np.empty(8), np.empty(3), np.zeros(9, dtype=np.int64)
+    checked = 0
+    for _ in range(60):
+        m = int(rng.integers(1, 7))
+        G, b, x0 = (
+            rng.normal(size=(m, 3)) * rng.uniform(0.1, 5e3, (m, 1)),
+            rng.normal(size=m),
+            rng.normal(size=3),
+        )
+        b *= np.linalg.norm(G, axis=1)
+        Gn, bn = G.copy(), b.copy()
+        _normalise_rows(Gn, bn, m)
+        found = _solve_qp(Gn, bn, m, x0, x, lam, trial, candidates, 200, 1e-9)
+        rows = [{"type": "ineq", "fun": lambda y, g=Gn[q], c=bn[q]: g @ y - c} for q in range(m)]
+        ref = minimize(lambda y, p=x0: (y - p) @ (y - p), x0, method="SLSQP", tol=1e-13, constraints=rows)
+        if ref.success and (Gn @ ref.x >= bn - 1e-7).all():
+            assert found
+            np.testing.assert_allclose(x, ref.x, atol=1e-5)
+            checked += 1
+    assert checked >= 40  # most random problems are feasible: the comparison ran

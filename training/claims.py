@@ -147,7 +147,8 @@ def _episodes_of(scenarios, contenders, seeds) -> list[dict]:
             for seed in seeds[:1] if scn.deterministic else seeds:
                 jobs.append(
                     {"contender": name, "training_seed": training_seed, "policy": spec, "scenario": scn.name,
-                     "group": scn.group, "density": scn.density, "test_seed": int(seed), "_scn": scn}
+                     "group": scn.group, "density": scn.density, "deterministic": scn.deterministic,
+                     "test_seed": int(seed), "_scn": scn}
                 )  # fmt: skip
     return jobs
 
@@ -304,7 +305,8 @@ def summarise(rows: list[dict]) -> list[dict]:
         for contender in dict.fromkeys(r["contender"] for r in mine):
             runs = [r for r in mine if r["contender"] == contender]
             row = {"scenario": scenario, "group": runs[0]["group"], "density": runs[0]["density"],
-                   "contender": contender, "runs": len(runs)}  # fmt: skip
+                   "deterministic": bool(runs[0].get("deterministic", False)), "contender": contender,
+                   "runs": len(runs)}  # fmt: skip
             for key in ("success", "collisions", "stalled", "reached"):
                 row[key] = int(sum(bool(r[key]) for r in runs))
             for key in FIGURES:
@@ -341,7 +343,7 @@ def verdict(reference: dict, apf: dict) -> str:
     (then the paired figures decide nothing: a tie is a tie)."""
     table = [[reference["success"], reference["runs"] - reference["success"]],
              [apf["success"], apf["runs"] - apf["success"]]]  # fmt: skip
-    if reference["runs"] == 1:  # a deterministic trap: one run each, the outcome is the verdict
+    if reference.get("deterministic"):  # an exact trap: one run each says all, the outcome is the verdict
         diff = reference["success"] - apf["success"]
         return "wins" if diff > 0 else "loses" if diff < 0 else "ties"
     p = stats.fisher_exact(table).pvalue

@@ -17,6 +17,7 @@ simulator reach this module only for a contender, through :mod:`training.contend
 
 from __future__ import annotations
 
+import json
 import re
 import warnings
 from dataclasses import dataclass, field, replace
@@ -314,7 +315,14 @@ def _load_model(parsed: ContenderSpec) -> ContenderFactory:
 def _partial_on_purpose(path: Path) -> bool:
     """A checkpoint (``NAME_STEPS_steps.zip``) or a shipped selection (listed by ``selection.json``
     beside it) is partial by choice; another model whose run did not complete was interrupted."""
-    return re.search(r"_\d+_steps\.zip$", path.name) is not None or (path.parent / "selection.json").is_file()
+    if re.search(r"_\d+_steps\.zip$", path.name) is not None:
+        return True
+    selection = path.parent / "selection.json"
+    try:
+        listed = json.loads(selection.read_text()).get("seeds", []) if selection.is_file() else []
+        return any(isinstance(s, dict) and s.get("model") == path.name for s in listed)
+    except (OSError, ValueError, AttributeError):  # an unreadable selection lists nothing
+        return False
 
 
 class IncompleteModelWarning(UserWarning):

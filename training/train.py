@@ -207,11 +207,20 @@ def _same_config(config: dict, model: Path, what: str, fix: str) -> None:
         raise RunConflict(f"{what}, and its config cannot be read ({err}); {fix}") from None
     if not isinstance(recorded, dict):
         raise RunConflict(f"{what} and does not record the config that made it; {fix}")
-    before = {k: v for k, v in recorded.items() if k != "out"}
-    now = {k: v for k, v in config.items() if k != "out"}
+    # a key added since that run was made (shield, in 0.13) takes its default there: it had none
+    before = {k: v for k, v in _with_defaults(recorded).items() if k != "out"}
+    now = {k: v for k, v in _with_defaults(config).items() if k != "out"}
     changed = _differing(before, now)
     if changed:
         raise RunConflict(f"{what} from a run with another config (differing in {'; '.join(changed)}); {fix}")
+
+
+def _with_defaults(config: dict) -> dict:
+    """``config`` over the training defaults (the ``ppo`` and ``policy`` tables merged key by key)."""
+    merged = {**DEFAULTS, **config}
+    for table in ("ppo", "policy"):
+        merged[table] = {**DEFAULTS[table], **(config.get(table) or {})}
+    return merged
 
 
 def _differing(before: dict, now: dict, prefix: str = "") -> list[str]:

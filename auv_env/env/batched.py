@@ -569,7 +569,9 @@ class BatchedFleet:
             self.perceived_pose if noisy else self.pose, self.perceived_twist if noisy else self.twist,
             wrench, self.obstacle_center, self.obstacle_velocity, self.obstacle_radius,
         )  # fmt: skip
-        return shielded
+        # within the action scale, as a normalised action would be: an infeasible shield's barrier-only
+        # wrench may exceed it, and an evaluation's contender is clipped there too
+        return np.clip(shielded, -self._scale, self._scale, out=shielded)
 
     def _step(self, actions, cfg: StepSettings) -> StepResult:
         if not self._started:
