@@ -111,7 +111,9 @@ def _cmd_simulate(args) -> int:
 
 def _write_simulate_set(args, out: Path, rollout, metrics: dict, record: dict) -> list[Path]:
     """The output set in ``out``, written as one (:func:`auv_env.io.output_set`): a full disk or a
-    kill leaves the previous set whole, and the replaced set's files this run does not write go.
+    kill while it is staged leaves the previous set whole (a kill during the move-in, a set without
+    its ``metrics.json``, which the next run refuses), and the replaced set's files this run does not
+    write go.
     ``metrics.json`` lists the set and goes in last, so a set whose ``metrics.json`` lists a file
     holds that file from this run."""
     from auv_env.io import DirectoryLock, output_set, write_json

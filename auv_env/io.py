@@ -101,8 +101,9 @@ def output_set(out: str | Path, replaced=(), *, last: str, kind: str = "set") ->
     writes a set of files into ``out`` as one. The files are staged in a hidden directory inside
     ``out`` and moved into place only once every one is written: ``last`` (the file that vouches for
     the set) is removed first and moved in after the others, and the files of the replaced set
-    (``replaced``) that the new one lacks are removed. A write that fails (a full disk) leaves the
-    previous set whole; its error names the file as it would be in ``out``. Hold ``out``'s
+    (``replaced``) that the new one lacks are removed. A write that fails (a full disk), or a kill
+    before the move-in, leaves the previous set whole; a kill during the move-in (renames only) leaves
+    the set without ``last``. The error names the file as it would be in ``out``. Hold ``out``'s
     :class:`DirectoryLock` around it: the stages other runs of ``kind`` left (killed) are removed."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -334,3 +334,28 @@ def test_a_full_disk_during_training_is_one_line_naming_the_file(limit, named, t
     assert f"auv-env train: error: cannot write or read {tmp_path / named}: File too large" in p.stderr, (
         p.stderr
     )
+
+
+def test_an_output_set_that_fails_midway_keeps_the_previous_set_whole(tmp_path):
+    import errno
+
+    from auv_env.io import output_set
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "a.png").write_bytes(b"old a")
+    (out / "metrics.json").write_text("old")
+    names = ["a.png", "b.png", "metrics.json"]
+    with pytest.raises(OSError) as err:
+        with output_set(out, names, last="metrics.json", kind="simulate") as stage:
+            (stage / "a.png").write_bytes(b"new a")
+            raise OSError(errno.ENOSPC, "No space left on device", str(stage / "metrics.json"))
+    assert str(out / "metrics.json") in str(err.value)  # the file as it would be in out, not the stage
+    assert (out / "a.png").read_bytes() == b"old a" and (out / "metrics.json").read_text() == "old"
+    assert not list(out.glob(".simulate-*.tmp"))
+    (out / "b.png").write_bytes(b"from the old set")
+    with output_set(out, names, last="metrics.json", kind="simulate") as stage:
+        (stage / "a.png").write_bytes(b"new a")
+        (stage / "metrics.json").write_text("new")
+    assert sorted(p.name for p in out.iterdir()) == ["a.png", "metrics.json"]  # b.png was the old set's
+    assert (out / "a.png").read_bytes() == b"new a"
