@@ -334,13 +334,11 @@ def _cmd_study(args) -> int:
 
         if not 1 <= args.test_seeds <= len(SHIELD_TEST_SEEDS):
             raise ValueError(f"--test-seeds must be in [1, {len(SHIELD_TEST_SEEDS)}], got {args.test_seeds}")
-        for learned in ("residual_shielded", "shielded_residual_robust"):
-            result = run_study(
-                Path(args.out) / learned if learned != "residual_shielded" else args.out,
-                contenders=SHIELD_CONTENDERS, test_seeds=SHIELD_TEST_SEEDS[: args.test_seeds],
-                learned=learned, workers=args.workers, address=args.address, progress=not args.quiet,
-                episodes_csv=None if learned == "residual_shielded" else Path(args.out) / "episodes.csv",
-            )  # fmt: skip
+        result = run_study(
+            args.out, contenders=SHIELD_CONTENDERS, test_seeds=SHIELD_TEST_SEEDS[: args.test_seeds],
+            learned="shielded_residual_robust", workers=args.workers, address=args.address,
+            progress=not args.quiet,
+        )  # fmt: skip
         print(f"wrote {args.out}: " + ", ".join(p.name for p in result["paths"]))
         return 0
     if not 1 <= args.test_seeds <= len(TEST_SEEDS):
