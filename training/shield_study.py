@@ -3,9 +3,10 @@ shield, on fresh test seeds (``auv-env study shield``).
 
 The contenders: the reference, the shipped ``residual_robust`` and plain PPO (``plain_field``), each bare
 and as ``shielded:SPEC``. (``residual_shielded``, trained with the shield in its env's step, joins them
-once its models are shipped: ``training/configs/study/residual_shielded.toml``.) The test seeds are :data:`SHIELD_TEST_SEEDS` (7300-7319: not the study's 7100-7119, which
-chose nothing but made the table that asked for the shield, nor the claims' 7200-7219), on the study's
-scenarios and held-out layouts; the statistics and targets are the study's, for the shielded
+once its models are shipped: ``training/configs/study/residual_shielded.toml``.) The test seeds are
+:data:`SHIELD_TEST_SEEDS` (7300-7319: not the study's 7100-7119, which chose nothing but made the
+table that asked for the shield, nor the claims' 7200-7219), on the study's scenarios and held-out
+layouts; the statistics and targets are the study's, for the shielded
 ``residual_robust``.
 """
 
