@@ -25,12 +25,6 @@ SHIELD_CONTENDERS = (
     ContenderSet(
         "shielded_residual_robust", "shielded:residual", MODELS / "residual_robust", "that residual, shielded"
     ),
-    ContenderSet(
-        "residual_shielded",
-        "shielded:residual",
-        MODELS / "residual_shielded",
-        "residual trained with the shield in the loop, shielded",
-    ),  # fmt: skip
     ContenderSet("plain_field", "ppo", MODELS / "plain_field", "plain PPO (no base policy)"),
     ContenderSet("shielded_plain_field", "shielded:ppo", MODELS / "plain_field", "plain PPO, shielded"),
 )
