@@ -399,7 +399,7 @@ def _cmd_claims(args) -> int:
 
     result = run_claims(
         args.out, seeds=CLAIM_SEEDS[: args.seeds], max_density=args.max_density, workers=args.workers,
-        address=args.address, progress=not args.quiet,
+        address=args.address, progress=not args.quiet, episodes_csv=args.episodes,
     )  # fmt: skip
     print((Path(args.out) / "verdicts.md").read_text() + f"wrote {args.out}: " + ", ".join(
         p.name for p in result["paths"]
@@ -734,6 +734,7 @@ def build_parser() -> argparse.ArgumentParser:
             default=60,
             help="the density sweep stops here if not every contender failed",
         )
+        q.add_argument("--episodes", default=None, help="redo the tables and figures from this episodes.csv")
         q.add_argument("--workers", type=int, default=0, help="spread the episodes over N Ray workers")
         _add_address(q)
         q.add_argument("--quiet", action="store_true", help="no progress bar")

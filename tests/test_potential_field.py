@@ -263,7 +263,13 @@ def test_claims_runs_end_to_end_on_a_small_budget(tmp_path):
     by = {(r["scenario"], r["contender"]): r for r in result["summary"]}
     assert by[("trap_sphere", "apf")]["success"] == 0 and by[("trap_sphere", "apf")]["reached"] == 0
     assert by[("trap_sphere", "reference")]["success"] == 1
-    assert "| trap_sphere | 1/1 | 0/1 | wins |" in (tmp_path / "verdicts.md").read_text()
+    verdicts = (tmp_path / "verdicts.md").read_text()
+    assert "| trap_sphere | 1/1 | 0/1 | wins |" in verdicts
+    # the tables and figures again from episodes.csv alone, without an episode: the same verdicts
+    (tmp_path / "verdicts.md").unlink()
+    again = run_claims(tmp_path, seeds=(7200,), episodes_csv=tmp_path / "episodes.csv", progress=False)
+    assert (tmp_path / "verdicts.md").read_text() == verdicts
+    assert len(again["rows"]) == len(result["rows"])
 
 
 def test_claims_cli_refuses_bad_seeds(capsys):

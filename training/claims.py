@@ -113,8 +113,12 @@ class ClaimScenario:
         return load_scenario(self.scenario, self.overrides) if self.overrides else self.scenario
 
 
+#: The group of the traps as registered (deterministic).
+EXACT = "trap, exact"
+
+
 def trap_scenarios() -> list[ClaimScenario]:
-    exact = [ClaimScenario(t, t, "trap, exact", deterministic=True) for t in TRAPS]
+    exact = [ClaimScenario(t, t, EXACT, deterministic=True) for t in TRAPS]
     noisy = [ClaimScenario(f"{t} + noise", t, "trap, sensing noise", SENSING_NOISE) for t in TRAPS]
     return exact + noisy
 
@@ -183,8 +187,10 @@ def run_claims(
     workers: int = 0,
     address: str | None = None,
     progress: bool = True,
+    episodes_csv: str | Path | None = None,
 ) -> dict:
-    """Run the claims' episodes and write the table, verdicts and figures into ``out``.
+    """Run the claims' episodes and write the table, verdicts and figures into ``out`` (or, with
+    ``episodes_csv``, redo them from a run's ``episodes.csv`` without running an episode).
 
     Each finished group of episodes (the traps, then each density) is kept in ``out/claims.partial.jsonl``
     as it ends, so a run that is stopped or fails resumes where it was (same seeds, contenders and gains;
@@ -196,6 +202,10 @@ def run_claims(
     out.mkdir(parents=True, exist_ok=True)
     specs = contender_specs(contenders)
     identity = {"seeds": [int(k) for k in seeds], "contenders": specs, "apf_gains": APF_GAINS._asdict()}
+    if episodes_csv is not None:
+        rows = read_episodes(episodes_csv)
+        summary = summarise(rows)
+        return {"rows": rows, "summary": summary, "paths": _write_outputs(out, rows, summary, seeds)}
     done = _Progress(out / "claims.partial.jsonl", identity)
     rows = done.get("traps") or done.add(
         "traps",
@@ -215,12 +225,7 @@ def run_claims(
             break  # every contender failed every episode: the sweep has found its end
     summary = summarise(rows)
     _write_episodes(rows, out / "episodes.csv")
-    write_text(out / "table.md", table_markdown(summary, seeds))
-    write_text(out / "verdicts.md", verdicts_markdown(summary))
-    from training.claims_figures import density_figure, point_agent_figure, traps_figure
-
-    paths = [traps_figure(out / "traps.png"), density_figure(summary, out / "density.png"),
-             point_agent_figure(out / "point_agent.png")]  # fmt: skip
+    paths = _write_outputs(out, rows, summary, seeds)
     write_json(
         out / "claims.json",
         {
@@ -238,6 +243,42 @@ def run_claims(
     )
     done.finish()
     return {"rows": rows, "summary": summary, "paths": paths, "sampler_limit": limit}
+
+
+def _write_outputs(out: Path, rows: list[dict], summary: list[dict], seeds) -> list[Path]:
+    write_text(out / "table.md", table_markdown(summary, seeds))
+    write_text(out / "verdicts.md", verdicts_markdown(summary))
+    from training.claims_figures import density_figure, point_agent_figure, traps_figure
+
+    return [traps_figure(out / "traps.png"), density_figure(summary, out / "density.png"),
+            point_agent_figure(out / "point_agent.png")]  # fmt: skip
+
+
+#: ``episodes.csv``'s columns that are not numbers.
+TEXT_COLUMNS = ("contender", "policy", "scenario", "group")
+
+
+def read_episodes(path: str | Path) -> list[dict]:
+    """The rows of a claims run's ``episodes.csv``, typed as the run made them."""
+    import csv
+
+    with open(path, newline="") as f:
+        raw = list(csv.DictReader(f))
+    rows = []
+    for r in raw:
+        row = {}
+        for key, value in r.items():
+            if key in TEXT_COLUMNS:
+                row[key] = value
+            elif value in ("", "None"):
+                row[key] = None
+            elif value in ("True", "False"):
+                row[key] = value == "True"
+            else:
+                number = float(value)
+                row[key] = int(number) if number.is_integer() and key not in FIGURES else number
+        rows.append(row)
+    return rows
 
 
 def _undrawable(n: int, seeds) -> dict | None:
@@ -305,7 +346,8 @@ def summarise(rows: list[dict]) -> list[dict]:
         for contender in dict.fromkeys(r["contender"] for r in mine):
             runs = [r for r in mine if r["contender"] == contender]
             row = {"scenario": scenario, "group": runs[0]["group"], "density": runs[0]["density"],
-                   "deterministic": bool(runs[0].get("deterministic", False)), "contender": contender,
+                   "deterministic": bool(runs[0].get("deterministic", runs[0]["group"] == EXACT)),
+                   "contender": contender,
                    "runs": len(runs)}  # fmt: skip
             for key in ("success", "collisions", "stalled", "reached"):
                 row[key] = int(sum(bool(r[key]) for r in runs))

@@ -75,12 +75,13 @@ def density_figure(summary: list[dict], path: Path) -> Path:
         runs = np.array([r["runs"] for r in mine])
         band = 1.96 * np.sqrt(np.maximum(rate * (1 - rate), 1e-12) / runs)  # binomial standard error
         color, label = COLORS.get(contender), LABELS.get(contender, contender)
-        ok.plot(n, rate, "o-", color=color, label=label, ms=3)
+        style = "o--" if contender == "filtered" else "o-"  # it lies on the reference where nothing is noisy
+        ok.plot(n, rate, style, color=color, label=label, ms=3)
         ok.fill_between(n, np.clip(rate - band, 0, 1), np.clip(rate + band, 0, 1), color=color, alpha=0.12)
         e = np.array([r["rms_formation_error"] for r in mine])
         lo = np.array([r["rms_formation_error_low"] for r in mine])
         hi = np.array([r["rms_formation_error_high"] for r in mine])
-        err.plot(n, e, "o-", color=color, label=label, ms=3)
+        err.plot(n, e, style, color=color, label=label, ms=3)
         err.fill_between(n, lo, hi, color=color, alpha=0.12)
     ok.set_ylim(-0.03, 1.03)
     ok.set_ylabel("success rate (95% binomial band)", fontsize=8)
