@@ -7,7 +7,9 @@ import auv_env
 from auv_env.env.core import REWARD_TERMS
 from baselines.gaming import GAMING_POLICIES, episode_return
 
-SCENARIOS = sorted(auv_env.builtin_scenarios())
+#: The traps (auv-env claims) are built to defeat controllers, the reference included: see below.
+TRAPS = ("trap_sphere", "trap_concave", "trap_graze", "trap_crossing")
+SCENARIOS = sorted(set(auv_env.builtin_scenarios()) - set(TRAPS))
 
 
 def test_every_registered_scenario_is_ranked():
@@ -25,6 +27,22 @@ def test_the_reference_has_the_highest_return(scenario, seed):
     for name in GAMING_POLICIES:
         gamed = episode_return(scenario, name, seed)
         assert gamed["return"] < reference["return"], (name, gamed, reference)
+
+
+def test_on_the_traps_the_return_ranks_what_the_claims_found():
+    """On the traps the reference is not the best policy, and the return says so: in the U it collides
+    (terminated, below a fleet that passes a sphere dead ahead); beside the grazed sphere, coasting on in
+    formation (zero action: the sphere does not block the slot) beats its swerve. Every gaming policy
+    that leaves the envelope still scores far below it."""
+    concave = episode_return("trap_concave", "reference", 0)
+    assert concave["terminated"]
+    assert concave["return"] < episode_return("trap_sphere", "reference", 0)["return"]
+    graze = episode_return("trap_graze", "reference", 0)
+    coast = episode_return("trap_graze", "zero action", 0)
+    assert not graze["terminated"] and not coast["terminated"]
+    assert coast["return"] > graze["return"]
+    for name in ("full surge", "full spin", "random"):
+        assert episode_return("trap_graze", name, 0)["return"] < graze["return"]
 
 
 def step_bound(env) -> float:
