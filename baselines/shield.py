@@ -62,9 +62,9 @@ class ShieldSettings(NamedTuple):
     or an AUV adds no constraint, Hildreth's ``sweeps`` and the ``tolerance`` on a constraint (relative to
     the largest bound, m/s^2)."""
 
-    alpha_1: float = 0.5
-    alpha_2: float = 0.5
-    margin: float = 0.2
+    alpha_1: float = 4.0
+    alpha_2: float = 4.0
+    margin: float = 0.1
     activation: float = 10.0
     sweeps: int = 200
     tolerance: float = 1e-9
