@@ -285,8 +285,28 @@ def _cmd_sweep(args) -> int:
     return 1 if "failed" in statuses else 0
 
 
+def _selection(args, module: str, select: str, markdown: str, name: str) -> int:
+    """A grid search on validation seeds (``select-filter``, ``select-shield``, ``select-apf``): the
+    first ``--seeds`` validation seeds, the table printed and written to ``--out/NAME``."""
+    import importlib
+
+    from auv_env.io import write_text
+    from training.protocol import VALIDATION_SEEDS
+
+    if not 1 <= args.seeds <= len(VALIDATION_SEEDS):
+        raise ValueError(f"--seeds must be in [1, {len(VALIDATION_SEEDS)}], got {args.seeds}")
+    found = importlib.import_module(module)
+    seeds = VALIDATION_SEEDS[: args.seeds]
+    text = getattr(found, markdown)(getattr(found, select)(seeds, progress=not args.quiet), seeds)
+    path = Path(args.out) / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text(path, text)
+    print(text + f"wrote {path}")
+    return 0
+
+
 def _cmd_study(args) -> int:
-    from training.protocol import TEST_SEEDS, VALIDATION_SEEDS
+    from training.protocol import TEST_SEEDS
 
     if args.action == "ship":
         from training.shipping import ship
@@ -303,31 +323,13 @@ def _cmd_study(args) -> int:
         print(text + f"wrote {args.out}")
         return 0
     if args.action == "select-filter":
-        if not 1 <= args.seeds <= len(VALIDATION_SEEDS):
-            raise ValueError(f"--seeds must be in [1, {len(VALIDATION_SEEDS)}], got {args.seeds}")
-        from auv_env.io import write_text
-        from training.filter_selection import filter_markdown, select_filter
-
-        seeds = VALIDATION_SEEDS[: args.seeds]
-        text = filter_markdown(select_filter(seeds, progress=not args.quiet), seeds)
-        path = Path(args.out) / "filter_selection.md"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_text(path, text)
-        print(text + f"wrote {path}")
-        return 0
+        return _selection(
+            args, "training.filter_selection", "select_filter", "filter_markdown", "filter_selection.md"
+        )
     if args.action == "select-shield":
-        if not 1 <= args.seeds <= len(VALIDATION_SEEDS):
-            raise ValueError(f"--seeds must be in [1, {len(VALIDATION_SEEDS)}], got {args.seeds}")
-        from auv_env.io import write_text
-        from training.shield_selection import select_shield, shield_markdown
-
-        seeds = VALIDATION_SEEDS[: args.seeds]
-        text = shield_markdown(select_shield(seeds, progress=not args.quiet), seeds)
-        path = Path(args.out) / "shield_selection.md"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_text(path, text)
-        print(text + f"wrote {path}")
-        return 0
+        return _selection(
+            args, "training.shield_selection", "select_shield", "shield_markdown", "shield_selection.md"
+        )
     if args.action == "shield":
         from training.shield_study import SHIELD_CONTENDERS, SHIELD_TEST_SEEDS
         from training.study import run_study
@@ -374,21 +376,9 @@ def _cmd_study(args) -> int:
 
 def _cmd_claims(args) -> int:
     from training.claims import CLAIM_SEEDS
-    from training.protocol import VALIDATION_SEEDS
 
     if args.action == "select-apf":
-        if not 1 <= args.seeds <= len(VALIDATION_SEEDS):
-            raise ValueError(f"--seeds must be in [1, {len(VALIDATION_SEEDS)}], got {args.seeds}")
-        from auv_env.io import write_text
-        from training.claims import apf_markdown, select_apf
-
-        seeds = VALIDATION_SEEDS[: args.seeds]
-        text = apf_markdown(select_apf(seeds, progress=not args.quiet), seeds)
-        path = Path(args.out) / "apf_selection.md"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_text(path, text)
-        print(text + f"wrote {path}")
-        return 0
+        return _selection(args, "training.claims", "select_apf", "apf_markdown", "apf_selection.md")
     if not 1 <= args.seeds <= len(CLAIM_SEEDS):
         raise ValueError(
             f"--seeds must be in [1, {len(CLAIM_SEEDS)}] (the claims' test seeds), got {args.seeds}"
