@@ -417,6 +417,16 @@ def _add_overrides(parser: argparse.ArgumentParser, help: str) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=help)
 
 
+def _add_selection(actions, common, name: str, summary: str, out: str, table: str, func) -> None:
+    """A grid-search action on validation seeds (``select-filter``, ``select-shield``,
+    ``select-apf``; run by :func:`_selection`)."""
+    q = actions.add_parser(name, parents=[common], formatter_class=_Help, help=summary)
+    q.add_argument("--seeds", type=int, default=8, help="the first N validation seeds")
+    q.add_argument("--out", default=out, help=f"where {table} goes")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=func, action=name)
+
+
 def _add_address(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--address",
@@ -664,16 +674,15 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seeds", type=int, default=3, help="its first N training seeds, as in the ablation")
     q.add_argument("--out", default="runs/study/ablation.md", help="the markdown table")
     q.set_defaults(func=_cmd_study, action="ablation")
-    q = actions.add_parser(
+    _add_selection(
+        actions,
+        common,
         "select-filter",
-        parents=[common],
-        formatter_class=_Help,
-        help="choose the Kalman filter's process noise on validation seeds",
+        "choose the Kalman filter's process noise on validation seeds",
+        "runs/study",
+        "filter_selection.md",
+        _cmd_study,
     )
-    q.add_argument("--seeds", type=int, default=8, help="the first N validation seeds")
-    q.add_argument("--out", default="runs/study", help="where filter_selection.md goes")
-    q.add_argument("--quiet", action="store_true", help="no progress bar")
-    q.set_defaults(func=_cmd_study, action="select-filter")
     q = actions.add_parser(
         "shield",
         parents=[common],
@@ -690,16 +699,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_address(q)
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_study, action="shield")
-    q = actions.add_parser(
+    _add_selection(
+        actions,
+        common,
         "select-shield",
-        parents=[common],
-        formatter_class=_Help,
-        help="choose the safety shield's barrier rates and margin on validation seeds",
+        "choose the safety shield's barrier rates and margin on validation seeds",
+        "runs/shield",
+        "shield_selection.md",
+        _cmd_study,
     )
-    q.add_argument("--seeds", type=int, default=8, help="the first N validation seeds")
-    q.add_argument("--out", default="runs/shield", help="where shield_selection.md goes")
-    q.add_argument("--quiet", action="store_true", help="no progress bar")
-    q.set_defaults(func=_cmd_study, action="select-shield")
     p = sub.add_parser(
         "claims",
         parents=[common],
@@ -729,16 +737,15 @@ def build_parser() -> argparse.ArgumentParser:
         _add_address(q)
         q.add_argument("--quiet", action="store_true", help="no progress bar")
         q.set_defaults(func=_cmd_claims, action="run")
-    q = actions.add_parser(
+    _add_selection(
+        actions,
+        common,
         "select-apf",
-        parents=[common],
-        formatter_class=_Help,
-        help="choose the potential field's gains on validation seeds",
+        "choose the potential field's gains on validation seeds",
+        "runs/claims",
+        "apf_selection.md",
+        _cmd_claims,
     )
-    q.add_argument("--seeds", type=int, default=8, help="the first N validation seeds")
-    q.add_argument("--out", default="runs/claims", help="where apf_selection.md goes")
-    q.add_argument("--quiet", action="store_true", help="no progress bar")
-    q.set_defaults(func=_cmd_claims, action="select-apf")
     p = sub.add_parser(
         "rllib",
         parents=[common],

@@ -186,6 +186,7 @@ class PotentialFieldPolicy:
         self._gains = ConsensusGains(float(cfg.k1), float(cfg.k2), float(cfg.bracket_weight))
         self._model = ModelArrays(m.generalised_inertia, m.damping, m.damping_quadratic)
         self._safety_radius = float(cfg.safety_radius)
+        self._twins = None
         self.reset()
 
     def initial_memory(self, episodes: int | None = None) -> PotentialFieldMemory:
@@ -243,18 +244,18 @@ class PotentialFieldPolicy:
         extra = np.zeros((e, self.n, 6))
         extra[..., 3:] = np.einsum("enji,enj->eni", rotation, push)  # R^T a: body frame
         out = ConsensusOutputs(np.empty((e, self.n, 6)), np.zeros((e, self.n, 6)))
+        no_twin = self._no_twins(e)
         consensus_batch(
-            pose, twist, self._no_twin(e), self._twin_pose(e), self._twin_twist(e), self._formation,
-            self._gains, extra, self._model, self._work, out,
+            pose, twist, *no_twin, self._formation, self._gains, extra, self._model, self._work, out,
         )  # fmt: skip
         return out.wrench, PotentialFieldMemory(cruise, np.ones(e, dtype=bool), nearest)
 
-    # the consensus kernel's twin arguments: no twin is ever active
-    def _no_twin(self, e: int) -> np.ndarray:
-        return np.zeros((e, self.n), dtype=bool)
-
-    def _twin_pose(self, e: int) -> np.ndarray:
-        return np.broadcast_to(np.eye(4), (e, self.n, 4, 4)).copy()
-
-    def _twin_twist(self, e: int) -> np.ndarray:
-        return np.zeros((e, self.n, 6))
+    def _no_twins(self, e: int) -> tuple:
+        """The consensus kernel's twin arguments for ``e`` episodes, no twin ever active (made once per
+        ``e``: the kernel only reads them)."""
+        if self._twins is None or self._twins[0].shape[0] != e:
+            self._twins = (
+                np.zeros((e, self.n), dtype=bool), np.broadcast_to(np.eye(4), (e, self.n, 4, 4)).copy(),
+                np.zeros((e, self.n, 6)),
+            )  # fmt: skip
+        return self._twins

@@ -366,8 +366,15 @@ class Shield:
         self._limit = vehicle_limit if limit is None else np.minimum(vehicle_limit, np.asarray(limit, float))
         self._safety_radius = float(scenario.controller.safety_radius)
         self.n = scenario.n_auvs
+        self._work: dict[int, tuple] = {}
 
     def work(self, n_obstacles: int) -> tuple:
+        """The kernel's scratch for ``n_obstacles`` spheres, made once per count (a step reuses it)."""
+        if n_obstacles not in self._work:
+            self._work[n_obstacles] = self._scratch(n_obstacles)
+        return self._work[n_obstacles]
+
+    def _scratch(self, n_obstacles: int) -> tuple:
         rows = n_obstacles + self.n - 1 + 12
         return (
             np.empty((rows, 3)), np.empty(rows), np.empty(rows), np.zeros(6), np.empty(6), np.empty(6),
