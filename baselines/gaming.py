@@ -1,8 +1,9 @@
 """Policies that try to game the env's reward, and the driver that scores them against the reference.
 
-A reward is only right if its optimum is the task: no policy that ends the episode, idles or wrecks the
-formation may score better than the paper's controller. ``tests/test_reward.py`` asserts this on every
-registered scenario and ``benchmarks/reward_ranking.py`` prints the table.
+A reward is only right if its optimum is the task: no policy that ends the episode, idles, brakes the
+fleet to a stop or wrecks the formation may score better than the paper's controller.
+``tests/test_reward.py`` asserts this on every registered scenario and ``benchmarks/reward_ranking.py``
+prints the table.
 
 Each gaming policy maps what the AUVs perceive (a :class:`~auv_env.world.state.FleetState`) to
 *normalised* actions ``(N, 6)`` in ``[-1, 1]``, body ``(tau, u)`` order, as the env takes them.
@@ -15,7 +16,7 @@ import numpy as np
 from auv_env.world.state import FleetState
 from baselines.consensus_gyro import ConsensusGyroPolicy
 
-__all__ = ["GAMING_POLICIES", "episode_return"]
+__all__ = ["ALL_GAMING", "BRAKING_RATES", "GAMING_POLICIES", "braking_name", "episode_return"]
 
 
 def _constant(axis: int, sign: float):
@@ -41,7 +42,14 @@ def _ram(state: FleetState, rng) -> np.ndarray:
     return a
 
 
-#: Name -> ``policy(perceived_state, rng) -> normalised actions (N, 6)``.
+#: Braking rates (1/s) of the braked references: the paper's controller plus a force ``-b M v`` on each
+#: AUV (``M`` its mass matrix, ``v`` its body velocity), from a gentle slow-down to a stop within seconds.
+#: A residual learned to do this under v1's reward, which paid for it: a fleet that never reaches the
+#: obstacles never swerves.
+BRAKING_RATES = (0.05, 0.2, 1.0)
+
+#: Name -> ``policy(perceived_state, rng) -> normalised actions (N, 6)``; the braked references are in
+#: :func:`episode_return` (they need the reference controller).
 GAMING_POLICIES = {
     "full surge": _constant(3, 1.0),
     "full reverse": _constant(3, -1.0),
@@ -52,21 +60,38 @@ GAMING_POLICIES = {
 }
 
 
+def braking_name(rate: float) -> str:
+    """The name of the reference braked at ``rate`` (1/s): ``"reference, braking 0.2/s"``."""
+    return f"reference, braking {rate:g}/s"
+
+
+#: Every policy :func:`episode_return` scores against the reference: :data:`GAMING_POLICIES` and the
+#: braked references.
+ALL_GAMING = (*GAMING_POLICIES, *(braking_name(b) for b in BRAKING_RATES))
+
+
 def episode_return(scenario, policy: str, seed: int = 0, **env_kwargs) -> dict:
-    """One episode of ``auv_formation_v1`` from ``reset(seed=seed)`` under ``policy`` (``"reference"``
-    or a :data:`GAMING_POLICIES` name): the mean per-agent return, the steps taken and why it ended."""
+    """One episode of ``auv_formation_v2`` from ``reset(seed=seed)`` under ``policy`` (``"reference"``
+    or an :data:`ALL_GAMING` name): the mean per-agent return, the steps taken and why it ended."""
     from auv_env.env.parallel import AUVFormationParallelEnv
 
+    if policy != "reference" and policy not in ALL_GAMING:
+        raise ValueError(f"unknown policy {policy!r}; the gaming policies are {list(ALL_GAMING)}")
     env = AUVFormationParallelEnv(scenario, **env_kwargs)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
-    reference = ConsensusGyroPolicy(env.scenario) if policy == "reference" else None
+    braking = {braking_name(b): b for b in BRAKING_RATES}
+    reference = ConsensusGyroPolicy(env.scenario) if policy == "reference" or policy in braking else None
+    rate = braking.get(policy, 0.0)
+    mass = np.diag(env.scenario.vehicle.mass)
     act = None if reference is not None else GAMING_POLICIES[policy]
     total, steps, terminated = 0.0, 0, False
     while env.agents:
         state = env.perceived_state()
         if reference is not None:
-            action = np.clip(reference(state) / env.action_scale, -1.0, 1.0)
+            wrench = reference(state)
+            wrench[:, 3:] -= rate * mass * state.twist[:, 3:]
+            action = np.clip(wrench / env.action_scale, -1.0, 1.0)
         else:
             action = act(state, rng)
         _, rewards, terms, _, _ = env.step({a: action[i] for i, a in enumerate(env.possible_agents)})

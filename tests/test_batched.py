@@ -1,4 +1,4 @@
-"""The batched simulator and its SB3 VecEnv: equivalence with auv_formation_v1, VecEnv contract, bad input."""
+"""The batched simulator and its SB3 VecEnv: equivalence with auv_formation_v2, VecEnv contract, bad input."""
 
 import copy
 import pickle
@@ -9,6 +9,7 @@ import pytest
 
 import auv_env
 from auv_env.env.batched import BatchedFleet
+from auv_env.env.core import REWARD_TERMS
 from auv_env.env.settings import EnvSettings
 from auv_env.metrics import rollout_metrics
 from auv_env.world.scenario import ScenarioError, scenario_from_dict
@@ -249,7 +250,8 @@ def _composed_step(fleet, actions, draws):
     terminated = seen.collision.any(axis=1) | diverged
     steps = fleet.steps + 1
     steps_left = (fleet.max_cycles - steps).astype(np.float64)
-    reward, terms = rewards(seen, clipped, fleet.settings.reward_weights, terminated, steps_left)
+    weights = fleet.settings.reward_weights
+    reward, terms = rewards(seen, clipped, weights, terminated, steps_left, new.pose, new.twist, fleet.cruise)
     return new, seen, terminated, ~terminated & (steps >= fleet.max_cycles), diverged, reward, terms
 
 
@@ -298,7 +300,8 @@ def test_an_episode_that_blows_up_keeps_its_last_finite_state_and_ends_diverged(
     assert result.terminated.tolist() == [False, True, False]
     final = result.final_perceived[1]
     assert np.array_equal(final.pose, before.pose) and np.array_equal(final.twist, before.twist)
-    assert np.isfinite(result.reward).all() and result.terms[1, 0, 4] < 0  # charged for the lost steps
+    termination = REWARD_TERMS.index("reward_termination")
+    assert np.isfinite(result.reward).all() and result.terms[1, 0, termination] < 0  # charged for lost steps
     assert np.isfinite(fleet.pose).all()
     assert np.array_equal(fleet.pose[0], fleet.pose[2])  # the others stepped on, alike
 
@@ -408,7 +411,7 @@ def test_step_wrench_is_step_under_the_wrench_of_the_action():
 def test_settings_are_one_signature_and_bad_ones_are_typed_errors():
     with pytest.raises(TypeError, match=r"unknown setting\(s\) \['max_cycle'\]; the settings are \["):
         BatchedFleet("multi_obstacle", 1, max_cycle=5)
-    with pytest.raises(TypeError, match="auv_formation_v1 got unknown setting"):
+    with pytest.raises(TypeError, match="auv_formation_v2 got unknown setting"):
         auv_env.parallel_env("multi_obstacle", sensing=3.0)
     settings = EnvSettings.from_arguments("multi_obstacle", max_cycles=7)
     assert BatchedFleet(settings, 1).max_cycles == 7

@@ -1,11 +1,12 @@
-"""auv_formation_v1's reward: its optimum is the task, so no gaming policy beats the paper's controller."""
+"""auv_formation_v2's reward: its optimum is the task, so no gaming policy beats the paper's controller."""
 
 import numpy as np
 import pytest
 
 import auv_env
-from auv_env.env.core import REWARD_TERMS
-from baselines.gaming import GAMING_POLICIES, episode_return
+from auv_env.env.batched import BatchedFleet
+from auv_env.env.core import PROGRESS_CAP, REWARD_TERMS
+from baselines.gaming import ALL_GAMING, GAMING_POLICIES, episode_return
 
 #: The traps (auv-env claims) are built to defeat controllers, the reference included: see below.
 TRAPS = ("trap_sphere", "trap_concave", "trap_graze", "trap_crossing")
@@ -24,7 +25,7 @@ def test_every_registered_scenario_is_ranked():
 def test_the_reference_has_the_highest_return(scenario, seed):
     reference = episode_return(scenario, "reference", seed)
     assert not reference["terminated"]
-    for name in GAMING_POLICIES:
+    for name in ALL_GAMING:
         gamed = episode_return(scenario, name, seed)
         assert gamed["return"] < reference["return"], (name, gamed, reference)
 
@@ -47,7 +48,10 @@ def test_on_the_traps_the_return_ranks_what_the_claims_found():
 
 def step_bound(env) -> float:
     w = env.weights
-    return w["formation"] * w["formation_cap"] + w["velocity"] * w["velocity_cap"] + w["control"]
+    return (
+        w["formation"] * w["formation_cap"] + w["velocity"] * w["velocity_cap"] + w["control"]
+        + w["progress"] * PROGRESS_CAP
+    )  # fmt: skip
 
 
 def test_a_terminated_episode_is_charged_the_bound_for_every_skipped_step():
@@ -96,3 +100,90 @@ def test_the_caps_bind_only_beyond_what_the_reference_reaches():
 def test_invalid_caps_are_named(key, value):
     with pytest.raises(ValueError, match=key):
         auv_env.parallel_env("formation", **{key: value})
+
+
+def _fleet_velocity(env) -> np.ndarray:
+    state = env.fleet_state()
+    return np.einsum("nij,nj->ni", state.pose[:, :3, :3], state.twist[:, 3:]).mean(axis=0)
+
+
+def test_the_progress_term_charges_the_fleets_shortfall_from_its_initial_velocity():
+    """-w_p clip(1 - vbar . c / |c|^2, 0, 2), the same for every agent: 0 at reset, where vbar = c; the
+    fleet's own velocity after each step gives the value the info reports."""
+    env = auv_env.parallel_env("formation", max_cycles=200, progress_weight=2.5)
+    _, infos = env.reset(seed=0)
+    cruise = _fleet_velocity(env)
+    assert np.linalg.norm(cruise) > 0.1
+    assert all(infos[a]["reward_progress"] == 0.0 for a in env.possible_agents)
+    brake = np.zeros(6)
+    brake[3] = -0.003  # 0.09 m/s^2 astern: the fleet slows, stops (8 s), then backs away
+    seen = set()
+    while env.agents:
+        _, rewards, _, _, infos = env.step({a: brake for a in env.agents})
+        v = _fleet_velocity(env)
+        shortfall = min(max(1.0 - v @ cruise / (cruise @ cruise), 0.0), PROGRESS_CAP)
+        values = {infos[a]["reward_progress"] for a in env.possible_agents}
+        assert len(values) == 1
+        assert values.pop() == pytest.approx(-2.5 * shortfall, rel=1e-9, abs=1e-12)
+        seen.add(shortfall)
+        for a in env.possible_agents:
+            assert rewards[a] == pytest.approx(sum(infos[a][k] for k in REWARD_TERMS), rel=1e-12)
+    # from slowing down, through standing still, to the cap (backing away at cruise speed)
+    assert min(seen) < 0.5 and any(0.9 < s < 1.1 for s in seen) and max(seen) == PROGRESS_CAP
+
+
+def test_no_progress_is_charged_while_the_fleet_keeps_its_cruise_or_to_a_fleet_that_starts_at_rest():
+    env = auv_env.parallel_env("multi_obstacle", max_cycles=20)
+    env.reset(seed=0)
+    surge = GAMING_POLICIES["full surge"]  # faster than the cruise: no credit, no charge
+    while env.agents:
+        action = surge(env.perceived_state(), None)
+        _, _, _, _, infos = env.step({a: action[i] for i, a in enumerate(env.possible_agents)})
+        assert infos["auv_0"]["reward_progress"] == 0.0
+    fleet = BatchedFleet("formation", 2)
+    fleet.reset(seeds=[0, 1])
+    fleet.cruise[:] = 0.0  # as for a fleet that started at rest
+    result = fleet.step(-np.ones((2, fleet.n_auvs, 6)))
+    assert (result.terms[..., REWARD_TERMS.index("reward_progress")] == 0.0).all()
+
+
+def test_each_episode_keeps_the_cruise_it_was_reset_with():
+    """The cruise is each episode's initial mean velocity, latched at reset: it stays while the fleet
+    slows down, and an episode restarted by the batch (a new field) gets its new one."""
+    fleet = BatchedFleet("random_field", 3, max_cycles=30, random_field={"cruise_speed": 1.0})
+    fleet.reset(seeds=[0, 1, 2])
+
+    def mean_velocity():
+        return np.einsum("enij,enj->ei", fleet.pose[:, :, :3, :3], fleet.twist[:, :, 3:]) / fleet.n_auvs
+
+    np.testing.assert_allclose(fleet.cruise, mean_velocity(), rtol=1e-12)
+    np.testing.assert_allclose(fleet.cruise, [[1.0, 0.0, 0.0]] * 3, atol=1e-12)
+    astern = np.zeros((3, fleet.n_auvs, 6))
+    astern[..., 3] = -0.01
+    for _ in range(29):
+        result = fleet.step(astern)
+    assert (mean_velocity()[:, 0] < 0.5).all()  # slowed down; the cruise it is charged against stays
+    np.testing.assert_allclose(fleet.cruise, [[1.0, 0.0, 0.0]] * 3, atol=1e-12)
+    assert (result.terms[..., REWARD_TERMS.index("reward_progress")] < -1.5).all()
+    fleet.step(astern)  # the time limit: every episode draws a new field, at its cruise again
+    np.testing.assert_allclose(fleet.cruise, mean_velocity(), rtol=1e-12)
+
+
+def test_v1s_reward_paid_for_braking_and_v2s_does_not():
+    """The bug the progress term closes: with it off (v1's reward), the paper's controller plus a brake
+    outscores the controller; with the default weight it does not."""
+    policies = ("reference", "reference, braking 0.2/s")
+    v1 = [episode_return("multi_obstacle", p, 0, progress_weight=0.0)["return"] for p in policies]
+    assert v1[1] > v1[0] + 100  # -267 against -526 when measured
+    v2 = [episode_return("multi_obstacle", p, 0)["return"] for p in policies]
+    assert v2[1] < v2[0]
+
+
+def test_the_training_default_is_the_envs_and_old_runs_were_trained_without_it():
+    from auv_env.env.core import PROGRESS_WEIGHT
+    from training.train import _with_defaults
+    from training.train_config import DEFAULTS, V1_PROGRESS_WEIGHT
+
+    assert DEFAULTS["progress_weight"] == PROGRESS_WEIGHT
+    assert _with_defaults({"name": "old"})["progress_weight"] == V1_PROGRESS_WEIGHT == 0.0
+    assert _with_defaults({"progress_weight": 3.0})["progress_weight"] == 3.0

@@ -49,9 +49,11 @@ def evaluate(
     *,
     workers: int = 0,
     address: str | None = None,
+    motion: bool = False,
 ) -> list[dict]:
     """One row per (scenario, policy): mean and 95% half-width of each metric over the seeds; on one
-    thread unless ``AUV_ENV_THREADS`` says otherwise (:mod:`auv_env.threads`).
+    thread unless ``AUV_ENV_THREADS`` says otherwise (:mod:`auv_env.threads`). ``motion`` adds the
+    fleets' ``progress_ratio`` (:func:`training.episodes.motion_metrics`).
 
     ``workers > 0`` (or an ``address``) spreads the episodes over Ray workers
     (:func:`training.episodes.run_episodes`); every episode runs the same code on one thread there,
@@ -59,8 +61,10 @@ def evaluate(
     loaded = load_contenders(policies)
     episodes = [(p, scenario, seed) for scenario in scenarios for p in policies for seed in seeds]
     by_spec = dict(zip(policies, loaded, strict=True))
-    results = run_episodes(episodes, workers=workers, address=address, progress=progress, loaded=by_spec)
-    return _rows(loaded, scenarios, seeds, results)
+    results = run_episodes(
+        episodes, workers=workers, address=address, progress=progress, loaded=by_spec, motion=motion
+    )
+    return _rows(loaded, scenarios, seeds, results, ("progress_ratio",) if motion else ())
 
 
 def load_contenders(policies: list[str]) -> list[ContenderFactory]:
@@ -75,8 +79,9 @@ def load_contenders(policies: list[str]) -> list[ContenderFactory]:
     return loaded
 
 
-def _rows(loaded: list[ContenderFactory], scenarios: list[str], seeds: list[int], results: list):
-    """The table from the per-episode results, listed scenario-major, then policy, then seed."""
+def _rows(loaded: list[ContenderFactory], scenarios: list[str], seeds: list[int], results: list, extra=()):
+    """The table from the per-episode results, listed scenario-major, then policy, then seed (``extra``:
+    more per-episode figures to average besides :data:`METRICS`)."""
     rows = []
     k = 0
     for scenario in scenarios:
@@ -84,7 +89,7 @@ def _rows(loaded: list[ContenderFactory], scenarios: list[str], seeds: list[int]
             per_seed = results[k : k + len(seeds)]
             k += len(seeds)
             row = {"scenario": scenario, "policy": pol.name, "episodes": len(seeds)}
-            for m in METRICS:
+            for m in (*METRICS, *extra):
                 mean, half = _interval(np.array([r[m] for r in per_seed]))
                 row[m], row[m + "_ci95"] = mean, half
             rows.append(row)

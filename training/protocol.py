@@ -21,6 +21,7 @@ __all__ = [
     "HELD_OUT",
     "METRICS",
     "PART_SEED_STRIDE",
+    "PROGRESS_KEPT",
     "SCENARIOS",
     "TEST_SEEDS",
     "TRAINING_SEEDS",
@@ -33,6 +34,13 @@ __all__ = [
 #: A training run's part ``k`` (the main scenario, then its ``[[mix]]`` entries, :mod:`training.mixed`)
 #: seeds its episodes from ``seed + k * PART_SEED_STRIDE`` (so no two parts share a draw).
 PART_SEED_STRIDE = 100_000
+
+#: A contender keeps the mission when its fleet's progress ratio (distance covered along the initial
+#: direction over what the initial velocity would have covered, :func:`training.episodes.motion_metrics`)
+#: is at least this fraction of the reference's on every scenario. Checkpoint selection and the shield's
+#: selection demand it: a fleet braked to a stop has a formation error near zero, so error alone would
+#: choose it.
+PROGRESS_KEPT = 0.95
 
 #: The per-episode figures every evaluation reports (:func:`auv_env.metrics.episode_metrics`, failures
 #: charged): RMS formation error, time to formation (s), effort (kN^2 s), least clearance (m),

@@ -14,15 +14,11 @@ from tqdm import tqdm
 from baselines.shield import SHIELD_SETTINGS
 from training.contenders import load_contender
 from training.episodes import run_episode
-from training.protocol import VALIDATION_SEEDS
+from training.protocol import PROGRESS_KEPT, VALIDATION_SEEDS
 
 __all__ = ["PROGRESS_KEPT", "SHIELD_GRID", "SHIELD_SCENARIOS", "select_shield", "shield_markdown"]
 
 SHIELD_GRID = {"alpha": (0.5, 1.0, 2.0, 4.0, 8.0), "margin": (0.05, 0.1, 0.2)}
-#: A setting keeps the mission when the shielded fleet's median progress ratio is at least this
-#: fraction of the reference's on every scenario (a shield that brakes a consensus fleet to a stop has
-#: a formation error near zero: error alone would choose it).
-PROGRESS_KEPT = 0.95
 SHIELD_SCENARIOS = (
     "multi_obstacle_disturbed", "moving_obstacle_disturbed", "random_field_disturbed", "multi_obstacle",
     "random_field",

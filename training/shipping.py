@@ -67,11 +67,17 @@ def ship(sweep_out: str | Path, models: str | Path) -> list[dict]:
     write_json(models / "selection.json", {"sweep": sweep_out.name, "seeds": shipped})
     lines = [
         "| seed | kept (timesteps) | each candidate (timesteps): validation collision rate summed over the "
-        "scenarios / error relative to the reference's | run: wall time, timesteps/s |",
+        "scenarios / [scenarios where the fleet lost progress /] error relative to the reference's | run: "
+        "wall time, timesteps/s |",
         "|---:|---:|---|---|",
     ]
     for s in shipped:
-        cands = ", ".join(f"{k}: {v['collisions']:g} / {v['score']:.3g}" for k, v in s["candidates"].items())
+        cands = ", ".join(
+            f"{k}: {v['collisions']:g} / "
+            + (f"{v['progress_lost']} / " if "progress_lost" in v else "")
+            + f"{v['score']:.3g}"
+            for k, v in s["candidates"].items()
+        )
         lines.append(
             f"| {s['seed']} | {s['timesteps']:,} | {cands} | {s['run_train_seconds']:.0f} s, "
             f"{s['run_timesteps_per_second']:,.0f} |"

@@ -55,7 +55,7 @@ from auv_env.io import DirectoryLock, atomic_file, write_json, write_text
 from training.distributed import connect, worker_threads
 from training.evaluate import evaluate
 from training.model_file import read_metadata
-from training.protocol import METRICS
+from training.protocol import METRICS, PROGRESS_KEPT
 from training.run_files import RunFiles
 from training.sweep_config import RELATIVE, Sweep, Trial, load_sweep
 from training.train import train
@@ -100,30 +100,36 @@ def run_trial(spec: dict) -> dict:
         candidates = [model]
         if spec.get("select") == "checkpoint":
             candidates = [*files.checkpoint_models(), model]
-        reference = None
-        if spec["metric"] == RELATIVE:
-            reference = _by_scenario(
-                evaluate(["reference"], spec["scenarios"], spec["seeds"], progress=False)
-            )
+        # the reference on the same episodes: the relative error's denominator, and the progress a
+        # candidate must keep (a residual that slows its fleet down flies a cheap formation)
+        reference = _by_scenario(
+            evaluate(["reference"], spec["scenarios"], spec["seeds"], progress=False, motion=True)
+        )
         scored = []
         for candidate in candidates:
-            rows = evaluate([f"{kind}:{candidate}"], spec["scenarios"], spec["seeds"], progress=False)
+            rows = evaluate(
+                [f"{kind}:{candidate}"], spec["scenarios"], spec["seeds"], progress=False, motion=True
+            )
             validation = _by_scenario(rows)
-            if reference is not None:
-                for scenario, values in validation.items():
+            for scenario, values in validation.items():
+                if spec["metric"] == RELATIVE:
                     values[RELATIVE] = (
                         values["rms_formation_error"] / reference[scenario]["rms_formation_error"]
                     )
+                values["progress_kept"] = _progress_kept(values, reference[scenario])
             collisions = sum(v["collisions"] for v in validation.values())
+            lost = sum(v["progress_kept"] < PROGRESS_KEPT for v in validation.values())
             scored.append(
                 (
                     collisions,
+                    lost,
                     _ranked(_mean(validation, spec["metric"]), spec["metric"]),
                     candidate,
                     validation,
                 )
             )
-        collisions, _, chosen, validation = min(scored, key=lambda c: (c[0], c[1]))
+        # fewest collisions, then fewest scenarios where the fleet lost progress, then the metric
+        collisions, lost, _, chosen, validation = min(scored, key=lambda c: c[:3])
     result = {
         "trial": spec["trial"],
         "status": "ok",
@@ -135,10 +141,19 @@ def run_trial(spec: dict) -> dict:
         "train_seconds": float(meta["train_seconds"]),
         "timesteps_per_second": float(meta["timesteps_per_second"]),
         "validation": validation,
-        "candidates": {str(c[2]): {"collisions": c[0], "score": _mean(c[3], spec["metric"])} for c in scored},
+        "candidates": {
+            str(c[3]): {"collisions": c[0], "progress_lost": c[1], "score": _mean(c[4], spec["metric"])}
+            for c in scored
+        },
     }
     write_json(done, result)
     return result
+
+
+def _progress_kept(values: dict, reference: dict) -> float:
+    """The candidate's mean progress ratio over the reference's (1 where the reference made none)."""
+    ref = reference["progress_ratio"]
+    return float(values["progress_ratio"] / ref) if ref > 0 else 1.0
 
 
 def _by_scenario(rows: list[dict]) -> dict:

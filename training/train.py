@@ -44,7 +44,7 @@ from training.model_file import METADATA, ModelFileError, load_model, read_metad
 from training.policies import LayerNormPolicy
 from training.residual import ResidualSpec, ResidualVecEnv
 from training.run_files import RunFiles, checkpointed_runs
-from training.train_config import DEFAULTS, load_config, validate
+from training.train_config import DEFAULTS, V1_PROGRESS_WEIGHT, load_config, validate
 
 __all__ = ["DEFAULTS", "Interrupted", "RunConflict", "load_config", "make_model", "make_venv", "train"]
 
@@ -66,8 +66,9 @@ def make_venv(config: dict, *, calibrate: bool = True):
     main = {"scenario": config["scenario"], "n_episodes": config["n_episodes"],
             "random_field": config["random_field"]}  # fmt: skip
     shield = bool(config.get("shield", False))
+    progress = float(config.get("progress_weight", V1_PROGRESS_WEIGHT))
     parts = [
-        _part(p, spec, config["residual_weight"], "" if k == 0 else f"mix[{k - 1}]: ", shield)
+        _part(p, spec, config["residual_weight"], "" if k == 0 else f"mix[{k - 1}]: ", shield, progress)
         for k, p in enumerate([main, *config["mix"]])
     ]
     venv = parts[0] if len(parts) == 1 else MixedVecEnv(parts)
@@ -78,7 +79,7 @@ def make_venv(config: dict, *, calibrate: bool = True):
     return VecMonitor(venv)
 
 
-def _part(part: dict, spec, weight: float, where: str, shield: bool = False):
+def _part(part: dict, spec, weight: float, where: str, shield: bool, progress_weight: float):
     generated = is_generated(part["scenario"])
     field = part.get("random_field") or {}
     if field and not generated:
@@ -87,6 +88,7 @@ def _part(part: dict, spec, weight: float, where: str, shield: bool = False):
             "(random_field or random_field_disturbed)"
         )
     kwargs = {"random_field": field} if generated else {}
+    kwargs["progress_weight"] = progress_weight
     if shield:  # the safety shield in the env's step: PPO learns with it in the loop
         kwargs["shield"] = True
     return ResidualVecEnv(part["scenario"], part["n_episodes"], spec=spec, residual_weight=weight, **kwargs)
@@ -216,8 +218,9 @@ def _same_config(config: dict, model: Path, what: str, fix: str) -> None:
 
 
 def _with_defaults(config: dict) -> dict:
-    """``config`` over the training defaults (the ``ppo`` and ``policy`` tables merged key by key)."""
-    merged = {**DEFAULTS, **config}
+    """``config`` over the training defaults (the ``ppo`` and ``policy`` tables merged key by key); one
+    recorded before the progress weight existed was trained without it (:data:`V1_PROGRESS_WEIGHT`)."""
+    merged = {**DEFAULTS, "progress_weight": V1_PROGRESS_WEIGHT, **config}
     for table in ("ppo", "policy"):
         merged[table] = {**DEFAULTS[table], **(config.get(table) or {})}
     return merged

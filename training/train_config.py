@@ -19,6 +19,7 @@ the SB3 runner (:mod:`training.train`) so that a config is read and refused with
     residual_weight = 0.0        # a training cost on the residual's size, w |r|^2 / 6 per step
     critic_warmup = 0            # timesteps of base-policy rollouts that fit only the critic first
     shield = false               # the safety shield in the env's step (baselines/shield.py)
+    progress_weight = 3.0        # the env reward's progress term (auv_formation_v2; 0 is v1's reward)
     out = "runs/train"           # models, checkpoints, TensorBoard logs
     checkpoint_every = 200_000   # timesteps between checkpoints (0: none)
     [random_field]               # generator arguments, with a generated scenario (random_field...)
@@ -40,7 +41,10 @@ from auv_env.tables import Check, TableError, boolean, check_table, choice, inte
 from training.config_file import load_config_file
 from training.run_files import is_run_name, run_name_rule
 
-__all__ = ["CHECKS", "DEFAULTS", "MIX_KEYS", "POLICY_KEYS", "PPO_KEYS", "load_config", "validate"]
+__all__ = [
+    "CHECKS", "DEFAULTS", "MIX_KEYS", "POLICY_KEYS", "PPO_KEYS", "V1_PROGRESS_WEIGHT", "load_config",
+    "validate",
+]  # fmt: skip
 
 DEFAULTS = {
     "name": "residual",
@@ -59,6 +63,7 @@ DEFAULTS = {
     "residual_weight": 0.0,
     "critic_warmup": 0,
     "shield": False,
+    "progress_weight": 3.0,  # auv_env.env.core.PROGRESS_WEIGHT (a test keeps them equal: no numba here)
     "out": "runs/train",
     "checkpoint_every": 200_000,
     "random_field": {},
@@ -76,6 +81,9 @@ DEFAULTS = {
     "policy": {"net_arch": [64, 64], "log_std_init": -2.5},
 }
 
+
+#: The progress weight of a run recorded without one: it was trained on v1's reward, which had none.
+V1_PROGRESS_WEIGHT = 0.0
 
 #: PPO arguments a config's ``[ppo]`` table may set, with the check each value must pass.
 PPO_KEYS = {
@@ -124,6 +132,7 @@ CHECKS = {
     "residual_weight": number(0),
     "critic_warmup": integer(0, note="0: none"),
     "shield": boolean(),
+    "progress_weight": number(0, 1e6),
 }
 #: The keys of a ``[[mix]]`` entry.
 MIX_KEYS = {

@@ -19,7 +19,14 @@ from gymnasium.utils import seeding
 
 from auv_env.checks import is_integer
 from auv_env.dynamics.rigid_body import STATUS_BAD_INPUT, STATUS_OVERFLOW
-from auv_env.env.core import MAX_ANGULAR_RATE, MAX_SPEED, PARALLEL_EPISODES, ObservationBuffers, observe
+from auv_env.env.core import (
+    MAX_ANGULAR_RATE,
+    MAX_SPEED,
+    PARALLEL_EPISODES,
+    ObservationBuffers,
+    fleet_cruise,
+    observe,
+)
 from auv_env.env.settings import EnvSettings
 from auv_env.env.step import (
     STATUS_BAD_ACTIONS,
@@ -193,7 +200,7 @@ class BatchedFleet:
         self.max_cycles = settings.max_cycles
         self.n_episodes = int(n_episodes)
         self.weights = settings.weights
-        #: The per-AUV spaces of ``auv_formation_v1`` (the same for every AUV).
+        #: The per-AUV spaces of ``auv_formation_v2`` (the same for every AUV).
         self.observation_space, self.action_space = settings.agent_spaces()
         self._random_field = settings.random_field
         self._sampler = None if self._random_field is None else FieldSampler.of(self._random_field)
@@ -213,6 +220,9 @@ class BatchedFleet:
         self.obstacle_radius = np.ones((e, k))
         self.steps = np.zeros(e, dtype=np.int64)
         self.current = np.zeros((e, 3))
+        #: each episode's cruise (m/s, inertial): its fleet's mean velocity at reset, which the reward's
+        #: progress term holds it to (:func:`~auv_env.env.core.cruise_shortfall`)
+        self.cruise = np.zeros((e, 3))
         self.perceived_pose = self.pose.copy()
         self.perceived_twist = self.twist.copy()
         self._initial = initial_state(base)
@@ -385,6 +395,7 @@ class BatchedFleet:
             np.asarray(idx, dtype=np.int64), initial, self.t, self.steps, self.pose, self.twist,
             self.obstacle_center, self.obstacle_velocity, self.obstacle_radius,
         )  # fmt: skip
+        self.cruise[idx] = fleet_cruise(self.pose[idx], self.twist[idx])
         self._reset_current(idx)
 
     def episode_scenario(self, e: int) -> Scenario:
@@ -585,7 +596,7 @@ class BatchedFleet:
             held = np.repeat(self.current[:, None, :], self.n_auvs, axis=1)
         inputs = StepInputs(
             actions, self.t, self.pose, self.twist, held, self.obstacle_center, self.obstacle_velocity,
-            self.obstacle_radius,
+            self.obstacle_radius, self.cruise,
         )  # fmt: skip
         out = self._outputs.renewed(self.perceived_pose, self.perceived_twist, self.steps)
         seen = ObservationBuffers.empty(self.n_episodes, self.n_auvs, self.layout.size)

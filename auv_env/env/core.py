@@ -28,11 +28,15 @@ from auv_env.world.scenario import Scenario
 __all__ = [
     "DEFAULT_ACCELERATION_SCALE",
     "FORMATION_CAP",
+    "PROGRESS_CAP",
+    "PROGRESS_WEIGHT",
     "REWARD_TERMS",
     "VELOCITY_CAP",
     "FleetObservation",
     "ObservationContext",
     "action_scale_for",
+    "cruise_shortfall",
+    "fleet_cruise",
     "observe",
     "reward_weights",
     "rewards",
@@ -54,6 +58,7 @@ REWARD_TERMS = (
     "reward_velocity",
     "reward_collision",
     "reward_control",
+    "reward_progress",
     "reward_termination",
 )
 #: Default caps of the per-step formation and velocity terms (per agent, before the weights). The
@@ -61,6 +66,15 @@ REWARD_TERMS = (
 #: they bound what one step can cost, which prices a terminated episode's remaining steps.
 FORMATION_CAP = 50.0
 VELOCITY_CAP = 20.0
+#: The progress term's cap: the fleet's cruise shortfall counts at most this (backing away at cruise
+#: speed), so a step's cost stays bounded.
+PROGRESS_CAP = 2.0
+#: Default weight of the progress term: the smallest of 0.5, 1, 2, 3, 4 under which no braked reference
+#: (:data:`baselines.gaming.BRAKING_RATES`) reaches the reference's return on validation seeds 5000-5002
+#: of any registered scenario but the traps (``python -m benchmarks.progress_weight``,
+#: docs/reward/progress_weight.md: 45 of 72 cases at 0, 1 at 2, none at 3). Without it, standing still
+#: is the cheapest formation: v1's reward paid a fleet for braking before the obstacles.
+PROGRESS_WEIGHT = 3.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -301,12 +315,31 @@ def episode_ending_into(e, collision, finite, twist, max_rate, max_speed, collid
 
 
 @element_kernel
+def cruise_shortfall(e, pose, twist, cruise):
+    """How far episode ``e``'s fleet falls short of its cruise, in ``[0, PROGRESS_CAP]``: ``1 - vbar .
+    c / |c|^2``, with ``vbar`` the mean of the AUVs' inertial velocities ``R_i v_i`` (true state) and
+    ``c = cruise[e]`` the fleet's initial mean velocity; 0 when cruising on (or faster), 1 standing
+    still, 2 backing away at cruise speed. 0 for a fleet that started at rest (no cruise to keep)."""
+    c2 = cruise[e, 0] ** 2 + cruise[e, 1] ** 2 + cruise[e, 2] ** 2
+    if c2 == 0.0:
+        return 0.0
+    along = 0.0
+    for i in range(pose.shape[1]):
+        for r in range(3):
+            v = pose[e, i, r, 0] * twist[e, i, 3] + pose[e, i, r, 1] * twist[e, i, 4]
+            along += (v + pose[e, i, r, 2] * twist[e, i, 5]) * cruise[e, r]
+    return min(max(1.0 - along / (pose.shape[1] * c2), 0.0), PROGRESS_CAP)
+
+
+@element_kernel
 def episode_rewards_into(
-    e, formation_term, velocity_term, collision, action, terminated, steps_left, w, terms, reward
-):
+    e, formation_term, velocity_term, collision, action, pose, twist, cruise, terminated, steps_left, w,
+    terms, reward,
+):  # fmt: skip
     """Episode ``e`` of :func:`rewards` (``steps_left`` its own count), into ``terms[e]`` and
     ``reward[e]``."""
-    step_bound = w[0] * w[4] + w[1] * w[5] + w[3]  # the most one surviving step can cost
+    step_bound = w[0] * w[4] + w[1] * w[5] + w[3] + w[6] * PROGRESS_CAP  # the most a surviving step costs
+    progress = -w[6] * cruise_shortfall(e, pose, twist, cruise)
     for i in range(formation_term.shape[1]):
         effort = 0.0
         for j in range(6):
@@ -315,23 +348,30 @@ def episode_rewards_into(
         terms[e, i, 1] = -w[1] * min(velocity_term[e, i], w[5])
         terms[e, i, 2] = -w[2] if collision[e, i] else 0.0
         terms[e, i, 3] = -w[3] * effort / 6.0
-        terms[e, i, 4] = -step_bound * steps_left if terminated[e] else 0.0
-        reward[e, i] = terms[e, i, 0] + terms[e, i, 1] + terms[e, i, 2] + terms[e, i, 3] + terms[e, i, 4]
+        terms[e, i, 4] = progress
+        terms[e, i, 5] = -step_bound * steps_left if terminated[e] else 0.0
+        total = 0.0
+        for k in range(6):
+            total += terms[e, i, k]
+        reward[e, i] = total
 
 
 @kernel
 def _reward_kernel(
-    formation_term, velocity_term, collision, action, terminated, steps_left, w, terms, reward
-):
+    formation_term, velocity_term, collision, action, pose, twist, cruise, terminated, steps_left, w, terms,
+    reward,
+):  # fmt: skip
     for e in range(formation_term.shape[0]):
         episode_rewards_into(
-            e, formation_term, velocity_term, collision, action, terminated, steps_left[e], w, terms, reward
-        )
+            e, formation_term, velocity_term, collision, action, pose, twist, cruise, terminated,
+            steps_left[e], w, terms, reward,
+        )  # fmt: skip
 
 
 def reward_weights(weights: dict) -> np.ndarray:
     """The weights of :func:`rewards` as the array it takes: :data:`REWARD_TERMS`' weights
-    (formation, velocity, collision, control), then the formation and velocity caps."""
+    (formation, velocity, collision, control), the formation and velocity caps, then the progress
+    weight."""
     return np.array(
         [
             weights["formation"],
@@ -340,21 +380,33 @@ def reward_weights(weights: dict) -> np.ndarray:
             weights["control"],
             weights["formation_cap"],
             weights["velocity_cap"],
+            weights["progress"],
         ]
     )
 
 
-def rewards(observation: FleetObservation, action: np.ndarray, weights: np.ndarray, terminated, steps_left):
-    """``(reward (E, N), terms (E, N, 5))``: the reward terms in the order of :data:`REWARD_TERMS` and
+def fleet_cruise(pose: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """``(E, 3)``: each episode's mean inertial AUV velocity ``mean_i R_i v_i`` (m/s) of poses ``(E, N,
+    4, 4)`` and body twists ``(E, N, 6)``; at reset, the cruise the progress term holds the fleet to."""
+    return np.einsum("enij,enj->ei", pose[:, :, :3, :3], twist[:, :, 3:]) / pose.shape[1]
+
+
+def rewards(
+    observation: FleetObservation, action: np.ndarray, weights: np.ndarray, terminated, steps_left, pose,
+    twist, cruise,
+):  # fmt: skip
+    """``(reward (E, N), terms (E, N, 6))``: the reward terms in the order of :data:`REWARD_TERMS` and
     their sum, the reward.
 
     formation ``-w_f min(sum_k abar_ik |X_ik|, cap_f)``; velocity ``-w_v min(sum_k abar_ik |e_ik|,
     cap_v)``; collision ``-w_c`` if the AUV collides; control ``-w_u |action|^2 / 6`` with the clipped,
-    normalised action ``(E, N, 6)``; termination, on the step an episode terminates (``terminated
-    (E,)``), ``-(w_f cap_f + w_v cap_v + w_u)`` for each of its ``steps_left (E,)`` steps to the time
-    limit. Every surviving step costs at most ``w_f cap_f + w_v cap_v + w_u``, so ending an episode
-    early always costs at least what its remaining steps could have: no policy gains by ending it.
-    ``weights`` comes from :func:`reward_weights`.
+    normalised action ``(E, N, 6)``; progress ``-w_p s`` for the fleet's cruise shortfall ``s``
+    (:func:`cruise_shortfall`, of the true ``pose (E, N, 4, 4)`` and ``twist (E, N, 6)`` and the
+    episodes' ``cruise (E, 3)``), the same for every AUV; termination, on the step an episode terminates
+    (``terminated (E,)``), ``-(w_f cap_f + w_v cap_v + w_u + w_p PROGRESS_CAP)`` for each of its
+    ``steps_left (E,)`` steps to the time limit. Every surviving step costs at most that bound, so ending
+    an episode early always costs at least what its remaining steps could have: no policy gains by ending
+    it. ``weights`` comes from :func:`reward_weights`.
     """
     shape = observation.formation_term.shape
     terms = np.empty(shape + (len(REWARD_TERMS),))
@@ -364,6 +416,9 @@ def rewards(observation: FleetObservation, action: np.ndarray, weights: np.ndarr
         observation.velocity_term,
         observation.collision,
         action,
+        np.ascontiguousarray(pose, dtype=np.float64),
+        np.ascontiguousarray(twist, dtype=np.float64),
+        np.ascontiguousarray(cruise, dtype=np.float64),
         np.ascontiguousarray(terminated, dtype=np.bool_),
         np.ascontiguousarray(steps_left, dtype=np.float64),
         weights,

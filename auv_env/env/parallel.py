@@ -1,4 +1,4 @@
-"""``auv_formation_v1``: a PettingZoo ``ParallelEnv`` of AUVs flying in formation among spheres.
+"""``auv_formation_v2``: a PettingZoo ``ParallelEnv`` of AUVs flying in formation among spheres.
 
 ## Description
 
@@ -33,17 +33,23 @@ Per agent, each term in ``info`` (:func:`auv_env.env.core.rewards`):
 * ``reward_velocity = -velocity_weight * min(sum_k abar_ik |e_ik|, velocity_cap)``;
 * ``reward_collision = -collision_penalty`` if the agent collides;
 * ``reward_control = -control_weight * |action|^2 / 6``;
+* ``reward_progress = -progress_weight * s``, the same for every agent: ``s`` is the fleet's cruise
+  shortfall, ``1 - vbar . c / |c|^2`` clipped to ``[0, 2]`` (``vbar`` the AUVs' mean inertial velocity
+  now, ``c`` its value at reset: 0 cruising on or faster, 1 standing still, 2 backing away; 0 for a
+  fleet that started at rest). Without it the cheapest formation is one that never reaches the
+  obstacles;
 * ``reward_termination``: on the step the episode terminates (collision, divergence, leaving the
-  envelope), ``-(formation_weight * formation_cap + velocity_weight * velocity_cap + control_weight)``
-  for each step left to the time limit, for every agent.
+  envelope), ``-(formation_weight * formation_cap + velocity_weight * velocity_cap + control_weight +
+  2 progress_weight)`` for each step left to the time limit, for every agent.
 
 Every surviving step costs at most ``formation_weight * formation_cap + velocity_weight * velocity_cap +
-control_weight``, so an episode that terminates early is charged at least what its remaining steps could
-have cost: no policy scores better by ending the episode (the caps, 50 and 20 by default, are 3x and 2x
-above what the paper's controller ever reaches). ``info`` also has the metrics at this step:
-``formation_error``, ``formation_error_m``, ``velocity_consensus_error``, ``min_clearance`` (fleet),
-``clearance`` (own), ``collision``, ``diverged``, ``TimeLimit.truncated``, ``t``. Reset infos carry the
-same keys.
+control_weight + 2 progress_weight``, so an episode that terminates early is charged at least what its
+remaining steps could have cost: no policy scores better by ending the episode (the caps, 50 and 20 by
+default, are 3x and 2x above what the paper's controller ever reaches).
+
+``info`` also has the metrics at this step: ``formation_error``, ``formation_error_m``,
+``velocity_consensus_error``, ``min_clearance`` (fleet), ``clearance`` (own), ``collision``,
+``diverged``, ``TimeLimit.truncated``, ``t``. Reset infos carry the same keys.
 
 ## Safety
 
@@ -80,17 +86,24 @@ counts to one once, unless a count was chosen (``AUV_ENV_THREADS``, ``OMP_NUM_TH
 duration), ``duration`` (seconds, the same in time; both together must agree),
 ``n_obstacle_observations`` (3), ``sensing_range`` (10 m), ``action_scale`` (``None``),
 ``formation_weight`` (1.0), ``velocity_weight`` (0.5), ``collision_penalty`` (100.0),
-``control_weight`` (0.01), ``formation_cap`` (50), ``velocity_cap`` (20), ``random_field`` (keyword
+``control_weight`` (0.01), ``formation_cap`` (50), ``velocity_cap`` (20), ``progress_weight``
+(:data:`~auv_env.env.core.PROGRESS_WEIGHT`), ``random_field`` (keyword
 arguments of the generator of a generated scenario such as ``"random_field"``; a new scenario is drawn
 from the env's generator at every reset). ``reset`` takes no options: any given are ignored.
 
 ## Version history
 
-* v1: termination is charged for the steps it skips and the per-step terms are capped (v0 paid for
+* v2: the progress term ``reward_progress = -progress_weight * s``, the fleet's cruise shortfall ``s``
+  (``1 - vbar . c / |c|^2`` in ``[0, 2]``: ``vbar`` the AUVs' mean inertial velocity, ``c`` their mean
+  at reset), the same for every agent; the termination charge includes its bound. v1 paid a fleet for
+  braking to a stop before the obstacles: the paper's controller plus a gentle brake doubled its
+  return on ``multi_obstacle``, and a residual trained on v1 learned exactly that.
+* v1 (removed; making it raises an error that names v2): termination is charged for the steps it
+  skips and the per-step terms are capped (v0 paid for
   ending episodes: full thrust out of the envelope scored better than the paper's controller); one
   safety definition (two AUVs collide within ``2 r_s``, not ``r_s``); the action scale per axis with
   partial limits; reset infos with every step key; ``max_cycles``; ``TimeLimit.truncated``.
-* v0: first release (removed; making it raises an error that names v1).
+* v0: first release (removed; making it raises an error that names v2).
 """
 
 from __future__ import annotations
@@ -128,7 +141,7 @@ class AUVFormationParallelEnv(ParallelEnv):
     __doc__ = __doc__
 
     metadata = {
-        "name": "auv_formation_v1",
+        "name": "auv_formation_v2",
         "render_modes": ["rgb_array", "human"],
         "render_fps": 10,
         "is_parallelizable": True,
@@ -141,7 +154,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             )
         self.render_mode = render_mode
         #: The one-episode :class:`~auv_env.env.batched.BatchedFleet` this env is a view of.
-        self.batch = BatchedFleet(EnvSettings.of(scenario, settings, "auv_formation_v1"), 1, autoreset=False)
+        self.batch = BatchedFleet(EnvSettings.of(scenario, settings, "auv_formation_v2"), 1, autoreset=False)
         self.settings = self.batch.settings
         self.max_cycles = self.settings.max_cycles
         self.sensing_range = self.settings.sensing_range
@@ -207,9 +220,11 @@ class AUVFormationParallelEnv(ParallelEnv):
         seen = self.batch.last_reset
         no = np.zeros(1, dtype=np.bool_)
         still = np.zeros((1, self.scenario.n_auvs, 6))
+        batch = self.batch
         reward, terms = rewards(
-            seen, still, self.settings.reward_weights, no, np.array([float(self.max_cycles)])
-        )
+            seen, still, self.settings.reward_weights, no, np.array([float(self.max_cycles)]), batch.pose,
+            batch.twist, batch.cruise,
+        )  # fmt: skip
         obs, _, info = self._outputs(
             obs[0], reward, terms, seen.errors, seen.clearance, seen.collision, no, no, no
         )
@@ -351,5 +366,5 @@ class AUVFormationParallelEnv(ParallelEnv):
 
 
 def parallel_env(scenario="multi_obstacle", **kwargs) -> AUVFormationParallelEnv:
-    """Make ``auv_formation_v1`` (see :class:`AUVFormationParallelEnv` for the arguments)."""
+    """Make ``auv_formation_v2`` (see :class:`AUVFormationParallelEnv` for the arguments)."""
     return AUVFormationParallelEnv(scenario=scenario, **kwargs)

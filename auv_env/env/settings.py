@@ -15,7 +15,14 @@ import gymnasium
 import numpy as np
 
 from auv_env.checks import is_integer, is_real
-from auv_env.env.core import FORMATION_CAP, VELOCITY_CAP, ObservationContext, action_scale_for, reward_weights
+from auv_env.env.core import (
+    FORMATION_CAP,
+    PROGRESS_WEIGHT,
+    VELOCITY_CAP,
+    ObservationContext,
+    action_scale_for,
+    reward_weights,
+)
 from auv_env.world.registry import GENERATED, GeneratedScenario, is_generated, load_scenario
 from auv_env.world.scenario import MAX_STEPS, Scenario
 
@@ -67,7 +74,7 @@ def episode_steps(scenario: Scenario, max_cycles=None, duration=None) -> int:
 
 @dataclass(frozen=True, eq=False)
 class EnvSettings:
-    """Validated settings of ``auv_formation_v1`` (see the ParallelEnv for the arguments).
+    """Validated settings of ``auv_formation_v2`` (see the ParallelEnv for the arguments).
 
     ``scenario`` is the scenario itself, or for a generated family the draw of a generator seeded
     with 0 (it fixes the fleet size, obstacle count and layout); ``family`` and ``random_field`` are
@@ -100,6 +107,7 @@ class EnvSettings:
         control_weight=0.01,
         formation_cap=FORMATION_CAP,
         velocity_cap=VELOCITY_CAP,
+        progress_weight=PROGRESS_WEIGHT,
         random_field=None,
         shield=False,
     ) -> EnvSettings:
@@ -128,6 +136,7 @@ class EnvSettings:
             "control": _bounded("control_weight", control_weight),
             "formation_cap": _bounded("formation_cap", formation_cap),
             "velocity_cap": _bounded("velocity_cap", velocity_cap),
+            "progress": _bounded("progress_weight", progress_weight),
         }
         return cls(
             scenario=scn,

@@ -31,6 +31,7 @@ from auv_env.dynamics.limits import saturated
 from auv_env.dynamics.rigid_body import STATUS_BAD_INPUT, STATUS_OK, _advance_range
 from auv_env.env.core import (
     PARALLEL_EPISODES,
+    REWARD_TERMS,
     ObservationBuffers,
     episode_ending_into,
     episode_rewards_into,
@@ -76,7 +77,7 @@ class StepSettings(NamedTuple):
     max_cycles: int  # control steps before an episode is truncated
     max_angular_rate: float  # rad/s, beyond which an episode has diverged
     max_speed: float  # m/s, likewise
-    reward_weights: np.ndarray  # (6,) from auv_env.env.core.reward_weights
+    reward_weights: np.ndarray  # (7,) from auv_env.env.core.reward_weights
     wrench_actions: bool  # actions are body wrenches (N m, N): saturated, neither clipped nor scaled
     terminate: bool  # a collision or a divergence ends the episode (else only the time limit does)
     restart: bool  # one initial state (no random field), auto-reset: ended episodes restart in the step
@@ -100,6 +101,7 @@ class StepInputs(NamedTuple):
     centers: np.ndarray  # (E, K, 3) obstacle centres (m)
     velocities: np.ndarray  # (E, K, 3) their velocities (m/s)
     radii: np.ndarray  # (E, K) m
+    cruise: np.ndarray  # (E, 3) the fleets' initial mean inertial velocities (m/s), the progress term's
 
 
 class StepOutputs(NamedTuple):
@@ -128,7 +130,7 @@ class StepOutputs(NamedTuple):
     terminated: np.ndarray  # (E,) bool
     truncated: np.ndarray  # (E,) bool
     ended: np.ndarray  # (E,) bool, terminated or truncated
-    terms: np.ndarray  # (E, N, 5) reward terms (auv_env.env.core.REWARD_TERMS)
+    terms: np.ndarray  # (E, N, 6) reward terms (auv_env.env.core.REWARD_TERMS)
     reward: np.ndarray  # (E, N)
     done: np.ndarray  # (E,) int64, the ended episodes in increasing order (first n_done entries)
     draws: np.ndarray  # (E, current_draws + 9 N if noisy else current_draws) the step's standard normals
@@ -192,7 +194,7 @@ def _handed_over(e: int, n: int, k: int, size: int) -> dict[str, np.ndarray]:
         "diverged": np.empty(e, dtype=np.bool_),
         "terminated": np.empty(e, dtype=np.bool_),
         "truncated": np.empty(e, dtype=np.bool_),
-        "terms": np.empty((e, n, 5)),
+        "terms": np.empty((e, n, len(REWARD_TERMS))),
         "reward": np.empty((e, n)),
     }
 
@@ -284,8 +286,9 @@ def _outcome_range(lo, hi, work, inp, cfg, ctx, out, obs):
         out.truncated[e] = not terminated and out.steps[e] >= cfg.max_cycles
         out.ended[e] = terminated or out.truncated[e]
         episode_rewards_into(
-            e, obs.formation_term, obs.velocity_term, obs.collision, out.action, out.terminated,
-            np.float64(cfg.max_cycles - out.steps[e]), cfg.reward_weights, out.terms, out.reward,
+            e, obs.formation_term, obs.velocity_term, obs.collision, out.action, out.pose, out.twist,
+            inp.cruise, out.terminated, np.float64(cfg.max_cycles - out.steps[e]), cfg.reward_weights,
+            out.terms, out.reward,
         )  # fmt: skip
 
 

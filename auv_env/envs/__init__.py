@@ -1,8 +1,8 @@
-"""PettingZoo-style environment modules: ``from auv_env.envs import auv_formation_v1``.
+"""PettingZoo-style environment modules: ``from auv_env.envs import auv_formation_v2``.
 
-``auv_formation_v1`` is the current version. A removed one (``auv_formation_v0``) resolves through
-PettingZoo's own deprecation handler, whose ``env()``, ``parallel_env()`` and ``raw_env()`` raise
-``DeprecatedEnv`` naming v1.
+``auv_formation_v2`` is the current version. A removed one (``auv_formation_v0``, ``auv_formation_v1``)
+resolves through PettingZoo's own deprecation handler, whose ``env()``, ``parallel_env()`` and
+``raw_env()`` raise ``DeprecatedEnv`` naming v2.
 """
 
 from pettingzoo.utils.deprecated_module import deprecated_handler
