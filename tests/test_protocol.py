@@ -183,6 +183,37 @@ def test_targets_are_judged_on_the_median_seed_and_the_stated_thresholds():
     assert verdicts[("e", "better of filtered and the residual at least 30% below the reference")]
 
 
+def test_a_fleet_that_slows_down_misses_the_progress_target_and_old_studies_have_none():
+    from training.protocol import SCENARIOS
+    from training.statistics import analyse, targets
+
+    test = next(s for s in SCENARIOS if s.group == "disturbed")
+
+    def episode(contender, training_seed, seed, error, progress):
+        return {
+            "contender": contender, "training_seed": training_seed, "scenario": test.name, "test_seed": seed,
+            "rms_formation_error": error, "effort": 1.0, "collisions": 0.0, "failed": 0.0,
+            "min_clearance": 1.0, "time_to_formation": 5.0, "progress_ratio": progress,
+        }  # fmt: skip
+
+    def episodes(progress_kept):
+        rows = [episode("reference", 0, k, 1.0, 0.8) for k in range(4)]
+        rows += [episode("braked", t, k, 0.2, 0.8 * progress_kept) for t in range(5) for k in range(4)]
+        return rows
+
+    for kept, met in ((0.5, False), (0.97, True)):
+        (row,) = [r for r in analyse(episodes(kept), [test]) if r["contender"] == "braked"]
+        assert row["median_progress_kept"] == pytest.approx(kept)
+        verdicts = {v["target"]: v["met"] for v in targets([row], "braked")}
+        assert verdicts["error at least 30% below the reference"]  # the error alone would call it a win
+        assert verdicts["keeps 95% of the reference's progress"] is met
+    old = episodes(0.5)
+    for r in old:
+        r["progress_ratio"] = float("nan")  # a study run before progress was recorded
+    (row,) = [r for r in analyse(old, [test]) if r["contender"] == "braked"]
+    assert all("progress" not in v["target"] for v in targets([row], "braked"))
+
+
 def test_a_tiny_study_writes_its_table_targets_and_figures_and_rereads_them(tmp_path):
     from training.protocol import SCENARIOS
     from training.study import CONTENDERS, run_study
@@ -197,6 +228,7 @@ def test_a_tiny_study_writes_its_table_targets_and_figures_and_rereads_them(tmp_
     rows = {(r["scenario"], r["contender"]): r for r in result["summary"]}
     assert rows[("formation_disturbed", "filtered")]["error_ratio"] < 1.0  # the filter helps on noise
     assert rows[("held_out_field", "filtered")]["error_ratio"] == 1.0  # and is exact without noise
+    assert 0.3 < rows[("held_out_field", "reference")]["progress_ratio"] <= 1.05  # recorded per episode
     again = run_study(tmp_path / "again", scenarios=scenarios, episodes_csv=tmp_path / "episodes.csv",
                       learned="filtered", progress=False)  # fmt: skip
     assert (tmp_path / "again" / "table.md").read_text() == (tmp_path / "table.md").read_text()

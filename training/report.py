@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from auv_env.io import atomic_file
-from training.statistics import FIGURES, RATIO_FLOOR, TAUS, matrix, performance_profile
+from training.statistics import FIGURES, MOTION, RATIO_FLOOR, TAUS, matrix, performance_profile
 
 __all__ = [
     "EPISODE_COLUMNS",
@@ -38,9 +38,9 @@ def fmt(v: float) -> str:
 def table_markdown(summary: list[dict]) -> str:
     head = (
         "| scenario | contender | RMS formation error, IQM [95% CI] | ratio to reference, IQM [95% CI] | "
-        "per-seed change of the mean | effort (kN^2 s), IQM | collisions | failed |"
+        "per-seed change of the mean | effort (kN^2 s), IQM | progress, IQM | collisions | failed |"
     )
-    lines = [head, "|---|---|---:|---:|---|---:|---:|---:|"]
+    lines = [head, "|---|---|---:|---:|---|---:|---:|---:|---:|"]
     for r in summary:
         ratio = "-"
         seeds = "-"
@@ -62,7 +62,8 @@ def table_markdown(summary: list[dict]) -> str:
             f"| {r['scenario']} | {r['contender']} | {fmt(r['rms_formation_error'])} "
             f"[{fmt(r['rms_formation_error_low'])}, {fmt(r['rms_formation_error_high'])}] | "
             f"{ratio} | {seeds} | "
-            f"{fmt(r['effort'])} | {collisions}/{runs} | {failed}/{runs} |"
+            f"{fmt(r['effort'])} | {fmt(r.get('progress_ratio', math.nan))} | {collisions}/{runs} | "
+            f"{failed}/{runs} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -215,7 +216,7 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-EPISODE_COLUMNS = ("contender", "training_seed", "policy", "scenario", "test_seed", *FIGURES)
+EPISODE_COLUMNS = ("contender", "training_seed", "policy", "scenario", "test_seed", *FIGURES, *MOTION)
 
 
 def write_episodes(jobs: list[dict], results: list[dict], path: Path) -> list[dict]:
@@ -225,7 +226,8 @@ def write_episodes(jobs: list[dict], results: list[dict], path: Path) -> list[di
         for j, r in zip(jobs, results, strict=True)
     ]
     with atomic_file(path, "w") as f:
-        writer = csv.DictWriter(f, fieldnames=list(EPISODE_COLUMNS))
+        # the motion figures besides the progress ratio (stall time, ...) are the claims', not the study's
+        writer = csv.DictWriter(f, fieldnames=list(EPISODE_COLUMNS), extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
     return rows
@@ -240,6 +242,8 @@ def read_episodes(path: Path) -> list[dict]:
         r["test_seed"] = int(r["test_seed"])
         for k in FIGURES:
             r[k] = float(r[k])
+        for k in MOTION:  # NaN in a study run before it was recorded
+            r[k] = float(r.get(k) or "nan")
     return rows
 
 

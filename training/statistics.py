@@ -17,11 +17,12 @@ import math
 import numpy as np
 from scipy import stats
 
-from training.protocol import SCENARIOS
+from training.protocol import PROGRESS_KEPT, SCENARIOS
 
 __all__ = [
     "BOOTSTRAP_SEED",
     "FIGURES",
+    "MOTION",
     "RATIO_FLOOR",
     "REPS",
     "TAUS",
@@ -34,6 +35,10 @@ __all__ = [
 
 #: The per-episode figures the study summarises (:func:`auv_env.metrics.episode_metrics`).
 FIGURES = ("rms_formation_error", "effort", "collisions", "failed", "min_clearance", "time_to_formation")
+#: ... and how far each fleet travelled (:func:`training.episodes.motion_metrics`: its progress ratio, 1
+#: cruising on, 0 standing still). Studies run before it existed have no such column: then it is NaN and
+#: its target is left out.
+MOTION = ("progress_ratio",)
 #: Bootstrap replications per interval (rliable's default is 50,000; 2,000
 #: keeps the table's ~200 intervals to seconds).
 REPS = 2000
@@ -123,13 +128,13 @@ def analyse(episodes: list[dict], scenarios=SCENARIOS) -> list[dict]:
         if not mine:
             continue
         ref_rows = [e for e in mine if e["contender"] == "reference"]
-        ref = {key: matrix(ref_rows, key)[0][0] for key in FIGURES} if ref_rows else None
+        ref = {key: matrix(ref_rows, key)[0][0] for key in (*FIGURES, *MOTION)} if ref_rows else None
         for name in dict.fromkeys(e["contender"] for e in mine):
             rows = [e for e in mine if e["contender"] == name]
             row = {"scenario": test.name, "group": test.group, "contender": name}
-            values = {key: matrix(rows, key)[0] for key in FIGURES}
+            values = {key: matrix(rows, key)[0] for key in (*FIGURES, *MOTION)}
             row["training_seeds"], row["test_seeds"] = values["effort"].shape
-            for key in FIGURES:
+            for key in (*FIGURES, *MOTION):
                 finite = values[key][np.isfinite(values[key])]
                 if finite.size == 0:
                     row[key], row[key + "_low"], row[key + "_high"] = math.nan, math.nan, math.nan
@@ -156,6 +161,14 @@ def analyse(episodes: list[dict], scenarios=SCENARIOS) -> list[dict]:
                 row["seeds_better"] = int(np.sum(per_seed_error < 0))
                 row["seed_collisions"] = [int(v) for v in values["collisions"].sum(axis=1)]
                 row["seed_failures"] = [int(v) for v in values["failed"].sum(axis=1)]
+                # per training seed: its mean progress over the reference's (NaN: not recorded)
+                seed_progress = values["progress_ratio"].mean(axis=1)
+                ref_progress = float(np.mean(ref["progress_ratio"]))
+                if ref_progress > 0:
+                    kept = seed_progress / ref_progress
+                else:  # a reference that made no progress: nothing to keep
+                    kept = np.where(np.isnan(seed_progress), np.nan, 1.0)
+                row["median_progress_kept"] = float(np.median(kept))
                 row["reference_collisions"] = int(ref["collisions"].sum())
                 row["reference_failures"] = int(ref["failed"].sum())
             summary.append(row)
@@ -175,7 +188,9 @@ def targets(summary: list[dict], learned: str = "residual_robust") -> list[dict]
     * the noise floor (``formation_disturbed``): the better of ``filtered`` and ``learned`` at least 30%
       below the reference;
     * undisturbed scenarios (held-out layouts included): the median seed within +3% of the reference's
-      error and 1.1x its effort, with no more collisions or failed episodes.
+      error and 1.1x its effort, with no more collisions or failed episodes;
+    * everywhere, when the episodes recorded it: the median seed's fleet covers at least
+      :data:`~training.protocol.PROGRESS_KEPT` of the distance the reference's covers.
     """
     out = []
     by = {(r["scenario"], r["contender"]): r for r in summary}
@@ -240,6 +255,15 @@ def targets(summary: list[dict], learned: str = "residual_robust") -> list[dict]
             ]
         else:
             continue
+        kept = r.get("median_progress_kept", math.nan)
+        if math.isfinite(kept):  # a slowed fleet flies a cheap formation: the error alone would not see it
+            checks.append(
+                (
+                    f"keeps {PROGRESS_KEPT:.0%} of the reference's progress",
+                    kept >= PROGRESS_KEPT,
+                    f"median seed {kept:.2f}x",
+                )
+            )
         for target, met, numbers in checks:
             out.append(
                 {"scenario": scenario, "group": group, "target": target, "met": bool(met), "numbers": numbers}

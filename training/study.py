@@ -6,7 +6,8 @@ every training seed), summarised the way the RL-evaluation literature asks (Agar
 episodes of :mod:`training.protocol` from the shipped models and writes into ``OUT``:
 
 * ``episodes.csv``: one row per (contender, training seed, scenario, test seed): the per-episode
-  figures of :func:`auv_env.metrics.episode_metrics` (failures charged);
+  figures of :func:`auv_env.metrics.episode_metrics` (failures charged) and the fleet's progress ratio
+  (:func:`training.episodes.motion_metrics`);
 * ``overview.md``: per scenario, each contender's IQM ratio to the reference and its collisions;
 * ``summary.csv`` / ``table.md``: per scenario and contender, the interquartile mean (IQM) of each
   figure with its 95% stratified-bootstrap interval over all (training seed, test seed) runs, the IQM
@@ -119,7 +120,7 @@ def plan(contenders, scenarios, test_seeds) -> list[dict]:
 def run_jobs(jobs: list[dict], workers: int = 0, address: str | None = None, progress: bool = True):
     """Every job's per-episode figures, serially here or on Ray workers (identical either way)."""
     items = [(j["policy"], j["_test"].scenario, j["test_seed"], j["_test"].random_field) for j in jobs]
-    return run_episodes(items, workers=workers, address=address, progress=progress, desc="study")
+    return run_episodes(items, workers=workers, address=address, progress=progress, desc="study", motion=True)
 
 
 def run_study(
