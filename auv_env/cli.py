@@ -331,14 +331,14 @@ def _cmd_study(args) -> int:
             args, "training.shield_selection", "select_shield", "shield_markdown", "shield_selection.md"
         )
     if args.action == "shield":
-        from training.shield_study import SHIELD_CONTENDERS, SHIELD_TEST_SEEDS
+        from training.shield_study import SHIELD_CONTENDERS, SHIELD_LEARNED, SHIELD_TEST_SEEDS
         from training.study import run_study
 
         if not 1 <= args.test_seeds <= len(SHIELD_TEST_SEEDS):
             raise ValueError(f"--test-seeds must be in [1, {len(SHIELD_TEST_SEEDS)}], got {args.test_seeds}")
         result = run_study(
             args.out, contenders=SHIELD_CONTENDERS, test_seeds=SHIELD_TEST_SEEDS[: args.test_seeds],
-            learned="shielded_residual_robust", workers=args.workers, address=args.address,
+            learned=SHIELD_LEARNED, workers=args.workers, address=args.address,
             progress=not args.quiet,
         )  # fmt: skip
         print(f"wrote {args.out}: " + ", ".join(p.name for p in result["paths"]))

@@ -382,3 +382,17 @@ def test_ship_copies_every_seeds_kept_checkpoint_with_its_record(tmp_path):
         writer.writerows(rows)
     with pytest.raises(ValueError, match="did not finish"):
         ship(sweep, tmp_path / "models")
+
+
+def test_a_checkpoint_that_slows_the_fleet_is_not_kept_for_its_lower_error():
+    """Checkpoint selection ranks collisions, then the scenarios where the fleet lost progress (kept
+    below 95% of the reference's), then the error: a residual that brakes its fleet has the lowest
+    error and is not the one kept."""
+    from training.sweep import choose_candidate
+
+    braking = (0, 2, 0.1, "braking.zip", {})
+    flying = (0, 0, 0.6, "flying.zip", {})
+    colliding = (1, 0, 0.3, "colliding.zip", {})
+    assert choose_candidate([braking, flying, colliding])[3] == "flying.zip"
+    assert choose_candidate([braking, colliding])[3] == "braking.zip"  # no collision comes first
+    assert choose_candidate([(0, 0, 0.6, "a.zip", {}), (0, 0, 0.6, "b.zip", {})])[3] == "a.zip"

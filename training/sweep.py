@@ -62,7 +62,7 @@ from training.train import train
 
 # Ray is an optional extra (pip install -e ".[ray]"): only the functions that run trials import it.
 
-__all__ = ["RELATIVE", "Sweep", "Trial", "load_sweep", "run_sweep", "run_trial"]
+__all__ = ["RELATIVE", "Sweep", "Trial", "choose_candidate", "load_sweep", "run_sweep", "run_trial"]
 
 #: Whether a larger value of an evaluation metric is better (chooses the best seed).
 HIGHER_IS_BETTER = {"min_clearance": True}
@@ -128,8 +128,7 @@ def run_trial(spec: dict) -> dict:
                     validation,
                 )
             )
-        # fewest collisions, then fewest scenarios where the fleet lost progress, then the metric
-        collisions, lost, _, chosen, validation = min(scored, key=lambda c: c[:3])
+        collisions, lost, _, chosen, validation = choose_candidate(scored)
     result = {
         "trial": spec["trial"],
         "status": "ok",
@@ -148,6 +147,14 @@ def run_trial(spec: dict) -> dict:
     }
     write_json(done, result)
     return result
+
+
+def choose_candidate(scored: list[tuple]):
+    """The kept candidate of ``(collisions, scenarios that lost progress, ranked metric, model,
+    validation)`` tuples: fewest validation collisions, then fewest scenarios where the fleet kept less
+    than :data:`~training.protocol.PROGRESS_KEPT` of the reference's progress, then the best metric;
+    the earliest on a tie."""
+    return min(scored, key=lambda c: c[:3])
 
 
 def _progress_kept(values: dict, reference: dict) -> float:
