@@ -206,3 +206,29 @@ def test_the_qp_matches_slsqp_on_random_problems():
             np.testing.assert_allclose(x, ref.x, atol=1e-5)
             checked += 1
     assert checked >= 40  # most random problems are feasible: the comparison ran
+
+
+def test_the_shielded_residuals_configuration_is_chosen_on_collisions_then_progress_then_error(tmp_path):
+    import json
+
+    from training.shield_study import choose_configuration
+
+    def sweep(name, runs):
+        for k, scenarios in enumerate(runs):
+            trial = tmp_path / name / "trials" / f"c0-seed{k}"
+            trial.mkdir(parents=True)
+            validation = {
+                s: {"collisions": c, "progress_kept": kept, "relative_rms_formation_error": err}
+                for s, (c, kept, err) in scenarios.items()
+            }
+            (trial / "result.json").write_text(json.dumps({"validation": validation}))
+        return tmp_path / name
+
+    fast_but_braking = sweep("braking", [{"a": (0, 0.6, 0.1), "b": (0, 1.0, 0.2)}] * 3)
+    keeps_going = sweep("going", [{"a": (0, 0.99, 0.4), "b": (0, 1.2, 0.5)}] * 3)
+    colliding = sweep("colliding", [{"a": (1, 1.0, 0.05), "b": (0, 1.0, 0.05)}] * 3)
+    chosen, scores = choose_configuration([fast_but_braking, keeps_going, colliding])
+    assert chosen["sweep"] == str(keeps_going)
+    assert [s["progress_lost"] for s in scores] == [3, 0, 0] and scores[2]["collisions"] == 3
+    with pytest.raises(ValueError, match="no finished trials"):
+        choose_configuration([tmp_path / "nothing"])

@@ -12,9 +12,23 @@ layouts; the statistics and targets are the study's.
 
 from __future__ import annotations
 
-from training.study import MODELS, ContenderSet
+import argparse
+import json
+from pathlib import Path
 
-__all__ = ["SHIELD_CONTENDERS", "SHIELD_LEARNED", "SHIELD_TEST_SEEDS"]
+import numpy as np
+
+from training.protocol import PROGRESS_KEPT
+from training.study import MODELS, ContenderSet
+from training.sweep_config import RELATIVE
+
+__all__ = [
+    "SHIELD_CONTENDERS",
+    "SHIELD_LEARNED",
+    "SHIELD_TEST_SEEDS",
+    "choose_configuration",
+    "configuration_scores",
+]
 
 SHIELD_TEST_SEEDS = tuple(range(7300, 7320))
 
@@ -36,3 +50,54 @@ SHIELD_CONTENDERS = (
 )
 #: The contender the targets are judged for.
 SHIELD_LEARNED = "residual_shielded"
+
+
+def configuration_scores(sweep_dir: str | Path) -> dict:
+    """A sweep's kept models judged on their validation episodes (``trials/*/result.json``): validation
+    collisions summed over seeds and scenarios, the (seed, scenario) pairs where the fleet kept less
+    than :data:`~training.protocol.PROGRESS_KEPT` of the reference's progress, and the median over the
+    seeds of the mean relative error."""
+    results = [json.loads(p.read_text()) for p in sorted(Path(sweep_dir).glob("trials/*/result.json"))]
+    if not results:
+        raise ValueError(f"{sweep_dir}: no finished trials (trials/*/result.json)")
+    collisions = sum(v["collisions"] for r in results for v in r["validation"].values())
+    lost = sum(v["progress_kept"] < PROGRESS_KEPT for r in results for v in r["validation"].values())
+    errors = [np.mean([v[RELATIVE] for v in r["validation"].values()]) for r in results]
+    return {
+        "sweep": str(sweep_dir), "seeds": len(results), "collisions": float(collisions),
+        "progress_lost": int(lost), "pairs": sum(len(r["validation"]) for r in results),
+        "median_relative_error": float(np.median(errors)),
+    }  # fmt: skip
+
+
+def choose_configuration(sweep_dirs) -> tuple[dict, list[dict]]:
+    """The configuration to ship among sweeps of the same seeds and validation episodes: fewest
+    validation collisions, then fewest (seed, scenario) pairs that lost progress, then the lowest
+    median relative error. Returns ``(chosen, every score)``."""
+    scores = [configuration_scores(d) for d in sweep_dirs]
+    chosen = min(scores, key=lambda s: (s["collisions"], s["progress_lost"], s["median_relative_error"]))
+    return chosen, scores
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m training.shield_study",
+        description="choose the shielded residual's configuration on validation episodes",
+    )
+    parser.add_argument("action", choices=["choose"])
+    parser.add_argument("sweeps", nargs="+", help="sweep output directories (runs/study/...)")
+    args = parser.parse_args(argv)
+    chosen, scores = choose_configuration(args.sweeps)
+    print("| sweep | seeds | validation collisions | (seed, scenario) pairs that lost progress | "
+          "median relative error |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|")
+    for s in scores:
+        print(
+            f"| {s['sweep']} | {s['seeds']} | {s['collisions']:g} | {s['progress_lost']} of {s['pairs']} | "
+            f"{s['median_relative_error']:.3g} |"
+        )
+    print(f"\nchosen: {chosen['sweep']}")
+
+
+if __name__ == "__main__":
+    main()
