@@ -55,9 +55,19 @@ def main(argv=None) -> None:
         steps_per_second(mpe, acts[:200], 1)  # warm-up
         mpe_rate = steps_per_second(mpe, acts, args.repeat)
         rows.append((f"MPE {mpe.metadata['name']}, 3 agents", mpe_rate))
-    except ImportError:
+    except ImportError as err:
+        import importlib.metadata
+        import importlib.util
+
         mpe_rate = None
-        print("mpe2 is not installed (pip install -e '.[bench]'): no MPE anchor in this run")
+        if importlib.util.find_spec("mpe2") is None:
+            print("mpe2 is not installed (pip install -e '.[bench]'): no MPE anchor in this run")
+        else:  # installed, but neither name this benchmark knows (a rename past the bench extra's range)
+            print(
+                f"mpe2 {importlib.metadata.version('mpe2')} has neither simple_spread_v4 nor "
+                f"simple_spread_v3 ({err}): no MPE anchor in this run; the bench extra pins the versions "
+                "it was tested with"
+            )
     for n in (3, 10, 100):
         if n == 3:
             env = auv_env.parallel_env("multi_obstacle")
