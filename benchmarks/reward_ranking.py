@@ -11,12 +11,12 @@ import argparse
 import numpy as np
 
 import auv_env
-from baselines.gaming import GAMING_POLICIES, episode_return
+from baselines.gaming import ALL_GAMING, episode_return
 
 
 def table(seeds=(0, 1, 2)) -> str:
     """The Markdown table: one row per scenario, the mean return over ``seeds`` per policy."""
-    policies = ["reference", *GAMING_POLICIES]
+    policies = ["reference", *ALL_GAMING]
     lines = [
         "| scenario | " + " | ".join(policies) + " | reference first |",
         "|---|" + "---:|" * len(policies) + "---|",

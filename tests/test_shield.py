@@ -213,15 +213,21 @@ def test_the_shielded_residuals_configuration_is_chosen_on_collisions_then_progr
 
     from training.shield_study import choose_configuration
 
-    def sweep(name, runs):
-        for k, scenarios in enumerate(runs):
-            trial = tmp_path / name / "trials" / f"c0-seed{k}"
-            trial.mkdir(parents=True)
-            validation = {
+    validation = {"scenarios": ["a", "b"], "seeds": [5100, 5101]}
+
+    def sweep(name, runs, seeds=(0, 1, 2), finished=True, checked=validation):
+        trials = [{"name": f"c0-seed{k}", "config": {"seed": k}} for k in seeds]
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "sweep.json").write_text(json.dumps({"trials": trials, "validation": checked}))
+        for trial, scenarios in zip(trials, runs, strict=False):
+            (tmp_path / name / "trials" / trial["name"]).mkdir(parents=True)
+            results = {
                 s: {"collisions": c, "progress_kept": kept, "relative_rms_formation_error": err}
                 for s, (c, kept, err) in scenarios.items()
             }
-            (trial / "result.json").write_text(json.dumps({"validation": validation}))
+            if finished:
+                path = tmp_path / name / "trials" / trial["name"] / "result.json"
+                path.write_text(json.dumps({"validation": results}))
         return tmp_path / name
 
     fast_but_braking = sweep("braking", [{"a": (0, 0.6, 0.1), "b": (0, 1.0, 0.2)}] * 3)
@@ -230,5 +236,10 @@ def test_the_shielded_residuals_configuration_is_chosen_on_collisions_then_progr
     chosen, scores = choose_configuration([fast_but_braking, keeps_going, colliding])
     assert chosen["sweep"] == str(keeps_going)
     assert [s["progress_lost"] for s in scores] == [3, 0, 0] and scores[2]["collisions"] == 3
-    with pytest.raises(ValueError, match="no finished trials"):
-        choose_configuration([tmp_path / "nothing"])
+    other_seeds = sweep("seeds", [{"a": (0, 1.0, 0.1), "b": (0, 1.0, 0.1)}] * 2, seeds=(0, 1))
+    other_episodes = sweep("episodes", [{"a": (0, 1.0, 0.1)}] * 3, checked={"scenarios": ["a"], "seeds": [1]})
+    unfinished = sweep("unfinished", [{"a": (0, 1.0, 0.1)}] * 3, finished=False)
+    for bad, match in ((other_seeds, "cannot be compared"), (other_episodes, "cannot be compared"),
+                       (unfinished, "has not finished"), (tmp_path / "nothing", "not a sweep")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            choose_configuration([keeps_going, bad])

@@ -53,28 +53,56 @@ SHIELD_LEARNED = "residual_shielded"
 
 
 def configuration_scores(sweep_dir: str | Path) -> dict:
-    """A sweep's kept models judged on their validation episodes (``trials/*/result.json``): validation
-    collisions summed over seeds and scenarios, the (seed, scenario) pairs where the fleet kept less
-    than :data:`~training.protocol.PROGRESS_KEPT` of the reference's progress, and the median over the
-    seeds of the mean relative error."""
-    results = [json.loads(p.read_text()) for p in sorted(Path(sweep_dir).glob("trials/*/result.json"))]
-    if not results:
-        raise ValueError(f"{sweep_dir}: no finished trials (trials/*/result.json)")
-    collisions = sum(v["collisions"] for r in results for v in r["validation"].values())
-    lost = sum(v["progress_kept"] < PROGRESS_KEPT for r in results for v in r["validation"].values())
+    """A finished sweep's kept models judged on their validation episodes (``trials/*/result.json``):
+    validation collisions summed over seeds and scenarios, the (seed, scenario) pairs where the fleet
+    kept less than :data:`~training.protocol.PROGRESS_KEPT` of the reference's progress, and the median
+    over the seeds of the mean relative error; with what a comparison must share (``identity``: the
+    trials' training seeds and the validation episodes)."""
+    sweep_dir = Path(sweep_dir)
+    record = sweep_dir / "sweep.json"
+    if not record.is_file():
+        raise ValueError(f"{sweep_dir}: not a sweep's directory (no sweep.json)")
+    sweep = json.loads(record.read_text())
+    trials = sweep["trials"]
+    results = []
+    for trial in trials:
+        done = sweep_dir / "trials" / trial["name"] / "result.json"
+        if not done.is_file():
+            raise ValueError(f"{sweep_dir}: trial {trial['name']} has not finished (no {done.name}); finish "
+                             "the sweep (auv-env sweep --resume) before comparing it")  # fmt: skip
+        results.append(json.loads(done.read_text()))
+    validations = [v for r in results for v in r["validation"].values()]
+    if not all("progress_kept" in v and RELATIVE in v for v in validations):
+        raise ValueError(
+            f"{sweep_dir}: its results lack progress_kept or {RELATIVE} (a sweep of an older auv-env, or "
+            f"one whose metric is not {RELATIVE}): it cannot be compared on progress"
+        )
     errors = [np.mean([v[RELATIVE] for v in r["validation"].values()]) for r in results]
     return {
-        "sweep": str(sweep_dir), "seeds": len(results), "collisions": float(collisions),
-        "progress_lost": int(lost), "pairs": sum(len(r["validation"]) for r in results),
+        "sweep": str(sweep_dir),
+        "seeds": len(results),
+        "collisions": float(sum(v["collisions"] for v in validations)),
+        "progress_lost": int(sum(v["progress_kept"] < PROGRESS_KEPT for v in validations)),
+        "pairs": len(validations),
         "median_relative_error": float(np.median(errors)),
-    }  # fmt: skip
+        "identity": {
+            "training_seeds": sorted(t["config"]["seed"] for t in trials),
+            "validation": {k: sweep["validation"][k] for k in ("scenarios", "seeds")},
+        },
+    }
 
 
 def choose_configuration(sweep_dirs) -> tuple[dict, list[dict]]:
-    """The configuration to ship among sweeps of the same seeds and validation episodes: fewest
-    validation collisions, then fewest (seed, scenario) pairs that lost progress, then the lowest
-    median relative error. Returns ``(chosen, every score)``."""
+    """The configuration to ship among finished sweeps of the same training seeds and validation
+    episodes (else a ``ValueError``): fewest validation collisions, then fewest (seed, scenario) pairs
+    that lost progress, then the lowest median relative error. Returns ``(chosen, every score)``."""
     scores = [configuration_scores(d) for d in sweep_dirs]
+    for s in scores[1:]:
+        if s["identity"] != scores[0]["identity"]:
+            raise ValueError(
+                f"{s['sweep']} and {scores[0]['sweep']} differ in their training seeds or validation "
+                "episodes: they cannot be compared"
+            )
     chosen = min(scores, key=lambda s: (s["collisions"], s["progress_lost"], s["median_relative_error"]))
     return chosen, scores
 

@@ -162,9 +162,11 @@ def analyse(episodes: list[dict], scenarios=SCENARIOS) -> list[dict]:
                 row["seed_collisions"] = [int(v) for v in values["collisions"].sum(axis=1)]
                 row["seed_failures"] = [int(v) for v in values["failed"].sum(axis=1)]
                 # per training seed: its mean progress over the reference's (NaN: not recorded)
-                seed_progress = values["progress_ratio"].mean(axis=1)
+                seed_progress = values["progress_ratio"].mean(axis=1)  # NaN if any episode lacks it
                 ref_progress = float(np.mean(ref["progress_ratio"]))
-                if ref_progress > 0:
+                if not math.isfinite(ref_progress):  # not recorded: no progress target
+                    kept = np.full_like(seed_progress, np.nan)
+                elif ref_progress > 0:
                     kept = seed_progress / ref_progress
                 else:  # a reference that made no progress: nothing to keep
                     kept = np.where(np.isnan(seed_progress), np.nan, 1.0)

@@ -221,7 +221,8 @@ class BatchedFleet:
         self.steps = np.zeros(e, dtype=np.int64)
         self.current = np.zeros((e, 3))
         #: each episode's cruise (m/s, inertial): its fleet's mean velocity at reset, which the reward's
-        #: progress term holds it to (:func:`~auv_env.env.core.cruise_shortfall`)
+        #: progress term holds it to (:func:`~auv_env.env.core.cruise_shortfall`); a state placed by hand
+        #: in ``pose`` and ``twist`` keeps the cruise of the last reset unless this is set too
         self.cruise = np.zeros((e, 3))
         self.perceived_pose = self.pose.copy()
         self.perceived_twist = self.twist.copy()

@@ -69,6 +69,8 @@ VELOCITY_CAP = 20.0
 #: The progress term's cap: the fleet's cruise shortfall counts at most this (backing away at cruise
 #: speed), so a step's cost stays bounded.
 PROGRESS_CAP = 2.0
+#: A fleet whose initial mean speed is below this (m/s) has no cruise to keep: its progress term is 0.
+MIN_CRUISE = 1e-3
 #: Default weight of the progress term: the smallest of 0.5, 1, 2, 3, 4 under which no braked reference
 #: (:data:`baselines.gaming.BRAKING_RATES`) reaches the reference's return on validation seeds 5000-5002
 #: of any registered scenario but the traps (``python -m benchmarks.progress_weight``,
@@ -319,9 +321,10 @@ def cruise_shortfall(e, pose, twist, cruise):
     """How far episode ``e``'s fleet falls short of its cruise, in ``[0, PROGRESS_CAP]``: ``1 - vbar .
     c / |c|^2``, with ``vbar`` the mean of the AUVs' inertial velocities ``R_i v_i`` (true state) and
     ``c = cruise[e]`` the fleet's initial mean velocity; 0 when cruising on (or faster), 1 standing
-    still, 2 backing away at cruise speed. 0 for a fleet that started at rest (no cruise to keep)."""
+    still, 2 backing away at cruise speed. 0 for a fleet that started at rest, below
+    :data:`MIN_CRUISE` (no cruise to keep, and a tiny one would make the ratio swing on noise)."""
     c2 = cruise[e, 0] ** 2 + cruise[e, 1] ** 2 + cruise[e, 2] ** 2
-    if c2 == 0.0:
+    if c2 < MIN_CRUISE * MIN_CRUISE:
         return 0.0
     along = 0.0
     for i in range(pose.shape[1]):
