@@ -115,7 +115,10 @@ def main(argv=None) -> None:
     parser.add_argument("action", choices=["choose"])
     parser.add_argument("sweeps", nargs="+", help="sweep output directories (runs/study/...)")
     args = parser.parse_args(argv)
-    chosen, scores = choose_configuration(args.sweeps)
+    try:
+        chosen, scores = choose_configuration(args.sweeps)
+    except ValueError as err:
+        parser.exit(2, f"python -m training.shield_study: {err}\n")
     print("| sweep | seeds | validation collisions | (seed, scenario) pairs that lost progress | "
           "median relative error |")  # fmt: skip
     print("|---|---:|---:|---:|---:|")
