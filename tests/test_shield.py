@@ -243,3 +243,21 @@ def test_the_shielded_residuals_configuration_is_chosen_on_collisions_then_progr
                        (unfinished, "has not finished"), (tmp_path / "nothing", "not a sweep")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             choose_configuration([keeps_going, bad])
+
+
+def test_the_shipped_shielded_residual_was_trained_shielded_on_v2s_reward_and_flies_shielded():
+    pytest.importorskip("stable_baselines3")
+    from pathlib import Path
+
+    from training.contenders import load_contender
+    from training.model_file import read_metadata
+
+    models = sorted(
+        (Path(__file__).resolve().parent.parent / "training/models/residual_shielded").glob("seed*.zip")
+    )
+    assert len(models) == 5  # the protocol's five training seeds
+    for model in models:
+        config = read_metadata(model)["config"]
+        assert config["shield"] is True and config["progress_weight"] == 10.0
+    factory = load_contender(f"shielded:residual:{models[0]}")
+    assert factory.shielded and factory.name.startswith("shielded:")
