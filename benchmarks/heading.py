@@ -1,0 +1,75 @@
+"""Where each contender's fleet ends up heading: the check that v2's progress term cannot make, since
+it charges only a shortfall of speed *along* the initial velocity.
+
+    python -m benchmarks.heading [--seeds 3] [--first-seed 7300]
+
+For the reference, ``residual_shielded`` (all five training seeds, flown shielded) and
+``residual_robust`` (training seed 0), on the study's obstacle scenarios: the median over the seeds of
+the fleet centroid's change of depth over the episode (m; the paper's scenarios fly in the plane
+``z = 0``) and the angle between its final and its initial mean velocity (degrees). Prints a Markdown
+table.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+import auv_env
+from training.contender import Seen, env_action
+from training.contenders import load_contender
+from training.episodes import _batch_of_one
+
+SCENARIOS = ("multi_obstacle", "multi_obstacle_disturbed", "random_field", "random_field_disturbed")
+SHIELDED = "shielded:residual:training/models/residual_shielded/seed{}.zip"
+ROBUST = "residual:training/models/residual_robust/seed0.zip"
+POLICIES = ("reference", *(SHIELDED.format(k) for k in range(5)), ROBUST)
+
+
+def _mean_velocity(state) -> np.ndarray:
+    return np.einsum("nij,nj->ni", state.pose[:, :3, :3], state.twist[:, 3:]).mean(axis=0)
+
+
+def heading_and_depth(factory, scenario: str, seed: int) -> tuple[float, float]:
+    """``(depth change (m), heading change (deg))`` of the fleet centroid over one episode."""
+    env = auv_env.parallel_env(scenario)
+    obs, _ = env.reset(seed=seed)
+    agents = env.possible_agents
+    contender = factory(env)
+    memory = contender.initial_memory(1)
+    start = env.fleet_state()
+    z0, v0 = start.pose[:, 2, 3].mean(), _mean_velocity(start)
+    while env.agents:
+        seen = Seen(_batch_of_one(env.perceived_state()), np.stack([obs[a] for a in agents])[None])
+        action, memory = contender.act(seen, memory)
+        action = env_action(action[0], contender.units, env.action_scale)
+        obs, *_ = env.step({a: np.asarray(action[i], np.float64) for i, a in enumerate(agents)})
+    end = env.fleet_state()
+    v = _mean_velocity(end)
+    cosine = v @ v0 / max(np.linalg.norm(v) * np.linalg.norm(v0), 1e-12)
+    return float(end.pose[:, 2, 3].mean() - z0), float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--first-seed", type=int, default=7300)
+    args = parser.parse_args(argv)
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    print(f"Seeds {seeds[0]}-{seeds[-1]}; medians over the seeds.\n")
+    print("| scenario | contender | depth change (m) | heading change (deg) |")
+    print("|---|---|---:|---:|")
+    for scenario in SCENARIOS:
+        for spec in POLICIES:
+            factory = load_contender(spec)
+            runs = np.array([heading_and_depth(factory, scenario, s) for s in seeds])
+            name = spec.replace("training/models/", "").replace(".zip", "")
+            print(
+                f"| {scenario} | {name} | {np.median(runs[:, 0]):+.1f} | {np.median(runs[:, 1]):.0f} |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
