@@ -16,10 +16,8 @@ import argparse
 
 import numpy as np
 
-import auv_env
-from training.contender import Seen, env_action
 from training.contenders import load_contender
-from training.episodes import _batch_of_one
+from training.episodes import fly
 
 SCENARIOS = ("multi_obstacle", "multi_obstacle_disturbed", "random_field", "random_field_disturbed")
 SHIELDED = "shielded:residual:training/models/residual_shielded/seed{}.zip"
@@ -33,22 +31,15 @@ def _mean_velocity(state) -> np.ndarray:
 
 def heading_and_depth(factory, scenario: str, seed: int) -> tuple[float, float]:
     """``(depth change (m), heading change (deg))`` of the fleet centroid over one episode."""
-    env = auv_env.parallel_env(scenario)
-    obs, _ = env.reset(seed=seed)
-    agents = env.possible_agents
-    contender = factory(env)
-    memory = contender.initial_memory(1)
-    start = env.fleet_state()
-    z0, v0 = start.pose[:, 2, 3].mean(), _mean_velocity(start)
-    while env.agents:
-        seen = Seen(_batch_of_one(env.perceived_state()), np.stack([obs[a] for a in agents])[None])
-        action, memory = contender.act(seen, memory)
-        action = env_action(action[0], contender.units, env.action_scale)
-        obs, *_ = env.step({a: np.asarray(action[i], np.float64) for i, a in enumerate(agents)})
-    end = env.fleet_state()
-    v = _mean_velocity(end)
+    states = [
+        env.fleet_state() for env, _, infos in fly(factory, scenario, seed) if infos is None or not env.agents
+    ]
+    start, end = states[0], states[-1]  # at the reset, and after the last step
+    v0, v = _mean_velocity(start), _mean_velocity(end)
     cosine = v @ v0 / max(np.linalg.norm(v) * np.linalg.norm(v0), 1e-12)
-    return float(end.pose[:, 2, 3].mean() - z0), float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+    return float(end.pose[:, 2, 3].mean() - start.pose[:, 2, 3].mean()), float(
+        np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
+    )
 
 
 def main(argv=None) -> None:

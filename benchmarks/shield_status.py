@@ -17,11 +17,9 @@ import argparse
 
 import numpy as np
 
-import auv_env
 from baselines.shield import INFEASIBLE, MODIFIED
-from training.contender import Seen, env_action
 from training.contenders import load_contender
-from training.episodes import _batch_of_one
+from training.episodes import fly
 from training.protocol import SCENARIOS
 
 CONTENDERS = (
@@ -32,24 +30,14 @@ CONTENDERS = (
 
 
 def statuses(factory, scenario, seed: int) -> tuple[np.ndarray, bool]:
-    """Counts of AUV-steps per status ``(3,)`` over one episode, and whether it collided."""
-    env = auv_env.parallel_env(
-        scenario.scenario, **({"random_field": scenario.random_field} if scenario.random_field else {})
-    )
-    obs, _ = env.reset(seed=seed)
-    agents = env.possible_agents
-    contender = factory(env)
-    memory = contender.initial_memory(1)
+    """Counts of AUV-steps per status ``(3,)`` over one episode, and whether it collided. The status is
+    the one the shield gave the action of each step."""
     counts, collided = np.zeros(3, dtype=np.int64), False
-    while env.agents:
-        seen = Seen(_batch_of_one(env.perceived_state()), np.stack([obs[a] for a in agents])[None])
-        action, memory = contender.act(seen, memory)
+    for env, contender, infos in fly(factory, scenario.scenario, seed, scenario.random_field):
+        if infos is None:  # the reset: nothing shielded yet
+            continue
         counts += np.bincount(contender.last_status.reshape(-1), minlength=3)
-        action = env_action(action[0], contender.units, env.action_scale)
-        obs, _, _, _, infos = env.step(
-            {a: np.asarray(action[i], dtype=np.float64) for i, a in enumerate(agents)}
-        )
-        collided |= any(infos[a]["collision"] for a in agents)
+        collided |= any(infos[a]["collision"] for a in env.possible_agents)
     return counts, collided
 
 

@@ -32,6 +32,7 @@ __all__ = [
     "STALL_FRACTION",
     "STALL_TIME",
     "TASKS_PER_WORKER",
+    "fly",
     "motion_metrics",
     "run_episode",
     "run_episodes",
@@ -102,6 +103,24 @@ def run_episode(
         flown = np.array(t)
         metrics["final_formation_error"] = float(np.mean(np.array(error)[flown >= flown[-1] - FINAL_WINDOW]))
     return metrics
+
+
+def fly(factory: ContenderFactory, scenario: str, seed: int, random_field: dict | None = None):
+    """One episode of ``factory``'s contender from ``reset(seed=seed)``, step by step: yields ``(env,
+    contender, infos)`` once after the reset (``infos`` ``None``) and after each step, for figures
+    :func:`run_episode` does not keep (the benchmarks' shield statuses and headings)."""
+    env = auv_env.parallel_env(scenario, **({"random_field": random_field} if random_field else {}))
+    obs, _ = env.reset(seed=seed)
+    agents = env.possible_agents
+    contender = factory(env)
+    memory = contender.initial_memory(1)
+    yield env, contender, None
+    while env.agents:
+        seen = Seen(_batch_of_one(env.perceived_state()), np.stack([obs[a] for a in agents])[None])
+        action, memory = contender.act(seen, memory)
+        action = env_action(action[0], contender.units, env.action_scale)
+        obs, _, _, _, infos = env.step({a: np.asarray(action[i], np.float64) for i, a in enumerate(agents)})
+        yield env, contender, infos
 
 
 def _centroid_velocity(state: FleetState) -> np.ndarray:
