@@ -294,6 +294,72 @@ def test_the_obstacle_gate_leaves_open_water_to_the_base_exactly():
     assert gates.any() and not gates.all() and np.all(gates == gates[:, :1])  # the fleet gates as one
 
 
+def _random_rotations(rng, shape):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.random(int(np.prod(shape)), random_state=rng).as_matrix().reshape(shape + (3, 3))
+
+
+@pytest.mark.parametrize("units", ["acceleration", "normalised"])
+def test_a_neutral_residual_exerts_no_net_force_on_the_fleet(units):
+    from training.residual import ResidualAdapter, ResidualSpec
+
+    rng = np.random.default_rng(4)
+    scn = load_scenario_file("multi_obstacle_disturbed")  # thrust limits: the normalised scales differ
+    scale = auv_env.parallel_env("multi_obstacle_disturbed").action_scale
+    beta = 0.02 if units == "acceleration" else 0.2  # no clip at the limits: that would keep a net force
+    spec = ResidualSpec(beta=beta, units=units, neutral=True)
+    free = ResidualAdapter(ResidualSpec(beta=beta, units=units), scn, scale)
+    neutral = ResidualAdapter(spec, scn, scale)
+    r = rng.uniform(-1, 1, (2, 3, 6))
+    rotations = _random_rotations(rng, (2, 3))
+    base = np.zeros((2, 3, 6))
+    wrench = neutral.applied(base, r, None, rotations) * scale
+    assert np.abs(wrench / scale).max() < 1
+    inertial_force = np.einsum("enij,enj->eni", rotations, wrench[..., 3:])
+    np.testing.assert_allclose(inertial_force.sum(axis=1), 0.0, atol=1e-9)  # per episode
+    free_wrench = free.applied(base, r, None, rotations) * scale
+    np.testing.assert_array_equal(wrench[..., :3], free_wrench[..., :3])  # torques as they were
+    assert np.abs(np.einsum("enij,enj->eni", rotations, free_wrench[..., 3:]).sum(axis=1)).max() > 10  # N
+    # what remains is the free residual's force less the fleet mean: the same relative forces
+    free_inertial = np.einsum("enij,enj->eni", rotations, free_wrench[..., 3:])
+    relative = free_inertial - free_inertial.mean(axis=1, keepdims=True)
+    np.testing.assert_allclose(inertial_force, relative, atol=1e-9)
+    with pytest.raises(ValueError, match="attitudes"):
+        neutral.applied(base, r)
+    with pytest.raises(ValueError, match="rotations must have shape"):
+        neutral.applied(base, r, None, rotations[:, :2])
+    with pytest.raises(ValueError, match="plain"):
+        ResidualSpec(neutral=True, plain=True)
+    with pytest.raises(ValueError, match="neutral"):
+        ResidualSpec(neutral=1)
+
+
+def test_a_neutral_residual_leaves_the_fleets_centroid_to_the_base():
+    """One step of a loud residual changes the centroid's velocity 400x less when neutral (what remains is
+    second order: the attitude the torques changed, seen by the damping)."""
+    from training.residual import ResidualSpec, ResidualVecEnv
+
+    loud = np.tile(np.array([0.3, -0.2, 0.5, 0.9, -0.6, 0.8], np.float32), (3, 1))
+    loud[1] *= -0.5
+
+    def fleet_velocity(fleet) -> np.ndarray:
+        return np.einsum("enij,enj->ei", fleet.pose[..., :3, :3], fleet.twist[..., 3:]).mean(axis=1)
+
+    def centroid_change(neutral: bool) -> float:
+        spec = ResidualSpec(beta=0.5, units="acceleration", neutral=neutral)
+        envs = [ResidualVecEnv("formation", 1, spec=spec) for _ in range(2)]
+        for env, action in zip(envs, (loud, np.zeros_like(loud)), strict=True):
+            env.seed(3)
+            env.reset()
+            env.step(action)
+        v = [fleet_velocity(e.fleet) for e in envs]
+        return float(np.linalg.norm(v[0] - v[1]))
+
+    free, neutral = centroid_change(False), centroid_change(True)
+    assert free > 0.02 and neutral < free / 100
+
+
 def test_calibration_normalises_frames_and_is_stored_with_the_model(tmp_path):
     from training.checkpoint import read_metadata
     from training.contenders import load_contender
@@ -323,6 +389,7 @@ def test_calibration_normalises_frames_and_is_stored_with_the_model(tmp_path):
         (dict(units="newtons"), "units"),
         (dict(history=0), "history"),
         (dict(gate="x"), "gate"),
+        (dict(neutral="yes"), "neutral"),
         (dict(mix=[{"n_episodes": 2}]), "mix"),
         (dict(residual_weight=-1), "residual_weight"),
     ]

@@ -177,7 +177,8 @@ class LearnedContender:
             history.frames = memory.frames
             x = history.push(frames)
         residual = self.actor(x).reshape(base.shape)
-        return self.adapter.applied(base, residual, gate), LearnedMemory(base_memory, history.frames)
+        applied = self.adapter.applied(base, residual, gate, seen.state.pose[..., :3, :3])
+        return applied, LearnedMemory(base_memory, history.frames)
 
 
 class ShieldedContender:

@@ -24,6 +24,13 @@ How a model reads and acts is a :class:`ResidualSpec`, stored with the model, an
   its observation's sensing range) or flies a twin. The frame then carries the gate (1 or 0) as one
   more entry. Where the paper's law is right (open water, steady formation) a learned correction can
   only do harm; measured in the README.
+* ``neutral``: the residual exerts no net force on the fleet. Its forces, rotated to the inertial
+  frame with each AUV's perceived attitude, have their fleet mean removed before the action is clipped
+  to the limits (where that clip binds, a net force of at most the clipped part remains): the
+  residual can reshape the formation but cannot steer, dive or slow the fleet's centroid, which stays
+  the base policy's to fly (a residual trained without it learned to take the fleet under the spheres,
+  off the mission's plane and course; README, "A safety shield"). It is centralised, as the paper's
+  all-to-all exchange already is.
 * ``obs_mean`` / ``obs_std``: a fixed per-entry normalisation of a frame, measured once on the base
   policy's own rollouts before training (:meth:`ResidualVecEnv.calibrate`).
 
@@ -43,7 +50,9 @@ from baselines import ConsensusGyroPolicy, ControllerMemory
 from baselines.state_filter import FilteredPolicy, FilterMemory, KalmanStateFilter
 from training.vec_env import AUVFormationVecEnv, InProcessVecEnv
 
-__all__ = ["BASES", "UNITS", "History", "ResidualAdapter", "ResidualSpec", "ResidualVecEnv"]
+__all__ = [
+    "BASES", "UNITS", "History", "ResidualAdapter", "ResidualSpec", "ResidualVecEnv", "without_net_force",
+]  # fmt: skip
 
 UNITS = ("normalised", "acceleration")
 BASES = ("reference", "filtered")
@@ -67,6 +76,7 @@ class ResidualSpec:
     gate: str = "none"
     filter_noise: tuple = RESIDUAL_FILTER_NOISE
     plain: bool = False
+    neutral: bool = False
     obs_mean: tuple | None = None
     obs_std: tuple | None = None
 
@@ -81,6 +91,10 @@ class ResidualSpec:
             raise ValueError(f"gate must be one of {GATES}, got {self.gate!r}")
         if not (isinstance(self.history, int) and not isinstance(self.history, bool) and self.history >= 1):
             raise ValueError(f"history must be an integer >= 1, got {self.history!r}")
+        if not isinstance(self.neutral, bool):
+            raise ValueError(f"neutral must be true or false, got {self.neutral!r}")
+        if self.neutral and self.plain:
+            raise ValueError("neutral applies to a residual: plain RL has no base to keep the fleet's course")
         noise = self.filter_noise
         if not (
             len(noise) == 2 and all(isinstance(v, (int, float)) and np.isfinite(v) and v > 0 for v in noise)
@@ -231,9 +245,12 @@ class ResidualAdapter:
             frame = np.clip((frame - mean) / std, -CLIP_SIGMAS, CLIP_SIGMAS)
         return frame.astype(np.float32)
 
-    def applied(self, base: np.ndarray, residual: np.ndarray, gate: np.ndarray | None = None) -> np.ndarray:
-        """The normalised action the env applies for a base and the model's residual (both ``(..., 6)``),
-        the residual where ``gate (...)`` is 1 (everywhere without one)."""
+    def applied(
+        self, base: np.ndarray, residual: np.ndarray, gate: np.ndarray | None = None, rotations=None
+    ) -> np.ndarray:
+        """The normalised action the env applies for a base and the model's residual (both ``(E, N,
+        6)``), the residual where ``gate (E, N)`` is 1 (everywhere without one); a ``neutral`` spec
+        needs the AUVs' perceived attitudes ``rotations (E, N, 3, 3)`` (body to inertial)."""
         r = _clip_unit(np.array(residual, dtype=np.float64))  # in float64, whatever the network gives
         if gate is not None and not self.spec.plain:
             r = r * np.asarray(gate)[..., None]
@@ -243,6 +260,11 @@ class ResidualAdapter:
             delta = self.spec.beta * r
         else:
             delta = ((self.spec.beta * r) @ self._inertia.T) / self.scale
+        if self.spec.neutral:
+            if rotations is None:
+                raise ValueError("a neutral residual needs the AUVs' attitudes: give rotations (E, N, 3, 3)")
+            # in newtons, where a rotation means something (the normalised axes have their own limits)
+            delta = without_net_force(delta * self.scale, rotations) / self.scale
         return _clip_unit(base + delta)
 
 
@@ -284,6 +306,7 @@ class ResidualVecEnv(InProcessVecEnv):
         self._gate: np.ndarray | None = None  # (E, N) where the residual acts; None: everywhere
         self._history = History(spec.history)
         self._residual: np.ndarray | None = None
+        self._rotations: np.ndarray | None = None  # (E, N, 3, 3) perceived attitudes, for a neutral spec
 
     @property
     def residual_spec(self) -> ResidualSpec:
@@ -312,7 +335,10 @@ class ResidualVecEnv(InProcessVecEnv):
         no base: its zero base stays."""
         if self.plain:
             return
-        self._base, self._memory = self.adapter.base_actions(self.fleet.perceived_states(), self._memory)
+        seen = self.fleet.perceived_states()
+        self._base, self._memory = self.adapter.base_actions(seen, self._memory)
+        if self.residual_spec.neutral:
+            self._rotations = np.array(seen.pose[..., :3, :3])
         self._gate = self.adapter.gate(self._memory, obs.reshape(self._base.shape[:2] + (-1,)))
 
     def _frames(self, obs: np.ndarray) -> np.ndarray:
@@ -373,7 +399,9 @@ class ResidualVecEnv(InProcessVecEnv):
     def step_wait(self):
         if self._residual is None:
             raise RuntimeError("step_wait() without step_async(): call step_async(actions) first")
-        applied = self.adapter.applied(self._base, self._residual.reshape(self._base.shape), self._gate)
+        applied = self.adapter.applied(
+            self._base, self._residual.reshape(self._base.shape), self._gate, self._rotations
+        )
         cost = None
         if self.residual_weight:
             cost = self.residual_weight * (np.clip(self._residual, -1.0, 1.0) ** 2).mean(axis=1)
@@ -407,6 +435,20 @@ class ResidualVecEnv(InProcessVecEnv):
         if len(ended):
             out[rows] = self._history.restart(rows, frames[rows])
         return out, rewards, dones, infos
+
+
+def without_net_force(wrench: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """Body wrenches ``(E, N, 6)`` (torque, then force) with the fleet mean of their inertial forces
+    ``R_i f_i`` removed, so that the forces sum to zero over each episode's fleet; the torques are kept.
+    ``rotations (E, N, 3, 3)``: each AUV's attitude, body to inertial."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    if rotations.shape != wrench.shape[:-1] + (3, 3):
+        raise ValueError(f"rotations must have shape {wrench.shape[:-1] + (3, 3)}, got {rotations.shape}")
+    inertial = np.einsum("enij,enj->eni", rotations, wrench[..., 3:])
+    inertial -= inertial.mean(axis=1, keepdims=True)
+    out = wrench.copy()
+    out[..., 3:] = np.einsum("enji,enj->eni", rotations, inertial)  # back to each body frame: R^T
+    return out
 
 
 def _clip_unit(x: np.ndarray) -> np.ndarray:

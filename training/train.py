@@ -61,6 +61,7 @@ def make_venv(config: dict, *, calibrate: bool = True):
         filter_noise=tuple(float(v) for v in config.get("filter_noise", DEFAULTS["filter_noise"])),
         history=int(config["history"]),
         gate=config["gate"],
+        neutral=bool(config.get("neutral", False)),
         plain=config["mode"] == "plain",
     )
     main = {"scenario": config["scenario"], "n_episodes": config["n_episodes"],

@@ -15,6 +15,7 @@ the SB3 runner (:mod:`training.train`) so that a config is read and refused with
     filter_noise = [0.1, 1e-5]   # that filter's process noise (m^2/s^3, rad^2/s^3)
     history = 1                  # frames (observation + base) the policy sees, newest first
     gate = "none"                # "avoidance" / "obstacles": where the residual acts (training/residual.py)
+    neutral = false              # the residual exerts no net force on the fleet (training/residual.py)
     calibrate = 0                # steps of the base policy that fix the observation normalisation (0: none)
     residual_weight = 0.0        # a training cost on the residual's size, w |r|^2 / 6 per step
     critic_warmup = 0            # timesteps of base-policy rollouts that fit only the critic first
@@ -59,6 +60,7 @@ DEFAULTS = {
     "filter_noise": [0.1, 1e-5],
     "history": 1,
     "gate": "none",
+    "neutral": False,
     "calibrate": 0,
     "residual_weight": 0.0,
     "critic_warmup": 0,
@@ -128,6 +130,7 @@ CHECKS = {
         lambda v: isinstance(v, list) and len(v) == 2 and all(is_real(x) and x > 0 for x in v),
     ),
     "gate": choice("none", "avoidance", "obstacles"),
+    "neutral": boolean(),
     "calibrate": integer(0, note="0: no normalisation"),
     "residual_weight": number(0),
     "critic_warmup": integer(0, note="0: none"),
