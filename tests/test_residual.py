@@ -301,13 +301,13 @@ def _random_rotations(rng, shape):
 
 
 @pytest.mark.parametrize("units", ["acceleration", "normalised"])
-def test_a_neutral_residual_exerts_no_net_force_on_the_fleet(units):
+def test_a_neutral_residual_exerts_no_net_force_or_torque_on_the_fleet(units):
     from training.residual import ResidualAdapter, ResidualSpec
 
     rng = np.random.default_rng(4)
     scn = load_scenario_file("multi_obstacle_disturbed")  # thrust limits: the normalised scales differ
     scale = auv_env.parallel_env("multi_obstacle_disturbed").action_scale
-    beta = 0.02 if units == "acceleration" else 0.2  # no clip at the limits: that would keep a net force
+    beta = 0.02 if units == "acceleration" else 0.2  # no clip at the limits: that would keep a net wrench
     spec = ResidualSpec(beta=beta, units=units, neutral=True)
     free = ResidualAdapter(ResidualSpec(beta=beta, units=units), scn, scale)
     neutral = ResidualAdapter(spec, scn, scale)
@@ -316,15 +316,15 @@ def test_a_neutral_residual_exerts_no_net_force_on_the_fleet(units):
     base = np.zeros((2, 3, 6))
     wrench = neutral.applied(base, r, None, rotations) * scale
     assert np.abs(wrench / scale).max() < 1
-    inertial_force = np.einsum("enij,enj->eni", rotations, wrench[..., 3:])
-    np.testing.assert_allclose(inertial_force.sum(axis=1), 0.0, atol=1e-9)  # per episode
     free_wrench = free.applied(base, r, None, rotations) * scale
-    np.testing.assert_array_equal(wrench[..., :3], free_wrench[..., :3])  # torques as they were
-    assert np.abs(np.einsum("enij,enj->eni", rotations, free_wrench[..., 3:]).sum(axis=1)).max() > 10  # N
-    # what remains is the free residual's force less the fleet mean: the same relative forces
-    free_inertial = np.einsum("enij,enj->eni", rotations, free_wrench[..., 3:])
-    relative = free_inertial - free_inertial.mean(axis=1, keepdims=True)
-    np.testing.assert_allclose(inertial_force, relative, atol=1e-9)
+    for part in (slice(0, 3), slice(3, 6)):  # torques (N m), then forces (N)
+        inertial = np.einsum("enij,enj->eni", rotations, wrench[..., part])
+        np.testing.assert_allclose(inertial.sum(axis=1), 0.0, atol=1e-9)  # per episode
+        free_inertial = np.einsum("enij,enj->eni", rotations, free_wrench[..., part])
+        assert np.abs(free_inertial.sum(axis=1)).max() > 10
+        # what remains is the free residual's less its fleet mean: the same relative wrenches
+        relative = free_inertial - free_inertial.mean(axis=1, keepdims=True)
+        np.testing.assert_allclose(inertial, relative, atol=1e-9)
     with pytest.raises(ValueError, match="attitudes"):
         neutral.applied(base, r)
     with pytest.raises(ValueError, match="rotations must have shape"):
@@ -335,9 +335,10 @@ def test_a_neutral_residual_exerts_no_net_force_on_the_fleet(units):
         ResidualSpec(neutral=1)
 
 
-def test_a_neutral_residual_leaves_the_fleets_centroid_to_the_base():
-    """One step of a loud residual changes the centroid's velocity 400x less when neutral (what remains is
-    second order: the attitude the torques changed, seen by the damping)."""
+def test_a_neutral_residual_leaves_the_fleets_centroid_and_rotation_to_the_base():
+    """One step of a loud residual changes the centroid's velocity and the fleet's mean angular velocity
+    100x less when neutral (what remains is second order: the relative attitudes it changed, seen by
+    the damping and the Coriolis terms)."""
     from training.residual import ResidualSpec, ResidualVecEnv
 
     loud = np.tile(np.array([0.3, -0.2, 0.5, 0.9, -0.6, 0.8], np.float32), (3, 1))
@@ -345,6 +346,9 @@ def test_a_neutral_residual_leaves_the_fleets_centroid_to_the_base():
 
     def fleet_velocity(fleet) -> np.ndarray:
         return np.einsum("enij,enj->ei", fleet.pose[..., :3, :3], fleet.twist[..., 3:]).mean(axis=1)
+
+    def fleet_rate(fleet) -> np.ndarray:  # the mean inertial angular velocity
+        return np.einsum("enij,enj->ei", fleet.pose[..., :3, :3], fleet.twist[..., :3]).mean(axis=1)
 
     def centroid_change(neutral: bool) -> float:
         spec = ResidualSpec(beta=0.5, units="acceleration", neutral=neutral)
@@ -354,10 +358,12 @@ def test_a_neutral_residual_leaves_the_fleets_centroid_to_the_base():
             env.reset()
             env.step(action)
         v = [fleet_velocity(e.fleet) for e in envs]
-        return float(np.linalg.norm(v[0] - v[1]))
+        w = [fleet_rate(e.fleet) for e in envs]
+        return float(np.linalg.norm(v[0] - v[1])), float(np.linalg.norm(w[0] - w[1]))
 
-    free, neutral = centroid_change(False), centroid_change(True)
-    assert free > 0.02 and neutral < free / 100
+    (free_v, free_w), (neutral_v, neutral_w) = centroid_change(False), centroid_change(True)
+    assert free_v > 0.02 and neutral_v < free_v / 100
+    assert free_w > 0.01 and neutral_w < free_w / 100
 
 
 def test_calibration_normalises_frames_and_is_stored_with_the_model(tmp_path):

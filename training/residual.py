@@ -24,12 +24,13 @@ How a model reads and acts is a :class:`ResidualSpec`, stored with the model, an
   its observation's sensing range) or flies a twin. The frame then carries the gate (1 or 0) as one
   more entry. Where the paper's law is right (open water, steady formation) a learned correction can
   only do harm; measured in the README.
-* ``neutral``: the residual exerts no net force on the fleet. Its forces, rotated to the inertial
-  frame with each AUV's perceived attitude, have their fleet mean removed before the action is clipped
-  to the limits (where that clip binds, a net force of at most the clipped part remains): the
-  residual can reshape the formation but cannot steer, dive or slow the fleet's centroid, which stays
-  the base policy's to fly (a residual trained without it learned to take the fleet under the spheres,
-  off the mission's plane and course; README, "A safety shield"). It is centralised, as the paper's
+* ``neutral``: the residual exerts no net force and no net torque on the fleet. Its torques and forces,
+  rotated to the inertial frame with each AUV's perceived attitude, have their fleet means removed
+  before the action is clipped to the limits (where that clip binds, at most the clipped part
+  remains): the residual can reshape the formation but cannot steer, turn, dive or slow the fleet as a
+  whole, which stays the base policy's to fly. Both are needed: the consensus law holds no absolute
+  attitude or heading, so a residual free to turn the whole fleet (or to push it) takes it off the
+  mission's plane and course for good (README, "A safety shield"). It is centralised, as the paper's
   all-to-all exchange already is.
 * ``obs_mean`` / ``obs_std``: a fixed per-entry normalisation of a frame, measured once on the base
   policy's own rollouts before training (:meth:`ResidualVecEnv.calibrate`).
@@ -51,7 +52,7 @@ from baselines.state_filter import FilteredPolicy, FilterMemory, KalmanStateFilt
 from training.vec_env import AUVFormationVecEnv, InProcessVecEnv
 
 __all__ = [
-    "BASES", "UNITS", "History", "ResidualAdapter", "ResidualSpec", "ResidualVecEnv", "without_net_force",
+    "BASES", "UNITS", "History", "ResidualAdapter", "ResidualSpec", "ResidualVecEnv", "without_net_wrench",
 ]  # fmt: skip
 
 UNITS = ("normalised", "acceleration")
@@ -264,7 +265,7 @@ class ResidualAdapter:
             if rotations is None:
                 raise ValueError("a neutral residual needs the AUVs' attitudes: give rotations (E, N, 3, 3)")
             # in newtons, where a rotation means something (the normalised axes have their own limits)
-            delta = without_net_force(delta * self.scale, rotations) / self.scale
+            delta = without_net_wrench(delta * self.scale, rotations) / self.scale
         return _clip_unit(base + delta)
 
 
@@ -437,17 +438,18 @@ class ResidualVecEnv(InProcessVecEnv):
         return out, rewards, dones, infos
 
 
-def without_net_force(wrench: np.ndarray, rotations: np.ndarray) -> np.ndarray:
-    """Body wrenches ``(E, N, 6)`` (torque, then force) with the fleet mean of their inertial forces
-    ``R_i f_i`` removed, so that the forces sum to zero over each episode's fleet; the torques are kept.
+def without_net_wrench(wrench: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """Body wrenches ``(E, N, 6)`` (torque, then force) with the fleet means of their inertial torques
+    ``R_i tau_i`` and forces ``R_i f_i`` removed, so that both sum to zero over each episode's fleet.
     ``rotations (E, N, 3, 3)``: each AUV's attitude, body to inertial."""
     rotations = np.asarray(rotations, dtype=np.float64)
     if rotations.shape != wrench.shape[:-1] + (3, 3):
         raise ValueError(f"rotations must have shape {wrench.shape[:-1] + (3, 3)}, got {rotations.shape}")
-    inertial = np.einsum("enij,enj->eni", rotations, wrench[..., 3:])
-    inertial -= inertial.mean(axis=1, keepdims=True)
-    out = wrench.copy()
-    out[..., 3:] = np.einsum("enji,enj->eni", rotations, inertial)  # back to each body frame: R^T
+    out = np.empty_like(wrench)
+    for part in (slice(0, 3), slice(3, 6)):
+        inertial = np.einsum("enij,enj->eni", rotations, wrench[..., part])
+        inertial -= inertial.mean(axis=1, keepdims=True)
+        out[..., part] = np.einsum("enji,enj->eni", rotations, inertial)  # back to each body frame: R^T
     return out
 
 
