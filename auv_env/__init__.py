@@ -4,11 +4,11 @@ Public surface (design section 11)::
 
     import auv_env
     scn = auv_env.load_scenario("multi_obstacle")           # or a path to a .toml file
-    env = auv_env.parallel_env(scenario=scn, render_mode=None)   # PettingZoo ParallelEnv auv_formation_v2
+    env = auv_env.parallel_env(scenario=scn, render_mode=None)   # PettingZoo ParallelEnv auv_formation_v3
     rollout = auv_env.simulate(scn, policy="reference", duration=50.0)
-    gymnasium.make("auv_env/AUVFormation-v2", scenario="multi_obstacle")   # centralised Gymnasium env
+    gymnasium.make("auv_env/AUVFormation-v3", scenario="multi_obstacle")   # centralised Gymnasium env
 
-``auv_env.envs.auv_formation_v2`` is the PettingZoo-style module (``env``, ``parallel_env``, ``raw_env``).
+``auv_env.envs.auv_formation_v3`` is the PettingZoo-style module (``env``, ``parallel_env``, ``raw_env``).
 """
 
 import sys
@@ -52,7 +52,7 @@ def __dir__() -> list[str]:
 
 
 def parallel_env(scenario="multi_obstacle", **kwargs):
-    """The PettingZoo ParallelEnv ``auv_formation_v2``; see :class:`auv_env.env.AUVFormationParallelEnv`."""
+    """The PettingZoo ParallelEnv ``auv_formation_v3``; see :class:`auv_env.env.AUVFormationParallelEnv`."""
     from auv_env.env.parallel import parallel_env as make
 
     return make(scenario=scenario, **kwargs)
@@ -61,10 +61,11 @@ def parallel_env(scenario="multi_obstacle", **kwargs):
 def _register_gymnasium() -> None:
     import gymnasium
 
-    # v0 and v1 are not registered: gymnasium.make("auv_env/AUVFormation-v1") raises gymnasium's
-    # DeprecatedEnv, which names v2 (v0's reward paid for ending episodes, v1's for braking to a stop)
-    if "auv_env/AUVFormation-v2" not in gymnasium.registry:
-        gymnasium.register(id="auv_env/AUVFormation-v2", entry_point="auv_env.env.gym_env:AUVFormationEnv")
+    # v0-v2 are not registered: gymnasium.make("auv_env/AUVFormation-v2") raises gymnasium's
+    # DeprecatedEnv, which names v3 (v0's reward paid for ending episodes, v1's for braking to a stop,
+    # v2's for turning or diving at speed)
+    if "auv_env/AUVFormation-v3" not in gymnasium.registry:
+        gymnasium.register(id="auv_env/AUVFormation-v3", entry_point="auv_env.env.gym_env:AUVFormationEnv")
 
 
 class _AfterImport:

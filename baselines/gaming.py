@@ -71,7 +71,7 @@ ALL_GAMING = (*GAMING_POLICIES, *(braking_name(b) for b in BRAKING_RATES))
 
 
 def episode_return(scenario, policy: str, seed: int = 0, **env_kwargs) -> dict:
-    """One episode of ``auv_formation_v2`` from ``reset(seed=seed)`` under ``policy`` (``"reference"``
+    """One episode of ``auv_formation_v3`` from ``reset(seed=seed)`` under ``policy`` (``"reference"``
     or an :data:`ALL_GAMING` name): the mean per-agent return, the steps taken and why it ended."""
     from auv_env.env.parallel import AUVFormationParallelEnv
 

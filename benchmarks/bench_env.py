@@ -1,9 +1,9 @@
-"""Env-steps per second of auv_formation_v2 against PettingZoo's MPE simple_spread, in one run.
+"""Env-steps per second of auv_formation_v3 against PettingZoo's MPE simple_spread, in one run.
 
 Run: ``python benchmarks/bench_env.py`` (needs ``pip install -e ".[bench]"`` for ``mpe2``). Both envs get
 random actions drawn beforehand (so the timing is the envs', not the samplers'), are reset when an
 episode ends, and are timed over the same number of steps after a warm-up. Target (issue #4):
-``auv_formation_v2`` with 3 AUVs at least 4x MPE with 3 agents.
+``auv_formation_v3`` with 3 AUVs at least 4x MPE with 3 agents.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def main(argv=None) -> None:
             {a: rng.uniform(-1, 1, 6).astype(np.float32) for a in env.possible_agents} for _ in range(steps)
         ]
         steps_per_second(env, acts[:100], 1)  # warm-up (compilation)
-        rows.append((f"auv_formation_v2, {n} AUVs", steps_per_second(env, acts, args.repeat)))
+        rows.append((f"auv_formation_v3, {n} AUVs", steps_per_second(env, acts, args.repeat)))
     print(f"{'env':<34} {'env-steps/s':>12} {'agent-steps/s':>14} {'x MPE':>7}")
     for name, rate in rows:
         agents = 3 if "MPE" in name else int(name.split(", ")[1].split()[0])

@@ -255,7 +255,7 @@ py("parallel_env seed=1.5", ENV + "auv_env.parallel_env('formation').reset(seed=
 py(
     "gymnasium numpy-integer seed",
     "import gymnasium as gym, numpy as np, auv_env\n"
-    "gym.make('auv_env/AUVFormation-v2').reset(seed=np.int64(3))",
+    "gym.make('auv_env/AUVFormation-v3').reset(seed=np.int64(3))",
     expect="ok",
 )
 py(

@@ -1,5 +1,5 @@
 """Does the reward rank the paper's controller first? Mean per-agent return of the reference and of every
-gaming policy (:mod:`baselines.gaming`) on every registered scenario, ``auv_formation_v2``.
+gaming policy (:mod:`baselines.gaming`) on every registered scenario, ``auv_formation_v3``.
 
     python benchmarks/reward_ranking.py [--seeds 0 1 2]
 """

@@ -1,4 +1,4 @@
-"""The batched simulator and its SB3 VecEnv: equivalence with auv_formation_v2, VecEnv contract, bad input."""
+"""The batched simulator and its SB3 VecEnv: equivalence with auv_formation_v3, VecEnv contract, bad input."""
 
 import copy
 import pickle
@@ -411,7 +411,7 @@ def test_step_wrench_is_step_under_the_wrench_of_the_action():
 def test_settings_are_one_signature_and_bad_ones_are_typed_errors():
     with pytest.raises(TypeError, match=r"unknown setting\(s\) \['max_cycle'\]; the settings are \["):
         BatchedFleet("multi_obstacle", 1, max_cycle=5)
-    with pytest.raises(TypeError, match="auv_formation_v2 got unknown setting"):
+    with pytest.raises(TypeError, match="auv_formation_v3 got unknown setting"):
         auv_env.parallel_env("multi_obstacle", sensing=3.0)
     settings = EnvSettings.from_arguments("multi_obstacle", max_cycles=7)
     assert BatchedFleet(settings, 1).max_cycles == 7

@@ -179,6 +179,6 @@ def test_the_command_line_starts_without_the_heavy_modules(threads):
      "import auv_env, importlib.util; importlib.util.find_spec('gymnasium'); import gymnasium"],
 )  # fmt: skip
 def test_the_gymnasium_id_is_registered_whichever_is_imported_first(order):
-    code = f"{order}; import gymnasium; print('auv_env/AUVFormation-v2' in gymnasium.registry)"
+    code = f"{order}; import gymnasium; print('auv_env/AUVFormation-v3' in gymnasium.registry)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "True"

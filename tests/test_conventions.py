@@ -13,7 +13,7 @@ from pettingzoo.utils.deprecated_module import DeprecatedEnv
 import auv_env
 from auv_env.env.batched import BatchedFleet
 from auv_env.env.parallel import INFO_KEYS
-from auv_env.envs import auv_formation_v2
+from auv_env.envs import auv_formation_v3
 
 
 def zero(env):
@@ -27,12 +27,12 @@ def test_pettingzoo_max_cycles_test():
     # 0.81 m apart) collide within 4 steps at the default 30 m/s^2 in 13 of 300 seeded draws. So the
     # checker runs on the obstacle-free formation scenario with 1% of the default action scale: at
     # most 0.3 m/s^2, 2.4 cm in its 4 steps, so no draw can end an episode early.
-    scale = 0.01 * auv_formation_v2.parallel_env(scenario="formation").action_scale
+    scale = 0.01 * auv_formation_v3.parallel_env(scenario="formation").action_scale
     module = types.SimpleNamespace(
         parallel_env=functools.partial(
-            auv_formation_v2.parallel_env, scenario="formation", action_scale=scale
+            auv_formation_v3.parallel_env, scenario="formation", action_scale=scale
         ),
-        env=functools.partial(auv_formation_v2.env, scenario="formation", action_scale=scale),
+        env=functools.partial(auv_formation_v3.env, scenario="formation", action_scale=scale),
     )
     max_cycles_test(module)
 
@@ -40,24 +40,24 @@ def test_pettingzoo_max_cycles_test():
 def test_the_module_has_env_parallel_env_and_raw_env():
     from pettingzoo import AECEnv, ParallelEnv
 
-    assert isinstance(auv_formation_v2.parallel_env(), ParallelEnv)
-    assert isinstance(auv_formation_v2.raw_env(), AECEnv)
-    wrapped = auv_formation_v2.env(scenario="formation", max_cycles=2)
+    assert isinstance(auv_formation_v3.parallel_env(), ParallelEnv)
+    assert isinstance(auv_formation_v3.raw_env(), AECEnv)
+    wrapped = auv_formation_v3.env(scenario="formation", max_cycles=2)
     wrapped.reset(seed=0)
-    assert wrapped.unwrapped.metadata["name"] == "auv_formation_v2"
+    assert wrapped.unwrapped.metadata["name"] == "auv_formation_v3"
 
 
-@pytest.mark.parametrize("old", [0, 1])
-def test_removed_versions_raise_an_error_naming_v2(old):
+@pytest.mark.parametrize("old", [0, 1, 2])
+def test_removed_versions_raise_an_error_naming_v3(old):
     import auv_env.envs
 
     module = getattr(auv_env.envs, f"auv_formation_v{old}")  # what `from auv_env.envs import ...` does
     for make in (module.env, module.parallel_env, module.raw_env):
-        with pytest.raises(DeprecatedEnv, match="auv_formation_v2"):
+        with pytest.raises(DeprecatedEnv, match="auv_formation_v3"):
             make()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        with pytest.raises(gymnasium.error.DeprecatedEnv, match="AUVFormation-v2"):
+        with pytest.raises(gymnasium.error.DeprecatedEnv, match="AUVFormation-v3"):
             gymnasium.make(f"auv_env/AUVFormation-v{old}")
 
 
@@ -71,7 +71,7 @@ def test_reset_and_step_infos_have_the_same_keys(scenario):
         _, _, _, _, infos = env.step(zero(env))
         for a in env.possible_agents:
             assert tuple(infos[a]) == INFO_KEYS
-    genv = gymnasium.make("auv_env/AUVFormation-v2", scenario=scenario, max_cycles=1)
+    genv = gymnasium.make("auv_env/AUVFormation-v3", scenario=scenario, max_cycles=1)
     _, info = genv.reset(seed=0)
     _, _, _, _, step_info = genv.step(np.zeros(genv.action_space.shape, dtype=np.float32))
     assert set(info) == set(step_info)

@@ -1,4 +1,4 @@
-"""auv_formation_v2 and AUVFormation-v2: the ecosystems' checkers, determinism, contracts, bad input."""
+"""auv_formation_v3 and AUVFormation-v3: the ecosystems' checkers, determinism, contracts, bad input."""
 
 import pickle
 import subprocess
@@ -61,7 +61,7 @@ def test_gymnasium_and_sb3_checkers():
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    env = gymnasium.make("auv_env/AUVFormation-v2", scenario="multi_obstacle")
+    env = gymnasium.make("auv_env/AUVFormation-v3", scenario="multi_obstacle")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # unbounded Box observations are intended
         check_env(env.unwrapped)

@@ -28,7 +28,7 @@ def test_generated_scenarios_work_in_every_entry_point(name, tmp_path):
     assert is_generated(name) and len(obs) == 3
     import gymnasium
 
-    genv = gymnasium.make("auv_env/AUVFormation-v2", scenario=name, max_cycles=3)
+    genv = gymnasium.make("auv_env/AUVFormation-v3", scenario=name, max_cycles=3)
     genv.reset(seed=4)
     fleet = BatchedFleet(name, 2, max_cycles=3)
     fleet.reset(seeds=4)

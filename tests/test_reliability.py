@@ -227,7 +227,7 @@ def test_reward_weights_are_bounded_and_numpy_seeds_work_in_gymnasium():
 
     with pytest.raises(ValueError, match=r"formation_weight must be a finite number in \[0, 1e\+06\]"):
         auv_env.parallel_env("formation", formation_weight=1e308)
-    env = gym.make("auv_env/AUVFormation-v2", scenario="formation")
+    env = gym.make("auv_env/AUVFormation-v3", scenario="formation")
     a, _ = env.reset(seed=np.int64(3))
     b, _ = env.reset(seed=3)
     assert np.array_equal(a, b)

@@ -1,4 +1,4 @@
-"""auv_formation_v2's reward: its optimum is the task, so no gaming policy beats the paper's controller."""
+"""auv_formation_v3's reward: its optimum is the task, so no gaming policy beats the paper's controller."""
 
 import numpy as np
 import pytest
@@ -107,9 +107,9 @@ def _fleet_velocity(env) -> np.ndarray:
     return np.einsum("nij,nj->ni", state.pose[:, :3, :3], state.twist[:, 3:]).mean(axis=0)
 
 
-def test_the_progress_term_charges_the_fleets_shortfall_from_its_initial_velocity():
-    """-w_p clip(1 - vbar . c / |c|^2, 0, 2), the same for every agent: 0 at reset, where vbar = c; the
-    fleet's own velocity after each step gives the value the info reports."""
+def test_the_progress_term_charges_the_fleets_velocity_error_from_its_initial_velocity():
+    """-w_p min(|vbar - c| / |c|, 2), the same for every agent: 0 at reset, where vbar = c; the fleet's
+    own velocity after each step gives the value the info reports."""
     env = auv_env.parallel_env("formation", max_cycles=200, progress_weight=2.5)
     _, infos = env.reset(seed=0)
     cruise = _fleet_velocity(env)
@@ -121,25 +121,69 @@ def test_the_progress_term_charges_the_fleets_shortfall_from_its_initial_velocit
     while env.agents:
         _, rewards, _, _, infos = env.step({a: brake for a in env.agents})
         v = _fleet_velocity(env)
-        shortfall = min(max(1.0 - v @ cruise / (cruise @ cruise), 0.0), PROGRESS_CAP)
+        error = min(np.linalg.norm(v - cruise) / np.linalg.norm(cruise), PROGRESS_CAP)
         values = {infos[a]["reward_progress"] for a in env.possible_agents}
         assert len(values) == 1
-        assert values.pop() == pytest.approx(-2.5 * shortfall, rel=1e-9, abs=1e-12)
-        seen.add(shortfall)
+        assert values.pop() == pytest.approx(-2.5 * error, rel=1e-9, abs=1e-12)
+        seen.add(error)
         for a in env.possible_agents:
             assert rewards[a] == pytest.approx(sum(infos[a][k] for k in REWARD_TERMS), rel=1e-12)
     # from slowing down, through standing still, to the cap (backing away at cruise speed)
     assert min(seen) < 0.5 and any(0.9 < s < 1.1 for s in seen) and max(seen) == PROGRESS_CAP
 
 
+def _fleet_flying(velocities) -> tuple[np.ndarray, np.ndarray]:
+    """Poses ``(1, N, 4, 4)`` and body twists ``(1, N, 6)`` of AUVs with inertial ``velocities (N, 3)``,
+    each in its own attitude (so the body frame matters)."""
+    from scipy.spatial.transform import Rotation
+
+    velocities = np.asarray(velocities, dtype=np.float64)
+    n = len(velocities)
+    rotations = Rotation.random(n, random_state=1).as_matrix()
+    pose = np.broadcast_to(np.eye(4), (1, n, 4, 4)).copy()
+    pose[0, :, :3, :3] = rotations
+    twist = np.zeros((1, n, 6))
+    twist[0, :, 3:] = np.einsum("nji,nj->ni", rotations, velocities)  # R^T v: the body velocity
+    return pose, twist
+
+
+@pytest.mark.parametrize(
+    "name, fleet_velocity, error",
+    [
+        ("cruising on", [1.0, 0.0, 0.0], 0.0),
+        ("standing still", [0.0, 0.0, 0.0], 1.0),
+        ("speeding at twice the cruise", [2.0, 0.0, 0.0], 1.0),  # v2 charged nothing
+        ("turned 60 degrees at cruise speed", [0.5, np.sqrt(0.75), 0.0], 1.0),  # v2: 0.5
+        ("diving at cruise speed, keeping the cruise", [1.0, 0.0, -1.0], 1.0),  # v2: nothing
+        ("turned 60 degrees, sped up to keep the cruise", [1.0, np.sqrt(3.0), 0.0], np.sqrt(3.0)),  # v2: 0
+        ("backing away at three times the cruise", [-3.0, 0.0, 0.0], PROGRESS_CAP),
+    ],
+)
+def test_the_cruise_error_is_the_whole_velocity_error(name, fleet_velocity, error):
+    """Speed, heading and depth alike: a fleet that speeds up is not free to turn or dive (v2 charged only
+    the shortfall along the cruise, and a residual trained on it took its fleet under the spheres)."""
+    from auv_env.env.core import cruise_error
+
+    cruise = np.array([[0.6, 0.0, 0.0]])
+    spread = np.array([[0.1, -0.2, 0.05], [-0.1, 0.1, 0.0], [0.0, 0.1, -0.05]])  # the fleet mean is kept
+    pose, twist = _fleet_flying(0.6 * np.asarray(fleet_velocity) + spread)
+    assert cruise_error(0, pose, twist, cruise) == pytest.approx(error, abs=1e-12), name
+
+
 def test_no_progress_is_charged_while_the_fleet_keeps_its_cruise_or_to_a_fleet_that_starts_at_rest():
-    env = auv_env.parallel_env("multi_obstacle", max_cycles=20)
+    """The paper's controller in open water keeps its fleet's mean velocity (the consensus moves the AUVs'
+    velocities towards their mean, not the mean); a fleet that started at rest is never charged."""
+    from baselines import ConsensusGyroPolicy
+
+    env = auv_env.parallel_env("formation", max_cycles=50, progress_weight=1.0)
     env.reset(seed=0)
-    surge = GAMING_POLICIES["full surge"]  # faster than the cruise: no credit, no charge
+    reference = ConsensusGyroPolicy(env.scenario)
+    worst = 0.0
     while env.agents:
-        action = surge(env.perceived_state(), None)
+        action = np.clip(reference(env.perceived_state()) / env.action_scale, -1.0, 1.0)
         _, _, _, _, infos = env.step({a: action[i] for i, a in enumerate(env.possible_agents)})
-        assert infos["auv_0"]["reward_progress"] == 0.0
+        worst = max(worst, -infos["auv_0"]["reward_progress"])
+    assert 0.0 <= worst < 0.02
     fleet = BatchedFleet("formation", 2)
     fleet.reset(seeds=[0, 1])
     fleet.cruise[:] = 0.0  # as for a fleet that started at rest
@@ -169,14 +213,14 @@ def test_each_episode_keeps_the_cruise_it_was_reset_with():
     np.testing.assert_allclose(fleet.cruise, mean_velocity(), rtol=1e-12)
 
 
-def test_v1s_reward_paid_for_braking_and_v2s_does_not():
+def test_v1s_reward_paid_for_braking_and_v3s_does_not():
     """The bug the progress term closes: with it off (v1's reward), the paper's controller plus a brake
     outscores the controller; with the default weight it does not."""
     policies = ("reference", "reference, braking 0.2/s")
     v1 = [episode_return("multi_obstacle", p, 0, progress_weight=0.0)["return"] for p in policies]
     assert v1[1] > v1[0] + 100  # -267 against -526 when measured
-    v2 = [episode_return("multi_obstacle", p, 0)["return"] for p in policies]
-    assert v2[1] < v2[0]
+    v3 = [episode_return("multi_obstacle", p, 0)["return"] for p in policies]
+    assert v3[1] < v3[0]
 
 
 def test_the_training_default_is_the_envs_and_old_runs_were_trained_without_it():

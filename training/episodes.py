@@ -1,5 +1,5 @@
 """The one episode runner of ``evaluate``, the study and the sweeps: a contender (any spec of
-:mod:`training.contender`) through ``auv_formation_v2`` from ``reset(seed=s)``, serially here or spread
+:mod:`training.contender`) through ``auv_formation_v3`` from ``reset(seed=s)``, serially here or spread
 over Ray workers, with the same numbers either way.
 
 A contender acts on what the env shows (:class:`~training.contender.Seen`: the perceived state and the

@@ -1,6 +1,6 @@
 """Multi-agent PPO with RLlib (new API stack) on the PettingZoo ParallelEnv.
 
-``auv-env rllib --config training/configs/rllib.toml`` trains PPO on ``auv_formation_v2`` through
+``auv-env rllib --config training/configs/rllib.toml`` trains PPO on ``auv_formation_v3`` through
 RLlib's ``ParallelPettingZooEnv``, with the env's own reward and no change to the env. One policy is
 shared by all AUVs (``policies = "shared"``, parameter sharing as in the SB3 training) or each AUV has
 its own (``"per_agent"``). Every iteration logs RLlib's return and losses plus the fleet's metrics
@@ -176,7 +176,7 @@ def build_algorithm(config: dict):
 
     scenario = absolute_scenario(config["scenario"])
     agents = auv_env.parallel_env(scenario).possible_agents  # also checks the scenario, here
-    register_env("auv_formation_v2", _make_env)
+    register_env("auv_formation_v3", _make_env)
     if config["policies"] == "shared":
         modules = {"shared": RLModuleSpec()}
 
@@ -191,7 +191,7 @@ def build_algorithm(config: dict):
     ppo = PPOConfig()
     ppo = (
         ppo.api_stack(enable_rl_module_and_learner=True, enable_env_runner_and_connector_v2=True)
-        .environment("auv_formation_v2", env_config={"scenario": scenario})
+        .environment("auv_formation_v3", env_config={"scenario": scenario})
         .env_runners(num_env_runners=config["env_runners"], num_cpus_per_env_runner=1)
         .multi_agent(policies=set(modules), policy_mapping_fn=mapping)
         .rl_module(

@@ -3,7 +3,7 @@ shield, on fresh test seeds (``auv-env study shield``).
 
 The contenders: the reference, the shipped ``residual_robust`` and plain PPO (``plain_field``), each bare
 and as ``shielded:SPEC``, and ``residual_shielded``, trained with the shield in its env's step (and on
-``auv_formation_v2``'s reward, with its progress term), flown shielded as it was trained
+``auv_formation_v3``'s reward, with its progress term), flown shielded as it was trained
 (``training/configs/study/residual_shielded.toml``); the targets are judged for it. The test seeds are
 :data:`SHIELD_TEST_SEEDS` (7300-7319: not the study's 7100-7119, which chose nothing but made the
 table that asked for the shield, nor the claims' 7200-7219), on the study's scenarios and held-out

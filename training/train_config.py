@@ -20,7 +20,7 @@ the SB3 runner (:mod:`training.train`) so that a config is read and refused with
     residual_weight = 0.0        # a training cost on the residual's size, w |r|^2 / 6 per step
     critic_warmup = 0            # timesteps of base-policy rollouts that fit only the critic first
     shield = false               # the safety shield in the env's step (baselines/shield.py)
-    progress_weight = 3.0        # the env reward's progress term (auv_formation_v2; 0 is v1's reward)
+    progress_weight = 3.0        # the env reward's progress term (auv_formation_v3; 0 is v1's reward)
     out = "runs/train"           # models, checkpoints, TensorBoard logs
     checkpoint_every = 200_000   # timesteps between checkpoints (0: none)
     [random_field]               # generator arguments, with a generated scenario (random_field...)

@@ -1,6 +1,6 @@
 """A stable-baselines3 ``VecEnv`` over the batched simulator: one shared policy for every AUV.
 
-Every (episode, AUV) pair is one SB3 environment, index ``e * N + i``, with ``auv_formation_v2``'s
+Every (episode, AUV) pair is one SB3 environment, index ``e * N + i``, with ``auv_formation_v3``'s
 observation and action layout. An episode's end ends all its AUVs' environments at once; each reports
 ``TimeLimit.truncated`` (True when the episode hit its duration, so PPO bootstraps it) and its
 ``terminal_observation`` in ``infos``, and the episode restarts with its own generator.

@@ -1,4 +1,4 @@
-"""The environments: ``auv_formation_v2`` (PettingZoo ParallelEnv) and ``AUVFormation-v2`` (Gymnasium)."""
+"""The environments: ``auv_formation_v3`` (PettingZoo ParallelEnv) and ``AUVFormation-v3`` (Gymnasium)."""
 
 from auv_env.env.observation import ObservationLayout, unpack_observation
 from auv_env.env.parallel import AUVFormationParallelEnv, parallel_env

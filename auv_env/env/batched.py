@@ -200,7 +200,7 @@ class BatchedFleet:
         self.max_cycles = settings.max_cycles
         self.n_episodes = int(n_episodes)
         self.weights = settings.weights
-        #: The per-AUV spaces of ``auv_formation_v2`` (the same for every AUV).
+        #: The per-AUV spaces of ``auv_formation_v3`` (the same for every AUV).
         self.observation_space, self.action_space = settings.agent_spaces()
         self._random_field = settings.random_field
         self._sampler = None if self._random_field is None else FieldSampler.of(self._random_field)

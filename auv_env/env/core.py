@@ -35,7 +35,7 @@ __all__ = [
     "FleetObservation",
     "ObservationContext",
     "action_scale_for",
-    "cruise_shortfall",
+    "cruise_error",
     "fleet_cruise",
     "observe",
     "reward_weights",
@@ -66,7 +66,7 @@ REWARD_TERMS = (
 #: they bound what one step can cost, which prices a terminated episode's remaining steps.
 FORMATION_CAP = 50.0
 VELOCITY_CAP = 20.0
-#: The progress term's cap: the fleet's cruise shortfall counts at most this (backing away at cruise
+#: The progress term's cap: the fleet's cruise error counts at most this (backing away at cruise
 #: speed), so a step's cost stays bounded.
 PROGRESS_CAP = 2.0
 #: A fleet whose initial mean speed is below this (m/s) has no cruise to keep: its progress term is 0.
@@ -317,21 +317,26 @@ def episode_ending_into(e, collision, finite, twist, max_rate, max_speed, collid
 
 
 @element_kernel
-def cruise_shortfall(e, pose, twist, cruise):
-    """How far episode ``e``'s fleet falls short of its cruise, in ``[0, PROGRESS_CAP]``: ``1 - vbar .
-    c / |c|^2``, with ``vbar`` the mean of the AUVs' inertial velocities ``R_i v_i`` (true state) and
-    ``c = cruise[e]`` the fleet's initial mean velocity; 0 when cruising on (or faster), 1 standing
-    still, 2 backing away at cruise speed. 0 for a fleet that started at rest, below
-    :data:`MIN_CRUISE` (no cruise to keep, and a tiny one would make the ratio swing on noise)."""
+def cruise_error(e, pose, twist, cruise):
+    """How far episode ``e``'s fleet strays from its cruise, in ``[0, PROGRESS_CAP]``: ``|vbar - c| /
+    |c|``, with ``vbar`` the mean of the AUVs' inertial velocities ``R_i v_i`` (true state) and ``c =
+    cruise[e]`` the fleet's initial mean velocity; 0 cruising on, 1 standing still (or turned 60
+    degrees, or diving at cruise speed while keeping it), 2 backing away at cruise speed. The whole
+    velocity, not only its part along ``c``: a fleet that speeds up must not be free to turn or dive.
+    0 for a fleet that started at rest, below :data:`MIN_CRUISE` (no cruise to keep, and a tiny one
+    would make the ratio swing on noise)."""
     c2 = cruise[e, 0] ** 2 + cruise[e, 1] ** 2 + cruise[e, 2] ** 2
     if c2 < MIN_CRUISE * MIN_CRUISE:
         return 0.0
-    along = 0.0
-    for i in range(pose.shape[1]):
-        for r in range(3):
-            v = pose[e, i, r, 0] * twist[e, i, 3] + pose[e, i, r, 1] * twist[e, i, 4]
-            along += (v + pose[e, i, r, 2] * twist[e, i, 5]) * cruise[e, r]
-    return min(max(1.0 - along / (pose.shape[1] * c2), 0.0), PROGRESS_CAP)
+    n = pose.shape[1]
+    error2 = 0.0
+    for r in range(3):
+        v = 0.0
+        for i in range(n):
+            v += pose[e, i, r, 0] * twist[e, i, 3] + pose[e, i, r, 1] * twist[e, i, 4]
+            v += pose[e, i, r, 2] * twist[e, i, 5]
+        error2 += (v / n - cruise[e, r]) ** 2
+    return min(math.sqrt(error2 / c2), PROGRESS_CAP)
 
 
 @element_kernel
@@ -342,7 +347,7 @@ def episode_rewards_into(
     """Episode ``e`` of :func:`rewards` (``steps_left`` its own count), into ``terms[e]`` and
     ``reward[e]``."""
     step_bound = w[0] * w[4] + w[1] * w[5] + w[3] + w[6] * PROGRESS_CAP  # the most a surviving step costs
-    progress = -w[6] * cruise_shortfall(e, pose, twist, cruise)
+    progress = -w[6] * cruise_error(e, pose, twist, cruise)
     for i in range(formation_term.shape[1]):
         effort = 0.0
         for j in range(6):
@@ -403,8 +408,8 @@ def rewards(
 
     formation ``-w_f min(sum_k abar_ik |X_ik|, cap_f)``; velocity ``-w_v min(sum_k abar_ik |e_ik|,
     cap_v)``; collision ``-w_c`` if the AUV collides; control ``-w_u |action|^2 / 6`` with the clipped,
-    normalised action ``(E, N, 6)``; progress ``-w_p s`` for the fleet's cruise shortfall ``s``
-    (:func:`cruise_shortfall`, of the true ``pose (E, N, 4, 4)`` and ``twist (E, N, 6)`` and the
+    normalised action ``(E, N, 6)``; progress ``-w_p s`` for the fleet's cruise error ``s``
+    (:func:`cruise_error`, of the true ``pose (E, N, 4, 4)`` and ``twist (E, N, 6)`` and the
     episodes' ``cruise (E, 3)``), the same for every AUV; termination, on the step an episode terminates
     (``terminated (E,)``), ``-(w_f cap_f + w_v cap_v + w_u + w_p PROGRESS_CAP)`` for each of its
     ``steps_left (E,)`` steps to the time limit. Every surviving step costs at most that bound, so ending

@@ -1,6 +1,6 @@
-"""``auv_env/AUVFormation-v2``: centralised Gymnasium control of the whole fleet.
+"""``auv_env/AUVFormation-v3``: centralised Gymnasium control of the whole fleet.
 
-One agent commands all ``N`` AUVs over ``auv_formation_v2``'s physics, rewards and episode ends.
+One agent commands all ``N`` AUVs over ``auv_formation_v3``'s physics, rewards and episode ends.
 
 * action: ``Box(-1, 1, (6 N,), float32)``, the per-AUV normalised wrenches concatenated in AUV order;
 * observation: ``Box(-inf, inf, (N * size,), float32)``, the per-AUV observations concatenated;

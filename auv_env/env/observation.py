@@ -1,4 +1,4 @@
-"""The per-agent observation of ``auv_formation_v2``: layout, compiled builder, and an unpacker.
+"""The per-agent observation of ``auv_formation_v3``: layout, compiled builder, and an unpacker.
 
 Layout of agent ``i``'s ``float32`` vector, with ``D`` neighbour slots (the largest number of neighbours
 any AUV has in the topology) and ``M`` obstacle slots; every quantity is in AUV ``i``'s body frame or its

@@ -1,4 +1,4 @@
-"""``auv_formation_v2``: a PettingZoo ``ParallelEnv`` of AUVs flying in formation among spheres.
+"""``auv_formation_v3``: a PettingZoo ``ParallelEnv`` of AUVs flying in formation among spheres.
 
 ## Description
 
@@ -34,10 +34,10 @@ Per agent, each term in ``info`` (:func:`auv_env.env.core.rewards`):
 * ``reward_collision = -collision_penalty`` if the agent collides;
 * ``reward_control = -control_weight * |action|^2 / 6``;
 * ``reward_progress = -progress_weight * s``, the same for every agent: ``s`` is the fleet's cruise
-  shortfall, ``1 - vbar . c / |c|^2`` clipped to ``[0, 2]`` (``vbar`` the AUVs' mean inertial velocity
-  now, ``c`` its value at reset: 0 cruising on or faster, 1 standing still, 2 backing away; 0 for a
-  fleet that started at rest). Without it the cheapest formation is one that never reaches the
-  obstacles;
+  error, ``|vbar - c| / |c|`` capped at 2 (``vbar`` the AUVs' mean inertial velocity now, ``c`` its
+  value at reset: 0 cruising on, 1 standing still, turned 60 degrees or diving at cruise speed, 2
+  backing away; 0 for a fleet that started at rest). Without it the cheapest formation is one that
+  never reaches the obstacles, or that leaves their plane;
 * ``reward_termination``: on the step the episode terminates (collision, divergence, leaving the
   envelope), ``-(formation_weight * formation_cap + velocity_weight * velocity_cap + control_weight +
   2 progress_weight)`` for each step left to the time limit, for every agent.
@@ -93,17 +93,22 @@ from the env's generator at every reset). ``reset`` takes no options: any given 
 
 ## Version history
 
-* v2: the progress term ``reward_progress = -progress_weight * s``, the fleet's cruise shortfall ``s``
-  (``1 - vbar . c / |c|^2`` in ``[0, 2]``: ``vbar`` the AUVs' mean inertial velocity, ``c`` their mean
-  at reset), the same for every agent; the termination charge includes its bound. v1 paid a fleet for
+* v3: the progress term charges the fleet's whole velocity error from its cruise, ``|vbar - c| / |c|``
+  in ``[0, 2]``, not only its shortfall along ``c``: under v2 a fleet that sped up could turn or dive
+  for free, and a residual trained on it took its fleet under the spheres, 12-35 m below the plane of
+  ``multi_obstacle`` and up to 99 degrees off course (``python -m benchmarks.heading``).
+* v2 (removed; making it raises an error that names v3): the progress term ``reward_progress =
+  -progress_weight * s``, the fleet's cruise shortfall ``s`` (``1 - vbar . c / |c|^2`` in ``[0, 2]``:
+  ``vbar`` the AUVs' mean inertial velocity, ``c`` their mean at reset), the same for every agent; the
+  termination charge includes its bound. v1 paid a fleet for
   braking to a stop before the obstacles: the paper's controller plus a gentle brake doubled its
   return on ``multi_obstacle``, and a residual trained on v1 learned exactly that.
-* v1 (removed; making it raises an error that names v2): termination is charged for the steps it
+* v1 (removed; making it raises an error that names v3): termination is charged for the steps it
   skips and the per-step terms are capped (v0 paid for
   ending episodes: full thrust out of the envelope scored better than the paper's controller); one
   safety definition (two AUVs collide within ``2 r_s``, not ``r_s``); the action scale per axis with
   partial limits; reset infos with every step key; ``max_cycles``; ``TimeLimit.truncated``.
-* v0: first release (removed; making it raises an error that names v2).
+* v0: first release (removed; making it raises an error that names v3).
 """
 
 from __future__ import annotations
@@ -141,7 +146,7 @@ class AUVFormationParallelEnv(ParallelEnv):
     __doc__ = __doc__
 
     metadata = {
-        "name": "auv_formation_v2",
+        "name": "auv_formation_v3",
         "render_modes": ["rgb_array", "human"],
         "render_fps": 10,
         "is_parallelizable": True,
@@ -154,7 +159,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             )
         self.render_mode = render_mode
         #: The one-episode :class:`~auv_env.env.batched.BatchedFleet` this env is a view of.
-        self.batch = BatchedFleet(EnvSettings.of(scenario, settings, "auv_formation_v2"), 1, autoreset=False)
+        self.batch = BatchedFleet(EnvSettings.of(scenario, settings, "auv_formation_v3"), 1, autoreset=False)
         self.settings = self.batch.settings
         self.max_cycles = self.settings.max_cycles
         self.sensing_range = self.settings.sensing_range
@@ -366,5 +371,5 @@ class AUVFormationParallelEnv(ParallelEnv):
 
 
 def parallel_env(scenario="multi_obstacle", **kwargs) -> AUVFormationParallelEnv:
-    """Make ``auv_formation_v2`` (see :class:`AUVFormationParallelEnv` for the arguments)."""
+    """Make ``auv_formation_v3`` (see :class:`AUVFormationParallelEnv` for the arguments)."""
     return AUVFormationParallelEnv(scenario=scenario, **kwargs)

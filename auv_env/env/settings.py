@@ -74,7 +74,7 @@ def episode_steps(scenario: Scenario, max_cycles=None, duration=None) -> int:
 
 @dataclass(frozen=True, eq=False)
 class EnvSettings:
-    """Validated settings of ``auv_formation_v2`` (see the ParallelEnv for the arguments).
+    """Validated settings of ``auv_formation_v3`` (see the ParallelEnv for the arguments).
 
     ``scenario`` is the scenario itself, or for a generated family the draw of a generator seeded
     with 0 (it fixes the fleet size, obstacle count and layout); ``family`` and ``random_field`` are

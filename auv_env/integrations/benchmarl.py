@@ -1,4 +1,4 @@
-"""BenchMARL tasks over the PettingZoo ParallelEnv ``auv_formation_v2``.
+"""BenchMARL tasks over the PettingZoo ParallelEnv ``auv_formation_v3``.
 
 BenchMARL (1.5) describes an environment by a :class:`benchmarl.environments.TaskClass` (how to build a
 TorchRL env and read its specs) and a :class:`benchmarl.environments.Task` enum (its task names). Here
@@ -41,7 +41,7 @@ __all__ = ["AUVFormationClass", "AUVFormationTask", "make_task"]
 
 
 class AUVFormationClass(TaskClass):
-    """How BenchMARL builds and reads ``auv_formation_v2`` (one task per scenario)."""
+    """How BenchMARL builds and reads ``auv_formation_v3`` (one task per scenario)."""
 
     def _env_kwargs(self) -> dict:
         config = copy.deepcopy(dict(self.config))
@@ -50,7 +50,7 @@ class AUVFormationClass(TaskClass):
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed, device) -> Callable[[], EnvBase]:
         if not continuous_actions:
-            raise ValueError("auv_formation_v2 has continuous actions only (Box(-1, 1, (6,)) per AUV)")
+            raise ValueError("auv_formation_v3 has continuous actions only (Box(-1, 1, (6,)) per AUV)")
         kwargs = self._env_kwargs()
         # not vectorised: BenchMARL runs num_envs copies in a SerialEnv (or ParallelEnv) itself
         return lambda: PettingZooWrapper(
@@ -111,12 +111,12 @@ def _parallel_env(env: EnvBase):
     while inner is not None and not hasattr(inner, "max_cycles") and hasattr(inner, "env"):
         inner = inner.env  # PettingZoo wrappers, if any
     if inner is None or not hasattr(inner, "max_cycles"):
-        raise TypeError(f"not an auv_formation_v2 env: {env!r}")
+        raise TypeError(f"not an auv_formation_v3 env: {env!r}")
     return inner
 
 
 class AUVFormationTask(Task):
-    """The built-in scenarios of ``auv_formation_v2`` as BenchMARL tasks (name = scenario, upper case)."""
+    """The built-in scenarios of ``auv_formation_v3`` as BenchMARL tasks (name = scenario, upper case)."""
 
     FORMATION = None
     FORMATION_DISTURBED = None

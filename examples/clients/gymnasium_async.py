@@ -1,6 +1,6 @@
 """A torch policy acting on Gymnasium's AsyncVectorEnv of the centralised env (worker processes).
 
-The workers step ``auv_env/AUVFormation-v2``; the main process holds a small torch MLP, acts with it
+The workers step ``auv_env/AUVFormation-v3``; the main process holds a small torch MLP, acts with it
 every step and takes a gradient step every 64 (a REINFORCE-shaped loss, enough to keep torch's pools
 busy as a learner's would). Install: the project's own ``pip install torch==2.13.0 && pip install -e
 ".[rl]"``.
@@ -23,7 +23,7 @@ def make(scenario: str):
 
         import auv_env  # noqa: F401 - registers the id in the worker
 
-        return gymnasium.make("auv_env/AUVFormation-v2", scenario=scenario)
+        return gymnasium.make("auv_env/AUVFormation-v3", scenario=scenario)
 
     return thunk
 

@@ -1,4 +1,4 @@
-"""``auv_formation_v2`` as a PettingZoo environment module (``env``, ``parallel_env``, ``raw_env``).
+"""``auv_formation_v3`` as a PettingZoo environment module (``env``, ``parallel_env``, ``raw_env``).
 
 The environment is parallel-native (:class:`auv_env.env.parallel.AUVFormationParallelEnv`); the AEC
 forms are PettingZoo's conversion of it: ``raw_env`` the bare conversion, ``env`` with PettingZoo's
