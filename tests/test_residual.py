@@ -301,69 +301,71 @@ def _random_rotations(rng, shape):
 
 
 @pytest.mark.parametrize("units", ["acceleration", "normalised"])
-def test_a_neutral_residual_exerts_no_net_force_or_torque_on_the_fleet(units):
+def test_a_neutral_residual_applies_no_torque_and_moves_force_only_between_the_consensus_members(units):
     from training.residual import ResidualAdapter, ResidualSpec
 
     rng = np.random.default_rng(4)
     scn = load_scenario_file("multi_obstacle_disturbed")  # thrust limits: the normalised scales differ
     scale = auv_env.parallel_env("multi_obstacle_disturbed").action_scale
-    beta = 0.02 if units == "acceleration" else 0.2  # no clip at the limits: that would keep a net wrench
-    spec = ResidualSpec(beta=beta, units=units, neutral=True)
+    beta = 0.02 if units == "acceleration" else 0.2  # no clip at the limits: that would keep a net force
     free = ResidualAdapter(ResidualSpec(beta=beta, units=units), scn, scale)
-    neutral = ResidualAdapter(spec, scn, scale)
-    r = rng.uniform(-1, 1, (2, 3, 6))
-    rotations = _random_rotations(rng, (2, 3))
-    base = np.zeros((2, 3, 6))
-    wrench = neutral.applied(base, r, None, rotations) * scale
+    neutral = ResidualAdapter(ResidualSpec(beta=beta, units=units, neutral=True), scn, scale)
+    r = rng.uniform(-1, 1, (3, 3, 6))
+    rotations = _random_rotations(rng, (3, 3))
+    twins = np.array([[False, False, False], [True, False, False], [True, True, True]])
+    base = np.zeros((3, 3, 6))
+    wrench = neutral.applied(base, r, None, (rotations, twins)) * scale
     assert np.abs(wrench / scale).max() < 1
-    free_wrench = free.applied(base, r, None, rotations) * scale
-    for part in (slice(0, 3), slice(3, 6)):  # torques (N m), then forces (N)
-        inertial = np.einsum("enij,enj->eni", rotations, wrench[..., part])
-        np.testing.assert_allclose(inertial.sum(axis=1), 0.0, atol=1e-9)  # per episode
-        free_inertial = np.einsum("enij,enj->eni", rotations, free_wrench[..., part])
-        assert np.abs(free_inertial.sum(axis=1)).max() > 10
-        # what remains is the free residual's less its fleet mean: the same relative wrenches
-        relative = free_inertial - free_inertial.mean(axis=1, keepdims=True)
-        np.testing.assert_allclose(inertial, relative, atol=1e-9)
-    with pytest.raises(ValueError, match="attitudes"):
+    free_wrench = free.applied(base, r, None, (rotations, twins)) * scale
+    assert np.all(wrench[..., :3] == 0.0)  # no torque
+    force = np.einsum("enij,enj->eni", rotations, wrench[..., 3:])  # inertial, N
+    free_force = np.einsum("enij,enj->eni", rotations, free_wrench[..., 3:])
+    np.testing.assert_allclose(force[twins], free_force[twins], atol=1e-9)  # an avoiding AUV's, as it was
+    for e in range(3):
+        members = ~twins[e]
+        if members.any():  # what the members take sums to zero: their free forces less their mean
+            np.testing.assert_allclose(force[e, members].sum(axis=0), 0.0, atol=1e-9)
+            mean = free_force[e, members].mean(axis=0)
+            np.testing.assert_allclose(force[e, members], free_force[e, members] - mean, atol=1e-9)
+    assert np.abs(free_force[0].sum(axis=0)).max() > 10  # N: there was a net force to remove
+    with pytest.raises(ValueError, match="attitudes and twins"):
         neutral.applied(base, r)
-    with pytest.raises(ValueError, match="rotations must have shape"):
-        neutral.applied(base, r, None, rotations[:, :2])
+    with pytest.raises(ValueError, match="shapes"):
+        neutral.applied(base, r, None, (rotations[:, :2], twins))
     with pytest.raises(ValueError, match="plain"):
         ResidualSpec(neutral=True, plain=True)
     with pytest.raises(ValueError, match="neutral"):
         ResidualSpec(neutral=1)
 
 
-def test_a_neutral_residual_leaves_the_fleets_centroid_and_rotation_to_the_base():
-    """One step of a loud residual changes the centroid's velocity and the fleet's mean angular velocity
-    100x less when neutral (what remains is second order: the relative attitudes it changed, seen by
-    the damping and the Coriolis terms)."""
+def _course(env) -> np.ndarray:
+    """The fleet's mean inertial velocity ``(3,)`` of a one-episode residual env."""
+    f = env.fleet
+    return np.einsum("enij,enj->eni", f.pose[..., :3, :3], f.twist[..., 3:]).mean(axis=1)[0]
+
+
+def test_a_neutral_residual_keeps_the_consensus_velocity_in_open_water():
+    """A loud random residual (an Ornstein-Uhlenbeck process, often saturated) for 200 steps of the
+    paper's formation: the fleet's mean velocity stays what the paper's law keeps, its initial one, when
+    the residual is neutral; a free one turns the fleet."""
     from training.residual import ResidualSpec, ResidualVecEnv
 
-    loud = np.tile(np.array([0.3, -0.2, 0.5, 0.9, -0.6, 0.8], np.float32), (3, 1))
-    loud[1] *= -0.5
+    def course_change(neutral: bool) -> float:
+        env = ResidualVecEnv(
+            "formation", 1, spec=ResidualSpec(beta=0.3, units="acceleration", neutral=neutral)
+        )
+        env.seed(0)
+        env.reset()
+        start = _course(env)
+        rng, r = np.random.default_rng(0), np.zeros((3, 6))
+        for _ in range(200):
+            r = 0.95 * r + 0.3 * rng.normal(size=(3, 6))
+            env.step(np.clip(r, -1, 1).astype(np.float32))
+        return float(np.linalg.norm(_course(env) - start) / np.linalg.norm(start))
 
-    def fleet_velocity(fleet) -> np.ndarray:
-        return np.einsum("enij,enj->ei", fleet.pose[..., :3, :3], fleet.twist[..., 3:]).mean(axis=1)
-
-    def fleet_rate(fleet) -> np.ndarray:  # the mean inertial angular velocity
-        return np.einsum("enij,enj->ei", fleet.pose[..., :3, :3], fleet.twist[..., :3]).mean(axis=1)
-
-    def centroid_change(neutral: bool) -> float:
-        spec = ResidualSpec(beta=0.5, units="acceleration", neutral=neutral)
-        envs = [ResidualVecEnv("formation", 1, spec=spec) for _ in range(2)]
-        for env, action in zip(envs, (loud, np.zeros_like(loud)), strict=True):
-            env.seed(3)
-            env.reset()
-            env.step(action)
-        v = [fleet_velocity(e.fleet) for e in envs]
-        w = [fleet_rate(e.fleet) for e in envs]
-        return float(np.linalg.norm(v[0] - v[1])), float(np.linalg.norm(w[0] - w[1]))
-
-    (free_v, free_w), (neutral_v, neutral_w) = centroid_change(False), centroid_change(True)
-    assert free_v > 0.02 and neutral_v < free_v / 100
-    assert free_w > 0.01 and neutral_w < free_w / 100
+    assert course_change(False) > 0.1
+    # zero net force is zero mean acceleration to the added mass's anisotropy (its axes differ by 5e-5)
+    assert course_change(True) < 1e-4
 
 
 def test_calibration_normalises_frames_and_is_stored_with_the_model(tmp_path):

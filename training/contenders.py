@@ -177,7 +177,8 @@ class LearnedContender:
             history.frames = memory.frames
             x = history.push(frames)
         residual = self.actor(x).reshape(base.shape)
-        applied = self.adapter.applied(base, residual, gate, seen.state.pose[..., :3, :3])
+        consensus = self.adapter.consensus_frame(seen.state, base_memory)
+        applied = self.adapter.applied(base, residual, gate, consensus)
         return applied, LearnedMemory(base_memory, history.frames)
 
 

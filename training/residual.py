@@ -24,14 +24,16 @@ How a model reads and acts is a :class:`ResidualSpec`, stored with the model, an
   its observation's sensing range) or flies a twin. The frame then carries the gate (1 or 0) as one
   more entry. Where the paper's law is right (open water, steady formation) a learned correction can
   only do harm; measured in the README.
-* ``neutral``: the residual exerts no net force and no net torque on the fleet. Its torques and forces,
-  rotated to the inertial frame with each AUV's perceived attitude, have their fleet means removed
-  before the action is clipped to the limits (where that clip binds, at most the clipped part
-  remains): the residual can reshape the formation but cannot steer, turn, dive or slow the fleet as a
-  whole, which stays the base policy's to fly. Both are needed: the consensus law holds no absolute
-  attitude or heading, so a residual free to turn the whole fleet (or to push it) takes it off the
-  mission's plane and course for good (README, "A safety shield"). It is centralised, as the paper's
-  all-to-all exchange already is.
+* ``neutral``: the residual cannot change the formation's consensus velocity, which the paper's law
+  keeps through every avoidance (the virtual twin) and which is the fleet's course: it applies no
+  torque; an AUV flying a twin (avoiding) takes its force as it is; the other AUVs, the members of the
+  consensus, take theirs less their inertial mean (each rotated with its perceived attitude), so the
+  residual only moves force between them. Without it a residual turned its fleet for good, up to 99
+  degrees and 35 m below the plane of the paper's scenario (README, "A safety shield"): the consensus
+  holds no absolute attitude or heading, so a turned formation flies on turned, and a force given to
+  one member and not taken from another moves the consensus itself. The mean is applied before the
+  action is clipped to the limits (where that clip binds, the clipped part remains). It is
+  centralised, as the paper's all-to-all exchange already is.
 * ``obs_mean`` / ``obs_std``: a fixed per-entry normalisation of a frame, measured once on the base
   policy's own rollouts before training (:meth:`ResidualVecEnv.calibrate`).
 
@@ -52,7 +54,7 @@ from baselines.state_filter import FilteredPolicy, FilterMemory, KalmanStateFilt
 from training.vec_env import AUVFormationVecEnv, InProcessVecEnv
 
 __all__ = [
-    "BASES", "UNITS", "History", "ResidualAdapter", "ResidualSpec", "ResidualVecEnv", "without_net_wrench",
+    "BASES", "UNITS", "History", "ResidualAdapter", "ResidualSpec", "ResidualVecEnv", "consensus_neutral",
 ]  # fmt: skip
 
 UNITS = ("normalised", "acceleration")
@@ -226,6 +228,15 @@ class ResidualAdapter:
         fleet = (sensed | twins).any(axis=-1, keepdims=True)
         return np.broadcast_to(fleet, twins.shape).astype(np.float64)
 
+    def consensus_frame(self, states, memory) -> tuple[np.ndarray, np.ndarray] | None:
+        """What a ``neutral`` spec applies its residual with: the perceived attitudes ``(E, N, 3, 3)`` of
+        ``states`` and the base's twins ``(E, N)`` after this step's action (``memory``); ``None``
+        otherwise."""
+        if not self.spec.neutral:
+            return None
+        twins = (memory[0] if self.spec.base == "filtered" else memory).twin_active
+        return np.array(states.pose[..., :3, :3]), np.array(twins, dtype=bool)
+
     # ---- the model's input and output -------------------------------------------------------------
     @property
     def base_size(self) -> int:
@@ -247,11 +258,12 @@ class ResidualAdapter:
         return frame.astype(np.float32)
 
     def applied(
-        self, base: np.ndarray, residual: np.ndarray, gate: np.ndarray | None = None, rotations=None
+        self, base: np.ndarray, residual: np.ndarray, gate: np.ndarray | None = None, fleet=None
     ) -> np.ndarray:
         """The normalised action the env applies for a base and the model's residual (both ``(E, N,
         6)``), the residual where ``gate (E, N)`` is 1 (everywhere without one); a ``neutral`` spec
-        needs the AUVs' perceived attitudes ``rotations (E, N, 3, 3)`` (body to inertial)."""
+        needs ``fleet = (rotations (E, N, 3, 3), twins (E, N))``: the AUVs' perceived attitudes (body to
+        inertial) and which fly a twin (:meth:`consensus_frame`)."""
         r = _clip_unit(np.array(residual, dtype=np.float64))  # in float64, whatever the network gives
         if gate is not None and not self.spec.plain:
             r = r * np.asarray(gate)[..., None]
@@ -262,10 +274,12 @@ class ResidualAdapter:
         else:
             delta = ((self.spec.beta * r) @ self._inertia.T) / self.scale
         if self.spec.neutral:
-            if rotations is None:
-                raise ValueError("a neutral residual needs the AUVs' attitudes: give rotations (E, N, 3, 3)")
+            if fleet is None:
+                raise ValueError(
+                    "a neutral residual needs the AUVs' attitudes and twins: give fleet = (rotations, twins)"
+                )
             # in newtons, where a rotation means something (the normalised axes have their own limits)
-            delta = without_net_wrench(delta * self.scale, rotations) / self.scale
+            delta = consensus_neutral(delta * self.scale, *fleet) / self.scale
         return _clip_unit(base + delta)
 
 
@@ -307,7 +321,7 @@ class ResidualVecEnv(InProcessVecEnv):
         self._gate: np.ndarray | None = None  # (E, N) where the residual acts; None: everywhere
         self._history = History(spec.history)
         self._residual: np.ndarray | None = None
-        self._rotations: np.ndarray | None = None  # (E, N, 3, 3) perceived attitudes, for a neutral spec
+        self._consensus = None  # (attitudes, twins) for a neutral spec (ResidualAdapter.consensus_frame)
 
     @property
     def residual_spec(self) -> ResidualSpec:
@@ -338,8 +352,7 @@ class ResidualVecEnv(InProcessVecEnv):
             return
         seen = self.fleet.perceived_states()
         self._base, self._memory = self.adapter.base_actions(seen, self._memory)
-        if self.residual_spec.neutral:
-            self._rotations = np.array(seen.pose[..., :3, :3])
+        self._consensus = self.adapter.consensus_frame(seen, self._memory)
         self._gate = self.adapter.gate(self._memory, obs.reshape(self._base.shape[:2] + (-1,)))
 
     def _frames(self, obs: np.ndarray) -> np.ndarray:
@@ -401,7 +414,7 @@ class ResidualVecEnv(InProcessVecEnv):
         if self._residual is None:
             raise RuntimeError("step_wait() without step_async(): call step_async(actions) first")
         applied = self.adapter.applied(
-            self._base, self._residual.reshape(self._base.shape), self._gate, self._rotations
+            self._base, self._residual.reshape(self._base.shape), self._gate, self._consensus
         )
         cost = None
         if self.residual_weight:
@@ -438,18 +451,25 @@ class ResidualVecEnv(InProcessVecEnv):
         return out, rewards, dones, infos
 
 
-def without_net_wrench(wrench: np.ndarray, rotations: np.ndarray) -> np.ndarray:
-    """Body wrenches ``(E, N, 6)`` (torque, then force) with the fleet means of their inertial torques
-    ``R_i tau_i`` and forces ``R_i f_i`` removed, so that both sum to zero over each episode's fleet.
-    ``rotations (E, N, 3, 3)``: each AUV's attitude, body to inertial."""
+def consensus_neutral(wrench: np.ndarray, rotations: np.ndarray, twins: np.ndarray) -> np.ndarray:
+    """Body wrenches ``(E, N, 6)`` (torque, then force) that cannot move a formation's consensus: no
+    torque; the forces of AUVs flying a twin (``twins (E, N)``) as they are; the others' forces less
+    their mean in the inertial frame (per episode), so that those sum to zero. ``rotations (E, N, 3,
+    3)``: each AUV's attitude, body to inertial."""
     rotations = np.asarray(rotations, dtype=np.float64)
-    if rotations.shape != wrench.shape[:-1] + (3, 3):
-        raise ValueError(f"rotations must have shape {wrench.shape[:-1] + (3, 3)}, got {rotations.shape}")
-    out = np.empty_like(wrench)
-    for part in (slice(0, 3), slice(3, 6)):
-        inertial = np.einsum("enij,enj->eni", rotations, wrench[..., part])
-        inertial -= inertial.mean(axis=1, keepdims=True)
-        out[..., part] = np.einsum("enji,enj->eni", rotations, inertial)  # back to each body frame: R^T
+    twins = np.asarray(twins, dtype=bool)
+    if rotations.shape != wrench.shape[:-1] + (3, 3) or twins.shape != wrench.shape[:-1]:
+        raise ValueError(
+            f"rotations and twins must have shapes {wrench.shape[:-1] + (3, 3)} and {wrench.shape[:-1]}, "
+            f"got {rotations.shape} and {twins.shape}"
+        )
+    members = ~twins
+    inertial = np.einsum("enij,enj->eni", rotations, wrench[..., 3:])
+    count = members.sum(axis=1, keepdims=True)
+    mean = (inertial * members[..., None]).sum(axis=1, keepdims=True) / np.maximum(count, 1)[..., None]
+    inertial = np.where(members[..., None], inertial - mean, inertial)
+    out = np.zeros_like(wrench)
+    out[..., 3:] = np.einsum("enji,enj->eni", rotations, inertial)  # back to each body frame: R^T
     return out
 
 
