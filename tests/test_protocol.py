@@ -214,6 +214,53 @@ def test_a_fleet_that_slows_down_misses_the_progress_target_and_old_studies_have
     assert all("progress" not in v["target"] for v in targets([row], "braked"))
 
 
+def test_the_course_change_is_the_angle_between_the_fleets_last_and_first_velocity():
+    from training.contenders import load_contender
+    from training.episodes import course_change, motion_metrics, run_episode
+
+    assert course_change(np.array([1.0, 0, 0]), np.array([0, 2.0, 0])) == pytest.approx(90.0)
+    assert course_change(np.array([1.0, 0, 0]), np.array([-1.0, 1e-9, 0])) == pytest.approx(180.0)
+    assert course_change(np.array([1.0, 0, 0]), np.zeros(3)) == 0.0  # stopped: no course to compare
+    dive = np.array([[0.6, 0, 0], [0.6, 0, -0.3], [0.6, 0, -0.6]])
+    assert motion_metrics(dive, 0.1, 0.3)["course_change"] == pytest.approx(45.0)
+    # the paper's law keeps the consensus velocity through every avoidance of its scenario
+    episode = run_episode(load_contender("reference"), "multi_obstacle", 0, motion=True)
+    assert episode["course_change"] < 0.1  # degrees (0.03 measured)
+
+
+def test_a_fleet_turned_off_its_course_misses_the_course_target_and_old_studies_have_none():
+    """Formation error is relative: a fleet that turns away from the obstacles flies a cheap formation on
+    a mission it left. The course target compares the median seed's mean final course change with the
+    reference's, with COURSE_SLACK (10 degrees) of room."""
+    from training.protocol import COURSE_SLACK, SCENARIOS
+    from training.statistics import analyse, targets
+
+    test = next(s for s in SCENARIOS if s.group == "disturbed")
+
+    def episode(contender, training_seed, seed, error, course):
+        return {
+            "contender": contender, "training_seed": training_seed, "scenario": test.name, "test_seed": seed,
+            "rms_formation_error": error, "effort": 1.0, "collisions": 0.0, "failed": 0.0,
+            "min_clearance": 1.0, "time_to_formation": 5.0, "progress_ratio": 0.8, "course_change": course,
+        }  # fmt: skip
+
+    def episodes(course):
+        rows = [episode("reference", 0, k, 1.0, 12.0) for k in range(4)]
+        rows += [episode("turned", t, k, 0.2, course + t) for t in range(5) for k in range(4)]
+        return rows
+
+    target = f"keeps the reference's course (within {COURSE_SLACK:g} degrees)"
+    for course, met in ((40.0, False), (12.0 + COURSE_SLACK - 2.5, True), (0.0, True)):
+        (row,) = [r for r in analyse(episodes(course), [test]) if r["contender"] == "turned"]
+        assert row["median_course_excess"] == pytest.approx(course + 2.0 - 12.0)  # the median seed: t = 2
+        verdicts = {v["target"]: v for v in targets([row], "turned")}
+        assert verdicts["error at least 30% below the reference"]["met"]  # the error alone calls it a win
+        assert verdicts[target]["met"] is met, verdicts[target]["numbers"]
+    old = [{k: v for k, v in r.items() if k != "course_change"} for r in episodes(40.0)]  # before 0.15
+    (row,) = [r for r in analyse(old, [test]) if r["contender"] == "turned"]
+    assert all("course" not in v["target"] for v in targets([row], "turned"))
+
+
 def test_a_tiny_study_writes_its_table_targets_and_figures_and_rereads_them(tmp_path):
     from training.protocol import SCENARIOS
     from training.study import CONTENDERS, run_study

@@ -32,6 +32,7 @@ __all__ = [
     "STALL_FRACTION",
     "STALL_TIME",
     "TASKS_PER_WORKER",
+    "course_change",
     "fly",
     "motion_metrics",
     "run_episode",
@@ -136,13 +137,16 @@ def motion_metrics(centroid_velocity: np.ndarray, dt: float, horizon: float) -> 
       velocity would have covered by the ``horizon`` (s);
     * ``slow_time`` (s): the longest time its speed stayed below :data:`STALL_FRACTION` of its initial
       speed;
-    * ``stalled``: 1 if that exceeded :data:`STALL_TIME`, or the fleet ended behind its start.
+    * ``stalled``: 1 if that exceeded :data:`STALL_TIME`, or the fleet ended behind its start;
+    * ``course_change`` (degrees): the angle between its last and its initial velocity. The paper's law
+      keeps the consensus velocity through every avoidance; a fleet that ends on another course (or
+      another depth's heading) left the mission, which its formation error cannot see.
 
     A fleet that starts at rest has no direction: zeros (and ``progress_ratio`` 1: it owes nothing)."""
     v0 = centroid_velocity[0]
     cruise = float(np.linalg.norm(v0))
     if cruise == 0.0:
-        return {"progress": 0.0, "progress_ratio": 1.0, "slow_time": 0.0, "stalled": 0}
+        return {"progress": 0.0, "progress_ratio": 1.0, "slow_time": 0.0, "stalled": 0, "course_change": 0.0}
     progress = float((centroid_velocity[:-1] @ (v0 / cruise)).sum() * dt)
     slow = np.linalg.norm(centroid_velocity, axis=1) < STALL_FRACTION * cruise
     run, longest = 0, 0
@@ -155,7 +159,16 @@ def motion_metrics(centroid_velocity: np.ndarray, dt: float, horizon: float) -> 
         "progress_ratio": progress / (cruise * horizon),
         "slow_time": slow_time,
         "stalled": int(slow_time > STALL_TIME or progress < 0),
+        "course_change": course_change(v0, centroid_velocity[-1]),
     }
+
+
+def course_change(initial: np.ndarray, final: np.ndarray) -> float:
+    """The angle (degrees, in ``[0, 180]``) between two velocities; 0 if either is zero."""
+    norms = float(np.linalg.norm(initial) * np.linalg.norm(final))
+    if norms == 0.0:
+        return 0.0
+    return float(np.degrees(np.arccos(np.clip(initial @ final / norms, -1.0, 1.0))))
 
 
 def _episode_chunk(

@@ -21,6 +21,7 @@ __all__ = [
     "HELD_OUT",
     "METRICS",
     "PART_SEED_STRIDE",
+    "COURSE_SLACK",
     "PROGRESS_KEPT",
     "SCENARIOS",
     "TEST_SEEDS",
@@ -41,6 +42,12 @@ PART_SEED_STRIDE = 100_000
 #: selection demand it: a fleet braked to a stop has a formation error near zero, so error alone would
 #: choose it.
 PROGRESS_KEPT = 0.95
+#: ... and keeps its course when the angle between its fleet's final and initial velocity
+#: (:func:`training.episodes.course_change`) exceeds the reference's by at most this many degrees
+#: (means over the test seeds). The paper's law keeps the consensus velocity through every avoidance
+#: (0 degrees on its scenarios; the disturbed ones' current turns it 11-26); a learned policy that turns
+#: the fleet away from the obstacles flies a cheaper formation on a mission it left.
+COURSE_SLACK = 10.0
 
 #: The per-episode figures every evaluation reports (:func:`auv_env.metrics.episode_metrics`, failures
 #: charged): RMS formation error, time to formation (s), effort (kN^2 s), least clearance (m),

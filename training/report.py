@@ -38,9 +38,10 @@ def fmt(v: float) -> str:
 def table_markdown(summary: list[dict]) -> str:
     head = (
         "| scenario | contender | RMS formation error, IQM [95% CI] | ratio to reference, IQM [95% CI] | "
-        "per-seed change of the mean | effort (kN^2 s), IQM | progress, IQM | collisions | failed |"
+        "per-seed change of the mean | effort (kN^2 s), IQM | progress, IQM | course change (deg), IQM | "
+        "collisions | failed |"
     )
-    lines = [head, "|---|---|---:|---:|---|---:|---:|---:|---:|"]
+    lines = [head, "|---|---|---:|---:|---|---:|---:|---:|---:|---:|"]
     for r in summary:
         ratio = "-"
         seeds = "-"
@@ -62,7 +63,8 @@ def table_markdown(summary: list[dict]) -> str:
             f"| {r['scenario']} | {r['contender']} | {fmt(r['rms_formation_error'])} "
             f"[{fmt(r['rms_formation_error_low'])}, {fmt(r['rms_formation_error_high'])}] | "
             f"{ratio} | {seeds} | "
-            f"{fmt(r['effort'])} | {fmt(r.get('progress_ratio', math.nan))} | {collisions}/{runs} | "
+            f"{fmt(r['effort'])} | {fmt(r.get('progress_ratio', math.nan))} | "
+            f"{fmt(r.get('course_change', math.nan))} | {collisions}/{runs} | "
             f"{failed}/{runs} |"
         )
     return "\n".join(lines) + "\n"

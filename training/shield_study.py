@@ -2,11 +2,13 @@
 shield, on fresh test seeds (``auv-env study shield``).
 
 The contenders: the reference, the shipped ``residual_robust`` and plain PPO (``plain_field``), each bare
-and as ``shielded:SPEC``, and ``residual_shielded``, trained with the shield in its env's step (and on
-``auv_formation_v3``'s reward, with its progress term), flown shielded as it was trained
-(``training/configs/study/residual_shielded.toml``); the targets are judged for it. The test seeds are
-:data:`SHIELD_TEST_SEEDS` (7300-7319: not the study's 7100-7119, which chose nothing but made the
-table that asked for the shield, nor the claims' 7200-7219), on the study's scenarios and held-out
+and as ``shielded:SPEC``, and two residuals trained with the shield in their env's step, flown shielded
+as they were trained: ``residual_shielded`` (0.14: on ``auv_formation_v2``'s reward,
+``training/configs/study/residual_shielded_p10.toml``) and ``residual_neutral`` (0.15: the same held to
+the formation's course, ``neutral = true``, on v3's reward,
+``training/configs/study/residual_shielded_neutral.toml``); the targets are judged for both. The test
+seeds are :data:`SHIELD_TEST_SEEDS` (7300-7319: not the study's 7100-7119, which chose nothing but made
+the table that asked for the shield, nor the claims' 7200-7219), on the study's scenarios and held-out
 layouts; the statistics and targets are the study's.
 """
 
@@ -45,11 +47,17 @@ SHIELD_CONTENDERS = (
         "residual_shielded",
         "shielded:residual",
         MODELS / "residual_shielded",
-        "the residual trained with the shield in the loop (v2 reward), shielded",
+        "the residual trained with the shield in the loop (0.14, v2 reward), shielded",
+    ),
+    ContenderSet(
+        "residual_neutral",
+        "shielded:residual",
+        MODELS / "residual_neutral",
+        "that residual held to the formation's course (neutral, v3 reward), shielded",
     ),
 )
-#: The contender the targets are judged for.
-SHIELD_LEARNED = "residual_shielded"
+#: The contenders the targets are judged for.
+SHIELD_LEARNED = ("residual_shielded", "residual_neutral")
 
 
 def configuration_scores(sweep_dir: str | Path) -> dict:

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from scipy import stats
 
-from training.protocol import PROGRESS_KEPT, SCENARIOS
+from training.protocol import COURSE_SLACK, PROGRESS_KEPT, SCENARIOS
 
 __all__ = [
     "BOOTSTRAP_SEED",
@@ -35,10 +35,10 @@ __all__ = [
 
 #: The per-episode figures the study summarises (:func:`auv_env.metrics.episode_metrics`).
 FIGURES = ("rms_formation_error", "effort", "collisions", "failed", "min_clearance", "time_to_formation")
-#: ... and how far each fleet travelled (:func:`training.episodes.motion_metrics`: its progress ratio, 1
-#: cruising on, 0 standing still). Studies run before it existed have no such column: then it is NaN and
-#: its target is left out.
-MOTION = ("progress_ratio",)
+#: ... and how each fleet travelled (:func:`training.episodes.motion_metrics`): its progress ratio (1
+#: cruising on, 0 standing still) and its course change (degrees). Studies run before one existed have
+#: no such column: then it is NaN and its target is left out.
+MOTION = ("progress_ratio", "course_change")
 #: Bootstrap replications per interval (rliable's default is 50,000; 2,000
 #: keeps the table's ~200 intervals to seconds).
 REPS = 2000
@@ -112,7 +112,9 @@ def matrix(rows: list[dict], key: str) -> tuple[np.ndarray, list[int], list[int]
     test = sorted({r["test_seed"] for r in rows})
     m = np.full((len(train), len(test)), np.nan)
     for r in rows:
-        m[train.index(r["training_seed"]), test.index(r["test_seed"])] = r[key]
+        m[train.index(r["training_seed"]), test.index(r["test_seed"])] = r.get(
+            key, math.nan
+        )  # NaN: unrecorded
     return m, train, test
 
 
@@ -171,6 +173,12 @@ def analyse(episodes: list[dict], scenarios=SCENARIOS) -> list[dict]:
                 else:  # a reference that made no progress: nothing to keep
                     kept = np.where(np.isnan(seed_progress), np.nan, 1.0)
                 row["median_progress_kept"] = float(np.median(kept))
+                # per training seed: its mean course change over the reference's (NaN: not recorded)
+                ref_course = float(np.mean(ref["course_change"]))
+                row["median_course_excess"] = float(
+                    np.median(values["course_change"].mean(axis=1) - ref_course)
+                )
+                row["reference_course_change"] = ref_course
                 row["reference_collisions"] = int(ref["collisions"].sum())
                 row["reference_failures"] = int(ref["failed"].sum())
             summary.append(row)
@@ -192,7 +200,9 @@ def targets(summary: list[dict], learned: str = "residual_robust") -> list[dict]
     * undisturbed scenarios (held-out layouts included): the median seed within +3% of the reference's
       error and 1.1x its effort, with no more collisions or failed episodes;
     * everywhere, when the episodes recorded it: the median seed's fleet covers at least
-      :data:`~training.protocol.PROGRESS_KEPT` of the distance the reference's covers.
+      :data:`~training.protocol.PROGRESS_KEPT` of the distance the reference's covers, and ends on a
+      course at most :data:`~training.protocol.COURSE_SLACK` degrees further off its initial one than
+      the reference's (means over the test seeds).
     """
     out = []
     by = {(r["scenario"], r["contender"]): r for r in summary}
@@ -264,6 +274,16 @@ def targets(summary: list[dict], learned: str = "residual_robust") -> list[dict]
                     f"keeps {PROGRESS_KEPT:.0%} of the reference's progress",
                     kept >= PROGRESS_KEPT,
                     f"median seed {kept:.2f}x",
+                )
+            )
+        excess = r.get("median_course_excess", math.nan)
+        if math.isfinite(excess):  # a fleet turned away from the obstacles: the error would not see it
+            checks.append(
+                (
+                    f"keeps the reference's course (within {COURSE_SLACK:g} degrees)",
+                    excess <= COURSE_SLACK,
+                    f"median seed {r['reference_course_change'] + excess:.0f} deg, reference "
+                    f"{r['reference_course_change']:.0f}",
                 )
             )
         for target, met, numbers in checks:

@@ -129,13 +129,15 @@ def run_study(
     contenders=CONTENDERS,
     scenarios=SCENARIOS,
     test_seeds=TEST_SEEDS,
-    learned: str = "residual_robust",
+    learned: str | tuple[str, ...] = "residual_robust",
     episodes_csv: str | Path | None = None,
     workers: int = 0,
     address: str | None = None,
     progress: bool = True,
 ) -> dict:
-    """Run (or, with ``episodes_csv``, re-read) the study and write everything into ``out``."""
+    """Run (or, with ``episodes_csv``, re-read) the study and write everything into ``out``; the targets
+    are judged for ``learned``, one contender's name or several (a section each in ``targets.md``; each
+    verdict names its ``contender``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if episodes_csv is not None:
@@ -147,11 +149,13 @@ def run_study(
         episodes = write_episodes(jobs, results, out / "episodes.csv")
         identity = _identity(contenders, scenarios, test_seeds)
     summary = analyse(episodes, scenarios)
-    verdicts = targets(summary, learned)
+    judged = (learned,) if isinstance(learned, str) else tuple(learned)
+    sections = {name: targets(summary, name) for name in judged}
+    verdicts = [{**v, "contender": name} for name, rows in sections.items() for v in rows]
     write_summary(summary, out / "summary.csv")
     write_text(out / "table.md", table_markdown(summary))
     write_text(out / "overview.md", overview_markdown(summary))
-    write_text(out / "targets.md", targets_markdown(verdicts, learned))
+    write_text(out / "targets.md", "\n".join(targets_markdown(rows, name) for name, rows in sections.items()))
     written = figures(episodes, summary, out)
     if identity is not None:
         write_json(out / "study.json", identity)
