@@ -1,13 +1,13 @@
-"""Where each contender's fleet ends up heading: the check that v2's progress term cannot make, since
-it charges only a shortfall of speed *along* the initial velocity.
+"""Where each contender's fleet ends up heading: the check v2's progress term could not make (it charged
+only a shortfall of speed *along* the initial velocity), and what the study's course target summarises.
 
     python -m benchmarks.heading [--seeds 3] [--first-seed 7300]
 
-For the reference, ``residual_shielded`` (all five training seeds, flown shielded) and
-``residual_robust`` (training seed 0), on the study's obstacle scenarios: the median over the seeds of
-the fleet centroid's change of depth over the episode (m; the paper's scenarios fly in the plane
-``z = 0``) and the angle between its final and its initial mean velocity (degrees). Prints a Markdown
-table.
+For the reference, ``residual_shielded`` and ``residual_neutral`` (all five training seeds each, flown
+shielded) and ``residual_robust`` (training seed 0), on the study's obstacle scenarios: the median over
+the seeds of the fleet centroid's change of depth over the episode (m; the paper's scenarios fly in
+the plane ``z = 0``) and the angle between its final and its initial mean velocity (degrees). Prints a
+Markdown table.
 """
 
 from __future__ import annotations
@@ -17,12 +17,16 @@ import argparse
 import numpy as np
 
 from training.contenders import load_contender
-from training.episodes import fly
+from training.episodes import course_change, fly
 
 SCENARIOS = ("multi_obstacle", "multi_obstacle_disturbed", "random_field", "random_field_disturbed")
-SHIELDED = "shielded:residual:training/models/residual_shielded/seed{}.zip"
+SHIELDED = "shielded:residual:training/models/{}/seed{}.zip"
 ROBUST = "residual:training/models/residual_robust/seed0.zip"
-POLICIES = ("reference", *(SHIELDED.format(k) for k in range(5)), ROBUST)
+POLICIES = (
+    "reference",
+    *(SHIELDED.format(name, k) for name in ("residual_shielded", "residual_neutral") for k in range(5)),
+    ROBUST,
+)
 
 
 def _mean_velocity(state) -> np.ndarray:
@@ -35,11 +39,8 @@ def heading_and_depth(factory, scenario: str, seed: int) -> tuple[float, float]:
         env.fleet_state() for env, _, infos in fly(factory, scenario, seed) if infos is None or not env.agents
     ]
     start, end = states[0], states[-1]  # at the reset, and after the last step
-    v0, v = _mean_velocity(start), _mean_velocity(end)
-    cosine = v @ v0 / max(np.linalg.norm(v) * np.linalg.norm(v0), 1e-12)
-    return float(end.pose[:, 2, 3].mean() - start.pose[:, 2, 3].mean()), float(
-        np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
-    )
+    depth = float(end.pose[:, 2, 3].mean() - start.pose[:, 2, 3].mean())
+    return depth, course_change(_mean_velocity(start), _mean_velocity(end))
 
 
 def main(argv=None) -> None:
