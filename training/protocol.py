@@ -45,7 +45,7 @@ PROGRESS_KEPT = 0.95
 #: ... and keeps its course when the angle between its fleet's final and initial velocity
 #: (:func:`training.episodes.course_change`) exceeds the reference's by at most this many degrees
 #: (means over the test seeds). The paper's law keeps the consensus velocity through every avoidance
-#: (0 degrees on its scenarios; the disturbed ones' current turns it 11-26); a learned policy that turns
+#: (0 degrees on its scenarios; the current and the held-out fields turn it up to 26); a policy that turns
 #: the fleet away from the obstacles flies a cheaper formation on a mission it left.
 COURSE_SLACK = 10.0
 
