@@ -480,7 +480,7 @@ class Checkpointer(BaseCallback):
         # wall time from building the env (with its calibration) on, over every session of the run
         seconds = self.earlier_seconds + time.perf_counter() - self._started
         meta.update(
-            train_seconds=round(seconds, 1), timesteps_per_second=round(self.model.num_timesteps / seconds)
+            train_seconds=round(seconds, 3), timesteps_per_second=round(self.model.num_timesteps / seconds)
         )
         meta["residual"] = self.model.get_env().venv.residual_spec.to_metadata()
         meta["torch_cpu"] = _torch_cpu()  # torch's kernels, so its round-off, depend on the instruction set
