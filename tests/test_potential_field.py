@@ -167,7 +167,7 @@ def test_a_stall_is_more_than_ten_seconds_below_five_percent_of_cruise():
     assert m["stalled"] == 1 and math.isclose(m["slow_time"], 10.1)
     backwards = np.concatenate([cruise, np.repeat(-cruise, 20, 0)])
     assert motion_metrics(backwards, 0.1, 2.1)["stalled"] == 1  # ends behind its start
-    at_rest = {"progress": 0.0, "progress_ratio": 1.0, "slow_time": 0.0, "stalled": 0}
+    at_rest = {"progress": 0.0, "progress_ratio": 1.0, "slow_time": 0.0, "stalled": 0, "course_change": 0.0}
     assert motion_metrics(np.zeros((5, 3)), 0.1, 0.5) == at_rest
 
 
