@@ -13,7 +13,7 @@ import numpy as np
 from auv_env.metrics import inertial_velocity, pairs
 from auv_env.world.obstacles import NO_SECTION, plane_sections
 
-__all__ = ["FIGURES", "in_plane_distances", "write_figures"]
+__all__ = ["FIGURES", "in_plane_distances", "policy_title", "write_figures"]
 
 #: Every file :func:`write_figures` may write (``obstacle_distance.png`` only with obstacles).
 FIGURES = (
@@ -30,6 +30,33 @@ COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:b
 
 def _color(i: int) -> str:
     return COLORS[i % len(COLORS)]
+
+
+#: What figure titles call the scripted policies (other names are shown as they are).
+POLICY_TITLES = {
+    "reference": "the paper's controller",
+    "consensus_gyro": "the paper's controller",
+    "filtered": "the paper's controller on a Kalman filter",
+    "zero": "no thrust",
+    "none": "no thrust",
+    "apf": "a potential field",
+}
+#: Below this peak (the quantity's own units) a velocity or thrust component is drawn as no panel but
+#: named in the title ("z: 0 throughout"): the paper's scenarios fly in a plane, and a flat line on an
+#: axis of +-0.04 says nothing.
+FLAT = 1e-9
+
+
+def policy_title(spec: str) -> str:
+    """A policy spec in words: ``shielded:residual:runs/x/seed0.zip`` -> ``residual policy seed0,
+    shielded``."""
+    if spec.startswith("shielded:"):
+        return f"{policy_title(spec[len('shielded:') :])}, shielded"
+    kind, _, path = spec.partition(":")
+    if path and kind in ("residual", "ppo"):
+        name = Path(path).stem
+        return f"residual policy {name}" if kind == "residual" else f"plain PPO {name}"
+    return POLICY_TITLES.get(spec, spec)
 
 
 def in_plane_distances(rollout) -> np.ndarray:
@@ -72,7 +99,7 @@ def write_figures(rollout, out_dir: str | Path) -> list[Path]:
     t = rollout.t
     x = rollout.pose[..., :3, 3]
     n = scn.n_auvs
-    title = f"{scn.name} ({rollout.policy})"
+    title = f"{scn.display_title}, {policy_title(str(rollout.policy))}"
     written = []
 
     # 1. 3D trajectories with the obstacles (at their final positions, and their paths if moving)
@@ -86,7 +113,11 @@ def write_figures(rollout, out_dir: str | Path) -> list[Path]:
         _sphere(ax, rollout.obstacle_center[-1, k], rollout.obstacle_radius[k])
         if np.ptp(rollout.obstacle_center[:, k], axis=0).max() > 0:
             ax.plot(*rollout.obstacle_center[:, k].T, color="0.4", linestyle=":", linewidth=1)
-    ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=f"Trajectories: {title}")
+    ax.set(title=f"Trajectories: {title}")
+    # labels padded off the ticks (matplotlib's default puts "x (m)" on a tick label of the flat box)
+    ax.set_xlabel("x (m)", labelpad=18)
+    ax.set_ylabel("y (m)", labelpad=14)
+    ax.set_zlabel("z (m)", labelpad=6)
     ax.set_aspect("equal")  # true geometry (spheres look round); few depth ticks on the flat box
     from matplotlib.ticker import MaxNLocator
 
@@ -146,14 +177,19 @@ def write_figures(rollout, out_dir: str | Path) -> list[Path]:
         ("velocities.png", v, "velocity (m/s)", "Translational velocity (inertial)"),
         ("thrust.png", rollout.wrench[..., 3:], "force (N)", "Thrust (body force u)"),
     ):
-        fig, axes = _figure(3, 1, size=(8, 7), sharex=True)
-        for c, axis_name in enumerate("xyz"):
+        names = "xyz" if fname == "velocities.png" else ("u_1", "u_2", "u_3")
+        shown = [c for c in range(3) if np.nanmax(np.abs(data[..., c]), initial=0.0) >= FLAT]
+        flat = [names[c] for c in range(3) if c not in shown]
+        shown = shown or [0]  # all flat: one panel still shows it
+        fig, axes = _figure(len(shown), 1, size=(8, 0.8 + 2.1 * len(shown)), sharex=True)
+        for row, c in enumerate(shown):
             for i in range(n):
-                axes[c, 0].plot(t, data[:, i, c], color=_color(i), label=f"AUV {i + 1}")
-            axes[c, 0].set_ylabel(f"{axis_name} {label}" if fname == "velocities.png" else f"u_{c + 1} (N)")
+                axes[row, 0].plot(t, data[:, i, c], color=_color(i), label=f"AUV {i + 1}")
+            axes[row, 0].set_ylabel(f"{names[c]} {label}" if fname == "velocities.png" else f"{names[c]} (N)")
         axes[0, 0].legend(ncol=n, fontsize=8)
         axes[-1, 0].set_xlabel("t (s)")
-        fig.suptitle(f"{what}: {title}")
+        zero = f" ({', '.join(flat)}: 0 throughout)" if flat else ""
+        fig.suptitle(f"{what}{zero}: {title}")
         written.append(_save(fig, out_dir / fname))
 
     # 6. in-plane distance of each AUV to each obstacle's surface (the paper's figs. 11-13, 21)

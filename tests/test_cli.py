@@ -32,6 +32,38 @@ def test_simulate_writes_rollout_metrics_and_figures(tmp_path):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
 
 
+def test_figures_are_titled_in_words_and_drop_the_flat_panels(tmp_path, monkeypatch):
+    """The paper's scenarios fly in a plane: their z velocity and u_3 panels would be flat zeros on a
+    +-0.04 axis, so they are named in the title instead; titles say the scenario and policy in words."""
+    import auv_env.plots as plots
+    from auv_env import simulate
+
+    figures = {}
+    real_save = plots._save
+
+    def keep(fig, path):
+        figures[path.name] = fig
+        return real_save(fig, path)
+
+    monkeypatch.setattr(plots, "_save", keep)
+    plots.write_figures(simulate("multi_obstacle", "reference", duration=5.0), tmp_path)
+    velocity = figures["velocities.png"]
+    assert len(velocity.axes) == 2 and "(z: 0 throughout)" in velocity.get_suptitle()
+    assert velocity.get_suptitle().endswith("The paper's three spheres, the paper's controller")
+    assert (
+        len(figures["thrust.png"].axes) == 2 and "(u_3: 0 throughout)" in figures["thrust.png"].get_suptitle()
+    )
+    drifting = simulate("multi_obstacle", "zero", duration=2.0, overrides=["auv.0.twist=[0,0,0,0.5,0,-0.3]"])
+    figures.clear()
+    plots.write_figures(drifting, tmp_path)
+    assert len(figures["velocities.png"].axes) == 2  # x and z move, y stays 0
+    assert "(y: 0 throughout)" in figures["velocities.png"].get_suptitle()
+    assert plots.policy_title("shielded:residual:runs/a/seed3.zip") == "residual policy seed3, shielded"
+    assert plots.policy_title("ppo:training/models/plain_field/seed0.zip") == "plain PPO seed0"
+    assert plots.policy_title("filtered") == "the paper's controller on a Kalman filter"
+    assert plots.policy_title("my_module:factory") == "my_module:factory"  # unknown: as given
+
+
 def test_overrides_duration_and_free_drift(tmp_path):
     assert (
         main(

@@ -105,6 +105,8 @@ def test_a_toml_file_loads_like_a_builtin(tmp_path):
         (with_(control_dt=0.1, physics_dt=0.03), "physics_dt"),
         (with_(vehicle={"mass": [1, -1, 1]}), "vehicle.mass"),
         (with_(vehicle={"max_force": [1, 2]}), "vehicle.max_force"),
+        (with_(title=3), "title: expected a string"),
+        (with_(description=["a"]), "description: expected a string"),
     ],
 )
 def test_invalid_scenarios_name_the_key(raw, key):

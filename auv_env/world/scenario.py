@@ -161,6 +161,7 @@ class Scenario:
 
     Attributes:
         name: scenario name.
+        title: a few words for figure titles (``display_title``: these, or the name in words).
         duration: simulated time (s).
         control_dt: one control step / env step (s).
         physics_dt: integrator step (s); ``control_dt`` is a whole multiple of it.
@@ -186,6 +187,12 @@ class Scenario:
     description: str = ""
     disturbance: Disturbance = field(default_factory=Disturbance)
     raw: dict = field(default_factory=dict, repr=False)
+    title: str = ""
+
+    @property
+    def display_title(self) -> str:
+        """What a figure calls the scenario: its ``title``, else its name with spaces for underscores."""
+        return self.title or self.name.replace("_", " ")
 
     @property
     def n_auvs(self) -> int:
@@ -215,6 +222,7 @@ class Scenario:
 
 _TOP_KEYS = (
     "name",
+    "title",
     "description",
     "duration",
     "control_dt",
@@ -495,6 +503,9 @@ def scenario_from_dict(raw: dict) -> Scenario:
     name = top.get("name", "unnamed")
     if not isinstance(name, str):
         raise ScenarioError(f"name: expected a string, got {name!r}")
+    for key in ("title", "description"):
+        if not isinstance(top.get(key, ""), str):
+            raise ScenarioError(f"{key}: expected a string, got {top[key]!r}")
     scn = Scenario(
         name=name,
         duration=duration,
@@ -506,7 +517,8 @@ def scenario_from_dict(raw: dict) -> Scenario:
         initial_pose=lie.se3_from_rotvec(rotvecs, positions),
         initial_twist=twists,
         obstacles=obstacles,
-        description=str(top.get("description", "")),
+        description=top.get("description", ""),
+        title=top.get("title", ""),
         disturbance=_disturbance(top.get("disturbance", {})),
         raw=raw,
     )
