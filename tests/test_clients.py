@@ -63,6 +63,7 @@ def _installed(module: str) -> bool:
 
 
 @pytest.mark.parametrize("client", sorted(CLIENTS))
+@pytest.mark.slow
 def test_the_example_trains_and_reports_its_speed(client, tmp_path):
     script, modules, steps = CLIENTS[client]
     missing = [m for m in modules if not _installed(m)]
@@ -172,6 +173,7 @@ def test_the_recipe_kept_the_cpu_torch():
     assert not gpu, f"CUDA packages in this venv: {gpu}"
 
 
+@pytest.mark.slow
 def test_the_gymnasium_async_example_trains_beside_its_workers(tmp_path):
     # a torch learner in this process, the centralised env in AsyncVectorEnv's worker processes
     if not _installed("torch"):

@@ -247,6 +247,7 @@ def test_verdicts_follow_fishers_test():
     assert verdict(row(1, 1), row(0, 1)) == "ties"  # one noisy run each decides nothing
 
 
+@pytest.mark.slow
 def test_claims_runs_end_to_end_on_a_small_budget(tmp_path):
     from training.claims import run_claims
 
@@ -277,6 +278,7 @@ def test_claims_cli_refuses_bad_seeds(capsys):
     assert "--seeds" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_claims_resume_the_groups_a_stopped_run_finished(tmp_path, monkeypatch):
     from training import claims
 

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 import auv_env
 from auv_env.cli import build_parser, main
@@ -172,6 +173,7 @@ def test_a_builtin_scenario_prints_as_a_file_to_start_from(tmp_path, capsys):
     assert "generated families have none" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_precompile_compiles_what_the_main_job_needs(tmp_path):
     # on an empty cache of its own: afterwards a fresh process finds the integrator and the metrics cached
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "AUV_ENV_THREADS": "1"}

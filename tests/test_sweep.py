@@ -195,6 +195,7 @@ def _kill_after_first_checkpoint(trial_dir: Path) -> None:
     os.kill(int((trial_dir / "worker.pid").read_text()), signal.SIGKILL)
 
 
+@pytest.mark.slow
 def test_a_trial_whose_worker_dies_is_retried_from_its_checkpoint_and_a_sweep_resumes(tmp_path):
     from training.sweep import run_trial
 
@@ -228,6 +229,7 @@ def test_a_trial_whose_worker_dies_is_retried_from_its_checkpoint_and_a_sweep_re
     assert {t: r["score"] for t, r in again_rows.items()} == {t: r["score"] for t, r in rows.items()}
 
 
+@pytest.mark.slow
 def test_a_trial_that_fails_for_good_is_reported_and_the_sweep_goes_on(tmp_path):
     path = _sweep_file(tmp_path, TINY.replace("max_failures = 1", "max_failures = 0"))
     sweep = load_sweep(path)
@@ -267,6 +269,7 @@ def two_nodes():
         cluster.shutdown()
 
 
+@pytest.mark.slow
 def test_evaluation_on_two_nodes_equals_the_serial_one_bit_for_bit(tmp_path, two_nodes):
     from training.evaluate import evaluate, write_table
 
@@ -284,6 +287,7 @@ def test_evaluation_on_two_nodes_equals_the_serial_one_bit_for_bit(tmp_path, two
     ).read_bytes()
 
 
+@pytest.mark.slow
 def test_a_sweep_runs_on_both_nodes_of_a_cluster(tmp_path, two_nodes):
     path = _sweep_file(tmp_path, TINY.replace("total_timesteps = 8192", "total_timesteps = 1024"))
     code, out, err = _finish(_cli("sweep", "--config", str(path), "--address", two_nodes, "--quiet"))
