@@ -6,8 +6,8 @@ shielded contenders, and the collisions that still happen.
 
 Infeasible means the barriers and the wrench limits cannot all hold: the shield keeps the barriers,
 the action scale clips the wrench, and nothing is guaranteed for that step (design section 17). The
-contenders are the shielded reference, the shielded ``residual_robust`` (training seed 0) and the
-``residual_shielded`` (training seed 0), on the study's obstacle scenarios and held-out layouts, the
+contenders are the shielded reference, the shielded ``residual_robust`` and ``residual_shielded`` and
+``residual_neutral`` (training seed 0 of each), on the study's obstacle scenarios and held-out layouts, the
 shield's test seeds (7300-...). Prints a Markdown table.
 """
 
@@ -26,6 +26,7 @@ CONTENDERS = (
     "shielded:reference",
     "shielded:residual:training/models/residual_robust/seed0.zip",
     "shielded:residual:training/models/residual_shielded/seed0.zip",
+    "shielded:residual:training/models/residual_neutral/seed0.zip",
 )
 
 
