@@ -3,11 +3,11 @@ only a shortfall of speed *along* the initial velocity), and what the study's co
 
     python -m benchmarks.heading [--seeds 3] [--first-seed 7300]
 
-For the reference, ``residual_shielded`` and ``residual_neutral`` (all five training seeds each, flown
-shielded) and ``residual_robust`` (training seed 0), on the study's obstacle scenarios: the median over
-the seeds of the fleet centroid's change of depth over the episode (m; the paper's scenarios fly in
-the plane ``z = 0``) and the angle between its final and its initial mean velocity (degrees). Prints a
-Markdown table.
+For the reference, ``residual_shielded``, ``residual_shielded_v3`` and ``residual_neutral`` (all five
+training seeds each, flown shielded) and ``residual_robust`` (training seed 0), on the study's
+obstacle scenarios: the median over the seeds of the fleet centroid's change of depth over the
+episode (m; the paper's scenarios fly in the plane ``z = 0``) and the angle between its final and its
+initial mean velocity (degrees). Prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -21,10 +21,11 @@ from training.episodes import course_change, fly
 
 SCENARIOS = ("multi_obstacle", "multi_obstacle_disturbed", "random_field", "random_field_disturbed")
 SHIELDED = "shielded:residual:training/models/{}/seed{}.zip"
+SHIELDED_MODELS = ("residual_shielded", "residual_shielded_v3", "residual_neutral")
 ROBUST = "residual:training/models/residual_robust/seed0.zip"
 POLICIES = (
     "reference",
-    *(SHIELDED.format(name, k) for name in ("residual_shielded", "residual_neutral") for k in range(5)),
+    *(SHIELDED.format(name, k) for name in SHIELDED_MODELS for k in range(5)),
     ROBUST,
 )
 

@@ -2,14 +2,14 @@
 shield, on fresh test seeds (``auv-env study shield``).
 
 The contenders: the reference, the shipped ``residual_robust`` and plain PPO (``plain_field``), each bare
-and as ``shielded:SPEC``, and two residuals trained with the shield in their env's step, flown shielded
-as they were trained: ``residual_shielded`` (0.14: on ``auv_formation_v2``'s reward,
-``training/configs/study/residual_shielded_p10.toml``) and ``residual_neutral`` (0.15: the same held to
-the formation's course, ``neutral = true``, on v3's reward,
-``training/configs/study/residual_shielded_neutral.toml``); the targets are judged for both. The test
-seeds are :data:`SHIELD_TEST_SEEDS` (7300-7319: not the study's 7100-7119, which chose nothing but made
-the table that asked for the shield, nor the claims' 7200-7219), on the study's scenarios and held-out
-layouts; the statistics and targets are the study's.
+and as ``shielded:SPEC``, and three residuals trained with the shield in their env's step, flown
+shielded as they were trained: ``residual_shielded`` (0.14: on ``auv_formation_v2``'s reward,
+``training/configs/study/residual_shielded_p10.toml``), ``residual_shielded_v3`` (0.15: the same
+configuration on v3's reward) and ``residual_neutral`` (0.15: that held to the formation's course,
+``neutral = true``, ``training/configs/study/residual_shielded_neutral.toml``); the targets are judged
+for all three. The test seeds are :data:`SHIELD_TEST_SEEDS` (7300-7319: not the study's 7100-7119,
+which chose nothing but made the table that asked for the shield, nor the claims' 7200-7219), on the
+study's scenarios and held-out layouts; the statistics and targets are the study's.
 """
 
 from __future__ import annotations
@@ -50,6 +50,12 @@ SHIELD_CONTENDERS = (
         "the residual trained with the shield in the loop (0.14, v2 reward), shielded",
     ),
     ContenderSet(
+        "residual_shielded_v3",
+        "shielded:residual",
+        MODELS / "residual_shielded_v3",
+        "that residual's configuration trained on v3's reward (free, not neutral), shielded",
+    ),
+    ContenderSet(
         "residual_neutral",
         "shielded:residual",
         MODELS / "residual_neutral",
@@ -57,7 +63,7 @@ SHIELD_CONTENDERS = (
     ),
 )
 #: The contenders the targets are judged for.
-SHIELD_LEARNED = ("residual_shielded", "residual_neutral")
+SHIELD_LEARNED = ("residual_shielded", "residual_shielded_v3", "residual_neutral")
 
 
 def configuration_scores(sweep_dir: str | Path) -> dict:
