@@ -17,7 +17,7 @@ import argparse
 import numpy as np
 
 from training.contenders import load_contender
-from training.episodes import course_change, fly
+from training.episodes import centroid_velocity, course_change, fly
 
 SCENARIOS = ("multi_obstacle", "multi_obstacle_disturbed", "random_field", "random_field_disturbed")
 SHIELDED = "shielded:residual:training/models/{}/seed{}.zip"
@@ -30,10 +30,6 @@ POLICIES = (
 )
 
 
-def _mean_velocity(state) -> np.ndarray:
-    return np.einsum("nij,nj->ni", state.pose[:, :3, :3], state.twist[:, 3:]).mean(axis=0)
-
-
 def heading_and_depth(factory, scenario: str, seed: int) -> tuple[float, float]:
     """``(depth change (m), heading change (deg))`` of the fleet centroid over one episode."""
     states = [
@@ -41,7 +37,7 @@ def heading_and_depth(factory, scenario: str, seed: int) -> tuple[float, float]:
     ]
     start, end = states[0], states[-1]  # at the reset, and after the last step
     depth = float(end.pose[:, 2, 3].mean() - start.pose[:, 2, 3].mean())
-    return depth, course_change(_mean_velocity(start), _mean_velocity(end))
+    return depth, course_change(centroid_velocity(start), centroid_velocity(end))
 
 
 def main(argv=None) -> None:

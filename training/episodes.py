@@ -32,6 +32,7 @@ __all__ = [
     "STALL_FRACTION",
     "STALL_TIME",
     "TASKS_PER_WORKER",
+    "centroid_velocity",
     "course_change",
     "fly",
     "motion_metrics",
@@ -81,7 +82,7 @@ def run_episode(
     first = infos[agents[0]]
     t, error, clearance, force = [first["t"]], [first["formation_error"]], [first["min_clearance"]], []
     collided = False
-    centroid = [_centroid_velocity(env.fleet_state())] if motion else None
+    centroid = [centroid_velocity(env.fleet_state())] if motion else None
     while env.agents:
         seen = Seen(_batch_of_one(env.perceived_state()), np.stack([obs[a] for a in agents])[None])
         action, memory = contender.act(seen, memory)
@@ -96,7 +97,7 @@ def run_episode(
         clearance.append(info["min_clearance"])
         collided |= any(infos[a]["collision"] for a in agents)
         if motion:
-            centroid.append(_centroid_velocity(env.fleet_state()))
+            centroid.append(centroid_velocity(env.fleet_state()))
     dt = env.scenario.control_dt
     metrics = episode_metrics(t, error, np.array(force), clearance, collided, dt, env.max_cycles * dt)
     if motion:
@@ -124,7 +125,7 @@ def fly(factory: ContenderFactory, scenario: str, seed: int, random_field: dict 
         yield env, contender, infos
 
 
-def _centroid_velocity(state: FleetState) -> np.ndarray:
+def centroid_velocity(state: FleetState) -> np.ndarray:
     """The fleet centroid's inertial velocity (m/s): the mean of ``R_i v_i``."""
     return np.einsum("nij,nj->ni", state.pose[:, :3, :3], state.twist[:, 3:]).mean(axis=0)
 
