@@ -333,6 +333,8 @@ class _TensorBoard(TensorBoardOutputFormat):
 
     def __init__(self, folder: Path, purge_step: int | None) -> None:
         self.folder = folder
+        if purge_step is not None:
+            _after_newest_event_file(folder)
         with _named(folder):
             self.writer = SummaryWriter(log_dir=str(folder), purge_step=purge_step)
         self._is_closed = False
@@ -344,6 +346,20 @@ class _TensorBoard(TensorBoardOutputFormat):
     def close(self) -> None:
         with _named(self.folder):
             super().close()
+
+
+def _after_newest_event_file(folder: Path) -> None:
+    """Wait until the clock's second is past the newest event file's in ``folder``. TensorBoard reads a
+    run's files in name order, and a name starts with its creation second: a resumed session's file made
+    in the same second as the killed one's may sort first, and then its purge mark comes before the
+    steps it should drop (a resume within a second of the kill happens in tests, on fast machines)."""
+    seconds = [
+        int(f.name.split(".")[3])
+        for f in folder.glob("events.out.tfevents.*")
+        if f.name.split(".")[3].isdigit()
+    ]
+    while seconds and int(time.time()) <= max(seconds):
+        time.sleep(0.05)
 
 
 @contextmanager
