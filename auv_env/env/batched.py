@@ -38,6 +38,7 @@ from auv_env.env.step import (
     step_batch,
 )
 from auv_env.threads import Governor, share_with_torch
+from auv_env.world.knowledge import FleetViews, InformSettings, Knowledge, inform_reset
 from auv_env.world.random_field import SCENARIO_ARGUMENTS, FieldDraw, FieldSampler, initial_state_of
 from auv_env.world.scenario import Scenario, ScenarioError, scenario_from_dict
 from auv_env.world.state import FleetState, initial_state
@@ -111,6 +112,7 @@ class StepResult:
         "final_obs",
         "final_perceived",
         "reset_error",
+        "final_views",
     )
 
     def __init__(
@@ -128,6 +130,7 @@ class StepResult:
         final_obs,
         final_perceived,
         reset_error=None,
+        final_views=None,
     ):
         self.obs, self.reward, self.terms = obs, reward, terms
         self.terminated, self.truncated = terminated, truncated
@@ -147,6 +150,9 @@ class StepResult:
         #: restart (no field could be drawn for them): they keep their final state, and the next
         #: ``step()`` raises it, changing nothing, until ``reset(episodes=...)`` restarts them
         self.reset_error = reset_error
+        #: under a channel or a sonar, the :class:`~auv_env.world.knowledge.FleetViews` of those
+        #: episodes' final states (rows in the order of ``final_perceived.episodes``); else ``None``
+        self.final_views = final_views
 
 
 class BatchedFleet:
@@ -249,7 +255,9 @@ class BatchedFleet:
         st = self._initial
         initial = (st.pose, st.twist, st.obstacle_center, st.obstacle_velocity, st.obstacle_radius)
         restart = self._random_field is None and autoreset  # one initial state: the step restarts them
-        if restart and not dist.noisy:  # and, without sensing noise, knows their first observation
+        # a first observation drawn from nothing: without sensing noise, a channel or a sonar
+        known_first = not (dist.noisy or base.informed)
+        if restart and known_first:  # the step then knows a restarted episode's first observation
             first = observe(self._ctx, *(a[None] for a in initial)).obs[0]
         else:
             first = np.zeros((n, self.layout.size), dtype=np.float32)
@@ -275,7 +283,7 @@ class BatchedFleet:
             wrench_actions=False,
             terminate=terminate_on_failure,
             restart=restart,
-            restart_observed=restart and not dist.noisy,
+            restart_observed=restart and known_first,
             **dict(zip(("initial_pose", "initial_twist", "initial_centers", "initial_velocities",
                         "initial_radii"), initial, strict=True)),
             initial_obs=first,
@@ -285,6 +293,11 @@ class BatchedFleet:
         #: (:mod:`baselines.shield`: 0 untouched, 1 modified, 2 infeasible); ``None`` without it
         self.shield = None
         self.shield_status = None
+        if settings.shield and base.informed:
+            raise ValueError(
+                "shield=True: the shield acts on every AUV's state and every obstacle, which a scenario "
+                "with a [communication] channel or a [sonar] does not give its AUVs"
+            )
         if settings.shield:
             from baselines.shield import Shield  # the package above this one, only when asked for
 
@@ -299,8 +312,15 @@ class BatchedFleet:
         for a in (*self._none_ended[1]._arrays, self._none_ended[1]._t, self._none_ended[0]._obs):
             a.setflags(write=False)
         self._still_water = np.zeros((e, n, 3))  # the current a step holds without one (never written)
-        # the step's scratch; renewed() gives each step fresh arrays for what it hands over
+        # what each AUV knows under a channel or a sonar (design section 18); empty tables without
         n_draws = n_current + (n * dist.SENSING_DRAWS if dist.noisy else 0)
+        self._info = InformSettings.of(base.communication, base.sonar, n, n_draws)
+        #: per episode, what each AUV holds of the others and sees of the obstacles
+        #: (:class:`~auv_env.world.knowledge.Knowledge`; empty without a channel or a sonar)
+        self.knowledge = Knowledge.empty(e, n, k) if base.informed else Knowledge.empty(e, 0, 0)
+        if base.informed:
+            n_draws += self._info.draws(n, k)
+        # the step's scratch; renewed() gives each step fresh arrays for what it hands over
         self._outputs = StepOutputs.empty(
             e, n, k, self.layout.size, n_draws, self.perceived_pose, self.perceived_twist, self.steps
         )
@@ -480,10 +500,23 @@ class BatchedFleet:
             self.current.copy(),
         )
 
+    def perceived_views(self) -> FleetViews | None:
+        """Each AUV's own view of the fleet and the obstacles in every episode (copies), under a
+        channel or a sonar (:class:`~auv_env.world.knowledge.FleetViews`); ``None`` without them (every
+        AUV then knows the shared :meth:`perceived_states`)."""
+        if not self.scenario.informed:
+            return None
+        kn = self.knowledge
+        return FleetViews(
+            self.t.copy(), kn.pose.copy(), kn.twist.copy(), kn.stamp.copy(), kn.sent.copy(),
+            kn.obstacle_center.copy(), kn.obstacle_seen.copy(),
+        )  # fmt: skip
+
     # ---- stepping ----------------------------------------------------------------------------------
     def _observe(self, idx: np.ndarray):
         """Observe episodes ``idx`` (just reset) as they perceive themselves, drawing their sensing noise
-        from their generators; a step observes inside its compiled call instead."""
+        (then their channel's and sonar's draws) from their generators; a step observes inside its
+        compiled call instead."""
         pose, twist = self.pose[idx], self.twist[idx]
         seen_pose = seen_twist = None
         dist = self.scenario.disturbance
@@ -491,6 +524,19 @@ class BatchedFleet:
             normals = self._normals(idx, self.n_auvs * dist.SENSING_DRAWS)
             seen_pose, seen_twist = dist.perceive(pose, twist, normals.reshape(len(idx), self.n_auvs, -1))
             self.perceived_pose[idx], self.perceived_twist[idx] = seen_pose, seen_twist
+        know = t = None
+        if self.scenario.informed:
+            info = self._info
+            n_channel = info.sonar_start - info.channel_start
+            normals = self._normals(idx, info.draws(self.n_auvs, self.n_obstacles))
+            own = (self.perceived_pose, self.perceived_twist) if dist.noisy else (self.pose, self.twist)
+            inform_reset(
+                np.asarray(idx, dtype=np.int64), self.t, float(self.scenario.control_dt), self.pose,
+                self.twist,
+                *own, self.obstacle_center, self.obstacle_radius, normals,
+                info._replace(channel_start=0, sonar_start=n_channel), self.knowledge,
+            )  # fmt: skip
+            know, t = Knowledge(*(a[idx] for a in self.knowledge)), self.t[idx]
         return observe(
             self._ctx,
             pose,
@@ -500,6 +546,8 @@ class BatchedFleet:
             self.obstacle_radius[idx],
             seen_pose,
             seen_twist,
+            know,
+            t,
         )
 
     def _checked(self, actions) -> np.ndarray:
@@ -602,7 +650,7 @@ class BatchedFleet:
         out = self._outputs.renewed(self.perceived_pose, self.perceived_twist, self.steps)
         seen = ObservationBuffers.empty(self.n_episodes, self.n_auvs, self.layout.size)
         rngs, ctx = self._generators(), self._ctx.arrays
-        status, n_done = step_batch(inputs, rngs, cfg, ctx, out, seen)
+        status, n_done = step_batch(inputs, rngs, cfg, ctx, self._info, self.knowledge, out, seen)
         if status == STATUS_BAD_ACTIONS:  # refused before anything changed, the generators' draws included
             raise self._bad_actions(actions)
         if status == STATUS_BAD_INPUT:
@@ -628,6 +676,9 @@ class BatchedFleet:
             )
         else:  # most steps: the empty mappings, which nothing can change
             final, final_perceived = self._none_ended
+        final_views = None
+        if n_done and self.scenario.informed:  # before their restart relaunches what they know
+            final_views = self.perceived_views().episodes(done)._replace(t=out.final_t[:n_done].copy())
         reset_error = None
         if n_done and not self.autoreset:  # they stay as they ended until reset
             self._unrestarted(done, None)
@@ -658,4 +709,5 @@ class BatchedFleet:
             final,
             final_perceived,
             reset_error,
+            final_views,
         )

@@ -16,11 +16,18 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from auv_env.env.observation import ObservationLayout, build_observations, observation_work, relative_states
+from auv_env.env.observation import (
+    ObservationLayout,
+    build_heard_observations,
+    build_observations,
+    observation_work,
+    relative_states,
+)
 from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.lie import se3_inv
 from auv_env.metrics import pair_errors_into
 from auv_env.threads import acquire_parallel, release_parallel
+from auv_env.world.knowledge import Knowledge
 from auv_env.world.obstacles import PLANES, fleet_safety_into
 from auv_env.world.relative import pair_table
 from auv_env.world.scenario import Scenario
@@ -94,6 +101,8 @@ class ObservationContext:
     safety_radius: float
     layout: ObservationLayout
     sensing_range: float
+    informed: bool = False  # each AUV observes its own view (a channel or a sonar: design section 18)
+    sonar: bool = False
 
     @cached_property
     def arrays(self) -> ObservationArrays:
@@ -101,10 +110,15 @@ class ObservationContext:
         return ObservationArrays(
             self.slots, self.slots_inv, self.weights, self.neighbours, self.pair_i, self.pair_j,
             self.pair_index, self.axes, self.sensing_range, self.layout.n_obstacles, self.safety_radius,
+            self.informed, self.sonar, self.layout.ages,
         )  # fmt: skip
 
     @classmethod
-    def from_scenario(cls, scn: Scenario, n_obstacle_observations: int, sensing_range: float):
+    def from_scenario(
+        cls, scn: Scenario, n_obstacle_observations: int, sensing_range: float, ages: bool | None = None
+    ):
+        """The context of ``scn``; ``ages``: whether the observation has a neighbour_age block (by
+        default under a channel only; without one the ages are 0)."""
         f = scn.formation
         nbrs = [np.flatnonzero(f.adjacency[i] > 0) for i in range(scn.n_auvs)]
         width = max(len(k) for k in nbrs)
@@ -123,8 +137,12 @@ class ObservationContext:
             pair_index,
             np.array(PLANES[scn.controller.avoidance_plane], dtype=np.int64),
             scn.controller.safety_radius,
-            ObservationLayout(width, int(n_obstacle_observations)),
+            ObservationLayout(
+                width, int(n_obstacle_observations), scn.communication is not None if ages is None else ages
+            ),
             float(sensing_range),
+            scn.informed,
+            scn.sonar is not None,
         )
 
 
@@ -155,6 +173,9 @@ class ObservationArrays(NamedTuple):
     sensing_range: float
     n_obstacle_slots: int
     safety_radius: float
+    informed: bool
+    sonar: bool
+    ages: bool
 
 
 class ObservationBuffers(NamedTuple):
@@ -183,11 +204,22 @@ class ObservationBuffers(NamedTuple):
 
 
 @element_kernel
-def _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out):
-    """Episode ``e``: the observation from what the AUVs perceive (``seen_*``, when ``noisy``), the
-    reward terms, metrics and safety from the true state."""
-    obs_work, spare_obs, spare_f, spare_v = work
-    if noisy:  # the observation from the perceived state; its reward terms are not used
+def _observe_one(
+    e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, t, know, out
+):  # fmt: skip
+    """Episode ``e``: the observation from what the AUVs perceive (``seen_*``, when ``noisy``; with
+    ``ctx.informed`` each AUV's own view of the others and the obstacles, ``know`` at time ``t[e]``),
+    the reward terms, metrics and safety from the true state."""
+    obs_work, spare_obs, spare_f, spare_v, _ = work
+    if ctx.informed:
+        seen_pose_e = seen_pose[e] if noisy else pose[e]
+        seen_twist_e = seen_twist[e] if noisy else twist[e]
+        build_heard_observations(
+            e, t[e], seen_pose_e, seen_twist_e, know, ctx.slots, ctx.slots_inv, ctx.weights, ctx.neighbours,
+            velocities[e], radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, ctx.sonar, ctx.ages,
+            out.obs[e], obs_work,
+        )  # fmt: skip
+    elif noisy:  # the observation from the perceived state; its reward terms are not used
         seen_pose_e, seen_twist_e = seen_pose[e], seen_twist[e]
         relative_states(seen_pose_e, seen_twist_e, ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work)
         build_observations(
@@ -196,10 +228,11 @@ def _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, ve
             obs_work,
         )  # fmt: skip
     relative_states(pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work)
+    seen_elsewhere = noisy or ctx.informed  # the true pass then only gives the reward and the safety
     build_observations(
         pose[e], twist[e], ctx.weights, ctx.neighbours, ctx.pair_index, centers[e], velocities[e], radii[e],
-        ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, spare_obs if noisy else out.obs[e],
-        out.formation_term[e], out.velocity_term[e], obs_work,
+        ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, spare_obs if seen_elsewhere else out.obs[e],
+        out.formation_term[e], out.velocity_term[e], obs_work, not seen_elsewhere,
     )  # fmt: skip
     pair_errors_into(
         pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work[2], obs_work[3],
@@ -220,38 +253,45 @@ def observe_scratch(pose, centers, obs):
         ),  # the unused observation of a noisy episode's true pass
         np.empty(n),  # the unused reward terms of its perceived pass
         np.empty(n),
+        (np.empty(3), np.empty((4, 4)), np.empty(6)),  # a packet's quantisation (the step's knowledge)
     )
 
 
 @noalloc_kernel
 def observe_range(
-    lo, hi, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out
-):
+    lo, hi, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, t, know, out
+):  # fmt: skip
     """Episodes ``lo <= e < hi`` with the scratch ``work`` (from :func:`observe_scratch`), without reference
     counts: they were more than half of the observation's time."""
     for e in range(lo, hi):
-        _observe_one(e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out)
+        _observe_one(
+            e, work, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, t, know, out
+        )
 
 
 @kernel
-def _observe_serial(pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out):
+def _observe_serial(pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, t, know, out):
     work = observe_scratch(pose, centers, out.obs)
     n = pose.shape[0]
     seen = (seen_pose, seen_twist)
-    observe_range(FIRST, n, work, pose, twist, *seen, noisy, centers, velocities, radii, ctx, out)
+    observe_range(FIRST, n, work, pose, twist, *seen, noisy, centers, velocities, radii, ctx, t, know, out)
 
 
 @parallel_kernel
 def _observe_parallel(
-    chunks, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, out
-):
+    chunks, pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, t, know, out
+):  # fmt: skip
     n = pose.shape[0]
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
         work = observe_scratch(pose, centers, out.obs)
         observe_range(
             c * n // chunks, (c + 1) * n // chunks, work, pose, twist, seen_pose, seen_twist, noisy, centers,
-            velocities, radii, ctx, out,
+            velocities, radii, ctx, t, know, out,
         )  # fmt: skip
+
+
+#: The knowledge tables of a batch without a channel or a sonar: never read.
+_NO_KNOWLEDGE = Knowledge.empty(0, 0, 0)
 
 
 #: Batches of at least this many episodes are observed on all cores.
@@ -267,15 +307,24 @@ def observe(
     radii,
     perceived_pose=None,
     perceived_twist=None,
+    know=None,
+    t=None,
 ) -> FleetObservation:
     """Observations, reward inputs, metrics and collisions of ``E`` episodes: arrays ``(E, N, ...)``,
     obstacle arrays ``(E, K, ...)``.
 
     With sensing noise, ``perceived_pose`` / ``perceived_twist`` are what the AUVs perceive: the
     observations come from them, while the rewards, the metrics and the collisions stay those of the
-    true state (one compiled pass over the episodes computes both).
+    true state (one compiled pass over the episodes computes both). With ``ctx.informed``, ``know`` is
+    the episodes' :class:`~auv_env.world.knowledge.Knowledge` (rows in the order of ``pose``), updated
+    for their times ``t (E,)``: each AUV observes its own view.
     """
     e, n = pose.shape[:2]
+    if ctx.informed and know is None:
+        raise ValueError("observe: a scenario with a channel or a sonar needs the AUVs' Knowledge (know=)")
+    if know is None:
+        know = _NO_KNOWLEDGE
+    t = np.zeros(e) if t is None else np.ascontiguousarray(t, dtype=np.float64)
     out = ObservationBuffers.empty(e, n, ctx.layout.size)
     noisy = perceived_pose is not None
     seen = (perceived_pose, perceived_twist) if noisy else (pose, twist)
@@ -291,6 +340,8 @@ def observe(
             velocities,
             radii,
             ctx.arrays,
+            t,
+            know,
             out,
         )
     finally:

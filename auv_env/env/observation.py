@@ -10,11 +10,16 @@ formation frame, SI units, twists ``(Omega, v)``:
 | ``neighbours`` | 13 D | per neighbour ``k`` (in index order): ``X_ik`` (6), ``e_ik`` (6), present (1) |
 | ``obstacles`` | 5 M | nearest spheres in sensing range: ``d`` (2), relative velocity (2), present (1) |
 | ``slot_error`` | 6 | ``sum_k abar_ik X_ik``, the formation-frame error the consensus law acts on |
+| ``neighbour_age`` | D | under a ``[communication]`` channel: seconds since each neighbour's held state |
 
 ``d`` is the in-plane vector to the sphere's section (the controller's avoidance plane, body
 coordinates); the relative velocity is the AUV's velocity minus the obstacle's, in that plane.
 ``X_ik`` and ``e_ik`` are design section 6's relative pose and twist in the transformed system (zero
 when ``i`` and ``k`` sit in their slots with equal velocities). Absent slots are zero, ``present = 0``.
+
+Under a channel or a sonar (design section 18) the observation is AUV ``i``'s own view: each
+``X_ik``, ``e_ik`` from its own state and the newest packet it holds from ``k`` (a neighbour never heard
+from is absent, age 0), and only the spheres its sonar sees, where it sees them.
 """
 
 from __future__ import annotations
@@ -26,10 +31,11 @@ import numpy as np
 
 from auv_env.jit import element_kernel, kernel
 from auv_env.world.obstacles import NO_SECTION, distance3, relative_velocity_component, section_into
-from auv_env.world.relative import pair_states_into, seen_from_into
+from auv_env.world.relative import heard_relative_into, pair_states_into, seen_from_into
 
 __all__ = [
     "ObservationLayout",
+    "build_heard_observations",
     "build_observations",
     "observation_work",
     "relative_states",
@@ -45,10 +51,16 @@ class ObservationLayout(NamedTuple):
 
     n_neighbours: int
     n_obstacles: int
+    ages: bool = False  # a neighbour_age block (under a channel)
 
     @property
     def size(self) -> int:
-        return 6 + NEIGHBOUR_SIZE * self.n_neighbours + OBSTACLE_SIZE * self.n_obstacles + 6
+        ages = self.n_neighbours if self.ages else 0
+        return 6 + NEIGHBOUR_SIZE * self.n_neighbours + OBSTACLE_SIZE * self.n_obstacles + 6 + ages
+
+    @property
+    def ages_start(self) -> int:
+        return self.slot_error_start + 6
 
     @property
     def neighbours_start(self) -> int:
@@ -78,7 +90,7 @@ def unpack_observation(obs, layout: ObservationLayout) -> dict[str, np.ndarray]:
     batch = obs.shape[:-1]
     nb = obs[..., layout.neighbours_start : layout.obstacles_start].reshape(batch + (layout.n_neighbours, 13))
     ob = obs[..., layout.obstacles_start : layout.slot_error_start].reshape(batch + (layout.n_obstacles, 5))
-    return {
+    parts = {
         "own_twist": obs[..., 0:6],
         "neighbour_X": nb[..., 0:6],
         "neighbour_e": nb[..., 6:12],
@@ -86,8 +98,11 @@ def unpack_observation(obs, layout: ObservationLayout) -> dict[str, np.ndarray]:
         "obstacle_d": ob[..., 0:2],
         "obstacle_relative_velocity": ob[..., 2:4],
         "obstacle_present": ob[..., 4],
-        "slot_error": obs[..., layout.slot_error_start :],
+        "slot_error": obs[..., layout.slot_error_start : layout.ages_start],
     }
+    if layout.ages:
+        parts["neighbour_age"] = obs[..., layout.ages_start :]
+    return parts
 
 
 @kernel
@@ -120,6 +135,97 @@ def relative_states(pose, twist, slots, slots_inv, pair_i, pair_j, work):
 
 
 @element_kernel
+def _obstacle_slots_into(
+    row, pose, twist, centers, velocities, radii, axes, sensing_range, n_obstacle_slots, obs_start,
+    centre_distance, dist, d_all, d_world, d_plane, seen, sonar, sections=True,
+):  # fmt: skip
+    """One AUV's obstacle slots in ``row``: the nearest sections within sensing range of ``pose``,
+    nearest first; ``centre_distance (K,)`` gets its 3D distance to each centre. With ``sonar`` only the
+    spheres with ``seen[k]`` count (``centers`` then being where this AUV's sonar puts them). Without
+    ``sections`` only the distances (a pass whose observation nobody reads)."""
+    R = pose[0:3, 0:3]
+    x = pose[0:3, 3]
+    k_count = centers.shape[0]
+    for k in range(k_count):
+        centre_distance[k] = distance3(x, centers[k])
+    if not sections:
+        return
+    for k in range(k_count):
+        # out of range by the 3D clearance, which the in-plane distance is never below
+        if (sonar and not seen[k]) or centre_distance[k] - radii[k] > sensing_range:
+            dist[k] = math.inf
+            continue
+        dk, status = section_into(R, x, centers[k], radii[k], axes, d_world, d_plane)
+        dist[k] = dk if (status != NO_SECTION and dk <= sensing_range) else math.inf
+        d_all[k, 0] = d_plane[0]
+        d_all[k, 1] = d_plane[1]
+    for m in range(n_obstacle_slots):
+        best = -1
+        best_d = math.inf
+        for k in range(k_count):
+            if dist[k] < best_d:
+                best = k
+                best_d = dist[k]
+        if best < 0:
+            break
+        dist[best] = math.inf
+        base = obs_start + 5 * m
+        row[base] = d_all[best, 0]
+        row[base + 1] = d_all[best, 1]
+        for c in range(2):
+            row[base + 2 + c] = relative_velocity_component(pose, twist, velocities[best], axes[c])
+        row[base + 4] = 1.0
+
+
+@element_kernel
+def build_heard_observations(
+    e, t, pose, twist, know, slots, slots_inv, weights, neighbours, velocities, radii, axes, sensing_range,
+    n_obstacle_slots, sonar, ages, out, work,
+):  # fmt: skip
+    """Fill ``out (N, size)`` with each AUV's own view (design section 18): ``pose``, ``twist (N, ...)``
+    what the AUVs perceive of themselves, ``know`` the batch's
+    :class:`~auv_env.world.knowledge.Knowledge` (episode ``e``, time ``t``). ``work`` as for
+    :func:`build_observations` (its relative-state arrays are not read)."""
+    n = pose.shape[0]
+    n_slots = neighbours.shape[1]
+    _, _, _, _, vecs, points, dist, d_all, centre_distance = work
+    X = vecs[0]
+    err = vecs[1]
+    slot_err = vecs[2]
+    obs_start = 6 + 13 * n_slots
+    tail = obs_start + 5 * n_obstacle_slots
+    for i in range(n):
+        row = out[i]
+        row[:] = 0.0
+        for j in range(6):
+            row[j] = twist[i, j]
+            slot_err[j] = 0.0
+        for s in range(n_slots):
+            k = neighbours[i, s]
+            if k < 0 or math.isnan(know.stamp[e, i, k]):
+                continue
+            heard_relative_into(
+                pose[i], twist[i], know.pose[e, i, k], know.twist[e, i, k], slots[i], slots_inv[i], slots[k],
+                slots_inv[k], X, err,
+            )  # fmt: skip
+            base = 6 + 13 * s
+            for j in range(6):
+                row[base + j] = X[j]
+                row[base + 6 + j] = err[j]
+                slot_err[j] += weights[i, k] * X[j]
+            row[base + 12] = 1.0
+            if ages:
+                row[tail + 6 + s] = t - know.stamp[e, i, k]
+        _obstacle_slots_into(
+            row, pose[i], twist[i], know.obstacle_center[e, i], velocities, radii, axes, sensing_range,
+            n_obstacle_slots, obs_start, centre_distance[i], dist, d_all, points[0], points[1, 0:2],
+            know.obstacle_seen[e, i], sonar,
+        )  # fmt: skip
+        for j in range(6):
+            row[tail + j] = slot_err[j]
+
+
+@element_kernel
 def build_observations(
     pose,
     twist,
@@ -136,8 +242,10 @@ def build_observations(
     formation_term,
     velocity_term,
     work,
+    sections=True,
 ):
-    """Fill ``out (N, size)`` (float32) and the per-agent reward inputs.
+    """Fill ``out (N, size)`` (float32) and the per-agent reward inputs; without ``sections`` the
+    obstacle slots stay empty (a pass for the reward and the safety alone: its observation is unread).
 
     ``neighbours (N, D)`` lists each agent's neighbours (-1 pads); ``pair_index (N, N)`` numbers the
     pairs. ``formation_term[i]`` gets ``sum_k abar_ik |X_ik|`` and ``velocity_term[i]``
@@ -147,7 +255,6 @@ def build_observations(
     """
     n = pose.shape[0]
     n_slots = neighbours.shape[1]
-    k_count = centers.shape[0]
     _, xit, rel, X_pairs, vecs, points, dist, d_all, centre_distance = work
     X = vecs[0]
     e = vecs[1]
@@ -182,35 +289,10 @@ def build_observations(
             v_term += weights[i, k] * math.sqrt(ne)
         formation_term[i] = f_term
         velocity_term[i] = v_term
-        # obstacles: the nearest sections within sensing range
-        R = pose[i, 0:3, 0:3]
-        x = pose[i, 0:3, 3]
-        for k in range(k_count):
-            centre_distance[i, k] = distance3(x, centers[k])
-            # out of range by the 3D clearance, which the in-plane distance is never below
-            if centre_distance[i, k] - radii[k] > sensing_range:
-                dist[k] = math.inf
-                continue
-            dk, status = section_into(R, x, centers[k], radii[k], axes, d_world, d_plane)
-            dist[k] = dk if (status != NO_SECTION and dk <= sensing_range) else math.inf
-            d_all[k, 0] = d_plane[0]
-            d_all[k, 1] = d_plane[1]
-        for m in range(n_obstacle_slots):
-            best = -1
-            best_d = math.inf
-            for k in range(k_count):
-                if dist[k] < best_d:
-                    best = k
-                    best_d = dist[k]
-            if best < 0:
-                break
-            dist[best] = math.inf
-            base = obs_start + 5 * m
-            row[base] = d_all[best, 0]
-            row[base + 1] = d_all[best, 1]
-            for c in range(2):
-                row[base + 2 + c] = relative_velocity_component(pose[i], twist[i], velocities[best], axes[c])
-            row[base + 4] = 1.0
+        _obstacle_slots_into(
+            row, pose[i], twist[i], centers, velocities, radii, axes, sensing_range, n_obstacle_slots,
+            obs_start, centre_distance[i], dist, d_all, d_world, d_plane, radii, False, sections,
+        )  # fmt: skip
         tail = obs_start + 5 * n_obstacle_slots
         for j in range(6):
             row[tail + j] = slot_err[j]

@@ -121,6 +121,7 @@ from auv_env.checks import is_integer
 from auv_env.env.batched import BatchedFleet
 from auv_env.env.core import REWARD_TERMS, rewards
 from auv_env.env.settings import EnvSettings
+from auv_env.world.knowledge import FleetViews
 from auv_env.world.state import FleetState, state_size
 
 __all__ = ["INFO_KEYS", "AUVFormationParallelEnv", "parallel_env"]
@@ -313,9 +314,19 @@ class AUVFormationParallelEnv(ParallelEnv):
     def perceived_state(self) -> FleetState:
         """The state the last observation was computed from: the true state plus the scenario's sensing
         noise (the true state when it has none). What a scripted policy should act on. Copies, so a
-        policy that edits them cannot move the fleet."""
+        policy that edits them cannot move the fleet. Under a ``[communication]`` channel or a
+        ``[sonar]``, each AUV knows only its own row of it: what it knows of the others and of the
+        obstacles is :meth:`perceived_views`."""
         self._check_started("perceived_state")
         return self.batch.perceived_state(0)
+
+    def perceived_views(self) -> FleetViews | None:
+        """Under a channel or a sonar, each AUV's own view (design section 18): per AUV, the newest
+        packet it holds from every other AUV and its stamp, and the obstacles its sonar sees, as a
+        :class:`~auv_env.world.knowledge.FleetViews` of one episode (leading axis 1, as policies'
+        ``act_batch`` take it); ``None`` without them. Copies."""
+        self._check_started("perceived_views")
+        return self.batch.perceived_views()
 
     def fleet_state(self) -> FleetState:
         """The exact (float64) state; copies, so the env's own state cannot be changed through it."""

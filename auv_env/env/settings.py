@@ -90,6 +90,7 @@ class EnvSettings:
     weights: dict
     action_scale: np.ndarray
     shield: bool = False
+    neighbour_ages: bool = False  # the observation's neighbour_age block (design section 18)
 
     @classmethod
     def from_arguments(
@@ -110,10 +111,13 @@ class EnvSettings:
         progress_weight=PROGRESS_WEIGHT,
         random_field=None,
         shield=False,
+        neighbour_ages=None,
     ) -> EnvSettings:
         """Validated settings; the arguments are the ParallelEnv's (its docstring describes them)."""
         if not isinstance(shield, bool):
             raise TypeError(f"shield must be True or False, got {shield!r}")
+        if neighbour_ages is not None and not isinstance(neighbour_ages, bool):
+            raise TypeError(f"neighbour_ages must be True, False or None, got {neighbour_ages!r}")
         if not is_integer(n_obstacle_observations) or n_obstacle_observations < 0:
             raise ValueError(
                 f"n_obstacle_observations must be an integer >= 0, got {n_obstacle_observations!r}"
@@ -148,6 +152,9 @@ class EnvSettings:
             weights=weights,
             action_scale=action_scale_for(scn, action_scale),
             shield=shield,
+            # by default under a channel only; True gives exact exchange the same layout (ages 0), so
+            # one policy serves both
+            neighbour_ages=scn.communication is not None if neighbour_ages is None else neighbour_ages,
         )
 
     @classmethod
@@ -169,8 +176,9 @@ class EnvSettings:
     def context(self, scenario: Scenario | None = None) -> ObservationContext:
         """What observing ``scenario`` (this one by default) needs, precomputed."""
         return ObservationContext.from_scenario(
-            self.scenario if scenario is None else scenario, self.n_obstacle_observations, self.sensing_range
-        )
+            self.scenario if scenario is None else scenario, self.n_obstacle_observations, self.sensing_range,
+            self.neighbour_ages,
+        )  # fmt: skip
 
     def agent_spaces(self) -> tuple[gymnasium.spaces.Box, gymnasium.spaces.Box]:
         """Each AUV's observation and action spaces."""

@@ -14,7 +14,8 @@ cores in two passes: the dynamics (whose state inputs it checks), then the rest;
 episodes take one thread.
 
 Between the passes the call draws the step's standard normals (a Gauss-Markov current's, then the
-sensing noise's) from each episode's generator, in episode order: the numbers and generator states of
+sensing noise's, then a channel's ``N (N - 1)`` loss draws and a sonar's ``3 N K``) from each episode's
+generator, in episode order: the numbers and generator states of
 one :func:`draw_normals` call. Actions that are not finite are refused in the first pass, before
 anything the env owns changes and before any draw; the current's step itself stays with the env
 (:meth:`~auv_env.world.disturbance.Disturbance.next_current`, one copy of its formula).
@@ -41,6 +42,7 @@ from auv_env.env.core import (
 from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.disturbance import Disturbance, perceive_vehicle_into
+from auv_env.world.knowledge import inform_episode
 
 __all__ = [
     "STATUS_BAD_ACTIONS",
@@ -133,7 +135,7 @@ class StepOutputs(NamedTuple):
     terms: np.ndarray  # (E, N, 6) reward terms (auv_env.env.core.REWARD_TERMS)
     reward: np.ndarray  # (E, N)
     done: np.ndarray  # (E,) int64, the ended episodes in increasing order (first n_done entries)
-    draws: np.ndarray  # (E, current_draws + 9 N if noisy else current_draws) the step's standard normals
+    draws: np.ndarray  # (E, current_draws [+ 9 N if noisy] [+ channel and sonar draws]) standard normals
     final_t: np.ndarray  # (E,) s
     final_pose: np.ndarray  # (E, N, 4, 4)
     final_twist: np.ndarray  # (E, N, 6)
@@ -242,10 +244,11 @@ def _dynamics_range(lo, hi, inp, cfg, out):
 
 
 @noalloc_kernel
-def _outcome_range(lo, hi, work, inp, cfg, ctx, out, obs):
+def _outcome_range(lo, hi, work, inp, cfg, ctx, info, know, out, obs):
     """Episodes ``lo <= e < hi`` after :func:`_dynamics_range`: the last finite state of an episode
-    that blew up, the clock, the obstacles, the step count, perception, observation, ending, rewards
-    (``work`` from :func:`observe_scratch`)."""
+    that blew up, the clock, the obstacles, the step count, perception, what each AUV knows (a channel
+    or a sonar: ``info``, ``know``), observation, ending, rewards (``work`` from
+    :func:`observe_scratch`)."""
     n = inp.pose.shape[1]
     dt = cfg.control_dt
     for e in range(lo, hi):
@@ -272,9 +275,15 @@ def _outcome_range(lo, hi, work, inp, cfg, ctx, out, obs):
                     out.pose[e, i], out.twist[e, i], out.draws[e, first : first + _SENSING_DRAWS],
                     cfg.noise_scales, out.perceived_pose[e, i], out.perceived_twist[e, i],
                 )  # fmt: skip
+        if info.informed:
+            inform_episode(
+                e, out.t[e], dt, out.pose[e], out.perceived_pose[e] if cfg.noisy else out.pose[e],
+                out.perceived_twist[e] if cfg.noisy else out.twist[e], out.centers[e], inp.radii[e],
+                out.draws[e], info, know, work[4],
+            )  # fmt: skip
     observe_range(
         lo, hi, work, out.pose, out.twist, out.perceived_pose, out.perceived_twist, cfg.noisy, out.centers,
-        inp.velocities, inp.radii, ctx, obs,
+        inp.velocities, inp.radii, ctx, out.t, know, obs,
     )  # fmt: skip
     for e in range(lo, hi):
         episode_ending_into(
@@ -377,18 +386,19 @@ def _draw(generators, out):
 
 
 @kernel
-def _step_serial(inp, generators, cfg, ctx, out, obs):
+def _step_serial(inp, generators, cfg, ctx, info, know, out, obs):
     n = np.int64(inp.pose.shape[0])
     worst = _dynamics_range(FIRST, n, inp, cfg, out)
     if worst >= STATUS_BAD_INPUT:  # bad actions or a state not finite: nothing changed, nothing drawn
         return worst, 0
     _draw(generators, out)
-    _outcome_range(FIRST, n, observe_scratch(out.pose, inp.centers, obs.obs), inp, cfg, ctx, out, obs)
+    work = observe_scratch(out.pose, inp.centers, obs.obs)
+    _outcome_range(FIRST, n, work, inp, cfg, ctx, info, know, out, obs)
     return worst, _ended_episodes(inp, cfg, out, obs)
 
 
 @parallel_kernel
-def _step_parallel(chunks, inp, generators, cfg, ctx, out, obs):
+def _step_parallel(chunks, inp, generators, cfg, ctx, info, know, out, obs):
     n = inp.pose.shape[0]
     status = np.zeros(chunks, dtype=np.int64)
     for c in numba.prange(chunks):
@@ -399,16 +409,18 @@ def _step_parallel(chunks, inp, generators, cfg, ctx, out, obs):
     _draw(generators, out)
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
         work = observe_scratch(out.pose, inp.centers, obs.obs)
-        _outcome_range(c * n // chunks, (c + 1) * n // chunks, work, inp, cfg, ctx, out, obs)
+        _outcome_range(c * n // chunks, (c + 1) * n // chunks, work, inp, cfg, ctx, info, know, out, obs)
     return worst, _ended_episodes(inp, cfg, out, obs)  # a few rows: one thread
 
 
 def step_batch(
-    inp: StepInputs, generators, cfg: StepSettings, ctx, out: StepOutputs, obs: ObservationBuffers
+    inp: StepInputs, generators, cfg: StepSettings, ctx, info, know, out: StepOutputs, obs: ObservationBuffers
 ) -> tuple[int, int]:
     """One step of every episode of ``inp`` into ``out`` and ``obs`` (``generators``: the episodes'
     ``numba.typed.List`` of NumPy generators, drawn from in place; ``ctx``: the scenario's
-    :attr:`~auv_env.env.core.ObservationContext.arrays`), on all cores for a batch of at least
+    :attr:`~auv_env.env.core.ObservationContext.arrays`; ``info``, ``know``: the channel's and sonar's
+    :class:`~auv_env.world.knowledge.InformSettings` and the episodes'
+    :class:`~auv_env.world.knowledge.Knowledge`, updated in place), on all cores for a batch of at least
     :data:`~auv_env.env.core.PARALLEL_EPISODES` episodes when :func:`~auv_env.threads.acquire_parallel`
     allows (the same numbers either way).
 
@@ -423,9 +435,10 @@ def step_batch(
     parallel = inp.pose.shape[0] >= PARALLEL_EPISODES and acquire_parallel()
     try:
         if parallel:
-            status, n_done = _step_parallel(4 * numba.get_num_threads(), inp, generators, cfg, ctx, out, obs)
+            chunks = 4 * numba.get_num_threads()
+            status, n_done = _step_parallel(chunks, inp, generators, cfg, ctx, info, know, out, obs)
         else:
-            status, n_done = _step_serial(inp, generators, cfg, ctx, out, obs)
+            status, n_done = _step_serial(inp, generators, cfg, ctx, info, know, out, obs)
         return int(status), int(n_done)
     finally:
         if parallel:

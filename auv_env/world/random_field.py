@@ -35,7 +35,7 @@ __all__ = [
 FORMATION_SHAPES = ("wedge", "line", "column", "circle", "grid")
 #: The generator's arguments that shape the scenario around a field, not the field's draw
 #: (:meth:`FieldSampler.scenario_dict`'s keywords).
-SCENARIO_ARGUMENTS = ("duration", "controller", "vehicle", "disturbance")
+SCENARIO_ARGUMENTS = ("duration", "controller", "vehicle", "disturbance", "communication", "sonar")
 
 
 def formation_shape(shape: str, n: int, spacing: float) -> np.ndarray:
@@ -294,7 +294,7 @@ class FieldSampler:
         if unknown:
             raise ScenarioError(
                 f"random_field: unknown argument(s) {unknown}; expected any of {known} "
-                "(and duration, controller, vehicle, disturbance)"
+                "(and duration, controller, vehicle, disturbance, communication, sonar)"
             )
         return cls(**draw)
 
@@ -318,9 +318,12 @@ class FieldSampler:
         controller: dict | None = None,
         vehicle: dict | None = None,
         disturbance: dict | None = None,
+        communication: dict | None = None,
+        sonar: dict | None = None,
     ) -> dict:
         """The TOML-shaped scenario of one drawn ``field`` (arrays without a leading axis), flown by
-        ``vehicle`` under ``controller`` in ``disturbance`` (tables of the scenario schema)."""
+        ``vehicle`` under ``controller`` in ``disturbance``, talking over ``communication`` and seeing
+        through ``sonar`` (tables of the scenario schema)."""
         raw = {
             "name": f"random_field_{self.shape}_{self.n_auvs}",
             "description": "random formation crossing a field of spheres",
@@ -335,8 +338,10 @@ class FieldSampler:
                 for c, r, v in zip(field.centers, field.radii, field.velocities, strict=True)
             ],
         }
-        for name, table in (("controller", controller), ("vehicle", vehicle), ("disturbance", disturbance)):
-            if table:
+        tables = {"controller": controller, "vehicle": vehicle, "disturbance": disturbance}
+        tables |= {"communication": communication, "sonar": sonar}
+        for name, table in tables.items():
+            if table is not None and (table or name in ("communication", "sonar")):  # {}: the defaults
                 raw[name] = dict(table)
         return raw
 
@@ -391,6 +396,8 @@ def random_field_raw(
     controller: dict | None = None,
     vehicle: dict | None = None,
     disturbance: dict | None = None,
+    communication: dict | None = None,
+    sonar: dict | None = None,
     rng: np.random.Generator | None = None,
     **draw,
 ) -> dict:
@@ -399,13 +406,19 @@ def random_field_raw(
     Args:
         seed: seed of a fresh ``numpy`` generator (ignored when ``rng`` is given).
         duration: episode length (s).
-        controller, vehicle, disturbance: ``[controller]``, ``[vehicle]``, ``[disturbance]`` tables of
-            the scenario schema.
+        controller, vehicle, disturbance, communication, sonar: tables of the scenario schema
+            (``[communication]`` and ``[sonar]``: ``{}`` for their defaults, ``None`` for none).
         draw: the field's parameters, those of :class:`FieldSampler` (``n_auvs``, ``shape``,
             ``n_obstacles``, ...).
     """
     sampler = FieldSampler.checked(draw)
     field = sampler(np.random.default_rng(seed) if rng is None else rng)
     return sampler.scenario_dict(
-        field, duration=duration, controller=controller, vehicle=vehicle, disturbance=disturbance
+        field,
+        duration=duration,
+        controller=controller,
+        vehicle=vehicle,
+        disturbance=disturbance,
+        communication=communication,
+        sonar=sonar,
     )

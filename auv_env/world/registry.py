@@ -62,6 +62,12 @@ def _disturbed_defaults() -> dict:
     return {"n_auvs": 3, "vehicle": raw["vehicle"], "disturbance": raw["disturbance"]}
 
 
+def _acoustic_defaults() -> dict:
+    """Random fields whose AUVs talk over ``multi_obstacle_acoustic``'s modem."""
+    raw = _files.load_scenario_file("multi_obstacle_acoustic").raw
+    return {"n_auvs": 3, "communication": raw["communication"]}
+
+
 #: The generated families, by name.
 GENERATED: dict[str, GeneratedScenario] = {
     "random_field": GeneratedScenario(
@@ -73,6 +79,11 @@ GENERATED: dict[str, GeneratedScenario] = {
         "random_field_disturbed",
         "random_field with multi_obstacle_disturbed's current, damping, limits, model error and noise",
         _disturbed_defaults,
+    ),
+    "random_field_acoustic": GeneratedScenario(
+        "random_field_acoustic",
+        "random_field with multi_obstacle_acoustic's modem: states exchanged over a lossy TDMA channel",
+        _acoustic_defaults,
     ),
 }
 

@@ -16,7 +16,7 @@ import numpy as np
 from auv_env.jit import element_kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
 
-__all__ = ["pair_states_into", "pair_table", "seen_from_into", "transformed_into"]
+__all__ = ["heard_relative_into", "pair_states_into", "pair_table", "seen_from_into", "transformed_into"]
 
 
 def pair_table(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -66,3 +66,21 @@ def seen_from_into(i, k, pair_index, xit, rel, X, X_out, e_out):
         lk.Ad_inv_apply_into(rel[p], xit[k], e_out)
     for j in range(6):
         e_out[j] -= xit[i, j]
+
+
+@element_kernel
+def heard_relative_into(
+    pose_i, twist_i, pose_k, twist_k, slot_i, slot_i_inv, slot_k, slot_k_inv, X_out, e_out
+):
+    """``X_ik`` and ``e_ik`` as AUV ``i`` sees them from its own state and what it knows of ``k`` (a
+    packet: not the pair's shared truth, so nothing is taken once per pair). The same formulas as
+    :func:`pair_states_into` and :func:`seen_from_into`, for one ordered pair."""
+    gt_i = lk.se3_compose_t(lk.load_pose(pose_i), lk.load_pose(slot_i_inv))
+    gt_k = lk.se3_compose_t(lk.load_pose(pose_k), lk.load_pose(slot_k_inv))
+    rel = lk.se3_compose_t(lk.se3_inv_t(gt_i), gt_k)
+    lk.store6(lk.se3_log_t(rel), X_out)
+    xit_k = lk.Ad_apply_t(lk.load_pose(slot_k), lk.load6(twist_k))
+    xit_i = lk.Ad_apply_t(lk.load_pose(slot_i), lk.load6(twist_i))
+    e = lk.Ad_apply_t(rel, xit_k)
+    for j in range(6):
+        e_out[j] = e[j] - xit_i[j]

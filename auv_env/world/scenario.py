@@ -23,9 +23,11 @@ from auv_env import lie
 from auv_env.checks import is_real
 from auv_env.dynamics import VehicleParams
 from auv_env.tables import TableError, check_keys, parse_toml, read_toml
+from auv_env.world.acoustic import Communication
 from auv_env.world.disturbance import Disturbance
 from auv_env.world.formation import TOPOLOGIES, Formation, adjacency_matrix
 from auv_env.world.obstacles import PLANES, Obstacles, auv_gaps, clearance
+from auv_env.world.sonar import Sonar
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -171,6 +173,9 @@ class Scenario:
         initial_pose: ``(N, 4, 4)``.
         initial_twist: ``(N, 6)`` body twists ``(Omega, v)``.
         obstacles: spheres and their constant velocities.
+        communication: the acoustic channel (:mod:`auv_env.world.acoustic`), or ``None``: exact states
+            exchanged at every control step.
+        sonar: the forward-looking sonar (:mod:`auv_env.world.sonar`), or ``None``: every obstacle known.
         raw: the validated dictionary the scenario was built from (TOML-shaped), for provenance.
     """
 
@@ -188,6 +193,14 @@ class Scenario:
     disturbance: Disturbance = field(default_factory=Disturbance)
     raw: dict = field(default_factory=dict, repr=False)
     title: str = ""
+    communication: Communication | None = None
+    sonar: Sonar | None = None
+
+    @property
+    def informed(self) -> bool:
+        """Whether each AUV has its own view (a channel or a sonar): policies act on
+        :class:`~auv_env.world.knowledge.FleetViews`, not the shared state."""
+        return self.communication is not None or self.sonar is not None
 
     @property
     def display_title(self) -> str:
@@ -233,6 +246,8 @@ _TOP_KEYS = (
     "auv",
     "obstacle",
     "disturbance",
+    "communication",
+    "sonar",
 )
 _VEHICLE_KEYS = ("inertia", "mass", "damping", "damping_quadratic", "max_torque", "max_force")
 _FORMATION_KEYS = ("topology", "adjacency", "slots")
@@ -374,6 +389,18 @@ def _disturbance(raw) -> Disturbance:
         raise ScenarioError(f"disturbance: expected a table, got {type(raw).__name__}")
     try:
         return Disturbance.from_table(raw)
+    except TableError as err:
+        raise ScenarioError(err.reason, key=err.key) from err
+
+
+def _optional(top: dict, key: str, build):
+    """``build(top[key])`` for an optional table, ``None`` when absent; a bad table is a ScenarioError."""
+    if key not in top:
+        return None
+    if not isinstance(top[key], dict):
+        raise ScenarioError(f"{key}: expected a table, got {type(top[key]).__name__}", key=key)
+    try:
+        return build(top[key])
     except TableError as err:
         raise ScenarioError(err.reason, key=err.key) from err
 
@@ -521,6 +548,8 @@ def scenario_from_dict(raw: dict) -> Scenario:
         title=top.get("title", ""),
         disturbance=_disturbance(top.get("disturbance", {})),
         raw=raw,
+        communication=_optional(top, "communication", lambda t: Communication.from_table(t, n, control_dt)),
+        sonar=_optional(top, "sonar", Sonar.from_table),
     )
     _check_stiffness(scn)
     _check_slots(scn)

@@ -110,7 +110,10 @@ class Seen(NamedTuple):
             ``twist (E, N, 6)``, obstacles ``(E, K, ...)``): what a scripted policy acts on.
         observation: the env's observations ``(E, N, d)``: what a learned policy reads (``None`` for a
             caller without an env: the scripted contenders do not need it).
+        views: under a channel or a sonar, each AUV's own view of the others and of the obstacles
+            (:class:`~auv_env.world.knowledge.FleetViews`); ``None`` when every AUV knows ``state``.
     """
 
     state: Any
     observation: np.ndarray | None = None
+    views: Any = None
