@@ -40,6 +40,7 @@ __all__ = [
 #: so that the simulator never depends on a policy package) or a callable ``factory(scenario)``.
 POLICIES: dict[str, object] = {
     "reference": "baselines.consensus_gyro:ConsensusGyroPolicy",
+    "predictor": "baselines.consensus_gyro:predictor_policy",
     "zero": "baselines.zero:ZeroPolicy",
     "apf": "baselines.potential_field:PotentialFieldPolicy",
 }
@@ -258,12 +259,20 @@ def simulate(
             wrench[s] = wrench[s - 1]
             break
         if contender:  # on the batch: what the env shows, and the action in its units
-            action, memory = pol.act(Seen(fleet.perceived_states(), obs), memory)
+            action, memory = pol.act(Seen(fleet.perceived_states(), obs, fleet.perceived_views()), memory)
             u = np.asarray(action, dtype=np.float64)
             u = u[0] if u.shape == (1, n, 6) else u  # a batch of the one episode, or its (N, 6)
             normalised = pol.units == "normalised"
         else:
-            u = np.asarray(pol(fleet.perceived_state(0)), dtype=np.float64)
+            if scn.informed and getattr(pol, "accepts_views", False):
+                u = np.asarray(pol(fleet.perceived_state(0), fleet.perceived_views()), dtype=np.float64)
+            elif scn.informed and not getattr(pol, "needs_nothing", False):
+                raise ValueError(
+                    f"policy {getattr(pol, 'name', pol)!r} acts on the shared state: it cannot fly "
+                    f"{scn.name!r}, whose AUVs each know only what their channel or sonar tells them"
+                )
+            else:
+                u = np.asarray(pol(fleet.perceived_state(0)), dtype=np.float64)
             normalised = False
         if u.shape != (n, 6):
             raise ValueError(f"policy returned an action of shape {u.shape}; expected ({n}, 6)")

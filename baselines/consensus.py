@@ -21,7 +21,7 @@ import numpy as np
 from auv_env.dynamics.rigid_body import inverse_dynamics_into
 from auv_env.jit import element_kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
-from auv_env.world.relative import pair_states_into, pair_table, seen_from_into
+from auv_env.world.relative import heard_relative_into, pair_states_into, pair_table, seen_from_into
 
 __all__ = [
     "ConsensusGains",
@@ -29,6 +29,7 @@ __all__ = [
     "FormationArrays",
     "ModelArrays",
     "consensus_batch",
+    "consensus_heard_batch",
     "consensus_work",
 ]
 
@@ -185,3 +186,66 @@ def consensus_batch(
         _consensus_episode(
             pose, twist, twin_active, twin_pose, twin_twist, formation, gains, extra, model, e, work, out
         )
+
+
+@element_kernel
+def _consensus_heard_episode(
+    pose, twist, twin_active, twin_pose, twin_twist, rep_pose, rep_twist, rep_known, formation, gains, extra,
+    model, e, vecs, out,
+):  # fmt: skip
+    """:func:`_consensus_episode` when each AUV has its own view (design section 18): AUV ``a`` (and its
+    twin) sees neighbour ``k`` as ``rep_pose[e, a, k]``, ``rep_twist[e, a, k]`` where ``rep_known[e, a,
+    k]`` (its newest packet, the sender's twin substituted, predicted or held), and not at all
+    otherwise: the law runs over the links that delivered, with their weights. ``vecs (6, 6)``."""
+    slots, slots_inv, weights = formation[0], formation[1], formation[2]
+    k1, k2, c_b = gains
+    inertia, damping, damping_quad = model
+    n = pose.shape[1]
+    X = vecs[0]
+    err = vecs[1]
+    bracket = vecs[2]
+    w = vecs[3]
+    acc = vecs[4]
+    xit_own = vecs[5]
+    for a in range(n):
+        for role in range(2):  # the real AUV, then its twin (if any)
+            if role == 1 and not twin_active[e, a]:
+                break
+            for j in range(6):
+                w[j] = 0.0
+            own_pose = pose[e, a] if role == 0 else twin_pose[e, a]
+            own_twist = twist[e, a] if role == 0 else twin_twist[e, a]
+            lk.Ad_apply_into(slots[a], own_twist, xit_own)
+            if role == 0 and twin_active[e, a]:  # tracks its twin alone (onboard: no packet)
+                heard_relative_into(
+                    own_pose, own_twist, twin_pose[e, a], twin_twist[e, a], slots[a], slots_inv[a], slots[a],
+                    slots_inv[a], X, err,
+                )  # fmt: skip
+                _accumulate_pair(X, err, xit_own, 1.0, k1, k2, c_b, bracket, w)
+            else:
+                for k in range(n):
+                    if weights[a, k] > 0.0 and rep_known[e, a, k]:
+                        heard_relative_into(
+                            own_pose, own_twist, rep_pose[e, a, k], rep_twist[e, a, k], slots[a],
+                            slots_inv[a], slots[k], slots_inv[k], X, err,
+                        )  # fmt: skip
+                        _accumulate_pair(X, err, xit_own, weights[a, k], k1, k2, c_b, bracket, w)
+            lk.Ad_inv_apply_into(slots[a], w, acc)
+            if role == 0:
+                for j in range(6):
+                    acc[j] += extra[e, a, j]
+            wrench = out.wrench[e, a] if role == 0 else out.twin_wrench[e, a]
+            inverse_dynamics_into(own_twist, acc, inertia, damping, damping_quad, wrench)
+
+
+@noalloc_kernel
+def consensus_heard_batch(
+    pose, twist, twin_active, twin_pose, twin_twist, rep_pose, rep_twist, rep_known, formation, gains, extra,
+    model, vecs, out,
+):  # fmt: skip
+    """:func:`_consensus_heard_episode` for every episode in one compiled call."""
+    for e in range(pose.shape[0]):
+        _consensus_heard_episode(
+            pose, twist, twin_active, twin_pose, twin_twist, rep_pose, rep_twist, rep_known, formation, gains,
+            extra, model, e, vecs, out,
+        )  # fmt: skip

@@ -22,10 +22,13 @@ import numpy as np
 from auv_env import lie
 from auv_env.dynamics import VehicleParams, rkmk4_step_where
 from auv_env.jit import noalloc_kernel
+from auv_env.world.acoustic import quantise
+from auv_env.world.knowledge import FleetViews
 from auv_env.world.obstacles import (
     INSIDE,
     NO_SECTION,
     PLANES,
+    PlaneSection,
     auv_gaps,
     plane_sections_batch,
     relative_velocity_component,
@@ -39,11 +42,19 @@ from baselines.consensus import (
     FormationArrays,
     ModelArrays,
     consensus_batch,
+    consensus_heard_batch,
     consensus_work,
 )
 from baselines.gyroscopic import gyro_rate_scalar, inter_agent_direction
 
-__all__ = ["ConsensusGyroPolicy", "ControllerMemory", "GyroOutputs", "GyroSettings", "gyroscopic_kernel"]
+__all__ = [
+    "ConsensusGyroPolicy",
+    "ControllerMemory",
+    "GyroOutputs",
+    "GyroSettings",
+    "gyroscopic_kernel",
+    "predictor_policy",
+]
 
 
 class GyroSettings(NamedTuple):
@@ -207,6 +218,18 @@ def update_twins_kernel(pose, twist, detected, active, twin_pose, twin_twist, cl
                 clear_time[e, i] = 0.0
 
 
+#: Packets per AUV whose content the controller remembers (:class:`ControllerMemory`'s ``sent_*``): a
+#: held packet older than its sender's last 8 carries the sender's own state, not its twin's.
+BROADCAST_HISTORY = 8
+#: Control steps of its own states each AUV remembers for the ``relative`` predictor: 6.4 s at 0.1 s,
+#: a 4 s cycle and a lost packet; an older packet is propagated along its own twist alone.
+OWN_HISTORY = 64
+#: How a held neighbour state is brought to now (:class:`ConsensusGyroPolicy`'s ``predict``).
+PREDICTIONS = (None, "twist", "relative")
+#: The ``predictor`` policy's prediction, chosen on validation seeds (docs/acoustic/predictor.md).
+PREDICTOR = "twist"
+
+
 class ControllerMemory(NamedTuple):
     """What the controller carries from one control step to the next: arrays over the ``N`` AUVs, with
     a leading episode axis ``E`` in a batch (:meth:`ConsensusGyroPolicy.act_batch`).
@@ -220,6 +243,13 @@ class ControllerMemory(NamedTuple):
         gyro_rate: ``(N,)`` the gyroscopic rate ``w`` (rad/s) of the last step; its sign and whether it
             was non-zero drive the hysteresis.
         obstacle: ``(N,)`` the obstacle that acted on each AUV at the last step, or -1.
+        sent_stamp: ``(N, H)`` under a channel, the stamps (s) of each AUV's last ``H`` packets (NaN:
+            none), ring-ordered; with them whether it flew a twin then (``sent_twin``) and the twin's
+            state (``sent_pose``, ``sent_twist``): what its packet carried in the paper's design, where
+            an AUV's neighbours see its twin.
+        own_stamp: ``(N, H_own)`` each AUV's own perceived states over its last ``H_own`` control steps
+            (``own_pose``, ``own_twist``; slot ``round(t / dt) mod H_own``), from which the ``relative``
+            predictor propagates what it holds of a neighbour with its own motion since the stamp.
     """
 
     twin_active: np.ndarray
@@ -228,11 +258,20 @@ class ControllerMemory(NamedTuple):
     twin_clear_time: np.ndarray
     gyro_rate: np.ndarray
     obstacle: np.ndarray
+    sent_stamp: np.ndarray
+    sent_twin: np.ndarray
+    sent_pose: np.ndarray
+    sent_twist: np.ndarray
+    own_stamp: np.ndarray
+    own_pose: np.ndarray
+    own_twist: np.ndarray
 
     @classmethod
     def initial(cls, n: int, episodes: int | None = None) -> ControllerMemory:
         """No twins, no avoidance: for ``n`` AUVs, or a batch ``(episodes, n)``."""
         lead = (n,) if episodes is None else (episodes, n)
+        ring = lead + (BROADCAST_HISTORY,)
+        own = lead + (OWN_HISTORY,)
         return cls(
             np.zeros(lead, dtype=bool),
             np.broadcast_to(np.eye(4), lead + (4, 4)).copy(),
@@ -240,6 +279,13 @@ class ControllerMemory(NamedTuple):
             np.zeros(lead),
             np.zeros(lead),
             np.full(lead, -1, dtype=np.int64),
+            np.full(ring, np.nan),
+            np.zeros(ring, dtype=bool),
+            np.broadcast_to(np.eye(4), ring + (4, 4)).copy(),
+            np.zeros(ring + (6,)),
+            np.full(own, np.nan),
+            np.broadcast_to(np.eye(4), own + (4, 4)).copy(),
+            np.zeros(own + (6,)),
         )
 
     def restarted(self, episodes) -> ControllerMemory:
@@ -277,11 +323,31 @@ class ConsensusGyroPolicy:
     """
 
     name = "consensus_gyro"
+    accepts_views = True  # it can act on each AUV's own view (a channel or a sonar)
 
     def __init__(
-        self, scenario: Scenario, config: ControllerConfig | None = None, model: VehicleParams | None = None
+        self,
+        scenario: Scenario,
+        config: ControllerConfig | None = None,
+        model: VehicleParams | None = None,
+        *,
+        predict: str | None = None,
     ) -> None:
         self.scenario = scenario
+        if predict not in PREDICTIONS:
+            raise ValueError(f"predict must be one of {PREDICTIONS}, got {predict!r}")
+        #: under a channel, how each held neighbour state is brought to now: ``None`` holds it
+        #: (zero-order hold); ``"twist"`` propagates it along its own body twist, ``g_k exp(age xi_k)``;
+        #: ``"relative"`` propagates the receiver's own stamped state the same way and keeps the
+        #: neighbour where that prediction puts it relative to the receiver's actual state now
+        #: (design section 18)
+        self.predict = predict
+        if predict is not None:
+            self.name = "predictor" if predict == PREDICTOR else f"predictor_{predict}"
+        self.informed = scenario.informed
+        n_auvs = scenario.n_auvs
+        self._channel = None if scenario.communication is None else scenario.communication.arrays(n_auvs)
+        self._heard_vecs = np.empty((6, 6))
         self.config = scenario.controller if config is None else config
         self.model = scenario.controller_model if model is None else model
         formation = scenario.formation
@@ -322,9 +388,10 @@ class ConsensusGyroPolicy:
         self.memory = ControllerMemory.initial(self.n)
         self.diagnostics: dict[str, np.ndarray] = {}
 
-    def __call__(self, state: FleetState) -> np.ndarray:
-        """The wrench for ``state``; advances the policy's memory by one control step."""
-        wrench, self.memory, twins = self._act(state, self.memory)
+    def __call__(self, state: FleetState, views: FleetViews | None = None) -> np.ndarray:
+        """The wrench for ``state``; advances the policy's memory by one control step. Under a channel
+        or a sonar, ``views`` is each AUV's own view (a batch of one, as the env gives it)."""
+        wrench, self.memory, twins = self._act(state, self.memory, views)
         self.diagnostics = {
             "twin_active": self.memory.twin_active.copy(),
             "avoiding": self.memory.gyro_rate != 0.0,
@@ -335,27 +402,34 @@ class ConsensusGyroPolicy:
         }
         return wrench
 
-    def peek(self, state: FleetState) -> np.ndarray:
+    def peek(self, state: FleetState, views: FleetViews | None = None) -> np.ndarray:
         """The wrench the policy would command for ``state`` now, without advancing its memory."""
-        return self.act(state, self.memory)[0]
+        return self.act(state, self.memory, views)[0]
 
     # ---- the law --------------------------------------------------------------------------------
-    def act(self, state: FleetState, memory: ControllerMemory) -> tuple[np.ndarray, ControllerMemory]:
-        """``(wrench (N, 6), next memory)`` for ``state`` (what the AUVs perceive) and ``memory``; pure."""
-        wrench, memory, _ = self._act(state, memory)
+    def act(
+        self, state: FleetState, memory: ControllerMemory, views: FleetViews | None = None
+    ) -> tuple[np.ndarray, ControllerMemory]:
+        """``(wrench (N, 6), next memory)`` for ``state`` (what the AUVs perceive) and ``memory``; pure.
+        ``views``: as for :meth:`__call__`."""
+        wrench, memory, _ = self._act(state, memory, views)
         return wrench, memory
 
-    def act_batch(self, states: FleetState, memory: ControllerMemory) -> tuple[np.ndarray, ControllerMemory]:
+    def act_batch(
+        self, states: FleetState, memory: ControllerMemory, views: FleetViews | None = None
+    ) -> tuple[np.ndarray, ControllerMemory]:
         """:meth:`act` for ``E`` episodes at once, bit for bit: ``states`` holds ``(E, ...)`` arrays
         (``pose (E, N, 4, 4)``, ``twist (E, N, 6)``, obstacles ``(E, K, ...)``; ``t`` and ``current``
         unused), ``memory`` a batch from ``ControllerMemory.initial(N, E)``. Returns ``(wrench (E, N,
         6), next memory)``. Every episode shares this policy's scenario settings (formation, gains,
-        vehicle); only the states, the obstacles and the memories differ."""
+        vehicle); only the states, the obstacles and the memories differ. Under a channel or a sonar,
+        ``views`` (:class:`~auv_env.world.knowledge.FleetViews` of the ``E`` episodes) is what each AUV
+        knows of the others and of the obstacles; ``states`` then gives only each AUV's own state."""
         obstacles = (states.obstacle_center, states.obstacle_velocity, states.obstacle_radius)
-        wrench, memory, _ = self._act_batch(states.pose, states.twist, *obstacles, memory)
+        wrench, memory, _ = self._act_batch(states.pose, states.twist, *obstacles, memory, views=views)
         return wrench, memory
 
-    def _act(self, state: FleetState, memory: ControllerMemory):
+    def _act(self, state: FleetState, memory: ControllerMemory, views=None):
         """One episode: a batch of one."""
         pose = np.asarray(state.pose)
         twist = np.asarray(state.twist)
@@ -374,13 +448,21 @@ class ConsensusGyroPolicy:
             *one,
             ControllerMemory(*(np.asarray(a)[None] for a in memory)),
             twins=True,
+            views=views,
         )
         return wrench[0], ControllerMemory(*(a[0] for a in memory)), (twins[0][0], twins[1][0])
 
-    def _act_batch(self, pose, twist, centers, velocities, radii, memory: ControllerMemory, twins=False):
+    def _act_batch(
+        self, pose, twist, centers, velocities, radii, memory: ControllerMemory, twins=False, views=None
+    ):
         """``(wrench, next memory, twins)``; ``twins`` (the twins' poses and twists this step, before
         they advance) only if asked for, else None."""
         cfg = self.config
+        if self.informed and views is None:
+            raise ValueError(
+                f"{self.name}: this scenario has a channel or a sonar, so each AUV acts on its own view: "
+                "pass views= (the env's perceived_views())"
+            )
         pose = np.ascontiguousarray(pose, dtype=np.float64)
         twist = np.ascontiguousarray(twist, dtype=np.float64)
         e, n = pose.shape[:2]
@@ -395,8 +477,16 @@ class ConsensusGyroPolicy:
             np.full((e, n), -1, dtype=np.int64),
             np.zeros((e, n), dtype=bool),
         )
+        if views is not None and views.neighbour_pose.shape[:2] != (e, n):
+            raise ValueError(
+                f"{self.name}: views of {views.neighbour_pose.shape[:2]} (episodes, AUVs) for states of "
+                f"{(e, n)}"
+            )
         if np.shape(radii)[-1]:
-            sec = plane_sections_batch(pose, centers, radii, cfg.avoidance_plane)
+            if views is None:
+                sec = plane_sections_batch(pose, centers, radii, cfg.avoidance_plane)
+            else:  # each AUV's sonar: its own spheres, where it sees them
+                sec = self._seen_sections(pose, views, radii)
             gyroscopic_kernel(
                 pose,
                 twist,
@@ -408,6 +498,11 @@ class ConsensusGyroPolicy:
                 gyro,
             )
         extra, rate = gyro.acc, gyro.rate
+        if cfg.inter_agent_avoidance and views is not None:
+            raise ValueError(
+                f"{self.name}: inter_agent_avoidance reads every AUV's state, which a channel does not give; "
+                "turn it off under a [communication] channel or a [sonar]"
+            )
         if cfg.inter_agent_avoidance:
             a0, a1 = 3 + self._axes[0], 3 + self._axes[1]
             for k in range(e):
@@ -422,19 +517,29 @@ class ConsensusGyroPolicy:
         if cfg.virtual_twin:
             self._update_twins(pose, twist, gyro.detected, twin_active, twin_pose, twin_twist, clear_time)
         out = ConsensusOutputs(np.empty((e, n, 6)), np.zeros((e, n, 6)))
-        consensus_batch(
-            pose,
-            twist,
-            twin_active,
-            twin_pose,
-            twin_twist,
-            self._formation,
-            self._gains,
-            extra,
-            self._model,
-            self._consensus_work,
-            out,
-        )
+        history, own = memory[6:10], memory[10:]
+        if views is None:
+            consensus_batch(
+                pose,
+                twist,
+                twin_active,
+                twin_pose,
+                twin_twist,
+                self._formation,
+                self._gains,
+                extra,
+                self._model,
+                self._consensus_work,
+                out,
+            )
+        else:
+            history = self._broadcast(views, twin_active, twin_pose, twin_twist, history)
+            own = self._remember_own(views.t, pose, twist, own)
+            rep_pose, rep_twist, known = self._representatives(views, history, own, pose, twist)
+            consensus_heard_batch(
+                pose, twist, twin_active, twin_pose, twin_twist, rep_pose, rep_twist, known, self._formation,
+                self._gains, extra, self._model, self._heard_vecs, out,
+            )  # fmt: skip
         twins = (twin_pose.copy(), twin_twist.copy()) if twins else None
         if twin_active.any():  # the twins live in the controller: advance them on its model
             scn = self.scenario  # at the vehicle's limits
@@ -442,8 +547,106 @@ class ConsensusGyroPolicy:
                 twin_active, twin_pose, twin_twist, out.twin_wrench, self.model, scn.physics_dt,
                 substeps=scn.substeps, limit=scn.vehicle.saturation,
             )  # fmt: skip
-        memory = ControllerMemory(twin_active, twin_pose, twin_twist, clear_time, rate, gyro.obstacle)
+        memory = ControllerMemory(
+            twin_active, twin_pose, twin_twist, clear_time, rate, gyro.obstacle, *history, *own
+        )
         return out.wrench, memory, twins
+
+    # ---- each AUV's own view (a channel or a sonar: design section 18) ---------------------------
+    def _seen_sections(self, pose, views, radii) -> PlaneSection:
+        """Each AUV's plane sections of the spheres its sonar sees, where it sees them (``(E, N, K,
+        ...)``; an unseen sphere has no section)."""
+        e, n = pose.shape[:2]
+        k = views.obstacle_center.shape[2]
+        sec = plane_sections_batch(
+            pose.reshape(e * n, 1, 4, 4), views.obstacle_center.reshape(e * n, k, 3),
+            np.repeat(np.asarray(radii, dtype=np.float64), n, axis=0), self.config.avoidance_plane,
+        )  # fmt: skip
+        sec = PlaneSection(*(a.reshape((e, n) + a.shape[2:]) for a in sec))
+        sec.status[~views.obstacle_seen] = NO_SECTION
+        sec.distance[~views.obstacle_seen] = np.inf
+        return sec
+
+    def _broadcast(self, views, twin_active, twin_pose, twin_twist, history):
+        """Remember what each AUV that sent at this step sent: its twin, if it flies one (the state
+        its neighbours must see), as the channel quantises it."""
+        stamp, is_twin, ring_pose, ring_twist = (a.copy() for a in history)
+        senders = np.argwhere(views.sent)
+        if len(senders):
+            ep, k = senders[:, 0], senders[:, 1]
+            # the oldest entry of each sender's ring (NaN first) takes the new packet
+            slot = np.argmin(np.nan_to_num(stamp[ep, k], nan=-np.inf), axis=-1)
+            stamp[ep, k, slot] = views.t[ep]
+            is_twin[ep, k, slot] = twin_active[ep, k]
+            content = (twin_pose[ep, k], twin_twist[ep, k])
+            if self._channel is not None:
+                content = quantise(*content, self._channel)
+            ring_pose[ep, k, slot], ring_twist[ep, k, slot] = content
+        return stamp, is_twin, ring_pose, ring_twist
+
+    def _remember_own(self, t, pose, twist, own):
+        """Each AUV's own perceived state at ``t (E,)`` into its ring (the ``relative`` predictor's)."""
+        if self.predict != "relative":
+            return own
+        stamp, ring_pose, ring_twist = (a.copy() for a in own)
+        slot = np.rint(np.asarray(t) / self.scenario.control_dt).astype(np.int64) % stamp.shape[-1]
+        ep = np.arange(len(slot))
+        stamp[ep, :, slot[ep]] = np.asarray(t)[:, None]
+        ring_pose[ep, :, slot[ep]] = pose
+        ring_twist[ep, :, slot[ep]] = twist
+        return stamp, ring_pose, ring_twist
+
+    def _representatives(self, views, history, own, pose_now, twist_now):
+        """``(pose (E, N, N, 4, 4), twist, known (E, N, N))``: how AUV ``i`` represents neighbour
+        ``k``: its held packet, with the sender's twin in place of the sender where it flew one at the
+        packet's stamp, then brought to now as ``predict`` says (``pose_now``, ``twist_now``: each
+        AUV's own perceived state now)."""
+        stamp, is_twin, ring_pose, ring_twist = history
+        pose = views.neighbour_pose.copy()
+        twist = views.neighbour_twist.copy()
+        held = views.neighbour_stamp
+        known = ~np.isnan(held)
+        # sender k's remembered packet with the held stamp, for each receiver i: (E, N_i, N_k, H)
+        match = (stamp[:, None, :, :] == held[:, :, :, None]) & is_twin[:, None, :, :]
+        found = match.any(axis=-1) & known
+        if found.any():
+            ep, i, k = np.nonzero(found)
+            h = np.argmax(match[ep, i, k], axis=-1)
+            pose[ep, i, k] = ring_pose[ep, k, h]
+            twist[ep, i, k] = ring_twist[ep, k, h]
+        if self.predict is not None:
+            age = np.where(known, views.t[:, None, None] - held, 0.0)
+            moving = known & (age > 0)
+            if moving.any():
+                step = lie.se3_exp(age[moving][:, None] * twist[moving])
+                if self.predict == "relative":
+                    self._relative(pose, twist, moving, age, held, step, own, pose_now, twist_now)
+                else:
+                    pose[moving] = pose[moving] @ step
+        return np.ascontiguousarray(pose), np.ascontiguousarray(twist), np.ascontiguousarray(known)
+
+    def _relative(self, pose, twist, moving, age, held, step, own, pose_now, twist_now) -> None:
+        """The ``relative`` prediction, in place on the ``moving`` entries of ``pose`` and ``twist``:
+        ``g_k = g_i(t) (g_i(s) exp(age xi_i(s)))^-1 g_k(s) exp(age xi_k(s))`` and ``xi_k = xi_k(s) +
+        xi_i(t) - xi_i(s)``, with ``s`` the stamp and ``(g_i(s), xi_i(s))`` the receiver's own state
+        then: what the fleet did together since the stamp (a common acceleration, a turn) the receiver
+        has felt itself, so it cancels; only the neighbour's motion relative to it is extrapolated. The
+        twists' change is added in body frames as it is (an approximation for AUVs of about one attitude,
+        as a formation flies).
+        Where the receiver's own state at ``s`` is no longer remembered, the ``twist`` prediction."""
+        stamp, ring_pose, ring_twist = own
+        ep, i, k = np.nonzero(moving)
+        slot = np.rint(held[ep, i, k] / self.scenario.control_dt).astype(np.int64) % stamp.shape[-1]
+        mine = stamp[ep, i, slot] == held[ep, i, k]
+        g_k = pose[ep, i, k] @ step
+        if mine.any():
+            m = np.flatnonzero(mine)
+            e_m, i_m, s_m = ep[m], i[m], slot[m]
+            own_then = ring_pose[e_m, i_m, s_m]
+            own_predicted = own_then @ lie.se3_exp(age[e_m, i_m, k[m]][:, None] * ring_twist[e_m, i_m, s_m])
+            g_k[m] = pose_now[e_m, i_m] @ lie.se3_inv(own_predicted) @ g_k[m]
+            twist[e_m, i_m, k[m]] += twist_now[e_m, i_m] - ring_twist[e_m, i_m, s_m]
+        pose[ep, i, k] = g_k
 
     # ---- the virtual twin (paper sec. 4.3) ------------------------------------------------------
     def _update_twins(self, pose, twist, detected, active, twin_pose, twin_twist, clear_time) -> None:
@@ -478,3 +681,10 @@ class ConsensusGyroPolicy:
             f = inter_agent_direction(q21[a0], q21[a1], v1[a0], v1[a1], v2[a0], v2[a1])
             rates[i] = f * math.pi * cfg.v_max / max(gap[i][near].min(), cfg.safety_radius)  # bounded
         return rates
+
+
+def predictor_policy(scenario: Scenario) -> ConsensusGyroPolicy:
+    """The ``predictor`` policy: the reference on each neighbour's newest packet brought to now by the
+    prediction chosen on validation seeds (:data:`PREDICTOR`; design section 18); the reference itself
+    without a channel."""
+    return ConsensusGyroPolicy(scenario, predict=PREDICTOR)

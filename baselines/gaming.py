@@ -89,7 +89,7 @@ def episode_return(scenario, policy: str, seed: int = 0, **env_kwargs) -> dict:
     while env.agents:
         state = env.perceived_state()
         if reference is not None:
-            wrench = reference(state)
+            wrench = reference(state, env.perceived_views())
             wrench[:, 3:] -= rate * mass * state.twist[:, 3:]
             action = np.clip(wrench / env.action_scale, -1.0, 1.0)
         else:

@@ -193,9 +193,13 @@ class FilteredPolicy:
         filtered, self.filter_memory = self.filter.filter_state(state, self.filter_memory)
         return self.policy(filtered)
 
-    def act_batch(self, states: FleetState, memory):
-        """``(wrench (E, N, 6), (policy memory, filter memory))`` for a batch of episodes."""
+    def act_batch(self, states: FleetState, memory, views=None):
+        """``(wrench (E, N, 6), (policy memory, filter memory))`` for a batch of episodes; under a channel
+        or a sonar each AUV filters its own state and acts on its ``views`` of the others."""
         policy_memory, filter_memory = memory
         filtered, filter_memory = self.filter.filter_state(states, filter_memory)
-        wrench, policy_memory = self.policy.act_batch(filtered, policy_memory)
+        if views is None:
+            wrench, policy_memory = self.policy.act_batch(filtered, policy_memory)
+        else:
+            wrench, policy_memory = self.policy.act_batch(filtered, policy_memory, views)
         return wrench, (policy_memory, filter_memory)

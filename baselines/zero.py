@@ -14,6 +14,7 @@ class ZeroPolicy:
     """Applies no wrench: the fleet drifts under its own dynamics."""
 
     name = "none"
+    needs_nothing = True  # reads no state: it flies any scenario, a channel or a sonar included
 
     def __init__(self, scenario: Scenario) -> None:
         self.n = scenario.n_auvs

@@ -10,7 +10,10 @@ from baselines.gaming import ALL_GAMING, GAMING_POLICIES, episode_return
 
 #: The traps (auv-env claims) are built to defeat controllers, the reference included: see below.
 TRAPS = ("trap_sphere", "trap_concave", "trap_graze", "trap_crossing")
-SCENARIOS = sorted(set(auv_env.builtin_scenarios()) - set(TRAPS))
+#: Under an acoustic channel the reference itself brakes to a stop (design section 18): braking it
+#: further is no worse, so the ranking below cannot hold there; test_the_channels_stall_is_charged does.
+ACOUSTIC = tuple(name for name in auv_env.builtin_scenarios() if name.endswith("_acoustic"))
+SCENARIOS = sorted(set(auv_env.builtin_scenarios()) - set(TRAPS) - set(ACOUSTIC))
 
 
 def test_every_registered_scenario_is_ranked():
@@ -28,6 +31,16 @@ def test_the_reference_has_the_highest_return(scenario, seed):
     for name in ALL_GAMING:
         gamed = episode_return(scenario, name, seed)
         assert gamed["return"] < reference["return"], (name, gamed, reference)
+
+
+@pytest.mark.parametrize("scenario", ACOUSTIC)
+def test_the_channels_stall_is_charged(scenario):
+    """The reference under the shipped modem stops its fleet (stale neighbours pull each AUV back): the
+    return charges it, far below the same reference's under exact exchange."""
+    assert len(ACOUSTIC) == 4
+    exact = scenario.removesuffix("_acoustic")
+    stalled, flown = (episode_return(name, "reference", 0)["return"] for name in (scenario, exact))
+    assert stalled < flown - 800, (stalled, flown)
 
 
 def test_on_the_traps_the_return_ranks_what_the_claims_found():

@@ -8,6 +8,8 @@ without the learned policies' dependencies (torch, stable-baselines3), which
 A **spec** is one of:
 
 * ``reference`` (old name ``consensus_gyro``): the paper's controller on the perceived state;
+* ``predictor``: the reference with each neighbour's last received state propagated to now along its
+  own twist, ``g exp(age xi)`` (the same as ``reference`` without a ``[communication]`` channel);
 * ``filtered``: the reference on the Kalman filter's estimate (:mod:`baselines.state_filter`);
 * ``zero`` (old name ``none``): no action, the fleet drifts;
 * ``apf``: the artificial-potential-field baseline (:mod:`baselines.potential_field`);
@@ -22,7 +24,7 @@ its action is, and each keeps its native units (converting would change the comm
 rounding):
 
 * ``"wrench"``: a body wrench ``(tau, u)`` in N m and N, before the vehicle's limits (the scripted
-  policies: ``reference``, ``filtered``, ``zero``, ``apf``);
+  policies: ``reference``, ``predictor``, ``filtered``, ``zero``, ``apf``);
 * ``"normalised"``: the env's action in ``[-1, 1]^6``, which the env multiplies by its
   ``action_scale`` (the learned policies: ``residual:PATH``, ``ppo:PATH``).
 
@@ -57,7 +59,7 @@ __all__ = [
 #: What a contender's action is: a body wrench (N m, N) or the env's normalised action in [-1, 1].
 UNITS = ("wrench", "normalised")
 #: The kinds of contender: the scripted ones need no file, the learned ones name a model.
-SCRIPTED = ("reference", "filtered", "zero", "apf")
+SCRIPTED = ("reference", "predictor", "filtered", "zero", "apf")
 LEARNED = ("residual", "ppo")
 KINDS = (*SCRIPTED, *LEARNED)
 #: Old names still accepted (as ``auv_env.sim.ALIASES``): the simulator's names before 0.3 and 0.11.

@@ -29,6 +29,7 @@ import torch
 
 from auv_env.env.core import action_scale_for
 from baselines import ConsensusGyroPolicy, ControllerMemory
+from baselines.consensus_gyro import predictor_policy
 from baselines.potential_field import APF_GAINS, PotentialFieldGains, PotentialFieldPolicy
 from baselines.shield import Shield, ShieldSettings
 from baselines.state_filter import (
@@ -78,7 +79,8 @@ def _bound(target) -> _Bound:
 
 
 class ScriptedContender:
-    """A scripted policy as a contender: ``reference``, ``filtered`` (``filter_noise``: the Kalman
+    """A scripted policy as a contender: ``reference``, ``predictor`` (the reference on neighbour states
+    propagated from their packets, under a channel), ``filtered`` (``filter_noise``: the Kalman
     filter's process noise), ``zero`` or ``apf`` (``apf_gains``: its
     :class:`~baselines.potential_field.PotentialFieldGains`). Acts in ``"wrench"`` units on
     ``seen.state``."""
@@ -100,6 +102,8 @@ class ScriptedContender:
             self.policy = None
         elif kind == "reference":
             self.policy = ConsensusGyroPolicy(scenario)
+        elif kind == "predictor":
+            self.policy = predictor_policy(scenario)
         elif kind == "filtered":
             q, q_w = filter_noise
             noise = {"acceleration_noise": q, "angular_acceleration_noise": q_w}
@@ -108,7 +112,9 @@ class ScriptedContender:
         elif kind == "apf":
             self.policy = PotentialFieldPolicy(scenario, apf_gains)
         else:
-            raise SpecError(f"{kind!r} is no scripted contender; expected reference, filtered, zero or apf")
+            raise SpecError(
+                f"{kind!r} is no scripted contender; expected reference, predictor, filtered, zero or apf"
+            )
 
     def initial_memory(self, episodes: int):
         if self.kind == "zero":
@@ -123,7 +129,13 @@ class ScriptedContender:
     def act(self, seen: Seen, memory):
         if self.policy is None:
             return np.zeros(seen.state.twist.shape[:2] + (6,)), memory
-        return self.policy.act_batch(seen.state, memory)
+        if self.kind == "apf" and seen.views is not None:
+            raise ValueError(
+                "apf acts on the shared state: it cannot fly a scenario with a channel or a sonar"
+            )
+        if seen.views is None:
+            return self.policy.act_batch(seen.state, memory)
+        return self.policy.act_batch(seen.state, memory, seen.views)
 
 
 class LearnedMemory(NamedTuple):
@@ -164,7 +176,7 @@ class LearnedContender:
         if seen.observation is None:
             raise ValueError(f"{self.name} reads the env's observation: give Seen(state, observation)")
         obs = np.asarray(seen.observation)
-        base, base_memory = self.adapter.base_actions(seen.state, memory.base)
+        base, base_memory = self.adapter.base_actions(seen.state, memory.base, seen.views)
         gate = self.adapter.gate(base_memory, obs)
         rows = obs.shape[0] * obs.shape[1]
         frames = self.adapter.frames(
@@ -201,6 +213,11 @@ class ShieldedContender:
         return self.inner.initial_memory(episodes)
 
     def act(self, seen: Seen, memory):
+        if seen.views is not None:
+            raise ValueError(
+                f"{self.name}: the shield acts on every AUV's state and every obstacle, which a scenario "
+                "with a channel or a sonar does not give its AUVs"
+            )
         action, memory = self.inner.act(seen, memory)
         if self.inner.units == "normalised":
             wrench = np.clip(action, -1.0, 1.0) * self.scale
@@ -247,6 +264,8 @@ class ContenderFactory:
     apf_gains: PotentialFieldGains = APF_GAINS
     shielded: bool = False
     shield_settings: ShieldSettings | None = None
+    #: the env settings the contender must fly with (a model trained with ``neighbour_ages``)
+    env_settings: dict = field(default_factory=dict)
 
     @property
     def beta(self) -> float:
@@ -311,7 +330,8 @@ def _load_model(parsed: ContenderSpec) -> ContenderFactory:
             IncompleteModelWarning,
             stacklevel=2,
         )
-    return ContenderFactory(name, kind, load_model(path, device="cpu"), spec)
+    settings = {"neighbour_ages": True} if (meta.get("config") or {}).get("neighbour_ages") else {}
+    return ContenderFactory(name, kind, load_model(path, device="cpu"), spec, env_settings=settings)
 
 
 def _partial_on_purpose(path: Path) -> bool:

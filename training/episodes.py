@@ -70,7 +70,8 @@ def run_episode(
     held-out layouts). ``motion`` adds how the fleet moved (:func:`motion_metrics`, from its true
     state) and ``final_formation_error``, the mean formation error over the last :data:`FINAL_WINDOW`
     seconds flown."""
-    env = auv_env.parallel_env(scenario, **({"random_field": random_field} if random_field else {}))
+    settings = {"random_field": random_field} if random_field else {}
+    env = auv_env.parallel_env(scenario, **settings, **getattr(factory, "env_settings", {}))
     obs, infos = env.reset(seed=seed)
     agents = env.possible_agents
     scale = env.action_scale
@@ -84,7 +85,11 @@ def run_episode(
     collided = False
     centroid = [centroid_velocity(env.fleet_state())] if motion else None
     while env.agents:
-        seen = Seen(_batch_of_one(env.perceived_state()), np.stack([obs[a] for a in agents])[None])
+        seen = Seen(
+            _batch_of_one(env.perceived_state()),
+            np.stack([obs[a] for a in agents])[None],
+            env.perceived_views(),
+        )
         action, memory = contender.act(seen, memory)
         action = env_action(action[0], contender.units, scale)
         obs, _, terms, truncs, infos = env.step(
@@ -111,14 +116,19 @@ def fly(factory: ContenderFactory, scenario: str, seed: int, random_field: dict 
     """One episode of ``factory``'s contender from ``reset(seed=seed)``, step by step: yields ``(env,
     contender, infos)`` once after the reset (``infos`` ``None``) and after each step, for figures
     :func:`run_episode` does not keep (the benchmarks' shield statuses and headings)."""
-    env = auv_env.parallel_env(scenario, **({"random_field": random_field} if random_field else {}))
+    settings = {"random_field": random_field} if random_field else {}
+    env = auv_env.parallel_env(scenario, **settings, **getattr(factory, "env_settings", {}))
     obs, _ = env.reset(seed=seed)
     agents = env.possible_agents
     contender = factory(env)
     memory = contender.initial_memory(1)
     yield env, contender, None
     while env.agents:
-        seen = Seen(_batch_of_one(env.perceived_state()), np.stack([obs[a] for a in agents])[None])
+        seen = Seen(
+            _batch_of_one(env.perceived_state()),
+            np.stack([obs[a] for a in agents])[None],
+            env.perceived_views(),
+        )
         action, memory = contender.act(seen, memory)
         action = env_action(action[0], contender.units, env.action_scale)
         obs, _, _, _, infos = env.step({a: np.asarray(action[i], np.float64) for i, a in enumerate(agents)})

@@ -49,7 +49,8 @@ import gymnasium
 import numpy as np
 
 from auv_env.env.observation import unpack_observation
-from baselines import ConsensusGyroPolicy, ControllerMemory
+from baselines import ConsensusGyroPolicy
+from baselines.consensus_gyro import PREDICTOR, ControllerMemory
 from baselines.state_filter import FilteredPolicy, FilterMemory, KalmanStateFilter
 from training.vec_env import AUVFormationVecEnv, InProcessVecEnv
 
@@ -58,7 +59,7 @@ __all__ = [
 ]  # fmt: skip
 
 UNITS = ("normalised", "acceleration")
-BASES = ("reference", "filtered")
+BASES = ("reference", "filtered", "predictor")
 GATES = ("none", "avoidance", "obstacles")
 #: The process noise (m^2/s^3, rad^2/s^3) of a residual's filtered base unless its spec says otherwise:
 #: what the shipped residuals were trained with, from a first grid on formation_disturbed's validation
@@ -180,9 +181,9 @@ class ResidualAdapter:
         if spec.plain:
             self.policy = None
         else:
-            reference = ConsensusGyroPolicy(scenario)
+            reference = ConsensusGyroPolicy(scenario, predict=PREDICTOR if spec.base == "predictor" else None)
             self.policy = (
-                reference if spec.base == "reference" else FilteredPolicy(reference, self._filter(scenario))
+                FilteredPolicy(reference, self._filter(scenario)) if spec.base == "filtered" else reference
             )
 
     def _filter(self, scenario) -> KalmanStateFilter:
@@ -208,11 +209,15 @@ class ResidualAdapter:
             )
         return ControllerMemory(*(a[episodes] for a in memory))
 
-    def base_actions(self, states, memory):
-        """``(normalised base action (E, N, 6), next memory)`` from perceived ``states`` (``(E, ...)``)."""
+    def base_actions(self, states, memory, views=None):
+        """``(normalised base action (E, N, 6), next memory)`` from perceived ``states`` (``(E, ...)``)
+        and, under a channel or a sonar, each AUV's ``views``."""
         if self.policy is None:
             return np.zeros(states.twist.shape[:2] + (6,)), memory
-        wrench, memory = self.policy.act_batch(states, memory)
+        if views is None:
+            wrench, memory = self.policy.act_batch(states, memory)
+        else:
+            wrench, memory = self.policy.act_batch(states, memory, views)
         return _clip_unit(wrench / self.scale), memory
 
     def gate(self, memory, obs: np.ndarray) -> np.ndarray | None:
@@ -351,7 +356,8 @@ class ResidualVecEnv(InProcessVecEnv):
         if self.plain:
             return
         seen = self.fleet.perceived_states()
-        self._base, self._memory = self.adapter.base_actions(seen, self._memory)
+        views = self.fleet.perceived_views()
+        self._base, self._memory = self.adapter.base_actions(seen, self._memory, views)
         self._consensus = self.adapter.consensus_frame(seen, self._memory)
         self._gate = self.adapter.gate(self._memory, obs.reshape(self._base.shape[:2] + (-1,)))
 
@@ -434,7 +440,7 @@ class ResidualVecEnv(InProcessVecEnv):
             # PPO bootstraps truncated episodes from the terminal observation: its base is the base
             # policy's action for the final state, asked without advancing its memory
             base, after = self.adapter.base_actions(
-                final.batch(), self.adapter.memory_rows(self._memory, ended)
+                final.batch(), self.adapter.memory_rows(self._memory, ended), self.inner.last_step.final_views
             )
             terminal = np.stack([infos[r]["terminal_observation"] for r in rows])
             gate = self.adapter.gate(after, terminal.reshape(base.shape[:2] + (-1,)))

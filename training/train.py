@@ -68,8 +68,9 @@ def make_venv(config: dict, *, calibrate: bool = True):
             "random_field": config["random_field"]}  # fmt: skip
     shield = bool(config.get("shield", False))
     progress = float(config.get("progress_weight", V1_PROGRESS_WEIGHT))
+    ages = True if config.get("neighbour_ages") else None  # False: the env's default (a channel's only)
     parts = [
-        _part(p, spec, config["residual_weight"], "" if k == 0 else f"mix[{k - 1}]: ", shield, progress)
+        _part(p, spec, config["residual_weight"], "" if k == 0 else f"mix[{k - 1}]: ", shield, progress, ages)
         for k, p in enumerate([main, *config["mix"]])
     ]
     venv = parts[0] if len(parts) == 1 else MixedVecEnv(parts)
@@ -80,7 +81,7 @@ def make_venv(config: dict, *, calibrate: bool = True):
     return VecMonitor(venv)
 
 
-def _part(part: dict, spec, weight: float, where: str, shield: bool, progress_weight: float):
+def _part(part: dict, spec, weight: float, where: str, shield: bool, progress_weight: float, ages=None):
     generated = is_generated(part["scenario"])
     field = part.get("random_field") or {}
     if field and not generated:
@@ -92,6 +93,8 @@ def _part(part: dict, spec, weight: float, where: str, shield: bool, progress_we
     kwargs["progress_weight"] = progress_weight
     if shield:  # the safety shield in the env's step: PPO learns with it in the loop
         kwargs["shield"] = True
+    if ages is not None:  # one observation layout under a channel and without one
+        kwargs["neighbour_ages"] = bool(ages)
     return ResidualVecEnv(part["scenario"], part["n_episodes"], spec=spec, residual_weight=weight, **kwargs)
 
 

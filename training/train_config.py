@@ -11,7 +11,8 @@ the SB3 runner (:mod:`training.train`) so that a config is read and refused with
     seed = 0                     # 0 .. 2**32 - 1
     beta = 0.5                   # residual scale (a fraction of the limits, or rad/s^2 and m/s^2), <= 100
     units = "normalised"         # or "acceleration": the residual as a body acceleration (transfers)
-    base = "reference"           # or "filtered": the reference on the Kalman filter's estimate
+    base = "reference"           # or "filtered": the reference on the Kalman filter's estimate;
+                                 # or "predictor": on neighbour states propagated from their packets
     filter_noise = [0.1, 1e-5]   # that filter's process noise (m^2/s^3, rad^2/s^3)
     history = 1                  # frames (observation + base) the policy sees, newest first
     gate = "none"                # "avoidance" / "obstacles": where the residual acts (training/residual.py)
@@ -20,6 +21,8 @@ the SB3 runner (:mod:`training.train`) so that a config is read and refused with
     residual_weight = 0.0        # a training cost on the residual's size, w |r|^2 / 6 per step
     critic_warmup = 0            # timesteps of base-policy rollouts that fit only the critic first
     shield = false               # the safety shield in the env's step (baselines/shield.py)
+    neighbour_ages = false       # true: every env observes neighbour ages, exact exchange too (as 0),
+                                 # so one policy serves both; false: only a channel's env does
     progress_weight = 3.0        # the env reward's progress term (auv_formation_v3; 0 is v1's reward)
     out = "runs/train"           # models, checkpoints, TensorBoard logs
     checkpoint_every = 200_000   # timesteps between checkpoints (0: none)
@@ -66,6 +69,7 @@ DEFAULTS = {
     "critic_warmup": 0,
     "shield": False,
     "progress_weight": 3.0,  # auv_env.env.core.PROGRESS_WEIGHT (a test keeps them equal: no numba here)
+    "neighbour_ages": False,
     "out": "runs/train",
     "checkpoint_every": 200_000,
     "random_field": {},
@@ -123,7 +127,7 @@ CHECKS = {
     "out": text("a directory path"),
     "checkpoint_every": integer(0, note="0: no checkpoints"),
     "units": choice("normalised", "acceleration"),
-    "base": choice("reference", "filtered"),
+    "base": choice("reference", "filtered", "predictor"),
     "history": integer(1),
     "filter_noise": Check(
         "two numbers > 0 (m^2/s^3, rad^2/s^3)",
@@ -136,6 +140,7 @@ CHECKS = {
     "critic_warmup": integer(0, note="0: none"),
     "shield": boolean(),
     "progress_weight": number(0, 1e6),
+    "neighbour_ages": boolean(),
 }
 #: The keys of a ``[[mix]]`` entry.
 MIX_KEYS = {
