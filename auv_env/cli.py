@@ -330,6 +330,16 @@ def _cmd_study(args) -> int:
         return _selection(
             args, "training.shield_selection", "select_shield", "shield_markdown", "shield_selection.md"
         )
+    if args.action == "select-predictor":
+        return _selection(args, "training.acoustic", "select_predictor", "predictor_markdown", "predictor.md")
+    if args.action == "acoustic":
+        from training.acoustic import ACOUSTIC_TEST_SEEDS, run_acoustic
+
+        if not 1 <= args.seeds <= len(ACOUSTIC_TEST_SEEDS):
+            raise ValueError(f"--seeds must be in [1, {len(ACOUSTIC_TEST_SEEDS)}], got {args.seeds}")
+        result = run_acoustic(args.out, ACOUSTIC_TEST_SEEDS[: args.seeds], progress=not args.quiet)
+        print(f"wrote {args.out}: " + ", ".join(p.name for p in result["paths"]))
+        return 0
     if args.action == "shield":
         from training.shield_study import SHIELD_CONTENDERS, SHIELD_LEARNED, SHIELD_TEST_SEEDS
         from training.study import run_study
@@ -500,8 +510,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy",
         default="reference",
-        help="reference (the paper's controller; old name consensus_gyro), zero (free drift), apf (the "
-        "artificial-potential-field baseline), filtered "
+        help="reference (the paper's controller; old name consensus_gyro), predictor (the reference on "
+        "neighbour states propagated from their packets, under a [communication] channel), zero (free "
+        "drift), apf (the artificial-potential-field baseline), filtered "
         "(the reference on the Kalman filter's estimate), residual:PATH or ppo:PATH (a trained model; "
         "these three need the rl extra), a policy registered with auv_env.sim.register_policy, or an "
         "entry point module:factory (factory(scenario) returns the policy)",
@@ -577,7 +588,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--policies",
         nargs="+",
         default=["reference", "zero"],
-        help="reference (the paper's controller; old name consensus_gyro), filtered (the reference on a "
+        help="reference (the paper's controller; old name consensus_gyro), predictor (the reference on "
+        "neighbour states propagated from their packets), filtered (the reference on a "
         "Kalman filter's estimates), zero (free drift), apf (the artificial-potential-field baseline), "
         "residual:PATH (a residual model), ppo:PATH (a plain PPO model)",
     )
@@ -706,6 +718,27 @@ def build_parser() -> argparse.ArgumentParser:
         "choose the safety shield's barrier rates and margin on validation seeds",
         "runs/shield",
         "shield_selection.md",
+        _cmd_study,
+    )
+    q = actions.add_parser(
+        "acoustic",
+        parents=[common],
+        formatter_class=_Help,
+        help="the reference and the predictor under an acoustic channel: cycle x loss sweep, targets, figure",
+    )
+    q.add_argument(
+        "--out", default="runs/acoustic", help="output directory (the committed one is docs/acoustic)"
+    )
+    q.add_argument("--seeds", type=int, default=10, help="the first N of the acoustic test seeds (7400-7419)")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_cmd_study, action="acoustic")
+    _add_selection(
+        actions,
+        common,
+        "select-predictor",
+        "choose how the predictor brings a held neighbour state to now, on validation seeds",
+        "runs/acoustic",
+        "predictor.md",
         _cmd_study,
     )
     p = sub.add_parser(

@@ -1,0 +1,84 @@
+"""What the acoustic channel and the sonar cost in a batch step, against the same step without them.
+
+Run: ``python -m benchmarks.bench_acoustic [--rounds 7]``. For ``N = 3`` and ``N = 10`` AUVs (random
+fields of 6 spheres, about 3,000 AUVs per batch), the batch steps with zero actions (the env's step
+alone: no policy) under exact exchange, under random_field_acoustic's modem, with a sonar, and with
+both, taking turns over several rounds (this machine's speed drifts within minutes). The table gives
+each variant's median time per step and the share of the step the channel and the sonar take, ``(t -
+t_plain) / t``, against the issue's budget: at most 25% at N = 3 and 40% at N = 10. One process, the
+same run for every variant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+import auv_env
+from auv_env.env.batched import BatchedFleet
+from auv_env.threads import print_thread_settings
+
+TOTAL_AUVS = 3072
+STEPS = 60
+BUDGET = {3: 0.25, 10: 0.40}
+
+
+def _fleet(n: int, communication: bool, sonar: bool) -> BatchedFleet:
+    field = {"n_auvs": n, "n_obstacles": 6}
+    if communication:
+        comm = dict(auv_env.load_scenario("multi_obstacle_acoustic").raw["communication"])
+        field["communication"] = comm | {"cycle": max(4.0, 0.6 * n)}  # n slots of 0.58 s at least
+    if sonar:
+        field["sonar"] = {}
+    fleet = BatchedFleet("random_field", TOTAL_AUVS // n, random_field=field)
+    fleet.reset(seeds=list(range(fleet.n_episodes)))
+    return fleet
+
+
+def _time(fleet: BatchedFleet) -> float:
+    zeros = np.zeros((fleet.n_episodes, fleet.n_auvs, 6))
+    start = time.perf_counter()
+    for _ in range(STEPS):
+        fleet.step(zeros)
+    return (time.perf_counter() - start) / STEPS
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=7)
+    args = parser.parse_args(argv)
+    print_thread_settings()
+    variants = {
+        "plain": (False, False),
+        "channel": (True, False),
+        "sonar": (False, True),
+        "both": (True, True),
+    }
+    rows = []
+    for n in BUDGET:
+        fleets = {name: _fleet(n, *flags) for name, flags in variants.items()}
+        for fleet in fleets.values():  # compile and warm up
+            _time(fleet)
+        times = {name: [] for name in variants}
+        for _ in range(args.rounds):
+            for name, fleet in fleets.items():
+                times[name].append(_time(fleet))
+        median = {name: statistics.median(t) for name, t in times.items()}
+        for name in variants:
+            share = (median[name] - median["plain"]) / median[name]
+            rows.append((n, fleets[name].n_episodes, name, median[name], share))
+    print(f"\n{TOTAL_AUVS} AUVs per batch, {STEPS} steps per timing, median of {args.rounds} rounds\n")
+    print("| N | episodes | variant | ms per step | share of the step | budget |")
+    print("|---|---|---|---|---|---|")
+    for n, e, name, t, share in rows:
+        budget = "" if name == "plain" else f"{BUDGET[n]:.0%} ({'met' if share <= BUDGET[n] else 'missed'})"
+        shown = "" if name == "plain" else f"{share:.0%}"
+        print(f"| {n} | {e} | {name} | {1e3 * t:.2f} | {shown} | {budget} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
