@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from auv_env.jit import element_kernel, kernel
+from auv_env.jit import element_kernel, kernel, noalloc_kernel
 from auv_env.world.obstacles import NO_SECTION, distance3, relative_velocity_component, section_into
 from auv_env.world.relative import heard_relative_into, pair_states_into, seen_from_into
 
@@ -177,7 +177,7 @@ def _obstacle_slots_into(
         row[base + 4] = 1.0
 
 
-@element_kernel
+@noalloc_kernel  # called, not inlined: compiled once, not into each observing kernel
 def build_heard_observations(
     e, t, pose, twist, know, slots, slots_inv, weights, neighbours, velocities, radii, axes, sensing_range,
     n_obstacle_slots, sonar, ages, out, work,

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from auv_env.jit import element_kernel, kernel
+from auv_env.jit import element_kernel, kernel, noalloc_kernel
 from auv_env.world.acoustic import loss_probability, quantise_into, slot_in_step, uniform_of
 from auv_env.world.sonar import SONAR_DRAWS, sonar_into
 
@@ -176,7 +176,7 @@ def _distance(pose, i, k):
     return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
-@element_kernel
+@noalloc_kernel  # called, not inlined: compiled once, not into each of the step's kernels
 def inform_episode(e, t, dt, true_pose, own_pose, own_twist, centers, radii, normals, cfg, know, scratch):
     """Episode ``e``'s update at time ``t`` (see the module docstring). ``true_pose (N, 4, 4)`` gives
     ranges and the sonar's geometry; ``own_pose``, ``own_twist (N, ...)`` what each AUV perceives of
