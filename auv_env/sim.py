@@ -48,6 +48,9 @@ POLICIES: dict[str, object] = {
 #: reference on the Kalman filter's estimate; ``residual:PATH``, ``ppo:PATH``: trained models), built by
 #: this entry point, imported only when one is asked for: ``factory(spec, env)``.
 CONTENDERS = "training.contenders:make_contender"
+#: ... and their factories, read first when the env must be built as the model was trained
+#: (``neighbour_ages``): ``load(spec).env_settings``, then ``load(spec)(env)``.
+CONTENDER_LOADER = "training.contenders:load_contender"
 CONTENDER_KINDS = ("filtered", "residual", "ppo", "shielded")
 #: Old names still accepted: ``none`` was ``simulate``'s name for ``zero`` before 0.3, and
 #: ``consensus_gyro`` its name for the reference (the paper's controller) before 0.11.
@@ -227,8 +230,12 @@ def simulate(
     rng = np.random.default_rng(seed)
     scn = load_scenario(scenario, overrides, rng=rng)
     steps = episode_steps(scn, duration=duration)
-    fleet = BatchedFleet(scn, 1, autoreset=False, terminate_on_failure=False, max_cycles=steps)
-    pol = make_policy(policy, scn, env=fleet)
+    factory = None  # a contender spec's factory: its env settings first, then the contender
+    if isinstance(policy, str) and policy.partition(":")[0] in CONTENDER_KINDS:
+        factory = _load(CONTENDER_LOADER)(policy)
+    settings = dict(getattr(factory, "env_settings", {}))
+    fleet = BatchedFleet(scn, 1, autoreset=False, terminate_on_failure=False, max_cycles=steps, **settings)
+    pol = factory(fleet) if factory is not None else make_policy(policy, scn, env=fleet)
     contender = is_contender(pol)
     if hasattr(pol, "check_observation"):  # a learned contender: trained on this observation?
         pol.check_observation(fleet.layout.size, repr(scn.name))

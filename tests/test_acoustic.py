@@ -440,3 +440,25 @@ def test_the_shield_and_inter_agent_avoidance_are_refused_where_auvs_know_only_t
         ConsensusGyroPolicy(scn).act_batch(
             fleet.perceived_states(), ControllerMemory.initial(3, 1), fleet.perceived_views()
         )
+
+
+@pytest.mark.slow  # trains a model end to end (about a minute)
+def test_a_model_trained_with_neighbour_ages_flies_every_channel_in_simulate_and_evaluate(tmp_path):
+    """A residual trained with ``neighbour_ages = true`` carries the setting: simulate and the
+    evaluations build its env with it, so one model flies exact exchange and the modem alike."""
+    from auv_env.cli import main
+    from training.contenders import load_contender
+    from training.episodes import run_episode
+
+    out = tmp_path / "train"
+    sets = ["total_timesteps=256", "n_episodes=2", f'out="{out}"', "checkpoint_every=0", "calibrate=0",
+            "ppo={n_steps = 32, batch_size = 64}", "mix=[]"]  # fmt: skip
+    argv = ["train", "--config", "training/configs/residual_acoustic.toml", "--quiet"]
+    assert main(argv + [x for s in sets for x in ("--set", s)]) == 0
+    spec = f"residual:{out / 'residual_acoustic.zip'}"
+    assert load_contender(spec).env_settings == {"neighbour_ages": True}
+    for scenario in ("multi_obstacle", "multi_obstacle_acoustic"):
+        rollout = auv_env.simulate(scenario, spec, duration=1.0)
+        assert np.isfinite(rollout.pose).all() and len(rollout.t) == 11
+        metrics = run_episode(load_contender(spec), scenario, 7400)
+        assert np.isfinite(metrics["rms_formation_error"])
