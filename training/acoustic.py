@@ -156,7 +156,7 @@ def run_acoustic(out: str | Path = "runs/acoustic", seeds=ACOUSTIC_TEST_SEEDS, p
     shipped_runs = []
     for name in SHIPPED:
         for spec in CONTENDERS:
-            for channel, scenario_field in (("exact", _scenario(name, None)), ("shipped", _shipped(name))):
+            for channel, scenario_field in (("exact", _scenario(name, None)), ("shipped", (name, None))):
                 labels = {"scenario": name, "channel": channel, "contender": spec}
                 shipped_runs += [(labels, factories[spec], *scenario_field, s) for s in seeds]
     shipped = _fly(shipped_runs, "acoustic scenarios", progress)
@@ -177,12 +177,6 @@ def run_acoustic(out: str | Path = "runs/acoustic", seeds=ACOUSTIC_TEST_SEEDS, p
     }
     paths.append(write_json(out / "acoustic.json", meta))
     return {"rows": rows, "shipped": shipped, "paths": paths}
-
-
-def _shipped(name: str):
-    if name.startswith("random_field"):
-        return "random_field_acoustic", None
-    return name, None
 
 
 def _write_csv(path: Path, rows: list[dict]) -> Path:

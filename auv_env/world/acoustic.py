@@ -116,8 +116,6 @@ class Communication:
     max_packet_bytes: int | None = None
     launch_known: bool = True
 
-    KEYS = tuple(CHECKS)
-
     @classmethod
     def from_table(cls, table: dict, n_auvs: int, control_dt: float) -> Communication:
         """Validate a ``[communication]`` table for ``n_auvs`` AUVs stepped every ``control_dt`` s
@@ -259,10 +257,7 @@ def quantise(pose, twist, channel: ChannelArrays) -> tuple[np.ndarray, np.ndarra
 def slot_in_step(i, t, dt, ch):
     """The start (s) of AUV ``i``'s slot within ``[t, t + dt)``, or -1 if it has none there."""
     offset = i * ch.slot
-    m = math.ceil((t - offset) / ch.cycle - 1e-9)
-    start = m * ch.cycle + offset
-    if m < 0:
-        start = offset
+    start = max(math.ceil((t - offset) / ch.cycle - 1e-9), 0) * ch.cycle + offset
     if start < t + dt - 1e-9:
         return start
     return -1.0

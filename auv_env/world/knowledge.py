@@ -19,8 +19,8 @@ from typing import NamedTuple
 import numpy as np
 
 from auv_env.jit import element_kernel, kernel, noalloc_kernel
-from auv_env.world.acoustic import loss_probability, quantise_into, slot_in_step, uniform_of
-from auv_env.world.sonar import SONAR_DRAWS, sonar_into
+from auv_env.world.acoustic import Communication, loss_probability, quantise_into, slot_in_step, uniform_of
+from auv_env.world.sonar import SONAR_DRAWS, Sonar, sonar_into
 
 __all__ = ["FleetViews", "InformSettings", "Knowledge", "channel_draws", "inform_episode", "launch_episode"]
 
@@ -57,9 +57,6 @@ class InformSettings(NamedTuple):
     def of(cls, communication, sonar, n_auvs: int, first_draw: int) -> InformSettings:
         """From a scenario's ``communication`` and ``sonar`` (either may be ``None``); the step's own
         draws start at ``first_draw``."""
-        from auv_env.world.acoustic import Communication
-        from auv_env.world.sonar import Sonar
-
         ch = (communication or Communication()).arrays(n_auvs)
         so = (sonar or Sonar()).arrays()
         n_channel = channel_draws(n_auvs) if communication is not None else 0

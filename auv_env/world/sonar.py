@@ -62,8 +62,6 @@ class Sonar:
     range_noise: float = 0.1
     bearing_noise: float = 0.5
 
-    KEYS = tuple(CHECKS)
-
     @classmethod
     def from_table(cls, table: dict) -> Sonar:
         check_table(table, CHECKS, "sonar")
