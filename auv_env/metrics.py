@@ -19,6 +19,7 @@ from auv_env.world.obstacles import clearance as _clearance
 from auv_env.world.relative import pair_states_into, pair_table
 
 __all__ = [
+    "nearest_pair_errors_into",
     "SETTLING_TIME",
     "departures",
     "chattering",
@@ -67,28 +68,65 @@ def pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, pres
         j = pair_j[p]
         if not (present[i] and present[j]):
             continue
-        slot = lk.load_pose(slots[j])
-        log = lk.Ad_inv_apply_t(slot, lk.load6(X[p]))
-        s = 0.0
-        for k in range(6):
-            s += log[k] * log[k]
-        out[0] += math.sqrt(s)
-        # the position of gbar_j^-1 rel gbar_j: the translation columns of the two products alone
-        r = lk.load_pose(rel[p])
-        t0 = r[0] * slot[9] + r[1] * slot[10] + r[2] * slot[11] + r[9]
-        t1 = r[3] * slot[9] + r[4] * slot[10] + r[5] * slot[11] + r[10]
-        t2 = r[6] * slot[9] + r[7] * slot[10] + r[8] * slot[11] + r[11]
-        inv = lk.load_pose(slots_inv[j])
-        e0 = inv[0] * t0 + inv[1] * t1 + inv[2] * t2 + inv[9]
-        e1 = inv[3] * t0 + inv[4] * t1 + inv[5] * t2 + inv[10]
-        e2 = inv[6] * t0 + inv[7] * t1 + inv[8] * t2 + inv[11]
-        out[1] += math.sqrt(e0**2 + e1**2 + e2**2)
-        g_ij = lk.se3_compose_t(lk.se3_inv_t(lk.load_pose(pose[i])), lk.load_pose(pose[j]))
-        moved = lk.Ad_inv_apply_t(g_ij, lk.load6(twist[i]))
-        s = 0.0
-        for k in range(6):
-            s += (twist[j, k] - moved[k]) ** 2
-        out[2] += math.sqrt(s)
+        _add_pair_errors(pose, twist, slots, slots_inv, i, j, lk.load_pose(rel[p]), lk.load6(X[p]), out)
+
+
+@element_kernel
+def _add_pair_errors(pose, twist, slots, slots_inv, i, j, r, X, out):
+    """Add pair ``i < j``'s three terms of :func:`pair_errors_into` to ``out``, from its relative pose
+    ``r = gt_i^-1 gt_j`` and ``X = log(r)`` (in registers)."""
+    slot = lk.load_pose(slots[j])
+    log = lk.Ad_inv_apply_t(slot, X)
+    s = 0.0
+    for k in range(6):
+        s += log[k] * log[k]
+    out[0] += math.sqrt(s)
+    # the position of gbar_j^-1 rel gbar_j: the translation columns of the two products alone
+    t0 = r[0] * slot[9] + r[1] * slot[10] + r[2] * slot[11] + r[9]
+    t1 = r[3] * slot[9] + r[4] * slot[10] + r[5] * slot[11] + r[10]
+    t2 = r[6] * slot[9] + r[7] * slot[10] + r[8] * slot[11] + r[11]
+    inv = lk.load_pose(slots_inv[j])
+    e0 = inv[0] * t0 + inv[1] * t1 + inv[2] * t2 + inv[9]
+    e1 = inv[3] * t0 + inv[4] * t1 + inv[5] * t2 + inv[10]
+    e2 = inv[6] * t0 + inv[7] * t1 + inv[8] * t2 + inv[11]
+    out[1] += math.sqrt(e0**2 + e1**2 + e2**2)
+    g_ij = lk.se3_compose_t(lk.se3_inv_t(lk.load_pose(pose[i])), lk.load_pose(pose[j]))
+    moved = lk.Ad_inv_apply_t(g_ij, lk.load6(twist[i]))
+    s = 0.0
+    for k in range(6):
+        s += (twist[j, k] - moved[k]) ** 2
+    out[2] += math.sqrt(s)
+
+
+@element_kernel
+def nearest_pair_errors_into(pose, twist, slots, slots_inv, chosen, rel, X, out):
+    """:func:`pair_errors_into` over the pairs some AUV observes (``chosen (N, k)``: each AUV's
+    nearest neighbours, -1 pads; ``rel``, ``X (N, k, ...)``: ``gt_i^-1 gt_k`` and its log for each),
+    each pair once: the fleet's errors at a cost that grows with ``N k``, not ``N^2`` (design section
+    21). When every AUV observes every other, the pairs are every pair."""
+    out[0] = 0.0
+    out[1] = 0.0
+    out[2] = 0.0
+    n, k = chosen.shape
+    for i in range(n):
+        for s in range(k):
+            j = chosen[i, s]
+            if j < 0:
+                continue
+            if i < j:
+                _add_pair_errors(
+                    pose, twist, slots, slots_inv, i, j, lk.load_pose(rel[i, s]), lk.load6(X[i, s]), out
+                )
+                continue
+            seen_back = False  # counted from j's side?
+            for q in range(k):
+                seen_back |= chosen[j, q] == i
+            if not seen_back:  # gt_j^-1 gt_i is the inverse of what i holds, its log the negative
+                r = lk.se3_inv_t(lk.load_pose(rel[i, s]))
+                x = lk.load6(X[i, s])
+                _add_pair_errors(
+                    pose, twist, slots, slots_inv, j, i, r, (-x[0], -x[1], -x[2], -x[3], -x[4], -x[5]), out
+                )
 
 
 @element_kernel

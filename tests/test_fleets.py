@@ -110,7 +110,6 @@ def test_a_homogeneous_fleet_keeps_every_published_number():
     assert scn.kinds == ("vehicle",) and not scn.mixed
     fleet = BatchedFleet(scn, 2)
     assert fleet._step_settings.inertia.shape == (1, 6, 6)
-    assert fleet._outputs.kind_pose.shape == (0, 4, 4)  # no gather scratch
     np.testing.assert_array_equal(fleet.action_scales, np.broadcast_to(fleet.action_scale, (3, 6)))
 
 

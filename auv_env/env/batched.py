@@ -165,9 +165,9 @@ class StepResult:
         self.leaving = leaving
 
 
-def _event_settings(scn: Scenario) -> dict[str, np.ndarray]:
-    """:class:`~auv_env.env.step.StepSettings`' event fields: the scenario's scheduled failures."""
-    events = EventArrays.of(scn.events)
+def _event_settings(events) -> dict[str, np.ndarray]:
+    """:class:`~auv_env.env.step.StepSettings`' event fields: a scenario's scheduled failures."""
+    events = EventArrays.of(events)
     return {
         "event_t": events.t,
         "event_auv": events.auv,
@@ -263,7 +263,7 @@ class BatchedFleet:
         self._fields = None
         if self._sampler is not None:
             shapes = ((e, n, 3), (e, n), (e, k, 3), (e, k), (e, k, 3))
-            self._fields = FieldDraw(*(np.zeros(shape) for shape in shapes))
+            self._fields = FieldDraw(*(np.zeros(shape) for shape in shapes), np.full(e, n, dtype=np.int64))
         self._last_obs: np.ndarray | None = None
         #: The :class:`~auv_env.env.core.FleetObservation` of the episodes the last :meth:`reset`
         #: restarted, in its order: their metrics, clearances and collisions at ``t = 0``.
@@ -313,12 +313,15 @@ class BatchedFleet:
             wrench_actions=False,
             terminate=terminate_on_failure,
             terminate_agent=settings.terminate == "agent",
-            **_event_settings(base),
+            # a generated family's events are its draws' (a size range: the AUVs beyond the drawn size,
+            # lost from the start), which reset keeps in `gone`, so none apply to every episode
+            **_event_settings(base.events if self._sampler is None else ()),
             restart=restart,
             restart_observed=restart and known_first,
             **dict(zip(("initial_pose", "initial_twist", "initial_centers", "initial_velocities",
                         "initial_radii"), initial, strict=True)),
             initial_obs=first,
+            initial_gone=~self._present_at_start(),
         )  # fmt: skip
         self._wrench_settings = self._step_settings._replace(wrench_actions=True)
         #: the safety shield in the step (``shield=True``), and its status per AUV at the last step
@@ -355,7 +358,7 @@ class BatchedFleet:
         # the step's scratch; renewed() gives each step fresh arrays for what it hands over
         self._outputs = StepOutputs.empty(
             e, n, k, self.layout.size, n_draws, self.perceived_pose, self.perceived_twist, self.steps,
-            self.gone, mixed=base.mixed,
+            self.gone,
         )  # fmt: skip
 
     @property
@@ -449,27 +452,30 @@ class BatchedFleet:
         fixed = self._random_field is None
         if fixed:  # one scenario: one initial state, copied into every slot
             st = self._initial
+            here = self._present_at_start()
         else:  # each from its episode's generator, in one compiled call
             draw = self._sampler.draw_many(self._generators(), idx)
             for kept, drawn in zip(self._fields, draw, strict=True):
                 kept[idx] = drawn
             st = initial_state_of(draw)
+            here = np.arange(self.n_auvs) < draw.size[:, None]  # a drawn size: the first AUVs
         rows = (st.pose, st.twist, st.obstacle_center, st.obstacle_velocity, st.obstacle_radius)
         initial = tuple(np.ascontiguousarray(a[None] if fixed else a, dtype=np.float64) for a in rows)
         restart_episodes(
             np.asarray(idx, dtype=np.int64), initial, self.t, self.steps, self.pose, self.twist,
             self.obstacle_center, self.obstacle_velocity, self.obstacle_radius,
         )  # fmt: skip
-        self.cruise[idx] = fleet_cruise(self.pose[idx], self.twist[idx])
-        self.gone[idx] = False
+        self.cruise[idx] = fleet_cruise(self.pose[idx], self.twist[idx], here)
+        self.gone[idx] = ~here  # those lost from the start never fly (nor leave)
         self.present = self.present.copy()  # a step's, which its caller may hold
-        self.present[idx] = self._present_at_start()
+        self.present[idx] = here
         self._reset_current(idx)
 
     def _present_at_start(self) -> np.ndarray:
-        """``(N,)``: the AUVs in the fleet at ``t = 0`` (all but those lost by an event at 0)."""
+        """``(N,)``: the AUVs in the fleet at ``t = 0`` (all but those lost by an event at 0) of the
+        batch's scenario (a generated family's draws say their own: :meth:`_reset_episodes`)."""
         here = np.ones(self.n_auvs, dtype=np.bool_)
-        for ev in self.scenario.events:
+        for ev in self.scenario.events if self._sampler is None else ():
             if ev.kind == "lost" and ev.t <= EVENT_SLACK * self.scenario.control_dt:
                 here[ev.auv] = False
         return here

@@ -20,17 +20,19 @@ from auv_env.dynamics import VehicleParams
 from auv_env.env.observation import (
     ObservationLayout,
     build_heard_observations,
+    build_nearest_observations,
     build_observations,
+    nearest_work,
     observation_work,
     present_weights_into,
     relative_states,
 )
 from auv_env.jit import FIRST, element_kernel, kernel, noalloc_kernel, parallel_kernel
 from auv_env.lie import se3_inv
-from auv_env.metrics import pair_errors_into
+from auv_env.metrics import nearest_pair_errors_into, pair_errors_into
 from auv_env.threads import acquire_parallel, release_parallel
 from auv_env.world.knowledge import Knowledge
-from auv_env.world.obstacles import PLANES, fleet_safety_into
+from auv_env.world.obstacles import PLANES, fleet_safety_into, fleet_safety_swept_into
 from auv_env.world.relative import pair_table
 from auv_env.world.scenario import Scenario
 
@@ -106,6 +108,7 @@ class ObservationContext:
     sensing_range: float
     informed: bool = False  # each AUV observes its own view (a channel or a sonar: design section 18)
     sonar: bool = False
+    max_neighbours: int = 0  # > 0: the neighbour slots hold that many nearest (design section 21)
 
     @cached_property
     def arrays(self) -> ObservationArrays:
@@ -113,15 +116,17 @@ class ObservationContext:
         return ObservationArrays(
             self.slots, self.slots_inv, self.weights, self.neighbours, self.pair_i, self.pair_j,
             self.pair_index, self.axes, self.sensing_range, self.layout.n_obstacles, self.safety_radius,
-            self.informed, self.sonar, self.layout.ages,
+            self.informed, self.sonar, self.layout.ages, self.max_neighbours,
         )  # fmt: skip
 
     @classmethod
     def from_scenario(
-        cls, scn: Scenario, n_obstacle_observations: int, sensing_range: float, ages: bool | None = None
-    ):
+        cls, scn: Scenario, n_obstacle_observations: int, sensing_range: float, ages: bool | None = None,
+        max_neighbours: int | None = None,
+    ):  # fmt: skip
         """The context of ``scn``; ``ages``: whether the observation has a neighbour_age block (by
-        default under a channel only; without one the ages are 0)."""
+        default under a channel only; without one the ages are 0); ``max_neighbours``: the neighbour
+        slots (``None``: one per topology neighbour, in index order; else that many nearest)."""
         f = scn.formation
         nbrs = [np.flatnonzero(f.adjacency[i] > 0) for i in range(scn.n_auvs)]
         width = max(len(k) for k in nbrs)
@@ -141,11 +146,14 @@ class ObservationContext:
             np.array(PLANES[scn.controller.avoidance_plane], dtype=np.int64),
             scn.controller.safety_radius,
             ObservationLayout(
-                width, int(n_obstacle_observations), scn.communication is not None if ages is None else ages
+                width if max_neighbours is None else int(max_neighbours),
+                int(n_obstacle_observations),
+                scn.communication is not None if ages is None else ages,
             ),
             float(sensing_range),
             scn.informed,
             scn.sonar is not None,
+            0 if max_neighbours is None else int(max_neighbours),
         )
 
 
@@ -179,6 +187,7 @@ class ObservationArrays(NamedTuple):
     informed: bool
     sonar: bool
     ages: bool
+    max_neighbours: int
 
 
 class ObservationBuffers(NamedTuple):
@@ -214,8 +223,29 @@ def _observe_one(
     ``ctx.informed`` each AUV's own view of the others and the obstacles, ``know`` at time ``t[e]``),
     the reward terms, metrics and safety from the true state, over the AUVs ``present[e]`` (the
     formation weights renormalised over them when some have left: design section 20)."""
-    obs_work, spare_obs, spare_f, spare_v, _, masked = work
+    obs_work, spare_obs, spare_f, spare_v, _, masked, near = work
     here = present[e]
+    if ctx.max_neighbours > 0:
+        _observe_nearest(
+            e,
+            obs_work,
+            near,
+            spare_obs,
+            spare_f,
+            spare_v,
+            pose,
+            twist,
+            seen_pose,
+            seen_twist,
+            noisy,
+            centers,
+            velocities,
+            radii,
+            ctx,
+            here,
+            out,
+        )
+        return
     weights = ctx.weights
     for i in range(here.shape[0]):
         if not here[i]:
@@ -232,13 +262,15 @@ def _observe_one(
         )  # fmt: skip
     elif noisy:  # the observation from the perceived state; its reward terms are not used
         seen_pose_e, seen_twist_e = seen_pose[e], seen_twist[e]
-        relative_states(seen_pose_e, seen_twist_e, ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work)
+        relative_states(
+            seen_pose_e, seen_twist_e, ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work, here
+        )
         build_observations(
             seen_pose_e, seen_twist_e, weights, ctx.neighbours, ctx.pair_index, centers[e], velocities[e],
             radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, out.obs[e], spare_f, spare_v,
             obs_work, here,
         )  # fmt: skip
-    relative_states(pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work)
+    relative_states(pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work, here)
     seen_elsewhere = noisy or ctx.informed  # the true pass then only gives the reward and the safety
     build_observations(
         pose[e], twist[e], weights, ctx.neighbours, ctx.pair_index, centers[e], velocities[e], radii[e],
@@ -255,8 +287,40 @@ def _observe_one(
     )
 
 
+@element_kernel
+def _observe_nearest(
+    e, obs_work, near, spare_obs, spare_f, spare_v, pose, twist, seen_pose, seen_twist, noisy, centers,
+    velocities, radii, ctx, here, out,
+):  # fmt: skip
+    """:func:`_observe_one` under ``max_neighbours`` (design section 21): each AUV observes and is
+    scored on its nearest neighbours, and the fleet's errors run over the pairs observed, so the
+    work grows with ``N max_neighbours``."""
+    if noisy:  # the observation from the perceived state; its reward terms are not used
+        build_nearest_observations(
+            seen_pose[e], seen_twist[e], ctx.slots, ctx.slots_inv, ctx.weights, ctx.neighbours, centers[e],
+            velocities[e], radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, out.obs[e], spare_f,
+            spare_v, obs_work, near, here,
+        )  # fmt: skip
+    build_nearest_observations(
+        pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.weights, ctx.neighbours, centers[e], velocities[e],
+        radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, spare_obs if noisy else out.obs[e],
+        out.formation_term[e], out.velocity_term[e], obs_work, near, here, not noisy,
+    )  # fmt: skip
+    nearest_pair_errors_into(
+        pose[e], twist[e], ctx.slots, ctx.slots_inv, near[0], near[2], near[3], out.errors[e]
+    )
+    # the true pass left the present AUVs sorted by x in near: the pairs of safety spheres by a sweep
+    m = 0
+    for i in range(here.shape[0]):
+        m += 1 if here[i] else 0
+    fleet_safety_swept_into(
+        obs_work[8], radii[e], ctx.safety_radius, here, near[4], near[5], m, out.clearance[e],
+        out.collision[e],
+    )  # fmt: skip
+
+
 @kernel
-def observe_scratch(pose, centers, obs):
+def observe_scratch(pose, centers, obs, ctx):
     """One chunk's scratch for :func:`observe_range`."""
     n = pose.shape[1]
     return (
@@ -268,6 +332,7 @@ def observe_scratch(pose, centers, obs):
         np.empty(n),
         (np.empty(3), np.empty((4, 4)), np.empty(6)),  # a packet's quantisation (the step's knowledge)
         np.empty((n, n)),  # the formation weights over the AUVs that remain
+        nearest_work(n, ctx.neighbours.shape[1], max(ctx.max_neighbours, 1)),  # under max_neighbours
     )
 
 
@@ -289,7 +354,7 @@ def observe_range(
 def _observe_serial(
     pose, twist, seen_pose, seen_twist, noisy, centers, velocities, radii, ctx, t, know, present, out
 ):  # fmt: skip
-    work = observe_scratch(pose, centers, out.obs)
+    work = observe_scratch(pose, centers, out.obs, ctx)
     n = pose.shape[0]
     seen = (seen_pose, seen_twist)
     observe_range(
@@ -303,7 +368,7 @@ def _observe_parallel(
 ):  # fmt: skip
     n = pose.shape[0]
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
-        work = observe_scratch(pose, centers, out.obs)
+        work = observe_scratch(pose, centers, out.obs, ctx)
         observe_range(
             c * n // chunks, (c + 1) * n // chunks, work, pose, twist, seen_pose, seen_twist, noisy, centers,
             velocities, radii, ctx, t, know, present, out,
@@ -487,10 +552,15 @@ def reward_weights(weights: dict) -> np.ndarray:
     )
 
 
-def fleet_cruise(pose: np.ndarray, twist: np.ndarray) -> np.ndarray:
+def fleet_cruise(pose: np.ndarray, twist: np.ndarray, present=None) -> np.ndarray:
     """``(E, 3)``: each episode's mean inertial AUV velocity ``mean_i R_i v_i`` (m/s) of poses ``(E, N,
-    4, 4)`` and body twists ``(E, N, 6)``; at reset, the cruise the progress term holds the fleet to."""
-    return np.einsum("enij,enj->ei", pose[:, :, :3, :3], twist[:, :, 3:]) / pose.shape[1]
+    4, 4)`` and body twists ``(E, N, 6)``, over the AUVs ``present`` (``(E, N)`` or ``(N,)`` bool; all
+    by default); at reset, the cruise the progress term holds the fleet to."""
+    if present is None or np.all(present):  # the one expression of the published numbers
+        return np.einsum("enij,enj->ei", pose[:, :, :3, :3], twist[:, :, 3:]) / pose.shape[1]
+    velocity = np.einsum("enij,enj->eni", pose[:, :, :3, :3], twist[:, :, 3:])
+    here = np.broadcast_to(present, pose.shape[:2])
+    return (velocity * here[..., None]).sum(axis=1) / np.maximum(here.sum(axis=1), 1)[:, None]
 
 
 def rewards(

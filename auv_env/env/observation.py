@@ -12,6 +12,11 @@ formation frame, SI units, twists ``(Omega, v)``:
 | ``slot_error`` | 6 | ``sum_k abar_ik X_ik``, the formation-frame error the consensus law acts on |
 | ``neighbour_age`` | D | under a ``[communication]`` channel: seconds since each neighbour's held state |
 
+With ``max_neighbours = D`` (design section 21) the ``D`` slots hold each AUV's ``D`` nearest
+neighbours present (by the distance between the AUVs' positions), nearest first, whatever the fleet's
+size: one layout for every fleet. The slot error and the reward's formation and velocity terms then
+run over them, with the formation weights renormalised over them.
+
 ``d`` is the in-plane vector to the sphere's section (the controller's avoidance plane, body
 coordinates); the relative velocity is the AUV's velocity minus the obstacle's, in that plane.
 ``X_ik`` and ``e_ik`` are design section 6's relative pose and twist in the transformed system (zero
@@ -30,14 +35,26 @@ from typing import NamedTuple
 import numpy as np
 
 from auv_env.jit import element_kernel, kernel, noalloc_kernel
+from auv_env.lie import kernels as lk
 from auv_env.world.obstacles import NO_SECTION, distance3, relative_velocity_component, section_into
-from auv_env.world.relative import heard_relative_into, pair_states_into, seen_from_into
+from auv_env.world.relative import (
+    heard_relative_into,
+    ordered_pair_into,
+    pair_states_into,
+    seen_from_into,
+    transformed_into,
+)
 
 __all__ = [
     "ObservationLayout",
     "present_weights_into",
     "build_heard_observations",
+    "build_nearest_observations",
     "build_observations",
+    "nearest_in_complete_graph_into",
+    "present_by_x_into",
+    "nearest_neighbours_into",
+    "nearest_work",
     "observation_work",
     "relative_states",
     "unpack_observation",
@@ -144,11 +161,25 @@ def present_weights_into(weights, present, out):
 
 
 @element_kernel
-def relative_states(pose, twist, slots, slots_inv, pair_i, pair_j, work):
+def relative_states(pose, twist, slots, slots_inv, pair_i, pair_j, work, present):
     """Fill ``work``'s transformed system and per-pair relative states (:func:`pair_states_into`);
-    :func:`build_observations` and the fleet metrics read them."""
+    :func:`build_observations` and the fleet metrics read them. With an AUV not ``present (N,)``,
+    only the pairs of two present AUVs are taken (the others are read by nothing): a fleet of 3 in a
+    batch padded to 8 takes 3 logarithms, not 28."""
     gt, xit, rel, X = work[0], work[1], work[2], work[3]
-    pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X)
+    everyone = True
+    for i in range(present.shape[0]):
+        everyone &= present[i]
+    if everyone:
+        pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X)
+        return
+    for a in range(pose.shape[0]):
+        transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt[a], xit[a])
+    for p in range(pair_i.shape[0]):
+        if present[pair_i[p]] and present[pair_j[p]]:  # pair_states_into's arithmetic
+            r = lk.se3_compose_t(lk.se3_inv_t(lk.load_pose(gt[pair_i[p]])), lk.load_pose(gt[pair_j[p]]))
+            lk.store_pose(r, rel[p])
+            lk.store6(lk.se3_log_t(r), X[p])
 
 
 @element_kernel
@@ -321,6 +352,226 @@ def build_observations(
         _obstacle_slots_into(
             row, pose[i], twist[i], centers, velocities, radii, axes, sensing_range, n_obstacle_slots,
             obs_start, centre_distance[i], dist, d_all, d_world, d_plane, radii, False, sections,
+        )  # fmt: skip
+        tail = obs_start + 5 * n_obstacle_slots
+        for j in range(6):
+            row[tail + j] = slot_err[j]
+
+
+@kernel
+def nearest_work(n_auvs, width, n_slots):
+    """Scratch for :func:`build_nearest_observations`: ``n_auvs`` AUVs of at most ``width`` topology
+    neighbours each, ``n_slots`` observed."""
+    return (
+        np.empty((n_auvs, n_slots), dtype=np.int64),  # chosen: each AUV's nearest, -1 pads
+        np.empty(n_slots),  # squared distances of one AUV's nearest so far
+        np.empty((n_auvs, n_slots, 4, 4)),  # rel: gt_i^-1 gt_k per chosen pair
+        np.empty((n_auvs, n_slots, 6)),  # X: its log
+        np.empty((n_auvs, 3)),  # positions, and the present sorted by x (present_by_x_into)
+        np.empty(n_auvs, dtype=np.int64),
+    )
+
+
+@element_kernel
+def _keep_if_nearer(i, k, d2, chosen, dist):
+    """Insert ``k`` at squared distance ``d2`` into AUV ``i``'s sorted ``chosen`` (``dist`` theirs) if
+    it comes before the last kept in the order (distance, index): the result is the same whatever
+    order the candidates come in."""
+    last = chosen.shape[1] - 1
+    if not (d2 < dist[last] or (d2 == dist[last] and k < chosen[i, last])):
+        return
+    s = last
+    while s > 0 and (d2 < dist[s - 1] or (d2 == dist[s - 1] and k < chosen[i, s - 1])):
+        dist[s] = dist[s - 1]
+        chosen[i, s] = chosen[i, s - 1]
+        s -= 1
+    dist[s] = d2
+    chosen[i, s] = k
+
+
+@element_kernel
+def nearest_neighbours_into(pose, neighbours, present, chosen, dist):
+    """``chosen (N, D)``: each present AUV's ``D`` nearest present neighbours of ``neighbours (N, W)``
+    (-1 pads both), by the distance between positions, nearest first, ties to the lower index. One
+    pass over the candidates, each kept in order among the few so far (``dist (D,)``)."""
+    n, width = neighbours.shape
+    for i in range(n):
+        for s in range(chosen.shape[1]):
+            chosen[i, s] = -1
+            dist[s] = math.inf
+        if not present[i]:
+            continue
+        for q in range(width):
+            k = neighbours[i, q]
+            if k >= 0 and present[k]:
+                d2 = (pose[k, 0, 3] - pose[i, 0, 3]) ** 2 + (pose[k, 1, 3] - pose[i, 1, 3]) ** 2
+                _keep_if_nearer(i, k, d2 + (pose[k, 2, 3] - pose[i, 2, 3]) ** 2, chosen, dist)
+
+
+@element_kernel
+def _complete(neighbours):
+    """Whether the neighbour lists ``(N, W)`` are a complete graph's: every AUV lists ``N - 1``."""
+    n, width = neighbours.shape
+    if width != n - 1:
+        return False
+    for i in range(n):
+        if neighbours[i, width - 1] < 0:
+            return False
+    return True
+
+
+@element_kernel
+def present_by_x_into(pose, present, xs, order):
+    """The present AUVs sorted by their inertial x: ``order[:m]`` (returns ``m``), ``xs (N, 3)`` every
+    AUV's position. A Shell sort (Knuth's gaps ``3g + 1``), since compiled code here allocates nothing;
+    ties keep no particular order (what reads it does not depend on one)."""
+    n = pose.shape[0]
+    m = 0
+    for a in range(n):
+        for c in range(3):
+            xs[a, c] = pose[a, c, 3]
+        if present[a]:
+            order[m] = a
+            m += 1
+    gap = 1
+    while gap < m // 3:
+        gap = 3 * gap + 1
+    while gap >= 1:
+        for a in range(gap, m):
+            held = order[a]
+            b = a
+            while b >= gap and xs[order[b - gap], 0] > xs[held, 0]:
+                order[b] = order[b - gap]
+                b -= gap
+            order[b] = held
+        gap //= 3
+    return m
+
+
+@element_kernel
+def nearest_in_complete_graph_into(chosen, dist, xs, order, m):
+    """:func:`nearest_neighbours_into` where every AUV neighbours every other, by a sweep along x over
+    :func:`present_by_x_into`'s ``order[:m]``: each present AUV visits the others outward from itself
+    in x and stops once the gap in x alone exceeds its farthest kept. The same result (the order
+    (distance, index) decides, not the visit); a formation of ``N`` spread in the plane visits about
+    ``sqrt(N)`` of them per AUV, not ``N - 1``. Absent AUVs' rows are -1."""
+    for a in range(chosen.shape[0]):
+        for s in range(chosen.shape[1]):
+            chosen[a, s] = -1
+    last = chosen.shape[1] - 1
+    for r in range(m):
+        i = order[r]
+        for s in range(last + 1):
+            dist[s] = math.inf
+        lo = r - 1
+        hi = r + 1
+        while True:
+            gap_lo = (xs[i, 0] - xs[order[lo], 0]) ** 2 if lo >= 0 else math.inf
+            gap_hi = (xs[order[hi], 0] - xs[i, 0]) ** 2 if hi < m else math.inf
+            if gap_lo <= gap_hi:
+                k, gap_x = order[lo] if lo >= 0 else -1, gap_lo
+                lo -= 1
+            else:
+                k, gap_x = order[hi], gap_hi
+                hi += 1
+            if k < 0 or gap_x > dist[last]:  # every one left is at least that far
+                break
+            d2 = gap_x + (xs[k, 1] - xs[i, 1]) ** 2 + (xs[k, 2] - xs[i, 2]) ** 2
+            _keep_if_nearer(i, k, d2, chosen, dist)
+
+
+@element_kernel
+def _slot_of(chosen, k, i):
+    """The slot of ``i`` among ``k``'s chosen neighbours, or -1."""
+    for q in range(chosen.shape[1]):
+        if chosen[k, q] == i:
+            return q
+    return -1
+
+
+@element_kernel
+def _reversed_pair_into(i, k, rel_ki, X_ki, xit, rel_out, X_out, e_out):
+    """``rel_ik``, ``X_ik`` and ``e_ik`` from the pair seen from ``k``: ``rel_ik = rel_ki^-1``,
+    ``X_ik = -X_ki`` (the log of an inverse), ``e_ik = Ad(rel_ki)^-1 xit_k - xit_i``."""
+    r = lk.load_pose(rel_ki)
+    lk.store_pose(lk.se3_inv_t(r), rel_out)
+    for j in range(6):
+        X_out[j] = -X_ki[j]
+    lk.Ad_inv_apply_into(rel_ki, xit[k], e_out)
+    for j in range(6):
+        e_out[j] -= xit[i, j]
+
+
+@element_kernel
+def build_nearest_observations(
+    pose, twist, slots, slots_inv, weights, neighbours, centers, velocities, radii, axes, sensing_range,
+    n_obstacle_slots, out, formation_term, velocity_term, work, near, present, sections=True,
+):  # fmt: skip
+    """:func:`build_observations` with each AUV's neighbour slots its nearest present neighbours
+    (``max_neighbours``, design section 21): ``near`` from :func:`nearest_work`, whose ``chosen``,
+    ``rel`` and ``X`` it fills (:func:`~auv_env.metrics.nearest_pair_errors_into` reads them). The
+    slot error and the reward terms run over the chosen, ``weights`` (the topology's) renormalised
+    over them. Its cost grows with ``N D`` logarithms, not ``N^2``."""
+    n = pose.shape[0]
+    n_slots = near[0].shape[1]
+    gt, xit, _, _, vecs, points, dist, d_all, centre_distance = work
+    chosen, spare, rel, X_pairs, xs, order = near
+    e = vecs[1]
+    slot_err = vecs[2]
+    obs_start = 6 + 13 * n_slots
+    for a in range(n):
+        transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt[a], xit[a])
+    m = present_by_x_into(pose, present, xs, order)  # the safety's sweep reads it too
+    if _complete(neighbours):
+        nearest_in_complete_graph_into(chosen, spare, xs, order, m)
+    else:
+        nearest_neighbours_into(pose, neighbours, present, chosen, spare)
+    for i in range(n):
+        row = out[i]
+        row[:] = 0.0
+        formation_term[i] = 0.0
+        velocity_term[i] = 0.0
+        if not present[i]:
+            for k in range(centers.shape[0]):
+                centre_distance[i, k] = distance3(pose[i, 0:3, 3], centers[k])
+            continue
+        for j in range(6):
+            row[j] = twist[i, j]
+            slot_err[j] = 0.0
+        total = 0.0
+        for s in range(n_slots):
+            if chosen[i, s] >= 0:
+                total += weights[i, chosen[i, s]]
+        f_term = 0.0
+        v_term = 0.0
+        for s in range(n_slots):
+            k = chosen[i, s]
+            if k < 0:
+                break
+            X = X_pairs[i, s]
+            back = _slot_of(chosen, k, i) if k < i else -1
+            if back >= 0:  # k took the pair first: its inverse, no logarithm of its own
+                _reversed_pair_into(i, k, rel[k, back], X_pairs[k, back], xit, rel[i, s], X, e)
+            else:
+                ordered_pair_into(i, k, gt, xit, rel[i, s], X, e)
+            w = weights[i, k] / total
+            base = 6 + 13 * s
+            nx = 0.0
+            ne = 0.0
+            for j in range(6):
+                row[base + j] = X[j]
+                row[base + 6 + j] = e[j]
+                slot_err[j] += w * X[j]
+                nx += X[j] * X[j]
+                ne += e[j] * e[j]
+            row[base + 12] = 1.0
+            f_term += w * math.sqrt(nx)
+            v_term += w * math.sqrt(ne)
+        formation_term[i] = f_term
+        velocity_term[i] = v_term
+        _obstacle_slots_into(
+            row, pose[i], twist[i], centers, velocities, radii, axes, sensing_range, n_obstacle_slots,
+            obs_start, centre_distance[i], dist, d_all, points[0], points[1, 0:2], radii, False, sections,
         )  # fmt: skip
         tail = obs_start + 5 * n_obstacle_slots
         for j in range(6):

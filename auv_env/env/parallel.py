@@ -89,7 +89,12 @@ duration), ``duration`` (seconds, the same in time; both together must agree),
 ``control_weight`` (0.01), ``formation_cap`` (50), ``velocity_cap`` (20), ``progress_weight``
 (:data:`~auv_env.env.core.PROGRESS_WEIGHT`), ``random_field`` (keyword
 arguments of the generator of a generated scenario such as ``"random_field"``; a new scenario is drawn
-from the env's generator at every reset). ``reset`` takes no options: any given are ignored.
+from the env's generator at every reset; ``{"n_auvs": [lo, hi]}`` draws the fleet's size too:
+``possible_agents`` is the largest fleet, ``agents`` the drawn one), ``max_neighbours`` (``None``: a
+slot per topology neighbour in index order; an integer ``D``: the ``D`` nearest, nearest first, one
+observation size for every fleet), ``terminate`` (``"fleet"`` or ``"agent"``), ``shield``,
+``neighbour_ages``. ``state()`` ends with the ``N`` presence flags. ``reset`` takes no options: any
+given are ignored.
 
 ## Version history
 
@@ -174,8 +179,9 @@ class AUVFormationParallelEnv(ParallelEnv):
         obs_space, act_space = self.batch.observation_space, self.batch.action_space
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
+        #: :meth:`state`'s space: the fleet's state vector, then each AUV's presence flag
         self.state_space = gymnasium.spaces.Box(
-            -np.inf, np.inf, (state_size(n, len(self.scenario.obstacles)),), np.float32
+            -np.inf, np.inf, (state_size(n, len(self.scenario.obstacles)) + n,), np.float32
         )
         self._started = False
         self._done = True
@@ -331,8 +337,15 @@ class AUVFormationParallelEnv(ParallelEnv):
             raise RuntimeError(f"{name}() before reset(): call reset() first")
 
     def state(self) -> np.ndarray:
+        """The global state for a centralised critic, ``float32``: :meth:`FleetState.to_vector
+        <auv_env.world.state.FleetState.to_vector>` of the exact state with the pose and twist of every
+        AUV not in the fleet zeroed (one that has left, or is beyond a drawn fleet size), then the ``N``
+        presence flags (1 present, 0 not)."""
         self._check_started("state")
-        return self.batch.state(0).to_vector().astype(np.float32)
+        st = self.batch.state(0)
+        here = st.present
+        st = st._replace(pose=st.pose * here[:, None, None], twist=st.twist * here[:, None])
+        return np.concatenate([st.to_vector(), here]).astype(np.float32)
 
     def perceived_state(self) -> FleetState:
         """The state the last observation was computed from: the true state plus the scenario's sensing

@@ -96,6 +96,7 @@ class EnvSettings:
     shield: bool = False
     neighbour_ages: bool = False  # the observation's neighbour_age block (design section 18)
     terminate: str = "fleet"  # a failure ends the episode ("fleet") or its agent alone ("agent")
+    max_neighbours: int | None = None  # neighbour slots: None, one per topology neighbour; k, the k nearest
 
     @classmethod
     def from_arguments(
@@ -118,6 +119,7 @@ class EnvSettings:
         shield=False,
         neighbour_ages=None,
         terminate="fleet",
+        max_neighbours=None,
     ) -> EnvSettings:
         """Validated settings; the arguments are the ParallelEnv's (its docstring describes them)."""
         if not isinstance(shield, bool):
@@ -132,6 +134,11 @@ class EnvSettings:
         if not is_integer(n_obstacle_observations) or n_obstacle_observations < 0:
             raise ValueError(
                 f"n_obstacle_observations must be an integer >= 0, got {n_obstacle_observations!r}"
+            )
+        if max_neighbours is not None and (not is_integer(max_neighbours) or max_neighbours < 1):
+            raise ValueError(
+                f"max_neighbours must be None (every topology neighbour) or an integer >= 1, got "
+                f"{max_neighbours!r}"
             )
         family = GENERATED[scenario] if is_generated(scenario) else None
         if family is not None:
@@ -153,6 +160,11 @@ class EnvSettings:
             "velocity_cap": _bounded("velocity_cap", velocity_cap),
             "progress": _bounded("progress_weight", progress_weight),
         }
+        if max_neighbours is not None and scn.informed:
+            raise ValueError(
+                "max_neighbours: the nearest neighbours are taken from the true or perceived state, which "
+                "a scenario with a [communication] channel or a [sonar] does not give its AUVs; leave it None"
+            )
         return cls(
             scenario=scn,
             family=family,
@@ -167,6 +179,7 @@ class EnvSettings:
             # one policy serves both
             neighbour_ages=scn.communication is not None if neighbour_ages is None else neighbour_ages,
             terminate=terminate,
+            max_neighbours=None if max_neighbours is None else int(max_neighbours),
         )
 
     @classmethod
@@ -189,7 +202,7 @@ class EnvSettings:
         """What observing ``scenario`` (this one by default) needs, precomputed."""
         return ObservationContext.from_scenario(
             self.scenario if scenario is None else scenario, self.n_obstacle_observations, self.sensing_range,
-            self.neighbour_ages,
+            self.neighbour_ages, self.max_neighbours,
         )  # fmt: skip
 
     def agent_spaces(self) -> tuple[gymnasium.spaces.Box, gymnasium.spaces.Box]:

@@ -97,6 +97,7 @@ class StepSettings(NamedTuple):
     initial_velocities: np.ndarray  # (K, 3)
     initial_radii: np.ndarray  # (K,)
     initial_obs: np.ndarray  # (N, size) float32, its observation (read only when restart_observed)
+    initial_gone: np.ndarray  # (N,) bool, the AUVs lost from the start (an event at t = 0)
 
 
 class StepInputs(NamedTuple):
@@ -156,7 +157,7 @@ class StepOutputs(NamedTuple):
     final_velocities: np.ndarray  # (E, K, 3)
     final_radii: np.ndarray  # (E, K)
     final_obs: np.ndarray  # (E, N, size) float32
-    # a mixed fleet's vehicles gathered kind by kind for RKMK4 (E N rows; none for one vehicle):
+    # a mixed fleet's vehicles, or those still in fleets some AUVs left, gathered kind by kind for RKMK4:
     kind_pose: np.ndarray  # (E N, 4, 4)
     kind_twist: np.ndarray  # (E N, 6)
     kind_wrench: np.ndarray  # (E N, 6)
@@ -167,11 +168,11 @@ class StepOutputs(NamedTuple):
     @classmethod
     def empty(
         cls, n_episodes: int, n_auvs: int, n_obstacles: int, size: int, n_draws: int, perceived_pose,
-        perceived_twist, steps, gone, mixed: bool = False,
+        perceived_twist, steps, gone,
     ) -> StepOutputs:  # fmt: skip
         """Outputs for ``n_episodes`` episodes of ``n_auvs`` AUVs and ``n_obstacles`` spheres, observations
         of ``size``, ``n_draws`` standard normals per episode and step, with the env's own perceived-state
-        step-count and departure arrays (written in place); ``mixed``: the AUVs fly more than one vehicle."""
+        step-count and departure arrays (written in place)."""
         e, n = n_episodes, n_auvs
         scratch = {
             "action": np.empty((e, n, 6)),
@@ -191,7 +192,7 @@ class StepOutputs(NamedTuple):
             "final_velocities": np.empty((e, n_obstacles, 3)),
             "final_radii": np.empty((e, n_obstacles)),
             "final_obs": np.empty((e, n, size), dtype=np.float32),
-            **kind_work(e * n if mixed else 0),
+            **kind_work(e * n),  # a mixed fleet's, or one whose AUVs leave (0.3 kB per AUV)
         }
         return cls(
             **scratch, **_handed_over(e, n, n_obstacles, size), perceived_pose=perceived_pose,
@@ -270,7 +271,7 @@ def _dynamics_range(lo, hi, inp, cfg, out):
         return STATUS_BAD_ACTIONS
     if cfg.event_t.shape[0] or cfg.terminate_agent:
         _failures_in_effect(lo, hi, inp, cfg, out)
-    if cfg.inertia.shape[0] > 1:
+    if cfg.inertia.shape[0] > 1 or _any_gone(lo, hi, out.gone):
         return _dynamics_by_kind(lo, hi, inp, cfg, out)
     vehicles = inp.pose.shape[0] * n
     return _advance_range(
@@ -280,6 +281,16 @@ def _dynamics_range(lo, hi, inp, cfg, out):
         cfg.substeps, out.pose.reshape((vehicles, 4, 4)), out.twist.reshape((vehicles, 6)),
         out.status.reshape(vehicles), lo * n, hi * n,
     )  # fmt: skip
+
+
+@element_kernel
+def _any_gone(lo, hi, gone):
+    """Whether an AUV of episodes ``lo <= e < hi`` has left (or was never in a fleet smaller than ``N``)."""
+    for e in range(lo, hi):
+        for i in range(gone.shape[1]):
+            if gone[e, i]:
+                return True
+    return False
 
 
 @element_kernel
@@ -313,9 +324,12 @@ def _failures_in_effect(lo, hi, inp, cfg, out):
 
 @noalloc_kernel
 def _dynamics_by_kind(lo, hi, inp, cfg, out):
-    """RKMK4 for episodes ``lo <= e < hi`` of a mixed fleet: their vehicles gathered kind by kind into
-    ``out``'s ``kind_*`` rows ``lo N ..`` (each kind's parameters for a run of lanes), stepped there,
-    scattered back. The numbers are each vehicle's alone (RKMK4's lanes are independent)."""
+    """RKMK4 for episodes ``lo <= e < hi`` of a mixed fleet, or of one where AUVs have left: the
+    vehicles still in their fleets gathered kind by kind into ``out``'s ``kind_*`` rows ``lo N ..``
+    (each kind's parameters for a run of lanes), stepped there, scattered back. The numbers are each
+    vehicle's alone (RKMK4's lanes are independent). An AUV that has left is not flown: its state is
+    held where it left (nothing reads it), so a fleet of 3 padded to 8 costs about what a fleet of 3
+    does."""
     pose, twist, wrench, current = out.kind_pose, out.kind_twist, out.kind_wrench, out.kind_current
     status, origin = out.kind_status, out.kind_origin
     n = inp.pose.shape[1]
@@ -325,7 +339,7 @@ def _dynamics_by_kind(lo, hi, inp, cfg, out):
         first = row
         for e in range(lo, hi):
             for i in range(n):
-                if inp.kind[e, i] != v:
+                if inp.kind[e, i] != v or out.gone[e, i]:
                     continue
                 origin[row] = e * n + i
                 for r in range(4):
@@ -343,6 +357,15 @@ def _dynamics_by_kind(lo, hi, inp, cfg, out):
                 cfg.damping_quadratic[v], cfg.diagonal[v], cfg.physics_dt, cfg.substeps, pose, twist, status,
                 np.int64(first), np.int64(row),
             ))  # fmt: skip
+    for e in range(lo, hi):
+        for i in range(n):
+            if out.gone[e, i]:  # held, as an input that blew up keeps its last finite state
+                out.status[e, i] = STATUS_OK
+                for a in range(4):
+                    for c in range(4):
+                        out.pose[e, i, a, c] = inp.pose[e, i, a, c]
+                for j in range(6):
+                    out.twist[e, i, j] = inp.twist[e, i, j]
     for r in range(lo * n, row):
         e, i = origin[r] // n, origin[r] % n
         out.status[e, i] = status[r]
@@ -509,9 +532,9 @@ def _ended_episodes(inp, cfg, out, obs):
         _copy_row(radii, e, final_radii, count)
         _copy_row(observation, e, final_obs, count)
         count += 1
-    for j in range(count):  # every AUV back in the fleet
+    for j in range(count):  # every AUV back in the fleet (but those lost from the start)
         for i in range(out.gone.shape[1]):
-            out.gone[out.done[j], i] = False
+            out.gone[out.done[j], i] = cfg.initial_gone[i]
     if cfg.restart:
         done = out.done[:count]
         initial = (
@@ -542,7 +565,7 @@ def _step_serial(inp, generators, cfg, ctx, info, know, out, obs):
     if worst >= STATUS_BAD_INPUT:  # bad actions or a state not finite: nothing changed, nothing drawn
         return worst, 0
     _draw(generators, out)
-    work = observe_scratch(out.pose, inp.centers, obs.obs)
+    work = observe_scratch(out.pose, inp.centers, obs.obs, ctx)
     _outcome_range(FIRST, n, work, inp, cfg, ctx, info, know, out, obs)
     return worst, _ended_episodes(inp, cfg, out, obs)
 
@@ -558,7 +581,7 @@ def _step_parallel(chunks, inp, generators, cfg, ctx, info, know, out, obs):
         return worst, 0
     _draw(generators, out)
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
-        work = observe_scratch(out.pose, inp.centers, obs.obs)
+        work = observe_scratch(out.pose, inp.centers, obs.obs, ctx)
         _outcome_range(c * n // chunks, (c + 1) * n // chunks, work, inp, cfg, ctx, info, know, out, obs)
     return worst, _ended_episodes(inp, cfg, out, obs)  # a few rows: one thread
 

@@ -228,6 +228,36 @@ def fleet_safety_into(pose, centre_distances, radii, safety_radius, present, cle
                 hit_out[b] = True
 
 
+@element_kernel
+def fleet_safety_swept_into(
+    centre_distances, radii, safety_radius, present, xs, order, m, clearance_out, hit_out
+):
+    """:func:`fleet_safety_into` with the AUV pairs swept along x: ``order[:m]`` the present AUVs
+    sorted by their x, ``xs (N, 3)`` the positions (:func:`~auv_env.env.observation.present_by_x_into`).
+    Two safety spheres can touch only if their centres are within ``2 r_s`` in x, so each AUV checks
+    only those after it in ``order`` until the gap in x exceeds that (plus a nanometre, for the
+    rounding of the distance): the same collisions at a cost that grows with ``N``, not ``N^2``, for a
+    fleet spread in the plane."""
+    n = xs.shape[0]
+    for a in range(n):
+        least = math.inf
+        if present[a]:
+            for k in range(radii.shape[0]):
+                least = min(least, centre_distances[a, k] - radii[k])
+        clearance_out[a] = least
+        hit_out[a] = least < safety_radius
+    reach = 2.0 * safety_radius + 1e-9
+    for r in range(m):
+        a = order[r]
+        for q in range(r + 1, m):
+            b = order[q]
+            if xs[b, 0] - xs[a, 0] > reach:
+                break
+            if safety_gap(xs[a], xs[b], safety_radius) < 0.0:
+                hit_out[a] = True
+                hit_out[b] = True
+
+
 @kernel
 def _gaps_kernel(x, safety_radius, out):
     for m in range(x.shape[0]):

@@ -4,6 +4,12 @@
 depth 5 m, heading +x, and scatters spheres (some moving) in a corridor ahead of it. Spawns are valid
 by construction: obstacles are re-drawn (a bounded number of times, then a clear error) until no AUV
 starts within ``spawn_margin`` of a surface; AUVs never start within each other's safety radius.
+
+``n_auvs=[lo, hi]`` draws the fleet's size per field (design section 21): the scenario then has ``hi``
+AUVs, those beyond the drawn size lost at ``t = 0`` (``[[event]]`` tables), so that one observation and
+action layout, and one policy, serve every size. Their slots are the first of the ``hi``-AUV shape,
+which for a size range must be one whose first ``n`` slots are the ``n``-AUV shape (``wedge``, ``line``,
+``column``; ``grid`` keeps the rows of the largest fleet).
 """
 
 from __future__ import annotations
@@ -33,16 +39,20 @@ __all__ = [
 ]
 
 FORMATION_SHAPES = ("wedge", "line", "column", "circle", "grid")
+#: The shapes a size range takes: the first ``n`` slots of the largest fleet's are a formation of ``n``
+#: (a circle's are an arc).
+NESTED_SHAPES = ("wedge", "line", "column", "grid")
 #: The generator's arguments that shape the scenario around a field, not the field's draw
 #: (:meth:`FieldSampler.scenario_dict`'s keywords).
 SCENARIO_ARGUMENTS = ("duration", "controller", "vehicle", "disturbance", "communication", "sonar")
 
 
-def formation_shape(shape: str, n: int, spacing: float) -> np.ndarray:
+def formation_shape(shape: str, n: int, spacing: float, row: int | None = None) -> np.ndarray:
     """Slot positions ``(n, 3)`` (m) of a named shape, slot 0 at the origin, the fleet heading +x.
 
     ``wedge``: the paper's V (slot 0 ahead); ``line``: abreast along y; ``column``: in file along -x;
-    ``circle``: on a circle of radius ``spacing`` behind slot 0; ``grid``: rows of ``ceil(sqrt(n))``.
+    ``circle``: on a circle of radius ``spacing`` behind slot 0; ``grid``: rows of ``row`` AUVs
+    (``ceil(sqrt(n))`` by default).
     """
     if shape not in FORMATION_SHAPES:
         raise ScenarioError(f"random_field: shape must be one of {list(FORMATION_SHAPES)}, got {shape!r}")
@@ -60,9 +70,26 @@ def formation_shape(shape: str, n: int, spacing: float) -> np.ndarray:
         angle = 2 * np.pi * k / n
         pos = np.stack([spacing * (np.cos(angle) - 1), spacing * np.sin(angle), 0 * k], axis=1)
     else:
-        side = int(np.ceil(np.sqrt(n)))
+        side = int(np.ceil(np.sqrt(n))) if row is None else row
         pos = np.stack([-spacing * (k // side), spacing * (k % side), 0 * k], axis=1)
     return pos.astype(float)
+
+
+def _sizes(n_auvs) -> tuple[int, int]:
+    """``(lo, hi)`` of ``n_auvs``, a size (``>= 2``) or a range ``[lo, hi]`` of them, else a
+    :class:`ScenarioError` that says which."""
+    if is_integer(n_auvs):
+        pair = (n_auvs, n_auvs)
+    elif isinstance(n_auvs, (list, tuple)) and len(n_auvs) == 2 and all(map(is_integer, n_auvs)):
+        pair = tuple(n_auvs)
+    else:
+        raise ScenarioError(
+            f"random_field: n_auvs must be an integer >= 2 or a range [lo, hi] of them, got {n_auvs!r}"
+        )
+    lo, hi = int(pair[0]), int(pair[1])
+    if lo < 2 or hi < lo:
+        raise ScenarioError(f"random_field: n_auvs must be >= 2 (a range: 2 <= lo <= hi), got {n_auvs!r}")
+    return lo, hi
 
 
 def random_field(seed=None, **kwargs) -> Scenario:
@@ -77,7 +104,8 @@ class FieldParameters(NamedTuple):
     """A :class:`FieldSampler`'s validated parameters, as the compiled draw reads them: the formation's
     ``slots (N, 3)`` and their ``centre``, ``spacing`` (m), ``cruise_speed`` (m/s), ``n_obstacles``,
     the radii's range (m), the corridor's ``low`` and ``high`` corners (m), ``spawn_margin`` (m),
-    ``max_tries``, ``moving_fraction`` and the moving spheres' speed range (m/s)."""
+    ``max_tries``, ``moving_fraction`` and the moving spheres' speed range (m/s); the fleet's sizes
+    ``size_low <= n <= size_high`` (``size_high`` rows; equal for a fixed size, which draws no size)."""
 
     slots: np.ndarray
     centre: np.ndarray
@@ -93,25 +121,28 @@ class FieldParameters(NamedTuple):
     moving_fraction: float
     speed_low: float
     speed_high: float
+    size_low: int
+    size_high: int
 
 
 class FieldDraw(NamedTuple):
     """Random fields as arrays (inertial frame, m, m/s), with any leading axes (one per field drawn)."""
 
-    start: np.ndarray  # (..., N, 3) AUV start positions
-    surge: np.ndarray  # (..., N) initial surge speeds
+    start: np.ndarray  # (..., N, 3) AUV start positions (beyond the size: in their slots, at rest)
+    surge: np.ndarray  # (..., N) initial surge speeds (0 beyond the size)
     centers: np.ndarray  # (..., K, 3) sphere centres
     radii: np.ndarray  # (..., K)
     velocities: np.ndarray  # (..., K, 3) sphere velocities (horizontal)
+    size: np.ndarray  # (...,) int64, the AUVs in the fleet: the first ``size`` of the ``N``
 
 
 @element_kernel
-def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
+def _draw_field(rng, args, start, surge, centers, radii, heading, speed, size):
     """Draw one field from ``rng`` into ``start (N, 3)``, ``surge (N,)`` (before removing its mean),
-    ``centers (K, 3)``, ``radii``, ``heading`` (nan for a fixed sphere) and ``speed (K,)``, in the order
-    the vectorised NumPy version drew (the same numbers bit for bit). Returns the number of spheres
-    placed: fewer than ``K`` when one found no room in ``max_tries`` tries. ``args`` is a
-    :class:`FieldParameters`."""
+    ``centers (K, 3)``, ``radii``, ``heading`` (nan for a fixed sphere), ``speed (K,)`` and ``size
+    (1,)``, in the order the vectorised NumPy version drew (the same numbers bit for bit): a size range
+    first draws the size, then the AUVs it has. Returns the number of spheres placed: fewer than ``K``
+    when one found no room in ``max_tries`` tries. ``args`` is a :class:`FieldParameters`."""
     (
         slots,
         centre,
@@ -127,8 +158,17 @@ def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
         moving_fraction,
         speed_low,
         speed_high,
+        size_low,
+        size_high,
     ) = args
-    n = slots.shape[0]
+    n = size_high
+    if size_low < size_high:
+        n = rng.integers(size_low, size_high + 1)
+    size[0] = n
+    for i in range(n, size_high):  # not in the fleet: in its slot, at rest (read by nothing)
+        for j in range(3):
+            start[i, j] = slots[i, j] - centre[j] + (-5.0 if j == 2 else 0.0)
+        surge[i] = 0.0
     for i in range(n):
         for j in range(3):
             start[i, j] = (slots[i, j] - centre[j]) + rng.normal(0.0, 0.15 * spacing) * (
@@ -187,13 +227,21 @@ def _draw_field(rng, args, start, surge, centers, radii, heading, speed):
 
 
 @kernel
-def _draw_fields(rngs, episodes, args, start, surge, centers, radii, heading, speed):
+def _draw_fields(rngs, episodes, args, start, surge, centers, radii, heading, speed, size):
     """Field ``j`` from ``rngs[episodes[j]]`` (a ``numba.typed.List`` of generators: one call for many
     fields, without converting a generator per call). Returns the spheres placed in the first field
     that failed, else ``K``."""
     for j in range(episodes.shape[0]):
         placed = _draw_field(
-            rngs[episodes[j]], args, start[j], surge[j], centers[j], radii[j], heading[j], speed[j]
+            rngs[episodes[j]],
+            args,
+            start[j],
+            surge[j],
+            centers[j],
+            radii[j],
+            heading[j],
+            speed[j],
+            size[j : j + 1],
         )
         if placed < centers.shape[1]:
             return placed
@@ -204,7 +252,8 @@ class FieldSampler:
     """Draws random fields with fixed parameters (validated once); ``sampler(rng)`` is one field.
 
     Args:
-        n_auvs: fleet size (>= 2). shape: one of :data:`FORMATION_SHAPES`. spacing: slot spacing (m).
+        n_auvs: fleet size (>= 2), or ``[lo, hi]`` to draw it per field (then ``shape`` is one of
+            :data:`NESTED_SHAPES`). shape: one of :data:`FORMATION_SHAPES`. spacing: slot spacing (m).
         n_obstacles: spheres in the corridor. radius_range: radii (m). speed_range: speeds (m/s) of the
             moving ones, a ``moving_fraction`` of all, in random horizontal directions.
         cruise_speed: the fleet's mean initial speed along +x (m/s). corridor: length (m) of the field.
@@ -230,8 +279,12 @@ class FieldSampler:
         spawn_margin: float = 1.5,
         max_tries: int = 200,
     ) -> None:
-        if not is_integer(n_auvs) or n_auvs < 2:
-            raise ScenarioError(f"random_field: n_auvs must be an integer >= 2, got {n_auvs!r}")
+        sizes = _sizes(n_auvs)
+        if sizes[0] < sizes[1] and shape not in NESTED_SHAPES:
+            raise ScenarioError(
+                f"random_field: a size range n_auvs={list(sizes)} takes a shape whose first slots are a "
+                f"smaller fleet's, one of {list(NESTED_SHAPES)}; {shape!r} changes with the size"
+            )
         if not is_integer(n_obstacles) or n_obstacles < 0:
             raise ScenarioError(f"random_field: n_obstacles must be an integer >= 0, got {n_obstacles!r}")
         for name, value, low in (("spacing", spacing, 0.0), ("corridor", corridor, 0.0),
@@ -255,11 +308,14 @@ class FieldSampler:
         if not is_integer(max_tries) or max_tries < 1:
             raise ScenarioError(f"random_field: max_tries must be an integer >= 1, got {max_tries!r}")
         self.shape = shape
-        self.n_auvs = int(n_auvs)
+        #: The fleet's sizes ``(lo, hi)`` (equal for a fixed size); a field has ``hi`` rows.
+        self.sizes = sizes
+        self.n_auvs = sizes[1]
         self.n_obstacles = int(n_obstacles)
         self.max_tries = int(max_tries)
         self.cruise_speed = float(cruise_speed)
-        self.slots = formation_shape(shape, self.n_auvs, spacing)
+        row = int(np.ceil(np.sqrt(self.n_auvs)))  # a grid keeps the largest fleet's rows
+        self.slots = formation_shape(shape, self.n_auvs, spacing, row if shape == "grid" else None)
         centre = self.slots.mean(axis=0)
         half_width = np.abs(self.slots[:, 1] - centre[1]).max() + spacing
         self._args = FieldParameters(
@@ -277,7 +333,14 @@ class FieldSampler:
             float(moving_fraction),
             float(speed_range[0]),
             float(speed_range[1]),
+            sizes[0],
+            sizes[1],
         )
+
+    @property
+    def varies(self) -> bool:
+        """Whether the fleet's size is drawn per field."""
+        return self.sizes[0] < self.sizes[1]
 
     @classmethod
     def of(cls, random_field_arguments: dict) -> FieldSampler:
@@ -338,6 +401,9 @@ class FieldSampler:
                 for c, r, v in zip(field.centers, field.radii, field.velocities, strict=True)
             ],
         }
+        if self.varies:  # one layout for every size: the AUVs beyond this field's are lost from the start
+            raw["name"] = f"random_field_{self.shape}_{self.sizes[0]}-{self.sizes[1]}"
+            raw["event"] = [{"t": 0.0, "auv": i, "kind": "lost"} for i in range(int(field.size), self.n_auvs)]
         tables = {"controller": controller, "vehicle": vehicle, "disturbance": disturbance}
         tables |= {"communication": communication, "sonar": sonar}
         for name, table in tables.items():
@@ -354,6 +420,7 @@ class FieldSampler:
             np.empty((m, k)),
             np.empty((m, k)),
             np.empty((m, k)),
+            np.empty(m, dtype=np.int64),
         )
 
     def _check(self, placed: int) -> None:
@@ -366,13 +433,18 @@ class FieldSampler:
     def _finish(self, out):
         """Remove each fleet's mean surge noise and turn headings into velocities, with NumPy's
         reduction and trigonometry (vectorised they give the scalar results bit for bit)."""
-        start, surge, centers, radii, heading, speed = out
-        surge -= surge.mean(axis=1, keepdims=True) - self.cruise_speed
+        start, surge, centers, radii, heading, speed, size = out
+        if self.varies:  # the mean over each fleet's own AUVs; those beyond it stay at rest
+            here = np.arange(self.n_auvs) < size[:, None]
+            mean = np.where(here, surge, 0.0).sum(axis=1, keepdims=True) / size[:, None]
+            surge -= np.where(here, mean - self.cruise_speed, 0.0)
+        else:
+            surge -= surge.mean(axis=1, keepdims=True) - self.cruise_speed
         velocities = np.zeros(centers.shape)
         moving = ~np.isnan(heading)
         velocities[..., 0][moving] = speed[moving] * np.cos(heading[moving])
         velocities[..., 1][moving] = speed[moving] * np.sin(heading[moving])
-        return start, surge, centers, radii, velocities
+        return start, surge, centers, radii, velocities, size
 
 
 def initial_state_of(draw: FieldDraw, current=None) -> FleetState:

@@ -16,7 +16,14 @@ import numpy as np
 from auv_env.jit import element_kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
 
-__all__ = ["heard_relative_into", "pair_states_into", "pair_table", "seen_from_into", "transformed_into"]
+__all__ = [
+    "heard_relative_into",
+    "ordered_pair_into",
+    "pair_states_into",
+    "pair_table",
+    "seen_from_into",
+    "transformed_into",
+]
 
 
 def pair_table(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -84,3 +91,16 @@ def heard_relative_into(
     e = lk.Ad_apply_t(rel, xit_k)
     for j in range(6):
         e_out[j] = e[j] - xit_i[j]
+
+
+@element_kernel
+def ordered_pair_into(i, k, gt, xit, rel_out, X_out, e_out):
+    """``rel = gt_i^-1 gt_k``, ``X_ik = log(rel)`` and ``e_ik`` for one ordered pair, from the
+    transformed system (:func:`transformed_into`'s ``gt``, ``xit``): for an AUV that observes only
+    some of the others, where taking every pair once would cost ``N^2`` logarithms."""
+    r = lk.se3_compose_t(lk.se3_inv_t(lk.load_pose(gt[i])), lk.load_pose(gt[k]))
+    lk.store_pose(r, rel_out)
+    lk.store6(lk.se3_log_t(r), X_out)
+    e = lk.Ad_apply_t(r, lk.load6(xit[k]))
+    for j in range(6):
+        e_out[j] = e[j] - xit[i, j]
