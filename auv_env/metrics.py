@@ -71,7 +71,7 @@ def pair_errors_into(pose, twist, slots, slots_inv, pair_i, pair_j, rel, X, pres
         _add_pair_errors(pose, twist, slots, slots_inv, i, j, lk.load_pose(rel[p]), lk.load6(X[p]), out)
 
 
-@element_kernel
+@noalloc_kernel  # called, not inlined: one copy for both callers' three call sites
 def _add_pair_errors(pose, twist, slots, slots_inv, i, j, r, X, out):
     """Add pair ``i < j``'s three terms of :func:`pair_errors_into` to ``out``, from its relative pose
     ``r = gt_i^-1 gt_j`` and ``X = log(r)`` (in registers)."""
@@ -98,7 +98,7 @@ def _add_pair_errors(pose, twist, slots, slots_inv, i, j, r, X, out):
     out[2] += math.sqrt(s)
 
 
-@element_kernel
+@noalloc_kernel  # called, not inlined, as pair_errors_into
 def nearest_pair_errors_into(pose, twist, slots, slots_inv, chosen, rel, X, out):
     """:func:`pair_errors_into` over the pairs some AUV observes (``chosen (N, k)``: each AUV's
     nearest neighbours, -1 pads; ``rel``, ``X (N, k, ...)``: ``gt_i^-1 gt_k`` and its log for each),

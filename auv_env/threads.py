@@ -3,7 +3,7 @@
 numba's ``omp`` layer and torch share one OpenMP runtime here (a numba parallel kernel resets torch's
 thread count to numba's), and OpenMP's idle workers spin for a while before they sleep, taking the
 core a competing process needs. ``python benchmarks/bench_threads.py`` measures the settings on 2
-cores, idle and with one busy process; the policy follows its figures (README, "Threads"):
+cores, idle and with one busy process; the policy follows its figures (docs/performance.md, "Threads"):
 
 * **Training and evaluation** (``auv-env train``, ``auv-env evaluate``) run one thread per process:
   small batches, torch and numba alternating, and one thread was the fastest setting idle and under
@@ -112,7 +112,7 @@ def for_training():
 
 
 # ---- inside a client's process ------------------------------------------------------------------
-# Measured (python benchmarks/bench_clients.py, README "Threads"): SB3 + SuperSuit, TorchRL and
+# Measured (python benchmarks/bench_clients.py, docs/performance.md, "Threads"): SB3 + SuperSuit, TorchRL and
 # BenchMARL ran 3-9x slower at torch's default count than at one thread beside one busy process, and
 # level when idle. RL networks are too small for an intra-op pool to pay on a few cores, and its idle
 # workers spin on the core the other process needs.
@@ -152,7 +152,7 @@ def share_with_torch() -> str | None:
     else:
         _log.info(
             "auv_env: torch shares this process: torch and numba now run %d thread each (torch had %d); "
-            "set AUV_ENV_THREADS=N to choose (README, 'Threads')",
+            "set AUV_ENV_THREADS=N to choose (docs/performance.md, 'Threads')",
             TRAINING_THREADS,
             n,
         )
@@ -267,9 +267,10 @@ class Governor:
     far (:attr:`FAR`) ends its probe at once, and a probe that loses doubles the wait before the next
     one (from :attr:`PROBE_EVERY` up to :attr:`MAX_PROBE_EVERY` steps): a parallel probe under
     contention is what costs. Idle, the parallel kernels win; when another process takes a core,
-    OpenMP's workers wait for it and the serial kernels win (README, "Threads"). Both give the same
-    numbers bit for bit, so the choice never changes a result. Active only when ``AUV_ENV_THREADS`` is
-    unset and numba has more than one thread: an explicit thread count is the user's choice.
+    OpenMP's workers wait for it and the serial kernels win (docs/performance.md, "Threads"). Both give
+    the same numbers bit for bit, so the choice never changes a result. Active only when
+    ``AUV_ENV_THREADS`` is unset and numba has more than one thread: an explicit thread count is the
+    user's choice.
 
     ``with governor.step(): ...`` wraps one step.
     """

@@ -1,5 +1,5 @@
-"""Re-run the benchmarks, the ablation and the reward ranking and rewrite their tables in README.md
-between the markers ``<!-- BEGIN name -->`` and ``<!-- END name -->``.
+"""Re-run the benchmarks, the ablation and the reward ranking and rewrite their tables in the pages
+(README.md, docs/*.md) between the markers ``<!-- BEGIN name -->`` and ``<!-- END name -->``.
 
 Run: ``python benchmarks/update_readme.py [SECTION ...]`` (all sections by default; the env and batch
 benchmarks need ``pip install -e ".[bench]"``)."""
@@ -26,6 +26,8 @@ import reward_ranking  # noqa: E402
 import scaling  # noqa: E402
 
 README = Path(__file__).resolve().parent.parent / "README.md"
+#: The pages whose <!-- BEGIN name --> ... <!-- END name --> markers hold the tables (the site's pages)
+PAGES = [README, *sorted((README.parent / "docs").glob("*.md"))]
 
 
 def as_markdown(text: str) -> str:
@@ -48,7 +50,7 @@ def captured(fn) -> str:
 def replace(text: str, name: str, body: str) -> str:
     pattern = re.compile(rf"(<!-- BEGIN {name} -->\n).*?(<!-- END {name} -->)", re.S)
     if not pattern.search(text):
-        raise SystemExit(f"README.md has no <!-- BEGIN {name} --> ... <!-- END {name} --> markers")
+        raise SystemExit(f"no page has <!-- BEGIN {name} --> ... <!-- END {name} --> markers")
     return pattern.sub(lambda m: m.group(1) + body.rstrip("\n") + "\n" + m.group(2), text)
 
 
@@ -91,7 +93,7 @@ SECTIONS = {
     "bench_compile": lambda: captured(lambda argv: bench_compile.main()),
     "bench_startup": lambda: as_markdown(captured(bench_startup.main)),
 }
-# bench_clients is run by hand with each client's venv (README, "Threads"): its table is pasted
+# bench_clients is run by hand with each client's venv (docs/performance.md, "Threads"): its table is pasted
 
 
 def main(argv=None) -> None:
@@ -99,12 +101,15 @@ def main(argv=None) -> None:
     unknown = sorted(set(names) - set(SECTIONS))
     if unknown:
         raise SystemExit(f"unknown section(s) {unknown}; sections: {list(SECTIONS)}")
-    text = README.read_text()
+    texts = {page: page.read_text() for page in PAGES}
     for name in names:
-        print(f"running {name} ...", flush=True)
-        text = replace(text, name, SECTIONS[name]())
-    README.write_text(text)
-    print(f"updated {README}: {', '.join(names)}")
+        page = next((p for p, t in texts.items() if f"<!-- BEGIN {name} -->" in t), None)
+        if page is None:
+            raise SystemExit(f"no page has <!-- BEGIN {name} --> ... <!-- END {name} --> markers")
+        print(f"running {name} ({page.name}) ...", flush=True)
+        texts[page] = replace(texts[page], name, SECTIONS[name]())
+        page.write_text(texts[page])
+    print(f"updated: {', '.join(names)}")
 
 
 if __name__ == "__main__":

@@ -228,7 +228,12 @@ def test_torchrl_pettingzoo_wrapper_masks_the_agents_that_are_done():
         env=auv_env.parallel_env(scn, terminate="agent"), use_mask=True, done_on_any=False,
         return_state=True, seed=0,
     )  # fmt: skip
-    rollout = env.rollout(20, break_when_any_done=False)
+    import torch
+
+    def still(td):  # no thrust: a random one may make an AUV fail, which terminates it too
+        return td.set(("auv", "action"), torch.zeros(env.full_action_spec["auv", "action"].shape))
+
+    rollout = env.rollout(20, policy=still, break_when_any_done=False)
     mask = rollout["next", "auv", "mask"].numpy()  # (T, 3): whether each agent is still in
     assert mask[:5].all() and not mask[5:, 2].any() and mask[:, :2].all()  # lost from the step at 0.5 s
     assert not rollout["next", "done"].any()  # the episode goes on without it

@@ -26,7 +26,7 @@ def _rllib_installed() -> bool:
 
 needs_rllib = pytest.mark.skipif(
     not _rllib_installed() and not os.environ.get("AUV_ENV_REQUIRE_RLLIB"),
-    reason="RLlib lives in its own venv (README, 'RLlib'); .ci/run tests it there",
+    reason="RLlib lives in its own venv (docs/ray.md, 'RLlib'); .ci/run tests it there",
 )
 
 

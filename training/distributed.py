@@ -9,7 +9,7 @@ on a filesystem every node sees.
 
 Each task or trial runs with its CPU share as its thread count (numba and torch, through
 ``AUV_ENV_THREADS``): Ray packs one task per CPU, and more threads than that would fight over the
-cores (README, "Threads").
+cores (docs/performance.md, "Threads").
 """
 
 from __future__ import annotations

@@ -21,6 +21,9 @@ from scipy import stats
 
 from auv_env.io import atomic_file, write_text
 from auv_env.metrics import SETTLING_TIME
+from auv_env.plots import policy_title
+from auv_env.world.registry import load_scenario
+from auv_env.world.scenario import ScenarioError
 from training.contenders import ContenderFactory, load_contender
 from training.episodes import METRICS, run_episodes
 
@@ -96,6 +99,15 @@ def _rows(loaded: list[ContenderFactory], scenarios: list[str], seeds: list[int]
     return rows
 
 
+def _scenario_title(name: str) -> str:
+    """A panel's title: the scenario's title in words where it has one, its name under it."""
+    try:
+        title = load_scenario(name).display_title
+    except (ScenarioError, OSError):
+        return name
+    return title if title == name.replace("_", " ") else f"{title}\n({name})"
+
+
 def _figure(rows: list[dict]):
     """One small panel per scenario (three to a row, so the picture stays readable at any count),
     a horizontal bar per policy: the mean RMS formation error and its 95% interval. A policy without a
@@ -105,7 +117,10 @@ def _figure(rows: list[dict]):
     policies = list(dict.fromkeys(r["policy"] for r in rows))
     columns = min(3, len(scenarios))
     lines = -(-len(scenarios) // columns)
-    fig = Figure(figsize=(3.4 * columns, 0.5 + (0.45 * len(policies) + 0.9) * lines), layout="constrained")
+    # wide enough for the axis label and the policies' names at one column too
+    fig = Figure(
+        figsize=(max(3.4 * columns, 6.0), 0.6 + (0.45 * len(policies) + 0.9) * lines), layout="constrained"
+    )
     axes = fig.subplots(lines, columns, squeeze=False)
     for ax in axes.flat[len(scenarios) :]:
         ax.set_visible(False)
@@ -130,11 +145,11 @@ def _figure(rows: list[dict]):
             for k in np.flatnonzero(shown & (half >= mean)):
                 ax.annotate("interval cut at 0", (mean[k], y[k]), xytext=(4, 6), textcoords="offset points",
                             fontsize=6)  # fmt: skip
-        ax.set_yticks(y, policies, fontsize=8)
+        ax.set_yticks(y, [policy_title(p) for p in policies], fontsize=8)
         ax.invert_yaxis()
-        ax.set_title(scenario, fontsize=9)
+        ax.set_title(_scenario_title(scenario), fontsize=9)
         ax.tick_params(axis="x", labelsize=7)
-    fig.supxlabel(f"RMS formation error (t >= {SETTLING_TIME:g} s): mean and 95% interval", fontsize=9)
+    fig.supxlabel(f"RMS formation error (t >= {SETTLING_TIME:g} s)\nmean and 95% interval", fontsize=9)
     return fig
 
 

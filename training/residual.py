@@ -23,13 +23,13 @@ How a model reads and acts is a :class:`ResidualSpec`, stored with the model, an
   twin retires); ``"obstacles"``: on every AUV of a fleet while any of its AUVs senses an obstacle (in
   its observation's sensing range) or flies a twin. The frame then carries the gate (1 or 0) as one
   more entry. Where the paper's law is right (open water, steady formation) a learned correction can
-  only do harm; measured in the README.
+  only do harm; measured in docs/residual-rl.md.
 * ``neutral``: the residual cannot change the formation's consensus velocity, which the paper's law
   keeps through every avoidance (the virtual twin) and which is the fleet's course: it applies no
   torque; an AUV flying a twin (avoiding) takes its force as it is; the other AUVs, the members of the
   consensus, take theirs less their inertial mean (each rotated with its perceived attitude), so the
   residual only moves force between them. Without it a residual turned its fleet for good, up to 99
-  degrees and 35 m below the plane of the paper's scenario (README, "A safety shield"): the consensus
+  degrees and 35 m below the plane of the paper's scenario (docs/shield.md): the consensus
   holds no absolute attitude or heading, so a turned formation flies on turned, and a force given to
   one member and not taken from another moves the consensus itself. The mean is applied before the
   action is clipped to the limits (where that clip binds, the clipped part remains). It is

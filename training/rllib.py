@@ -10,7 +10,7 @@ and to ``OUT/NAME/progress.csv``; the final checkpoint is ``OUT/NAME/checkpoint`
 
 RLlib pins gymnasium (1.2.2 for ray 2.61), older than the rest of this project uses, so it has its
 own environment (``pip install torch==2.13.0 && pip install -e ".[rllib]"`` in a separate venv; the
-README has the lines). The config:
+docs/ray.md has the lines). The config:
 
     name = "rllib_shared"
     scenario = "multi_obstacle_disturbed"

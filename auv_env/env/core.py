@@ -15,6 +15,8 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import overload
 
 from auv_env.dynamics import VehicleParams
 from auv_env.env.observation import (
@@ -116,7 +118,7 @@ class ObservationContext:
         return ObservationArrays(
             self.slots, self.slots_inv, self.weights, self.neighbours, self.pair_i, self.pair_j,
             self.pair_index, self.axes, self.sensing_range, self.layout.n_obstacles, self.safety_radius,
-            self.informed, self.sonar, self.layout.ages, self.max_neighbours,
+            self.informed, self.sonar, self.layout.ages, self.max_neighbours or None,
         )  # fmt: skip
 
     @classmethod
@@ -187,7 +189,9 @@ class ObservationArrays(NamedTuple):
     informed: bool
     sonar: bool
     ages: bool
-    max_neighbours: int
+    #: ``None`` (every topology neighbour) or the neighbour slots of ``max_neighbours``: a type, not
+    #: only a value, so that a batch without it compiles none of its code (:func:`_nearest_pass`)
+    max_neighbours: int | None
 
 
 class ObservationBuffers(NamedTuple):
@@ -225,26 +229,10 @@ def _observe_one(
     formation weights renormalised over them when some have left: design section 20)."""
     obs_work, spare_obs, spare_f, spare_v, _, masked, near = work
     here = present[e]
-    if ctx.max_neighbours > 0:
-        _observe_nearest(
-            e,
-            obs_work,
-            near,
-            spare_obs,
-            spare_f,
-            spare_v,
-            pose,
-            twist,
-            seen_pose,
-            seen_twist,
-            noisy,
-            centers,
-            velocities,
-            radii,
-            ctx,
-            here,
-            out,
-        )
+    if _nearest_pass(
+        ctx.max_neighbours, e, obs_work, near, spare_obs, spare_f, spare_v, pose, twist, seen_pose,
+        seen_twist, noisy, centers, velocities, radii, ctx, here, out,
+    ):  # fmt: skip
         return
     weights = ctx.weights
     for i in range(here.shape[0]):
@@ -285,6 +273,57 @@ def _observe_one(
     fleet_safety_into(
         pose[e], obs_work[8], radii[e], ctx.safety_radius, here, out.clearance[e], out.collision[e]
     )
+
+
+def _nearest_pass(
+    max_neighbours, e, obs_work, near, spare_obs, spare_f, spare_v, pose, twist, seen_pose, seen_twist,
+    noisy, centers, velocities, radii, ctx, here, out,
+):  # fmt: skip
+    """:func:`_observe_nearest` when ``max_neighbours`` is an integer (returns True), nothing when it
+    is ``None`` (returns False): chosen by its type when compiling, so a batch without
+    ``max_neighbours`` compiles none of that path (it added a third to the main job's compile)."""
+    raise NotImplementedError("compiled code only (numba overload)")
+
+
+@overload(_nearest_pass, jit_options={"_nrt": False, "error_model": "numpy"})
+def _nearest_pass_typed(
+    max_neighbours, e, obs_work, near, spare_obs, spare_f, spare_v, pose, twist, seen_pose, seen_twist,
+    noisy, centers, velocities, radii, ctx, here, out,
+):  # fmt: skip
+    if isinstance(max_neighbours, types.NoneType):
+
+        def skipped(
+            max_neighbours, e, obs_work, near, spare_obs, spare_f, spare_v, pose, twist, seen_pose,
+            seen_twist, noisy, centers, velocities, radii, ctx, here, out,
+        ):  # fmt: skip
+            return False
+
+        return skipped
+
+    def nearest(
+        max_neighbours, e, obs_work, near, spare_obs, spare_f, spare_v, pose, twist, seen_pose, seen_twist,
+        noisy, centers, velocities, radii, ctx, here, out,
+    ):  # fmt: skip
+        _observe_nearest(
+            e, obs_work, near, spare_obs, spare_f, spare_v, pose, twist, seen_pose, seen_twist, noisy,
+            centers, velocities, radii, ctx, here, out,
+        )  # fmt: skip
+        return True
+
+    return nearest
+
+
+def _nearest_scratch(max_neighbours, n_auvs, width):
+    """:func:`nearest_work` for ``max_neighbours`` slots, or ``None`` without (by its type, as
+    :func:`_nearest_pass`)."""
+    raise NotImplementedError("compiled code only (numba overload)")
+
+
+@overload(_nearest_scratch)
+def _nearest_scratch_typed(max_neighbours, n_auvs, width):
+    if isinstance(max_neighbours, types.NoneType):
+        return lambda max_neighbours, n_auvs, width: None
+    return lambda max_neighbours, n_auvs, width: nearest_work(n_auvs, width, max_neighbours)
 
 
 @element_kernel
@@ -332,7 +371,7 @@ def observe_scratch(pose, centers, obs, ctx):
         np.empty(n),
         (np.empty(3), np.empty((4, 4)), np.empty(6)),  # a packet's quantisation (the step's knowledge)
         np.empty((n, n)),  # the formation weights over the AUVs that remain
-        nearest_work(n, ctx.neighbours.shape[1], max(ctx.max_neighbours, 1)),  # under max_neighbours
+        _nearest_scratch(ctx.max_neighbours, n, ctx.neighbours.shape[1]),  # under max_neighbours
     )
 
 

@@ -173,10 +173,16 @@ def relative_states(pose, twist, slots, slots_inv, pair_i, pair_j, work, present
     if everyone:
         pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X)
         return
+    _present_pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, present)
+
+
+@noalloc_kernel  # called, not inlined: one compiled copy for relative_states' call sites
+def _present_pair_states_into(pose, twist, slots, slots_inv, pair_i, pair_j, gt, xit, rel, X, present):
+    """:func:`pair_states_into` over the pairs of two ``present`` AUVs only (its arithmetic)."""
     for a in range(pose.shape[0]):
         transformed_into(pose[a], twist[a], slots[a], slots_inv[a], gt[a], xit[a])
     for p in range(pair_i.shape[0]):
-        if present[pair_i[p]] and present[pair_j[p]]:  # pair_states_into's arithmetic
+        if present[pair_i[p]] and present[pair_j[p]]:
             r = lk.se3_compose_t(lk.se3_inv_t(lk.load_pose(gt[pair_i[p]])), lk.load_pose(gt[pair_j[p]]))
             lk.store_pose(r, rel[p])
             lk.store6(lk.se3_log_t(r), X[p])
@@ -502,7 +508,7 @@ def _reversed_pair_into(i, k, rel_ki, X_ki, xit, rel_out, X_out, e_out):
         e_out[j] -= xit[i, j]
 
 
-@element_kernel
+@noalloc_kernel  # called, not inlined: compiled once, not into each observing kernel (its compile time)
 def build_nearest_observations(
     pose, twist, slots, slots_inv, weights, neighbours, centers, velocities, radii, axes, sensing_range,
     n_obstacle_slots, out, formation_term, velocity_term, work, near, present, sections=True,

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from auv_env.jit import element_kernel, kernel
+from auv_env.jit import element_kernel, kernel, noalloc_kernel
 
 __all__ = [
     "INSIDE",
@@ -228,7 +228,7 @@ def fleet_safety_into(pose, centre_distances, radii, safety_radius, present, cle
                 hit_out[b] = True
 
 
-@element_kernel
+@noalloc_kernel  # called, not inlined: compiled once, not into each observing kernel
 def fleet_safety_swept_into(
     centre_distances, radii, safety_radius, present, xs, order, m, clearance_out, hit_out
 ):
