@@ -282,6 +282,26 @@ def build_heard_observations(
 
 
 @element_kernel
+def _row_started(
+    i, row, pose, twist, centers, present, formation_term, velocity_term, centre_distance, slot_err
+):
+    """AUV ``i``'s observation ``row`` zeroed with its own twist in, its reward terms and ``slot_err``
+    zeroed; returns False for one not ``present``, whose row stays zero (its centre distances taken
+    all the same, which the safety reads)."""
+    row[:] = 0.0
+    formation_term[i] = 0.0
+    velocity_term[i] = 0.0
+    if not present[i]:
+        for k in range(centers.shape[0]):
+            centre_distance[i, k] = distance3(pose[i, 0:3, 3], centers[k])
+        return False
+    for j in range(6):
+        row[j] = twist[i, j]
+        slot_err[j] = 0.0
+    return True
+
+
+@element_kernel
 def build_observations(
     pose,
     twist,
@@ -324,16 +344,9 @@ def build_observations(
     obs_start = 6 + 13 * n_slots
     for i in range(n):
         row = out[i]
-        row[:] = 0.0
-        if not present[i]:  # gone: a zero row (and its centre distances)
-            formation_term[i] = 0.0
-            velocity_term[i] = 0.0
-            for k in range(centers.shape[0]):
-                centre_distance[i, k] = distance3(pose[i, 0:3, 3], centers[k])
+        if not _row_started(i, row, pose, twist, centers, present, formation_term, velocity_term,
+                            centre_distance, slot_err):  # fmt: skip
             continue
-        for j in range(6):
-            row[j] = twist[i, j]
-            slot_err[j] = 0.0
         f_term = 0.0
         v_term = 0.0
         for s in range(n_slots):
@@ -534,16 +547,9 @@ def build_nearest_observations(
         nearest_neighbours_into(pose, neighbours, present, chosen, spare)
     for i in range(n):
         row = out[i]
-        row[:] = 0.0
-        formation_term[i] = 0.0
-        velocity_term[i] = 0.0
-        if not present[i]:
-            for k in range(centers.shape[0]):
-                centre_distance[i, k] = distance3(pose[i, 0:3, 3], centers[k])
+        if not _row_started(i, row, pose, twist, centers, present, formation_term, velocity_term,
+                            centre_distance, slot_err):  # fmt: skip
             continue
-        for j in range(6):
-            row[j] = twist[i, j]
-            slot_err[j] = 0.0
         total = 0.0
         for s in range(n_slots):
             if chosen[i, s] >= 0:

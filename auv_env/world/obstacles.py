@@ -205,6 +205,19 @@ def safety_gap(p, q, safety_radius):
 
 
 @element_kernel
+def _sphere_clearances_into(centre_distances, radii, safety_radius, present, clearance_out, hit_out):
+    """Per AUV: its least clearance to a sphere (inf for one not ``present`` or without spheres), and
+    ``hit_out`` whether it is below ``safety_radius``."""
+    for a in range(centre_distances.shape[0]):
+        least = math.inf
+        if present[a]:
+            for k in range(radii.shape[0]):
+                least = min(least, centre_distances[a, k] - radii[k])
+        clearance_out[a] = least
+        hit_out[a] = least < safety_radius
+
+
+@element_kernel
 def fleet_safety_into(pose, centre_distances, radii, safety_radius, present, clearance_out, hit_out):
     """Per AUV: least 3D clearance to any sphere (inf without spheres) and whether it collides: its
     safety sphere touches an obstacle (clearance below ``safety_radius``) or another AUV's.
@@ -212,13 +225,7 @@ def fleet_safety_into(pose, centre_distances, radii, safety_radius, present, cle
     (m), which the observation has already taken. An AUV no longer ``present (N,)`` touches nothing
     (clearance inf)."""
     n = pose.shape[0]
-    for a in range(n):
-        least = math.inf
-        if present[a]:
-            for k in range(radii.shape[0]):
-                least = min(least, centre_distances[a, k] - radii[k])
-        clearance_out[a] = least
-        hit_out[a] = least < safety_radius
+    _sphere_clearances_into(centre_distances, radii, safety_radius, present, clearance_out, hit_out)
     for a in range(n):  # each pair once: |x_a - x_b| and |x_b - x_a| are the same number
         if not present[a]:
             continue
@@ -238,14 +245,7 @@ def fleet_safety_swept_into(
     only those after it in ``order`` until the gap in x exceeds that (plus a nanometre, for the
     rounding of the distance): the same collisions at a cost that grows with ``N``, not ``N^2``, for a
     fleet spread in the plane."""
-    n = xs.shape[0]
-    for a in range(n):
-        least = math.inf
-        if present[a]:
-            for k in range(radii.shape[0]):
-                least = min(least, centre_distances[a, k] - radii[k])
-        clearance_out[a] = least
-        hit_out[a] = least < safety_radius
+    _sphere_clearances_into(centre_distances, radii, safety_radius, present, clearance_out, hit_out)
     reach = 2.0 * safety_radius + 1e-9
     for r in range(m):
         a = order[r]
