@@ -15,8 +15,6 @@ import html
 import re
 from pathlib import Path
 
-from mkdocs.structure.files import File
-
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -58,6 +56,8 @@ def percent_script_markdown(source: str) -> str:
 
 
 def on_files(files, config):
+    from mkdocs.structure.files import File  # here: the tests import this module without mkdocs
+
     tutorial = (ROOT / "examples" / "tutorial.py").read_text()
     files.append(File.generated(config, "tutorial.md", content=percent_script_markdown(tutorial)))
     files.append(File.generated(config, "scenarios.md", content=_scenarios_page()))
