@@ -203,11 +203,3 @@ def test_the_shield_refuses_a_mixed_fleet_and_apf_flies_one():
         auv_env.parallel_env(MIXED, shield=True)
     metrics = rollout_metrics(auv_env.simulate(MIXED, "apf"))
     assert np.isfinite(metrics["formation_error_final"])
-
-
-def test_a_residual_refuses_a_mixed_fleet_by_name():
-    from training.residual import ResidualAdapter, ResidualSpec
-
-    env = auv_env.parallel_env(MIXED)
-    with pytest.raises(MixedFleetError, match="multi_obstacle_mixed"):
-        ResidualAdapter(ResidualSpec(), env.scenario, env.action_scales, env.layout)

@@ -180,9 +180,7 @@ class LearnedContender:
         base, base_memory = self.adapter.base_actions(seen.state, memory.base, seen.views)
         gate = self.adapter.gate(base_memory, obs)
         rows = obs.shape[0] * obs.shape[1]
-        frames = self.adapter.frames(
-            obs.reshape(rows, -1), base.reshape(rows, 6), None if gate is None else gate.reshape(rows)
-        )
+        frames = self.adapter.frames(obs, base, gate).reshape(rows, -1)
         history = History(self.spec.history)
         if memory.frames is None:
             x = history.start(frames)
@@ -331,7 +329,10 @@ def _load_model(parsed: ContenderSpec) -> ContenderFactory:
             IncompleteModelWarning,
             stacklevel=2,
         )
-    settings = {"neighbour_ages": True} if (meta.get("config") or {}).get("neighbour_ages") else {}
+    config = meta.get("config") or {}
+    settings = {"neighbour_ages": True} if config.get("neighbour_ages") else {}
+    if config.get("max_neighbours"):  # its observation's layout, whatever the fleet's size
+        settings["max_neighbours"] = int(config["max_neighbours"])
     return ContenderFactory(name, kind, load_model(path, device="cpu"), spec, env_settings=settings)
 
 

@@ -174,9 +174,11 @@ class ResidualAdapter:
         self.layout = layout
         self.scenario = scenario
         self.scale = np.asarray(action_scale, dtype=np.float64)
-        model = scenario.controller_model  # what the controller believes; a residual knows no better
-        self._inertia = np.asarray(model.generalised_inertia, dtype=np.float64)
-        self._inertia_inv = np.asarray(model.generalised_inertia_inv, dtype=np.float64)
+        # what each AUV's controller believes of its vehicle (one per AUV: a fleet may mix vehicles);
+        # a residual knows no better. (N, 6, 6), applied row by row over (..., N, 6) arrays.
+        models = scenario.controller_models
+        self._inertia = np.array([m.generalised_inertia for m in models], dtype=np.float64)
+        self._inertia_inv = np.array([m.generalised_inertia_inv for m in models], dtype=np.float64)
         self.n = scenario.n_auvs
         if spec.plain:
             self.policy = None
@@ -254,7 +256,9 @@ class ResidualAdapter:
         if self.spec.plain:
             frame = np.asarray(obs, dtype=np.float64)
         else:
-            shown = base if self.spec.units == "normalised" else (base * self.scale) @ self._inertia_inv.T
+            shown = (
+                base if self.spec.units == "normalised" else _per_auv(self._inertia_inv, base * self.scale)
+            )
             parts = [obs, shown] if self.spec.gate == "none" else [obs, shown, np.asarray(gate)[..., None]]
             frame = np.concatenate(parts, axis=-1)
         if self.spec.obs_mean is not None:
@@ -277,7 +281,7 @@ class ResidualAdapter:
         if self.spec.units == "normalised":
             delta = self.spec.beta * r
         else:
-            delta = ((self.spec.beta * r) @ self._inertia.T) / self.scale
+            delta = _per_auv(self._inertia, self.spec.beta * r) / self.scale
         if self.spec.neutral:
             if fleet is None:
                 raise ValueError(
@@ -316,7 +320,7 @@ class ResidualVecEnv(InProcessVecEnv):
         self.residual_weight = float(residual_weight)
         self.inner = AUVFormationVecEnv(scenario, n_episodes, **kwargs)
         fleet = self.inner.fleet
-        self.adapter = ResidualAdapter(spec, fleet.scenario, fleet.action_scale, fleet.layout)
+        self.adapter = ResidualAdapter(spec, fleet.scenario, fleet.action_scales, fleet.layout)
         self.render_mode = None
         frame = self.inner.observation_space.shape[0] + self.adapter.base_size
         obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (frame * spec.history,), np.float32)
@@ -362,7 +366,8 @@ class ResidualVecEnv(InProcessVecEnv):
         self._gate = self.adapter.gate(self._memory, obs.reshape(self._base.shape[:2] + (-1,)))
 
     def _frames(self, obs: np.ndarray) -> np.ndarray:
-        return self.adapter.frames(obs, self._base.reshape(self.num_envs, 6), _per_row(self._gate))
+        frames = self.adapter.frames(obs.reshape(self._base.shape[:2] + (-1,)), self._base, self._gate)
+        return frames.reshape(self.num_envs, -1)
 
     def reset(self):
         obs = self.inner.reset()
@@ -444,7 +449,8 @@ class ResidualVecEnv(InProcessVecEnv):
             )
             terminal = np.stack([infos[r]["terminal_observation"] for r in rows])
             gate = self.adapter.gate(after, terminal.reshape(base.shape[:2] + (-1,)))
-            frames = self.adapter.frames(terminal, base.reshape(-1, 6), _per_row(gate))
+            frames = self.adapter.frames(terminal.reshape(base.shape[:2] + (-1,)), base, gate)
+            frames = frames.reshape(len(rows), -1)
             stacked = self._history.peek(rows, frames)
             for k, r in enumerate(rows):
                 infos[r]["terminal_observation"] = stacked[k]
@@ -479,12 +485,13 @@ def consensus_neutral(wrench: np.ndarray, rotations: np.ndarray, twins: np.ndarr
     return out
 
 
+def _per_auv(matrices: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """``matrices[i] @ vectors[..., i, :]``: AUV ``i``'s ``(N, 6, 6)`` matrix on its rows of ``vectors
+    (..., N, 6)``."""
+    return np.einsum("nij,...nj->...ni", matrices, vectors)
+
+
 def _clip_unit(x: np.ndarray) -> np.ndarray:
     """``np.clip(x, -1, 1)`` in place (NaN kept), without ``np.clip``'s Python layers (on every step)."""
     np.maximum(x, -1.0, out=x)
     return np.minimum(x, 1.0, out=x)
-
-
-def _per_row(gate: np.ndarray | None) -> np.ndarray | None:
-    """An ``(E, N)`` gate as one entry per environment row (``None`` stays ``None``)."""
-    return None if gate is None else gate.reshape(-1)
