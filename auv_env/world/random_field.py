@@ -44,7 +44,11 @@ FORMATION_SHAPES = ("wedge", "line", "column", "circle", "grid")
 NESTED_SHAPES = ("wedge", "line", "column", "grid")
 #: The generator's arguments that shape the scenario around a field, not the field's draw
 #: (:meth:`FieldSampler.scenario_dict`'s keywords).
-SCENARIO_ARGUMENTS = ("duration", "controller", "vehicle", "disturbance", "communication", "sonar")
+SCENARIO_ARGUMENTS = (
+    "duration", "physics_dt", "controller", "vehicle", "vehicles", "disturbance", "communication", "sonar",
+)  # fmt: skip
+#: The name, in a random field's ``vehicles`` list, of the field's ``[vehicle]`` table.
+OWN_VEHICLE = "vehicle"
 
 
 def formation_shape(shape: str, n: int, spacing: float, row: int | None = None) -> np.ndarray:
@@ -123,6 +127,8 @@ class FieldParameters(NamedTuple):
     speed_high: float
     size_low: int
     size_high: int
+    surge_sigma: float
+    start_spread: float
 
 
 class FieldDraw(NamedTuple):
@@ -160,6 +166,8 @@ def _draw_field(rng, args, start, surge, centers, radii, heading, speed, size):
         speed_high,
         size_low,
         size_high,
+        surge_sigma,
+        start_spread,
     ) = args
     n = size_high
     if size_low < size_high:
@@ -171,7 +179,7 @@ def _draw_field(rng, args, start, surge, centers, radii, heading, speed, size):
         surge[i] = 0.0
     for i in range(n):
         for j in range(3):
-            start[i, j] = (slots[i, j] - centre[j]) + rng.normal(0.0, 0.15 * spacing) * (
+            start[i, j] = (slots[i, j] - centre[j]) + rng.normal(0.0, start_spread * spacing) * (
                 0.1 if j == 2 else 1.0
             )
     for i in range(n):
@@ -186,7 +194,7 @@ def _draw_field(rng, args, start, surge, centers, radii, heading, speed, size):
             for j in range(3):
                 start[i, j] += rng.normal(0.0, 1.0) * (0.0 if j == 2 else 1.0)
     for i in range(n):
-        surge[i] = cruise_speed + rng.normal(0.0, 0.3)
+        surge[i] = cruise_speed + rng.normal(0.0, surge_sigma)
     r = np.empty(16)
     c = np.empty((16, 3))
     for k in range(n_obstacles):
@@ -256,7 +264,10 @@ class FieldSampler:
             :data:`NESTED_SHAPES`). shape: one of :data:`FORMATION_SHAPES`. spacing: slot spacing (m).
         n_obstacles: spheres in the corridor. radius_range: radii (m). speed_range: speeds (m/s) of the
             moving ones, a ``moving_fraction`` of all, in random horizontal directions.
-        cruise_speed: the fleet's mean initial speed along +x (m/s). corridor: length (m) of the field.
+        cruise_speed: the fleet's mean initial speed along +x (m/s). surge_sigma: the standard deviation
+            (m/s) of each AUV's initial surge about it (the mean is removed). corridor: length (m) of
+            the field. start_spread: the standard deviation of each AUV's start about its slot, a
+            fraction of ``spacing`` (a tenth of it vertically).
         spawn_margin: least start clearance (m) to any surface.
         max_tries: draws per obstacle before giving up with :class:`ScenarioError`.
 
@@ -275,6 +286,8 @@ class FieldSampler:
         speed_range: tuple[float, float] = (0.0, 0.3),
         moving_fraction: float = 0.3,
         cruise_speed: float = 2.0 / 3.0,
+        surge_sigma: float = 0.3,
+        start_spread: float = 0.15,
         corridor: float = 40.0,
         spawn_margin: float = 1.5,
         max_tries: int = 200,
@@ -288,7 +301,8 @@ class FieldSampler:
         if not is_integer(n_obstacles) or n_obstacles < 0:
             raise ScenarioError(f"random_field: n_obstacles must be an integer >= 0, got {n_obstacles!r}")
         for name, value, low in (("spacing", spacing, 0.0), ("corridor", corridor, 0.0),
-                                 ("cruise_speed", cruise_speed, None), ("spawn_margin", spawn_margin, None),
+                                 ("cruise_speed", cruise_speed, None), ("surge_sigma", surge_sigma, None),
+                                 ("start_spread", start_spread, None), ("spawn_margin", spawn_margin, None),
                                  ("moving_fraction", moving_fraction, None)):  # fmt: skip
             if not is_real(value) or value < 0 or (low is not None and value <= low):
                 bound = "> 0" if low is not None else ">= 0"
@@ -335,6 +349,8 @@ class FieldSampler:
             float(speed_range[1]),
             sizes[0],
             sizes[1],
+            float(surge_sigma),
+            float(start_spread),
         )
 
     @property
@@ -357,7 +373,7 @@ class FieldSampler:
         if unknown:
             raise ScenarioError(
                 f"random_field: unknown argument(s) {unknown}; expected any of {known} "
-                "(and duration, controller, vehicle, disturbance, communication, sonar)"
+                f"(and {', '.join(SCENARIO_ARGUMENTS)})"
             )
         return cls(**draw)
 
@@ -378,15 +394,20 @@ class FieldSampler:
         field: FieldDraw,
         *,
         duration: float = 50.0,
+        physics_dt: float | None = None,
         controller: dict | None = None,
         vehicle: dict | None = None,
+        vehicles: list | None = None,
         disturbance: dict | None = None,
         communication: dict | None = None,
         sonar: dict | None = None,
     ) -> dict:
         """The TOML-shaped scenario of one drawn ``field`` (arrays without a leading axis), flown by
         ``vehicle`` under ``controller`` in ``disturbance``, talking over ``communication`` and seeing
-        through ``sonar`` (tables of the scenario schema)."""
+        through ``sonar`` (tables of the scenario schema). ``vehicles`` mixes the fleet: AUV ``i`` flies
+        ``vehicles[i % len(vehicles)]``, a shipped vehicle's name or ``"vehicle"`` (the ``[vehicle]``
+        table); ``physics_dt`` is the integrator's step (s; default the control step), which a light
+        vehicle's damping may need shorter."""
         raw = {
             "name": f"random_field_{self.shape}_{self.n_auvs}",
             "description": "random formation crossing a field of spheres",
@@ -394,7 +415,8 @@ class FieldSampler:
             "formation": {"topology": "complete", "slots": [{"position": p.tolist()} for p in self.slots]},
             "auv": [
                 {"position": p.tolist(), "twist": [0.0, 0.0, 0.0, float(u), 0.0, 0.0]}
-                for p, u in zip(field.start, field.surge, strict=True)
+                | _vehicle_of(vehicles, i)
+                for i, (p, u) in enumerate(zip(field.start, field.surge, strict=True))
             ],
             "obstacle": [
                 {"center": c.tolist(), "radius": float(r), "velocity": v.tolist()}
@@ -404,6 +426,8 @@ class FieldSampler:
         if self.varies:  # one layout for every size: the AUVs beyond this field's are lost from the start
             raw["name"] = f"random_field_{self.shape}_{self.sizes[0]}-{self.sizes[1]}"
             raw["event"] = [{"t": 0.0, "auv": i, "kind": "lost"} for i in range(int(field.size), self.n_auvs)]
+        if physics_dt is not None:
+            raw["physics_dt"] = physics_dt
         tables = {"controller": controller, "vehicle": vehicle, "disturbance": disturbance}
         tables |= {"communication": communication, "sonar": sonar}
         for name, table in tables.items():
@@ -465,8 +489,10 @@ def random_field_raw(
     seed=None,
     *,
     duration: float = 50.0,
+    physics_dt: float | None = None,
     controller: dict | None = None,
     vehicle: dict | None = None,
+    vehicles: list | None = None,
     disturbance: dict | None = None,
     communication: dict | None = None,
     sonar: dict | None = None,
@@ -478,19 +504,45 @@ def random_field_raw(
     Args:
         seed: seed of a fresh ``numpy`` generator (ignored when ``rng`` is given).
         duration: episode length (s).
+        physics_dt: the integrator's step (s); default the control step.
         controller, vehicle, disturbance, communication, sonar: tables of the scenario schema
             (``[communication]`` and ``[sonar]``: ``{}`` for their defaults, ``None`` for none).
+        vehicles: a mixed fleet: AUV ``i`` flies ``vehicles[i % len(vehicles)]``, a shipped vehicle's
+            name (``"bluerov2_heavy"``, ``"paper"``) or ``"vehicle"`` for the ``vehicle`` table; the
+            assignment is by slot, fixed for the family (every draw of a batch flies the same vehicles).
         draw: the field's parameters, those of :class:`FieldSampler` (``n_auvs``, ``shape``,
             ``n_obstacles``, ...).
     """
     sampler = FieldSampler.checked(draw)
+    _check_vehicles(vehicles)
     field = sampler(np.random.default_rng(seed) if rng is None else rng)
     return sampler.scenario_dict(
         field,
         duration=duration,
+        physics_dt=physics_dt,
         controller=controller,
         vehicle=vehicle,
+        vehicles=vehicles,
         disturbance=disturbance,
         communication=communication,
         sonar=sonar,
     )
+
+
+def _check_vehicles(vehicles) -> None:
+    """A ``vehicles`` list is a non-empty list of names (each checked when the scenario is read)."""
+    if vehicles is None:
+        return
+    if not (isinstance(vehicles, (list, tuple)) and vehicles and all(isinstance(v, str) for v in vehicles)):
+        raise ScenarioError(
+            f"random_field: vehicles must be a non-empty list of vehicle names (a shipped vehicle or "
+            f"{OWN_VEHICLE!r} for the [vehicle] table), got {vehicles!r}"
+        )
+
+
+def _vehicle_of(vehicles, i: int) -> dict:
+    """AUV ``i``'s ``vehicle`` key in a mixed field (none for the ``[vehicle]`` table)."""
+    if not vehicles:
+        return {}
+    name = vehicles[i % len(vehicles)]
+    return {} if name == OWN_VEHICLE else {"vehicle": name}

@@ -62,6 +62,34 @@ def _disturbed_defaults() -> dict:
     return {"n_auvs": 3, "vehicle": raw["vehicle"], "disturbance": raw["disturbance"]}
 
 
+#: A mixed family's fleet: the field's own vehicle leads, then BlueROV2 Heavies and it alternate.
+MIXED_VEHICLES = ["vehicle", "bluerov2_heavy"]
+#: ... integrated at 0.05 s: the BlueROV2's damping needs <= 0.087 s (design section 19) ...
+MIXED_PHYSICS_DT = 0.05
+#: ... at a pace a BlueROV2 holds (its top surge speed is 0.85 m/s; a start above it saturates its
+#: thrusters from the first step, and a saturated light vehicle drags the consensus of a large fleet
+#: into a spiral: the paper's fleet flew apart at 8 AUVs from random_field's 0.67 +- 0.3 m/s), in slots
+#: 5 m apart (at random_field's 10 m the reference's 8-AUV mixed fleet spun up and flew apart even from
+#: 0.5 m off its slots without a sphere in sight: the wedge's 35 m lever arm; docs/fleets.md).
+MIXED_FIELD = {"cruise_speed": 0.4, "surge_sigma": 0.1, "spacing": 5.0}
+
+
+def _mixed_defaults() -> dict:
+    """Random fields flown by a fleet that alternates the paper's vehicle and the BlueROV2 Heavy."""
+    return {
+        **_field_defaults(),
+        **MIXED_FIELD,
+        "vehicles": list(MIXED_VEHICLES),
+        "physics_dt": MIXED_PHYSICS_DT,
+    }
+
+
+def _mixed_disturbed_defaults() -> dict:
+    """The mixed fleet in ``multi_obstacle_disturbed``'s water (its paper vehicle's drag and limits)."""
+    return {**_disturbed_defaults(), **MIXED_FIELD, "vehicles": list(MIXED_VEHICLES),
+            "physics_dt": MIXED_PHYSICS_DT}  # fmt: skip
+
+
 def _acoustic_defaults() -> dict:
     """Random fields whose AUVs talk over ``multi_obstacle_acoustic``'s modem."""
     raw = _files.load_scenario_file("multi_obstacle_acoustic").raw
@@ -79,6 +107,16 @@ GENERATED: dict[str, GeneratedScenario] = {
         "random_field_disturbed",
         "random_field with multi_obstacle_disturbed's current, damping, limits, model error and noise",
         _disturbed_defaults,
+    ),
+    "random_field_mixed": GeneratedScenario(
+        "random_field_mixed",
+        "random_field flown by a mixed fleet: the paper's vehicle and BlueROV2 Heavies, alternating",
+        _mixed_defaults,
+    ),
+    "random_field_mixed_disturbed": GeneratedScenario(
+        "random_field_mixed_disturbed",
+        "random_field_mixed in random_field_disturbed's water, with its sensors and model error",
+        _mixed_disturbed_defaults,
     ),
     "random_field_acoustic": GeneratedScenario(
         "random_field_acoustic",
