@@ -21,11 +21,17 @@ __all__ = ["MixedVecEnv", "StepSummary"]
 class StepSummary:
     """The fleet metrics of one step of every part (what the training callback logs), concatenated
     over the parts' episodes: ``errors (E, 3)``, ``clearance (E, N)``, ``collision (E, N)``,
-    ``terminated (E,)``, ``truncated (E,)``."""
+    ``terminated (E,)``, ``truncated (E,)``; parts of fewer AUVs are padded to the largest ``N``
+    (clearance ``inf``, no collision)."""
 
     def __init__(self, steps) -> None:
-        for key in ("errors", "clearance", "collision", "terminated", "truncated"):
+        n = max(s.clearance.shape[1] for s in steps)
+        for key in ("errors", "terminated", "truncated"):
             setattr(self, key, np.concatenate([getattr(s, key) for s in steps]))
+        for key, fill in (("clearance", np.inf), ("collision", False)):
+            padded = [np.pad(getattr(s, key), ((0, 0), (0, n - s.clearance.shape[1])), constant_values=fill)
+                      for s in steps]  # fmt: skip
+            setattr(self, key, np.concatenate(padded))
 
 
 class MixedVecEnv(InProcessVecEnv):

@@ -44,6 +44,7 @@ from training.model_file import METADATA, ModelFileError, load_model, read_metad
 from training.policies import LayerNormPolicy
 from training.residual import ResidualSpec, ResidualVecEnv
 from training.run_files import RunFiles, checkpointed_runs
+from training.set_extractor import FleetSetExtractor, set_extractor_kwargs
 from training.train_config import DEFAULTS, V1_PROGRESS_WEIGHT, load_config, validate
 
 __all__ = ["DEFAULTS", "Interrupted", "RunConflict", "load_config", "make_model", "make_venv", "train"]
@@ -69,10 +70,12 @@ def make_venv(config: dict, *, calibrate: bool = True):
     shield = bool(config.get("shield", False))
     progress = float(config.get("progress_weight", V1_PROGRESS_WEIGHT))
     ages = True if config.get("neighbour_ages") else None  # False: the env's default (a channel's only)
+    nearest = int(config.get("max_neighbours", 0)) or None
     parts = [
-        _part(p, spec, config["residual_weight"], "" if k == 0 else f"mix[{k - 1}]: ", shield, progress, ages)
+        _part(p, spec, config["residual_weight"], "" if k == 0 else f"mix[{k - 1}]: ", shield, progress, ages,
+              nearest)
         for k, p in enumerate([main, *config["mix"]])
-    ]
+    ]  # fmt: skip
     venv = parts[0] if len(parts) == 1 else MixedVecEnv(parts)
     venv.seed(config["seed"])
     if calibrate and config["calibrate"]:
@@ -81,7 +84,8 @@ def make_venv(config: dict, *, calibrate: bool = True):
     return VecMonitor(venv)
 
 
-def _part(part: dict, spec, weight: float, where: str, shield: bool, progress_weight: float, ages=None):
+def _part(part: dict, spec, weight: float, where: str, shield: bool, progress_weight: float, ages=None,
+          max_neighbours: int | None = None):  # fmt: skip
     generated = is_generated(part["scenario"])
     field = part.get("random_field") or {}
     if field and not generated:
@@ -95,6 +99,8 @@ def _part(part: dict, spec, weight: float, where: str, shield: bool, progress_we
         kwargs["shield"] = True
     if ages is not None:  # one observation layout under a channel and without one
         kwargs["neighbour_ages"] = bool(ages)
+    if max_neighbours is not None:  # one observation layout for every fleet size
+        kwargs["max_neighbours"] = max_neighbours
     return ResidualVecEnv(part["scenario"], part["n_episodes"], spec=spec, residual_weight=weight, **kwargs)
 
 
@@ -104,6 +110,8 @@ def make_model(config: dict, venv, tensorboard_log: str | None = None):
         "net_arch": list(config["policy"]["net_arch"]),
         "log_std_init": float(config["policy"]["log_std_init"]),
     }
+    if config["policy"].get("extractor", "mlp") == "sets":
+        policy_kwargs |= _set_extractor(config, venv)
     policy_class = LayerNormPolicy if config["policy"].get("layer_norm", False) else "MlpPolicy"
     model = PPO(
         policy_class,
@@ -119,6 +127,23 @@ def make_model(config: dict, venv, tensorboard_log: str | None = None):
             model.policy.action_net.weight.zero_()
             model.policy.action_net.bias.zero_()
     return model
+
+
+def _set_extractor(config: dict, venv) -> dict:
+    """The policy arguments of the permutation-invariant extractor (:mod:`training.set_extractor`),
+    from the training env's observation layout and normalisation."""
+    inner = venv.venv if isinstance(venv, VecMonitor) else venv
+    first = inner.parts[0] if isinstance(inner, MixedVecEnv) else inner
+    if not config.get("max_neighbours"):
+        raise ValueError(
+            "policy.extractor = 'sets' serves fleets of any size through max_neighbours slots: set "
+            "max_neighbours (e.g. 4)"
+        )
+    kwargs = set_extractor_kwargs(
+        first.fleet.layout, first.adapter.base_size, first.residual_spec.history, first.residual_spec
+    )
+    kwargs["width"] = int(config["policy"].get("width", 64))
+    return {"features_extractor_class": FleetSetExtractor, "features_extractor_kwargs": kwargs}
 
 
 class ProgressBar(BaseCallback):

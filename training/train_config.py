@@ -23,6 +23,8 @@ the SB3 runner (:mod:`training.train`) so that a config is read and refused with
     shield = false               # the safety shield in the env's step (baselines/shield.py)
     neighbour_ages = false       # true: every env observes neighbour ages, exact exchange too (as 0),
                                  # so one policy serves both; false: only a channel's env does
+    max_neighbours = 0           # > 0: every env observes its D nearest neighbours (one layout for every
+                                 # fleet size: design section 21); 0: every neighbour in the topology
     progress_weight = 3.0        # the env reward's progress term (auv_formation_v3; 0 is v1's reward)
     out = "runs/train"           # models, checkpoints, TensorBoard logs
     checkpoint_every = 200_000   # timesteps between checkpoints (0: none)
@@ -30,7 +32,8 @@ the SB3 runner (:mod:`training.train`) so that a config is read and refused with
     [[mix]]                      # more scenarios trained at once (domain randomisation), each with
                                  # scenario, n_episodes and optionally [mix.random_field]
     [ppo]                        # PPO arguments: learning_rate, n_steps, batch_size, n_epochs, gamma, ...
-    [policy]                     # net_arch = [64, 64], log_std_init = -2.5 (in [-20, 5]), layer_norm = false
+    [policy]                     # net_arch = [64, 64], log_std_init = -2.5 (in [-20, 5]), layer_norm = false,
+                                 # extractor = "mlp" or "sets" (training/set_extractor.py), width = 64
 
 Every key and value is checked with :mod:`auv_env.tables`: an unknown key or a bad value is a
 :class:`~auv_env.tables.TableError` naming it, and the file it came from.
@@ -70,6 +73,7 @@ DEFAULTS = {
     "shield": False,
     "progress_weight": 3.0,  # auv_env.env.core.PROGRESS_WEIGHT (a test keeps them equal: no numba here)
     "neighbour_ages": False,
+    "max_neighbours": 0,
     "out": "runs/train",
     "checkpoint_every": 200_000,
     "random_field": {},
@@ -141,6 +145,7 @@ CHECKS = {
     "shield": boolean(),
     "progress_weight": number(0, 1e6),
     "neighbour_ages": boolean(),
+    "max_neighbours": integer(0, note="0: every neighbour"),
 }
 #: The keys of a ``[[mix]]`` entry.
 MIX_KEYS = {
@@ -156,6 +161,8 @@ POLICY_KEYS = {
     ),
     "log_std_init": number(*LOG_STD_RANGE),
     "layer_norm": boolean(),
+    "extractor": choice("mlp", "sets"),
+    "width": integer(1),
 }
 
 
