@@ -349,12 +349,27 @@ def _cmd_study(args) -> int:
         result = run_acoustic(args.out, ACOUSTIC_TEST_SEEDS[: args.seeds], progress=not args.quiet)
         print(f"wrote {args.out}: " + ", ".join(p.name for p in result["paths"]))
         return 0
+    if args.action == "fleets":
+        from training.fleet_study import run_fleet_study
+
+        if not 1 <= args.test_seeds <= len(TEST_SEEDS):
+            raise ValueError(f"--test-seeds must be in [1, {len(TEST_SEEDS)}], got {args.test_seeds}")
+        meta = run_fleet_study(
+            args.out, TEST_SEEDS[: args.test_seeds], models=Path(args.models), workers=args.workers,
+            progress=not args.quiet,
+        )  # fmt: skip
+        print(f"wrote {args.out}: episodes.csv, table.md, targets.md ({meta['targets_met']} of "
+              f"{meta['targets']} targets met), fleet_sizes.png, fleets.json")  # fmt: skip
+        return 0
     if args.action == "departures":
-        from training.departures import DEPARTURE_TEST_SEEDS, run_departures
+        from training.departures import CONTENDERS, DEPARTURE_TEST_SEEDS, run_departures
 
         if not 1 <= args.seeds <= len(DEPARTURE_TEST_SEEDS):
             raise ValueError(f"--seeds must be in [1, {len(DEPARTURE_TEST_SEEDS)}], got {args.seeds}")
-        run_departures(args.out, DEPARTURE_TEST_SEEDS[: args.seeds], progress=not args.quiet)
+        run_departures(
+            args.out, DEPARTURE_TEST_SEEDS[: args.seeds], progress=not args.quiet,
+            contenders=(*CONTENDERS, *args.policy),
+        )  # fmt: skip
         print(f"wrote {args.out}: episodes.csv, table.md, departures.png, departures.json")
         return 0
     if args.action == "shield":
@@ -763,8 +778,31 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument(
         "--seeds", type=int, default=20, help="the first N of the departure test seeds (7600-7619)"
     )
+    q.add_argument(
+        "--policy", action="append", default=[], metavar="SPEC",
+        help="one more contender (an evaluate spec, e.g. residual:training/models/residual_fleet/seed0); "
+        "repeatable",
+    )  # fmt: skip
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_study, action="departures")
+    q = actions.add_parser(
+        "fleets",
+        parents=[common],
+        formatter_class=_Help,
+        help="one residual for every fleet: by fleet size (3, 5, 8, unseen 12), vehicle mix and disturbance",
+    )
+    q.add_argument(
+        "--out", default="runs/fleets", help="output directory (the committed one is docs/fleets/study)"
+    )
+    q.add_argument(
+        "--models", default="training/models/residual_fleet", help="the shipped fleet residual's folder"
+    )
+    q.add_argument(
+        "--test-seeds", type=int, default=20, help="the first N of the study's test seeds (7100-7119)"
+    )
+    q.add_argument("--workers", type=int, default=0, help="spread the episodes over N Ray workers")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_cmd_study, action="fleets")
     _add_selection(
         actions,
         common,

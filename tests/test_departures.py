@@ -249,3 +249,13 @@ def test_an_evaluation_flies_a_loss_scenario_with_agents_that_leave():
     metrics = run_episode(load_contender("reference"), "formation_loss", 0)
     assert metrics["failed"] == 0.0 and metrics["collisions"] == 0.0
     assert metrics["time_to_formation"] < 20.0  # the remaining pair formed (over its own pair)
+
+
+def test_the_departures_study_flies_any_contender_and_names_models_short(tmp_path):
+    from training.departures import label, run_departures
+
+    meta = run_departures(tmp_path, (7600,), progress=False, contenders=("reference", "zero"))
+    assert meta["contenders"] == ["reference", "zero"] and "--policy zero" in meta["command"]
+    table = (tmp_path / "table.md").read_text()
+    assert "| `multi_obstacle_loss` | zero |" in table and "| `formation_loss` | reference |" in table
+    assert label("residual:training/models/residual_fleet/seed3.zip") == "residual:residual_fleet/seed3"

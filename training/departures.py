@@ -56,13 +56,17 @@ def _row(scenario: str, contender: str, seed: int, metrics: dict) -> dict:
     }
 
 
-def run_departures(out: str | Path, seeds=DEPARTURE_TEST_SEEDS, *, progress: bool = True) -> dict:
-    """Fly the study and write its files into ``out``; returns what ``departures.json`` holds."""
+def run_departures(
+    out: str | Path, seeds=DEPARTURE_TEST_SEEDS, *, progress: bool = True, contenders=CONTENDERS
+) -> dict:
+    """Fly the study and write its files into ``out``; returns what ``departures.json`` holds.
+    ``contenders`` are ``simulate``'s policies (a learned one as ``residual:PATH``)."""
     for_training()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows, traces = [], {}
-    jobs = [(s, c, seed) for s in LOSS_SCENARIOS for c in CONTENDERS for seed in seeds]
+    contenders = tuple(contenders)
+    jobs = [(s, c, seed) for s in LOSS_SCENARIOS for c in contenders for seed in seeds]
     for scenario, contender, seed in tqdm(jobs, desc="departures", disable=not progress):
         rollout = auv_env.simulate(scenario, contender, seed=seed)
         metrics = rollout_metrics(rollout)
@@ -75,18 +79,28 @@ def run_departures(out: str | Path, seeds=DEPARTURE_TEST_SEEDS, *, progress: boo
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    write_text(out / "table.md", table_markdown(rows, len(seeds)))
+    write_text(out / "table.md", table_markdown(rows, len(seeds), contenders))
     _figure(traces, out / "departures.png")
     meta = {
-        "command": f"auv-env study departures --out {out} --seeds {len(seeds)}",
+        "command": f"auv-env study departures --out {out} --seeds {len(seeds)}"
+        + "".join(f" --policy {c}" for c in contenders if c not in CONTENDERS),
         "seeds": list(seeds),
         "scenarios": list(LOSS_SCENARIOS),
-        "contenders": list(CONTENDERS),
+        "contenders": list(contenders),
         "within": WITHIN,
         "auv_env": version("auv-env"),
     }
     write_json(out / "departures.json", meta)
     return meta
+
+
+def label(contender: str) -> str:
+    """A contender's name in the table: a model as ``kind:FOLDER/NAME``."""
+    kind, _, path = contender.partition(":")
+    if not path:
+        return contender
+    p = Path(path)
+    return f"{kind}:{p.parent.name}/{p.name.removesuffix('.zip')}"
 
 
 def _quartiles(values, fmt: str = ".1f") -> str:
@@ -96,7 +110,7 @@ def _quartiles(values, fmt: str = ".1f") -> str:
     return f"{q2:{fmt}} ({q1:{fmt}}-{q3:{fmt}})"
 
 
-def table_markdown(rows: list[dict], n_seeds: int) -> str:
+def table_markdown(rows: list[dict], n_seeds: int, contenders=CONTENDERS) -> str:
     """Per scenario and contender: the median (quartiles) re-formation time, peak excess and pre-loss
     level, how many episodes re-formed within :data:`WITHIN` s, and the collisions."""
     lines = [
@@ -109,14 +123,14 @@ def table_markdown(rows: list[dict], n_seeds: int) -> str:
         "|---|---|---:|---:|---:|---:|---:|",
     ]
     for scenario in LOSS_SCENARIOS:
-        for contender in CONTENDERS:
+        for contender in contenders:
             mine = [r for r in rows if r["scenario"] == scenario and r["contender"] == contender]
             times = [float(r["reformation_time"]) for r in mine if r["reformation_time"] != ""]
             within = sum(t <= WITHIN for t in times)
             excess, level = (_quartiles([r[key] for r in mine], ".3g") for key in ("peak_excess", "level"))
             lines.append(
-                f"| `{scenario}` | {contender} | {_quartiles(times)} | {within} of {len(mine)} | {excess} | "
-                f"{level} | {sum(r['collisions'] > 0 for r in mine)} |"
+                f"| `{scenario}` | {label(contender)} | {_quartiles(times)} | {within} of {len(mine)} | "
+                f"{excess} | {level} | {sum(r['collisions'] > 0 for r in mine)} |"
             )
     return "\n".join(lines) + "\n"
 
