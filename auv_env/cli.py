@@ -354,10 +354,16 @@ def _cmd_study(args) -> int:
 
         if not 1 <= args.test_seeds <= len(TEST_SEEDS):
             raise ValueError(f"--test-seeds must be in [1, {len(TEST_SEEDS)}], got {args.test_seeds}")
-        meta = run_fleet_study(
-            args.out, TEST_SEEDS[: args.test_seeds], models=Path(args.models), workers=args.workers,
-            progress=not args.quiet,
-        )  # fmt: skip
+        if args.episodes:  # the tables and figure again from a run's episodes, flying none
+            from training.fleet_study import read_rows, write_reports
+
+            rows = read_rows(Path(args.episodes))
+            meta = write_reports(rows, Path(args.out), len({r["test_seed"] for r in rows}), args.workers)
+        else:
+            meta = run_fleet_study(
+                args.out, TEST_SEEDS[: args.test_seeds], models=Path(args.models), workers=args.workers,
+                progress=not args.quiet,
+            )  # fmt: skip
         print(f"wrote {args.out}: episodes.csv, table.md, targets.md ({meta['targets_met']} of "
               f"{meta['targets']} targets met), fleet_sizes.png, fleets.json")  # fmt: skip
         return 0
@@ -801,6 +807,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--test-seeds", type=int, default=20, help="the first N of the study's test seeds (7100-7119)"
     )
     q.add_argument("--workers", type=int, default=0, help="spread the episodes over N Ray workers")
+    q.add_argument("--episodes", help="redo the tables and figure from this episodes.csv, flying nothing")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_study, action="fleets")
     _add_selection(

@@ -44,6 +44,14 @@ def test_the_study_page_shows_the_study_as_written():
         assert (study / name).read_text().strip() in text, f"docs/residual-rl.md's docs/study/{name} is stale"
 
 
+def test_the_fleets_page_shows_the_fleet_study_as_written():
+    """The fleet study's table and targets on docs/fleets.md are the files `auv-env study fleets` wrote."""
+    text = (ROOT / "docs" / "fleets.md").read_text()
+    for name in ("table.md", "targets.md"):
+        written = (ROOT / "docs" / "fleets" / "study" / name).read_text().strip()
+        assert written in text, f"docs/fleets.md's docs/fleets/study/{name} is stale"
+
+
 def _commands() -> list[list[str]]:
     """Every ``auv-env ...`` command of the pages' shell blocks, continuation lines joined."""
     import shlex

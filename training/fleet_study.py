@@ -191,7 +191,7 @@ def summarise(rows: list[dict]) -> list[dict]:
             mine = [r for r in here if r["contender"] == name]
             err, effort = _matrix(mine, "rms_formation_error"), _matrix(mine, "effort")
             ratio = err / np.maximum(ref, RATIO_FLOOR)
-            iqm, (low, high) = bootstrap_iqm(ratio)
+            iqm, (low, high) = bootstrap_iqm(ratio.reshape(-1))  # every (training, test seed) run
             per_seed = np.nanmean(err, axis=1) / max(float(np.nanmean(ref)), RATIO_FLOOR)
             median = int(np.argsort(per_seed)[(len(per_seed) - 1) // 2])  # the median training seed
             effort_ratio = np.nanmean(effort[median]) / max(float(np.nanmean(ref_effort)), 1e-9)
