@@ -32,7 +32,7 @@ import numpy as np
 from auv_env.io import write_json, write_text
 from training.episodes import run_episodes
 from training.protocol import TEST_SEEDS
-from training.statistics import RATIO_FLOOR, bootstrap_iqm
+from training.statistics import RATIO_FLOOR, bootstrap_iqm, matrix
 
 __all__ = [
     "FAMILIES", "FLEET_SIZES", "THREE_AUV", "fleet_contenders", "fleet_targets", "run_fleet_study",
@@ -169,13 +169,8 @@ def write_reports(rows: list[dict], out: Path, n_seeds: int, workers: int = 0) -
 
 
 def _matrix(rows: list[dict], key: str) -> np.ndarray:
-    """``(training seeds, test seeds)`` of ``key``, in seed order."""
-    train = sorted({r["training_seed"] for r in rows})
-    test = sorted({r["test_seed"] for r in rows})
-    m = np.full((len(train), len(test)), np.nan)
-    for r in rows:
-        m[train.index(r["training_seed"]), test.index(r["test_seed"])] = r[key]
-    return m
+    """``(training seeds, test seeds)`` of ``key`` (:func:`training.statistics.matrix`'s values)."""
+    return matrix(rows, key)[0]
 
 
 def summarise(rows: list[dict]) -> list[dict]:
