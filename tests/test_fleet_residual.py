@@ -259,3 +259,11 @@ def test_a_mixed_random_field_of_drawn_sizes_passes_the_checkers():
 
     kwargs = {"random_field": {"n_auvs": [3, 5]}, "max_neighbours": 3, "max_cycles": 20}
     parallel_api_test(auv_env.parallel_env("random_field_mixed", **kwargs), num_cycles=25)
+
+
+def test_the_fleet_study_refuses_a_folder_without_shipped_models(tmp_path):
+    from training.fleet_study import fleet_contenders
+
+    with pytest.raises(ValueError, match="selection.json"):
+        fleet_contenders(tmp_path)
+    assert len(fleet_contenders()["residual_fleet"]) == 5  # the shipped seeds

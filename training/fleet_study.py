@@ -73,7 +73,13 @@ FIGURES = ("rms_formation_error", "effort", "collisions", "failed", "progress_ra
 
 def _models(folder: Path) -> list[Path]:
     """The shipped seeds of a model folder (``selection.json``'s list, in seed order)."""
-    listed = json.loads((folder / "selection.json").read_text())["seeds"]
+    selection = folder / "selection.json"
+    if not selection.is_file():
+        raise ValueError(
+            f"{folder} holds no selection.json: give a folder that auv-env study ship wrote "
+            "(training/models/residual_fleet)"
+        )
+    listed = json.loads(selection.read_text())["seeds"]
     return [folder / s["model"] for s in sorted(listed, key=lambda s: s["seed"])]
 
 
