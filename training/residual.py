@@ -251,8 +251,8 @@ class ResidualAdapter:
         return 0 if self.spec.plain else 6 + (self.spec.gate != "none")
 
     def frames(self, obs: np.ndarray, base: np.ndarray, gate: np.ndarray | None = None) -> np.ndarray:
-        """One frame per row from observations ``(..., d)``, normalised bases ``(..., 6)`` and, with a
-        gate, the gate ``(...)``: float32."""
+        """One frame per AUV from observations ``(..., N, d)``, normalised bases ``(..., N, 6)`` and,
+        with a gate, the gate ``(..., N)``: float32 (the AUV axis picks each AUV's own model)."""
         if self.spec.plain:
             frame = np.asarray(obs, dtype=np.float64)
         else:

@@ -45,13 +45,7 @@ def set_extractor_kwargs(layout: ObservationLayout, base_size: int, history: int
     residual spec's normalisation (``obs_mean``/``obs_std``, or ``None``), from which each presence
     flag's threshold follows."""
     frame = layout.size + base_size
-    flags = [
-        layout.neighbours_start + NEIGHBOUR_SIZE * k + NEIGHBOUR_SIZE - 1 for k in range(layout.n_neighbours)
-    ]
-    flags += [
-        layout.obstacles_start + OBSTACLE_SIZE * m + OBSTACLE_SIZE - 1 for m in range(layout.n_obstacles)
-    ]
-    thresholds = [_threshold(spec, i) for i in flags]
+    thresholds = [_threshold(spec, int(i)) for i in np.concatenate(_flags(layout))]
     return {
         "n_neighbours": int(layout.n_neighbours),
         "n_obstacles": int(layout.n_obstacles),
@@ -61,6 +55,14 @@ def set_extractor_kwargs(layout: ObservationLayout, base_size: int, history: int
         "frame_size": int(frame),
         "thresholds": thresholds,
     }
+
+
+def _flags(layout: ObservationLayout) -> tuple[np.ndarray, np.ndarray]:
+    """The frame indices of the neighbour slots' and the obstacle slots' presence flags (each slot's last
+    entry)."""
+    nb = layout.neighbours_start + NEIGHBOUR_SIZE * np.arange(layout.n_neighbours) + NEIGHBOUR_SIZE - 1
+    ob = layout.obstacles_start + OBSTACLE_SIZE * np.arange(layout.n_obstacles) + OBSTACLE_SIZE - 1
+    return nb, ob
 
 
 def _threshold(spec, i: int) -> float:
@@ -121,8 +123,7 @@ class FleetSetExtractor(BaseFeaturesExtractor):
             + OBSTACLE_SIZE * np.arange(n_obstacles)[:, None]
             + np.arange(OBSTACLE_SIZE)
         )
-        nb_flag = layout.neighbours_start + NEIGHBOUR_SIZE * np.arange(n_neighbours) + NEIGHBOUR_SIZE - 1
-        ob_flag = layout.obstacles_start + OBSTACLE_SIZE * np.arange(n_obstacles) + OBSTACLE_SIZE - 1
+        nb_flag, ob_flag = _flags(layout)
         # index tables into the flat input, (history * slots, token size), frame by frame
         self.register_buffer("own_index", torch.as_tensor((frames + own).reshape(-1)), persistent=False)
         for name, idx in (("nb_index", nb), ("ob_index", ob)):
