@@ -226,9 +226,9 @@ BROADCAST_HISTORY = 8
 #: a 4 s cycle and a lost packet; an older packet is propagated along its own twist alone.
 OWN_HISTORY = 64
 #: How a held neighbour state is brought to now (:class:`ConsensusGyroPolicy`'s ``predict``).
-PREDICTIONS = (None, "twist", "relative")
+PREDICTIONS = (None, "twist", "relative", "model")
 #: The ``predictor`` policy's prediction, chosen on validation seeds (docs/acoustic/predictor.md).
-PREDICTOR = "twist"
+PREDICTOR = "model"
 
 
 class ControllerMemory(NamedTuple):
@@ -251,6 +251,13 @@ class ControllerMemory(NamedTuple):
         own_stamp: ``(N, H_own)`` each AUV's own perceived states over its last ``H_own`` control steps
             (``own_pose``, ``own_twist``; slot ``round(t / dt) mod H_own``), from which the ``relative``
             predictor propagates what it holds of a neighbour with its own motion since the stamp.
+        estimate_stamp: ``(N, N)`` under the ``model`` predictor, the stamp (s) of the newest packet
+            from which AUV ``i``'s estimate of AUV ``k`` (``estimate_pose``, ``estimate_twist``) was
+            corrected (NaN: none yet); the estimates are advanced to each control step by the law
+            itself. ``sent_estimate_stamp (N, N, H)``: the times at which ``k`` sent its last ``H``
+            packets, with what ``i`` estimated of ``k`` then (``sent_estimate_pose``,
+            ``sent_estimate_twist``): the packet, when it arrives, corrects by the difference.
+            Without that predictor these arrays have an axis of length 0 after the leading ``N``.
     """
 
     twin_active: np.ndarray
@@ -266,13 +273,23 @@ class ControllerMemory(NamedTuple):
     own_stamp: np.ndarray
     own_pose: np.ndarray
     own_twist: np.ndarray
+    estimate_stamp: np.ndarray
+    estimate_pose: np.ndarray
+    estimate_twist: np.ndarray
+    sent_estimate_stamp: np.ndarray
+    sent_estimate_pose: np.ndarray
+    sent_estimate_twist: np.ndarray
 
     @classmethod
-    def initial(cls, n: int, episodes: int | None = None) -> ControllerMemory:
-        """No twins, no avoidance: for ``n`` AUVs, or a batch ``(episodes, n)``."""
+    def initial(cls, n: int, episodes: int | None = None, *, estimates: bool = False) -> ControllerMemory:
+        """No twins, no avoidance: for ``n`` AUVs, or a batch ``(episodes, n)``. ``estimates``: room
+        for the ``model`` predictor's estimates (``(N, N)`` per AUV; else none, and the policy makes
+        the room at its first step)."""
         lead = (n,) if episodes is None else (episodes, n)
         ring = lead + (BROADCAST_HISTORY,)
         own = lead + (OWN_HISTORY,)
+        table = lead + (n if estimates else 0,)
+        sent = table + (BROADCAST_HISTORY,)
         return cls(
             np.zeros(lead, dtype=bool),
             np.broadcast_to(np.eye(4), lead + (4, 4)).copy(),
@@ -287,11 +304,18 @@ class ControllerMemory(NamedTuple):
             np.full(own, np.nan),
             np.broadcast_to(np.eye(4), own + (4, 4)).copy(),
             np.zeros(own + (6,)),
+            np.full(table, np.nan),
+            np.broadcast_to(np.eye(4), table + (4, 4)).copy(),
+            np.zeros(table + (6,)),
+            np.full(sent, np.nan),
+            np.broadcast_to(np.eye(4), sent + (4, 4)).copy(),
+            np.zeros(sent + (6,)),
         )
 
     def restarted(self, episodes) -> ControllerMemory:
         """A batch's memory with ``episodes`` back at :meth:`initial` (their episodes restarted)."""
-        fresh = ControllerMemory.initial(self.twin_active.shape[-1], len(episodes))
+        estimates = self.estimate_stamp.shape[-1] > 0
+        fresh = ControllerMemory.initial(self.twin_active.shape[-1], len(episodes), estimates=estimates)
         out = ControllerMemory(*(a.copy() for a in self))
         for a, b in zip(out, fresh, strict=True):
             a[episodes] = b
@@ -542,7 +566,7 @@ class ConsensusGyroPolicy:
         if cfg.virtual_twin:
             self._update_twins(pose, twist, gyro.detected, twin_active, twin_pose, twin_twist, clear_time)
         out = ConsensusOutputs(np.empty((e, n, 6)), np.zeros((e, n, 6)))
-        history, own = memory[6:10], memory[10:]
+        history, own, estimates = memory[6:10], memory[10:13], memory[13:]
         if views is None:
             consensus_batch(
                 pose,
@@ -560,11 +584,17 @@ class ConsensusGyroPolicy:
         else:
             history = self._broadcast(views, twin_active, twin_pose, twin_twist, history)
             own = self._remember_own(views.t, pose, twist, own)
-            rep_pose, rep_twist, known = self._representatives(views, history, own, pose, twist)
+            rep_pose, rep_twist, known, estimates = self._representatives(
+                views, history, own, pose, twist, estimates
+            )
             consensus_heard_batch(
                 pose, twist, twin_active, twin_pose, twin_twist, rep_pose, rep_twist, known, formation,
                 self._gains, extra, self._model, self._heard_vecs, out,
             )  # fmt: skip
+            if self.predict == "model":  # before the twins advance: the table is of this step
+                estimates = self._advance_estimates(
+                    estimates, known, pose, twist, twin_active, twin_pose, twin_twist, formation
+                )
         if gone is not None:  # an AUV that has left: no wrench, no twin
             out.wrench[gone] = 0.0
             twin_active[gone] = False
@@ -579,7 +609,7 @@ class ConsensusGyroPolicy:
                         substeps=scn.substeps, limit=limit,
                     )  # fmt: skip
         memory = ControllerMemory(
-            twin_active, twin_pose, twin_twist, clear_time, rate, gyro.obstacle, *history, *own
+            twin_active, twin_pose, twin_twist, clear_time, rate, gyro.obstacle, *history, *own, *estimates
         )
         return out.wrench, memory, twins
 
@@ -627,11 +657,12 @@ class ConsensusGyroPolicy:
         ring_twist[ep, :, slot[ep]] = twist
         return stamp, ring_pose, ring_twist
 
-    def _representatives(self, views, history, own, pose_now, twist_now):
-        """``(pose (E, N, N, 4, 4), twist, known (E, N, N))``: how AUV ``i`` represents neighbour
-        ``k``: its held packet, with the sender's twin in place of the sender where it flew one at the
-        packet's stamp, then brought to now as ``predict`` says (``pose_now``, ``twist_now``: each
-        AUV's own perceived state now)."""
+    def _representatives(self, views, history, own, pose_now, twist_now, estimates):
+        """``(pose (E, N, N, 4, 4), twist, known (E, N, N), estimates)``: how AUV ``i`` represents
+        neighbour ``k``: its held packet, with the sender's twin in place of the sender where it flew
+        one at the packet's stamp, then brought to now as ``predict`` says (``pose_now``,
+        ``twist_now``: each AUV's own perceived state now; ``estimates``: the ``model`` predictor's,
+        returned reset where a new packet arrived)."""
         stamp, is_twin, ring_pose, ring_twist = history
         pose = views.neighbour_pose.copy()
         twist = views.neighbour_twist.copy()
@@ -645,7 +676,9 @@ class ConsensusGyroPolicy:
             h = np.argmax(match[ep, i, k], axis=-1)
             pose[ep, i, k] = ring_pose[ep, k, h]
             twist[ep, i, k] = ring_twist[ep, k, h]
-        if self.predict is not None:
+        if self.predict == "model":
+            pose, twist, estimates = self._reset_estimates(views, held, known, pose, twist, estimates)
+        elif self.predict is not None:
             age = np.where(known, views.t[:, None, None] - held, 0.0)
             moving = known & (age > 0)
             if moving.any():
@@ -654,7 +687,101 @@ class ConsensusGyroPolicy:
                     self._relative(pose, twist, moving, age, held, step, own, pose_now, twist_now)
                 else:
                     pose[moving] = pose[moving] @ step
-        return np.ascontiguousarray(pose), np.ascontiguousarray(twist), np.ascontiguousarray(known)
+        contiguous = (np.ascontiguousarray(a) for a in (pose, twist, known))
+        return (*contiguous, estimates)
+
+    def _reset_estimates(self, views, held, known, pose, twist, estimates):
+        """The ``model`` prediction's use of a packet, stamped ``s``: where AUV ``i`` holds a packet
+        of ``k`` newer than the last one its estimate of ``k`` took in, the estimate is corrected by
+        the difference between the packet and what ``i`` estimated of ``k`` at ``s`` (position in
+        the inertial frame, attitude and twist in the body frame): an estimate that was right stays
+        right, however long the packet took. A first packet (no estimate at ``s``) starts the
+        estimate, brought to now along its own twist. Then the estimate of each AUV that sends now is
+        remembered with the stamp its packet carries. Returns the representatives (the estimates where
+        a packet is held) and the estimates."""
+        t = views.t
+        e, n = known.shape[:2]
+        if estimates[0].shape[-1] != n:  # a memory made without room for the estimates: none yet
+            estimates = ControllerMemory.initial(n, e, estimates=True)[13:]
+        stamp, est_pose, est_twist, sent_stamp, sent_pose, sent_twist = (a.copy() for a in estimates)
+        fresh = known & ~(held == stamp)  # NaN never equals: a first packet is fresh
+        if fresh.any():
+            ep, i, k = np.nonzero(fresh)
+            then = sent_stamp[ep, i, k] == held[ep, i, k][:, None]  # (F, H)
+            had = then.any(axis=-1)
+            h = np.argmax(then, axis=-1)
+            got_pose, got_twist = pose[ep, i, k], twist[ep, i, k]
+            new_pose = est_pose[ep, i, k]
+            new_twist = est_twist[ep, i, k]
+            was_pose, was_twist = sent_pose[ep, i, k, h], sent_twist[ep, i, k, h]
+            new_pose[:, :3, 3] += got_pose[:, :3, 3] - was_pose[:, :3, 3]
+            was_inv = np.swapaxes(was_pose[:, :3, :3], -1, -2)
+            new_pose[:, :3, :3] = new_pose[:, :3, :3] @ was_inv @ got_pose[:, :3, :3]
+            new_twist += got_twist - was_twist
+            if not had.all():  # a first packet
+                first = ~had
+                age = np.maximum(t[ep[first]] - held[ep, i, k][first], 0.0)
+                new_pose[first] = got_pose[first] @ lie.se3_exp(age[:, None] * got_twist[first])
+                new_twist[first] = got_twist[first]
+            est_pose[ep, i, k], est_twist[ep, i, k] = new_pose, new_twist
+            stamp[ep, i, k] = held[ep, i, k]
+        # what each receiver estimates of each sender as it sends (the estimate is of now)
+        record = views.sent[:, None, :] & ~np.isnan(stamp) & ~np.eye(n, dtype=bool)
+        if record.any():
+            ep, i, k = np.nonzero(record)
+            slot = np.argmin(np.nan_to_num(sent_stamp[ep, i, k], nan=-np.inf), axis=-1)
+            sent_stamp[ep, i, k, slot] = t[ep]
+            sent_pose[ep, i, k, slot] = est_pose[ep, i, k]
+            sent_twist[ep, i, k, slot] = est_twist[ep, i, k]
+        pose = np.where(known[..., None, None], est_pose, pose)
+        twist = np.where(known[..., None], est_twist, twist)
+        return pose, twist, (stamp, est_pose, est_twist, sent_stamp, sent_pose, sent_twist)
+
+    def _advance_estimates(
+        self, estimates, known, pose, twist, twin_active, twin_pose, twin_twist, formation
+    ):  # fmt: skip
+        """The ``model`` prediction between packets: AUV ``i`` advances its estimate of every
+        neighbour ``k`` it has heard by one control step, as ``k`` would fly under the law if it saw
+        the fleet as ``i`` does (its estimates, and ``i`` itself as its neighbours see it: its twin
+        while it flies one), on the controller's model of ``k``'s vehicle at its wrench limits. In the
+        paper's design a packet of an avoiding AUV carries its twin, which flies the law without
+        avoidance: the model then predicts it exactly, but for the sensing noise, the quantisation and
+        the water's disturbances, which the next packet corrects."""
+        est_pose, est_twist = estimates[1:3]
+        e, n = known.shape[:2]
+        me = np.arange(n)
+        table_pose = est_pose.copy()  # (E, N_i, N, 4, 4): the fleet as AUV i sees it
+        table_twist = est_twist.copy()
+        table_pose[:, me, me] = np.where(twin_active[..., None, None], twin_pose, pose)
+        table_twist[:, me, me] = np.where(twin_active[..., None], twin_twist, twist)
+        table_known = known.copy()
+        table_known[:, me, me] = True
+        # one fleet per (episode, receiver): the batch kernel of the law over E * N fleets
+        flat_pose = table_pose.reshape(e * n, n, 4, 4)
+        flat_twist = table_twist.reshape(e * n, n, 6)
+        seen_pose = np.ascontiguousarray(np.broadcast_to(flat_pose[:, None], (e * n, n, n, 4, 4)))
+        seen_twist = np.ascontiguousarray(np.broadcast_to(flat_twist[:, None], (e * n, n, n, 6)))
+        seen_known = np.ascontiguousarray(np.broadcast_to(table_known.reshape(e * n, 1, n), (e * n, n, n)))
+        weights = formation.weights
+        if weights.shape[0] > 1:  # per episode (AUVs that left): per (episode, receiver)
+            weights = np.ascontiguousarray(np.repeat(weights, n, axis=0))
+        no_twins = np.zeros((e * n, n), dtype=bool)
+        out = ConsensusOutputs(np.empty((e * n, n, 6)), np.zeros((e * n, n, 6)))
+        consensus_heard_batch(
+            flat_pose, flat_twist, no_twins, flat_pose, flat_twist, seen_pose, seen_twist, seen_known,
+            formation._replace(weights=weights), self._gains, np.zeros((e * n, n, 6)), self._model,
+            self._heard_vecs, out,
+        )  # fmt: skip
+        advance = (table_known & ~np.eye(n, dtype=bool)).reshape(e * n, n)
+        scn = self.scenario
+        for auvs, model, limit in self._twin_kinds:
+            mask = advance & auvs[None]
+            if mask.any():
+                rkmk4_step_where(
+                    mask, flat_pose, flat_twist, out.wrench, model, scn.physics_dt, substeps=scn.substeps,
+                    limit=limit,
+                )  # fmt: skip
+        return (estimates[0], table_pose, table_twist, *estimates[3:])
 
     def _relative(self, pose, twist, moving, age, held, step, own, pose_now, twist_now) -> None:
         """The ``relative`` prediction, in place on the ``moving`` entries of ``pose`` and ``twist``:

@@ -7,6 +7,11 @@ both, taking turns over several rounds (this machine's speed drifts within minut
 each variant's median time per step and the share of the step the channel and the sonar take, ``(t -
 t_plain) / t``, against the issue's budget: at most 25% at N = 3 and 40% at N = 10. One process, the
 same run for every variant.
+
+A second table times the reference's controller under that modem (N = 3, 1,024 episodes): on held
+states, with the ``twist`` prediction and with the ``model`` prediction (the ``predictor``'s, design
+section 18), per control step, with the fleet flying each controller's wrenches, as ratios to the held
+reference in the same rounds.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import numpy as np
 import auv_env
 from auv_env.env.batched import BatchedFleet
 from auv_env.threads import print_thread_settings
+from baselines import ConsensusGyroPolicy, ControllerMemory
 
 TOTAL_AUVS = 3072
 STEPS = 60
@@ -44,6 +50,39 @@ def _time(fleet: BatchedFleet) -> float:
     for _ in range(STEPS):
         fleet.step(zeros)
     return (time.perf_counter() - start) / STEPS
+
+
+def _time_controller(fleet: BatchedFleet, policy: ConsensusGyroPolicy, memory) -> tuple[float, object]:
+    """Seconds per call of ``policy`` over :data:`STEPS` steps that fly its wrenches, and its memory."""
+    spent = 0.0
+    for _ in range(STEPS):
+        states, views = fleet.perceived_states(), fleet.perceived_views()
+        start = time.perf_counter()
+        wrench, memory = policy.act_batch(states, memory, views)
+        spent += time.perf_counter() - start
+        fleet.step_wrench(wrench)
+    return spent / STEPS, memory
+
+
+def _controllers(rounds: int) -> list[tuple]:
+    """``(prediction, episodes, seconds per call, ratio to the held reference)`` at N = 3."""
+    predictions = {"held": None, "twist": "twist", "model": "model"}
+    runs = {}
+    for name, predict in predictions.items():
+        fleet = _fleet(3, True, False)
+        policy = ConsensusGyroPolicy(fleet.scenario, predict=predict)
+        memory = ControllerMemory.initial(3, fleet.n_episodes)
+        _, memory = _time_controller(fleet, policy, memory)  # compile and warm up
+        runs[name] = [fleet, policy, memory]
+    times = {name: [] for name in predictions}
+    for _ in range(rounds):
+        for name, run in runs.items():
+            spent, run[2] = _time_controller(*run)
+            times[name].append(spent)
+    median = {name: statistics.median(t) for name, t in times.items()}
+    return [
+        (name, runs[name][0].n_episodes, median[name], median[name] / median["held"]) for name in predictions
+    ]
 
 
 def main(argv=None) -> int:
@@ -77,6 +116,11 @@ def main(argv=None) -> int:
         budget = "" if name == "plain" else f"{BUDGET[n]:.0%} ({'met' if share <= BUDGET[n] else 'missed'})"
         shown = "" if name == "plain" else f"{share:.0%}"
         print(f"| {n} | {e} | {name} | {1e3 * t:.2f} | {shown} | {budget} |")
+    print("\nThe reference's controller under the modem, N = 3, per control step\n")
+    print("| prediction | episodes | ms per call | x held |")
+    print("|---|---|---|---|")
+    for name, e, t, ratio in _controllers(args.rounds):
+        print(f"| {name} | {e} | {1e3 * t:.2f} | {ratio:.2f} |")
     return 0
 
 

@@ -151,7 +151,8 @@ def test_loss_rates_match_the_curve_within_binomial_error():
     assert abs(rate - p) < 4 * sigma, (rate, p, sigma)
 
 
-def test_the_env_and_the_batch_draw_the_same_packets():
+@pytest.mark.parametrize("predict", [None, "model"])
+def test_the_env_and_the_batch_draw_the_same_packets(predict):
     scn = auv_env.load_scenario("multi_obstacle_acoustic")
     seeds = [3, 4, 5]
     fleet = BatchedFleet(scn, 3)
@@ -159,7 +160,7 @@ def test_the_env_and_the_batch_draw_the_same_packets():
     envs = [auv_env.parallel_env(scn) for _ in seeds]
     for env, s in zip(envs, seeds, strict=True):
         env.reset(seed=s)
-    policy = ConsensusGyroPolicy(scn)
+    policy = ConsensusGyroPolicy(scn, predict=predict)
     memory = ControllerMemory.initial(3, 3)
     singles = [ControllerMemory.initial(3, 1) for _ in seeds]
     for _ in range(80):
@@ -179,14 +180,14 @@ def test_the_env_and_the_batch_draw_the_same_packets():
 
 # ---- a channel that delivers nothing -------------------------------------------------------------
 @pytest.mark.parametrize("launch_known", [True, False])
-@pytest.mark.parametrize("predict", [False, True])
+@pytest.mark.parametrize("predict", [None, "twist", "model"])
 def test_a_channel_that_drops_everything_leaves_each_auv_on_its_own(launch_known, predict):
     raw = auv_env.load_scenario("multi_obstacle_acoustic").raw
     raw["communication"] |= {"max_range": 0.0, "launch_known": launch_known}
     scn = scenario_from_dict(raw)
     fleet = BatchedFleet(scn, 2, autoreset=False, terminate_on_failure=False)
     fleet.reset(seeds=[0, 1])
-    policy = ConsensusGyroPolicy(scn, predict="twist" if predict else None)
+    policy = ConsensusGyroPolicy(scn, predict=predict)
     memory = ControllerMemory.initial(3, 2)
     for _ in range(200):
         wrench, memory = policy.act_batch(fleet.perceived_states(), memory, fleet.perceived_views())
@@ -252,9 +253,9 @@ def test_the_predictor_propagates_a_held_state_along_its_own_twist():
     held, predicted = (ConsensusGyroPolicy(scn, predict=p) for p in (None, "twist"))
     memory = ControllerMemory.initial(3, 1)
     own = fleet.perceived_states()
-    args = (views, memory[6:10], memory[10:], own.pose, own.twist)
-    pose_h, _, known = held._representatives(*args)
-    pose_p, twist_p, _ = predicted._representatives(*args)
+    args = (views, memory[6:10], memory[10:13], own.pose, own.twist, memory[13:])
+    pose_h, _, known, _ = held._representatives(*args)
+    pose_p, twist_p, _, _ = predicted._representatives(*args)
     age = views.age[0]
     assert np.array_equal(pose_h[0], views.neighbour_pose[0])  # the zero-order hold
     for i, k in [(0, 1), (1, 2), (2, 0)]:
@@ -287,14 +288,74 @@ def test_the_relative_predictor_cancels_what_the_fleet_did_together():
         np.zeros((1, 3, 0, 3)), np.zeros((1, 3, 0), bool),
     )  # fmt: skip
     memory = ControllerMemory.initial(3, 1)
-    own = relative._remember_own(np.array([1.0]), pose_then[None], twist_then[None], memory[10:])
-    pose, twist, known = relative._representatives(views, memory[6:10], own, pose_now[None], twist_now[None])
-    plain, _, _ = twist_only._representatives(views, memory[6:10], own, pose_now[None], twist_now[None])
+    own = relative._remember_own(np.array([1.0]), pose_then[None], twist_then[None], memory[10:13])
+    now = (pose_now[None], twist_now[None], memory[13:])
+    pose, twist, known, _ = relative._representatives(views, memory[6:10], own, *now)
+    plain, _, _, _ = twist_only._representatives(views, memory[6:10], own, *now)
     assert known[0].all()
     for i, k in [(0, 1), (0, 2), (1, 2), (2, 0)]:
         assert np.allclose(pose[0, i, k], pose_now[k], atol=1e-9)
         assert not np.allclose(plain[0, i, k], pose_now[k], atol=1e-3)
         assert np.allclose(twist[0, i, k], twist_now[k], atol=1e-12)  # the common change of twist
+
+
+def _silent(name: str):
+    """``name`` with the acoustic scenarios' modem, launch states known and nothing ever delivered."""
+    raw = auv_env.load_scenario(name).raw
+    comm = dict(auv_env.load_scenario("multi_obstacle_acoustic").raw["communication"])
+    raw["communication"] = comm | {"max_range": 0.0, "launch_known": True}
+    return scenario_from_dict(raw)
+
+
+@pytest.mark.parametrize("name", ["formation", "multi_obstacle", "multi_obstacle_mixed"])
+def test_the_model_predictor_flies_unheard_neighbours_exactly_as_the_law_does(name):
+    """Without noise, disturbance or packets after the launch, every AUV's model of the others is the
+    fleet itself: every AUV flies the same law on the same estimates, on the controller's exact model
+    of each vehicle (a BlueROV2 as a BlueROV2), and an avoiding AUV's neighbours see its twin, which
+    flies the law without avoidance. So the estimates stay on what the neighbours are (the AUV, or
+    its twin), to round-off, until a twin retires: its AUV rejoins it within the retirement
+    tolerance, and the estimates carry that offset from then on. The twist prediction of the launch
+    states is metres off by then."""
+    scn = _silent(name)
+    fleet = BatchedFleet(scn, 1, autoreset=False, terminate_on_failure=False)
+    fleet.reset(seeds=0)
+    policy = ConsensusGyroPolicy(scn, predict="model")
+    memory = ControllerMemory.initial(3, 1)
+    off = ~np.eye(3, dtype=bool)
+    launch = fleet.perceived_views()
+    flown = 0
+    for _ in range(300):
+        wrench, after = policy.act_batch(fleet.perceived_states(), memory, fleet.perceived_views())
+        if (memory.twin_active & ~after.twin_active).any():
+            break  # a twin retired
+        memory = after
+        fleet.step_wrench(wrench)
+        flown += int(memory.twin_active.sum())
+        seen = np.where(memory.twin_active[0][:, None, None], memory.twin_pose[0], fleet.pose[0])
+        truth = np.broadcast_to(seen[None], (3, 3, 4, 4))
+        assert np.abs(memory.estimate_pose[0][off] - truth[off]).max() < 1e-9
+    assert flown > 0 or name == "formation"
+    t = fleet.perceived_views().t[0]
+    launched = launch.neighbour_pose[0] @ auv_env.lie.se3_exp(t * launch.neighbour_twist[0])
+    assert np.abs(launched[off][:, :3, 3] - truth[off][:, :3, 3]).max() > 1.0
+
+
+def test_the_model_predictors_memory_makes_its_room_and_keeps_it_on_restart():
+    scn = auv_env.load_scenario("formation_acoustic")
+    fleet = BatchedFleet(scn, 2, autoreset=False)
+    fleet.reset(seeds=[0, 1])
+    policy = ConsensusGyroPolicy(scn, predict="model")
+    memory = ControllerMemory.initial(3, 2)
+    assert memory.estimate_stamp.shape == (2, 3, 0)
+    for _ in range(3):
+        wrench, memory = policy.act_batch(fleet.perceived_states(), memory, fleet.perceived_views())
+        fleet.step_wrench(wrench)
+    assert memory.estimate_stamp.shape == (2, 3, 3) and memory.estimate_pose.shape == (2, 3, 3, 4, 4)
+    assert not np.isnan(memory.estimate_stamp[:, ~np.eye(3, dtype=bool)]).any()  # the launch states
+    again = memory.restarted([1])
+    assert again.estimate_stamp.shape == (2, 3, 3)
+    assert np.isnan(again.estimate_stamp[1]).all()
+    assert np.array_equal(again.estimate_pose[0], memory.estimate_pose[0])
 
 
 # ---- the sonar -----------------------------------------------------------------------------------

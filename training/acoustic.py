@@ -230,25 +230,31 @@ def _targets(rows: list[dict], seeds) -> str:
         "",
         f"Medians over {len(seeds)} test seeds ({seeds[0]}-{seeds[-1]}). *Loss to the channel*: the "
         "reference's error under the channel minus its error under exact exchange; *recovered*: the part of "
-        "it a contender wins back (the issue's target: the predictor recovers at least half). Progress and "
-        "course say whether the fleet still flew its mission: a stopped fleet has a small error.",
+        "it a contender wins back (the issue's target: the predictor recovers at least half); *x exact*: the "
+        "contender's error under the channel over the reference's under exact exchange. Progress and "
+        "course say whether the fleet still flew its mission: a stopped fleet has a small error. *Kept*: "
+        "episodes that kept the mission under the channel, and under exact exchange (a random field may "
+        "turn the fleet by more than the 10 degrees allowed, under exact exchange too).",
         "",
-        "| scenario | contender | error, exact | error, channel | recovered | progress | course | kept |",
-        "|---|---|---|---|---|---|---|---|",
+        "| scenario | contender | error, exact | error, channel | x exact | recovered | progress | course | "
+        "kept | kept, exact |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in SHIPPED:
         ref = {c: _where(rows, scenario=name, contender="reference", channel=c) for c in ("exact", "shipped")}
         held = _median(ref["shipped"], "rms_formation_error")
-        loss = held - _median(ref["exact"], "rms_formation_error")
+        perfect = _median(ref["exact"], "rms_formation_error")
+        loss = held - perfect
         for spec in CONTENDERS:
             sel = _where(rows, scenario=name, contender=spec, channel="shipped")
             exact = _where(rows, scenario=name, contender=spec, channel="exact")
             err = _median(sel, "rms_formation_error")
             shown = f"{(held - err) / loss:+.0%}" if loss > 0 else "none to recover"
             lines.append(
-                f"| {name} | {spec} | {_median(exact, 'rms_formation_error'):.3g} | {err:.3g} | {shown} | "
-                f"{_median(sel, 'progress_ratio'):.2f} | {_median(sel, 'course_change'):.0f} | "
-                f"{sum(kept_mission(r) for r in sel)}/{len(sel)} |"
+                f"| {name} | {spec} | {_median(exact, 'rms_formation_error'):.3g} | {err:.3g} | "
+                f"{err / perfect:.3g} | {shown} | {_median(sel, 'progress_ratio'):.2f} | "
+                f"{_median(sel, 'course_change'):.0f} | {sum(kept_mission(r) for r in sel)}/{len(sel)} | "
+                f"{sum(kept_mission(r) for r in exact)}/{len(exact)} |"
             )
     lines.append("")
     return "\n".join(lines)
@@ -333,7 +339,7 @@ def select_predictor(seeds, progress: bool = True) -> list[dict]:
     on its scenarios: per prediction, the episodes that kept the mission, and the median error of
     those. The choice: the most missions kept, then the lower error."""
     runs = []
-    for predict in ("twist", "relative", None):
+    for predict in ("model", "twist", "relative", None):
         factory = _Predicting(predict)
         for name in SWEEP_SCENARIOS:
             for cycle in CYCLES:
@@ -357,7 +363,7 @@ def predictor_markdown(rows: list[dict], seeds) -> str:
         "|---|---|---|---|",
     ]
     score = {}
-    for predict in ("None", "twist", "relative"):
+    for predict in ("None", "twist", "relative", "model"):
         sel = [r for r in rows if r["predict"] == predict]
         kept = [r for r in sel if kept_mission(r)]
         score[predict] = (len(kept), -_median(kept, "rms_formation_error") if kept else -math.inf)
@@ -369,6 +375,6 @@ def predictor_markdown(rows: list[dict], seeds) -> str:
             )
         error = _median(kept, "rms_formation_error")
         lines.append(f"| **{predict}** | all | **{len(kept)}/{len(sel)}** | {error:.3g} |")
-    best = max(("twist", "relative"), key=lambda p: score[p])
+    best = max(("twist", "relative", "model"), key=lambda p: score[p])
     lines += ["", f"Chosen: `{best}` (`baselines.consensus_gyro.PREDICTOR`).", ""]
     return "\n".join(lines)
