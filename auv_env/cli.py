@@ -346,7 +346,9 @@ def _cmd_study(args) -> int:
 
         if not 1 <= args.seeds <= len(ACOUSTIC_TEST_SEEDS):
             raise ValueError(f"--seeds must be in [1, {len(ACOUSTIC_TEST_SEEDS)}], got {args.seeds}")
-        result = run_acoustic(args.out, ACOUSTIC_TEST_SEEDS[: args.seeds], progress=not args.quiet)
+        result = run_acoustic(
+            args.out, ACOUSTIC_TEST_SEEDS[: args.seeds], progress=not args.quiet, models=args.models
+        )
         print(f"wrote {args.out}: " + ", ".join(p.name for p in result["paths"]))
         return 0
     if args.action == "fleets":
@@ -768,6 +770,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", default="runs/acoustic", help="output directory (the committed one is docs/acoustic)"
     )
     q.add_argument("--seeds", type=int, default=10, help="the first N of the acoustic test seeds (7400-7419)")
+    q.add_argument(
+        "--models",
+        default=None,
+        help="a folder of shipped acoustic residuals (training/models/residual_acoustic) to fly on the "
+        "shipped scenarios too",
+    )
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_study, action="acoustic")
     q = actions.add_parser(

@@ -523,3 +523,34 @@ def test_a_model_trained_with_neighbour_ages_flies_every_channel_in_simulate_and
         assert np.isfinite(rollout.pose).all() and len(rollout.t) == 11
         metrics = run_episode(load_contender(spec), scenario, 7400)
         assert np.isfinite(metrics["rms_formation_error"])
+
+
+def test_the_residual_targets_judge_the_median_training_seed_against_the_predictor_and_the_reference():
+    from training.acoustic import RESIDUAL, SHIPPED, _residual_targets
+
+    def row(name, channel, contender, error, effort=10.0, collisions=0.0, k=""):
+        return {"scenario": name, "channel": channel, "contender": contender, "training_seed": k,
+                "rms_formation_error": error, "effort": effort, "collisions": collisions}  # fmt: skip
+
+    rows = []
+    for name in SHIPPED:
+        rows += [row(name, "shipped", "predictor", 1.0), row(name, "exact", "reference", 2.0)]
+        # under the channel: 0.5x, 0.6x, 0.9x (median 0.6x: met unless the effort says otherwise)
+        effort = 11.0 if name == "multi_obstacle_acoustic" else 9.0
+        for k, ratio in enumerate((0.5, 0.6, 0.9)):
+            rows.append(row(name, "shipped", RESIDUAL, ratio, effort, k=k))
+        # under exact exchange: within +3% but on random fields, 1.1x
+        harm = 1.1 if name == "random_field_acoustic" else 1.01
+        rows += [row(name, "exact", RESIDUAL, 2.0 * harm, k=k) for k in range(3)]
+    text = _residual_targets(rows, 3)
+    verdicts = {
+        tuple(cells[1:3]): cells[-2]
+        for line in text.splitlines()
+        if line.startswith("| ") and (cells := [c.strip() for c in line.split("|")])[1] in SHIPPED
+    }
+    assert verdicts[("formation_acoustic", "shipped")] == "met"
+    assert verdicts[("multi_obstacle_acoustic", "shipped")] == "missed"  # more effort than the predictor
+    assert verdicts[("formation_acoustic", "exact")] == "met"
+    assert verdicts[("random_field_acoustic", "exact")] == "missed"
+    assert "0.50x, 0, 0.90x; 0.60x, 0, 0.90x; 0.90x, 0, 0.90x | 0.60x, 0, 0.90x" in text
+    assert _residual_targets(rows, 0) == ""

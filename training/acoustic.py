@@ -39,6 +39,7 @@ from auv_env.threads import for_training
 from baselines import ConsensusGyroPolicy
 from training.contenders import ScriptedContender, load_contender
 from training.episodes import run_episode
+from training.shipping import shipped_models
 
 __all__ = [
     "ACOUSTIC_TEST_SEEDS",
@@ -76,6 +77,13 @@ PERFECT = {
     "random_field_acoustic": "random_field",
 }
 CONTENDERS = ("reference", "predictor")
+#: The acoustic residual's shipped models (one per training seed), flown on the shipped scenarios.
+ACOUSTIC_MODELS = Path("training/models/residual_acoustic")
+RESIDUAL = "residual_acoustic"
+#: Issue #28's targets for the residual: this much below the predictor's error under the channel ...
+GAIN = 0.30
+#: ... and under exact exchange no harm to the reference: error within +3%, effort within 1.1x.
+HARM_ERROR, HARM_EFFORT = 1.03, 1.10
 #: Fresh test seeds of the acoustic tables.
 ACOUSTIC_TEST_SEEDS = tuple(range(7400, 7420))
 #: A contender keeps the mission with at least this progress ratio ...
@@ -135,9 +143,14 @@ def _median(rows: list[dict], key: str) -> float:
     return float(np.median([r[key] for r in rows])) if rows else math.nan
 
 
-def run_acoustic(out: str | Path = "runs/acoustic", seeds=ACOUSTIC_TEST_SEEDS, progress: bool = True) -> dict:
-    """The sweep and the shipped scenarios' targets (the module docstring); returns what it wrote."""
+def run_acoustic(
+    out: str | Path = "runs/acoustic", seeds=ACOUSTIC_TEST_SEEDS, progress: bool = True, models=None
+) -> dict:
+    """The sweep and the shipped scenarios' targets (the module docstring); returns what it wrote.
+    ``models``: a folder of shipped residuals (:data:`ACOUSTIC_MODELS`), each training seed's flown on
+    the shipped scenarios under the channel and under exact exchange beside the scripted contenders."""
     seeds = [int(s) for s in seeds]
+    learned = [] if models is None else [load_contender(f"residual:{p}") for p in shipped_models(models)]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     factories = {spec: load_contender(spec) for spec in CONTENDERS}
@@ -157,14 +170,18 @@ def run_acoustic(out: str | Path = "runs/acoustic", seeds=ACOUSTIC_TEST_SEEDS, p
     for name in SHIPPED:
         for spec in CONTENDERS:
             for channel, scenario_field in (("exact", _scenario(name, None)), ("shipped", (name, None))):
-                labels = {"scenario": name, "channel": channel, "contender": spec}
+                labels = {"scenario": name, "channel": channel, "contender": spec, "training_seed": ""}
                 shipped_runs += [(labels, factories[spec], *scenario_field, s) for s in seeds]
+        for k, factory in enumerate(learned):
+            for channel, scenario_field in (("exact", _scenario(name, None)), ("shipped", (name, None))):
+                labels = {"scenario": name, "channel": channel, "contender": RESIDUAL, "training_seed": k}
+                shipped_runs += [(labels, factory, *scenario_field, s) for s in seeds]
     shipped = _fly(shipped_runs, "acoustic scenarios", progress)
     paths = [
         _write_csv(out / "episodes.csv", rows),
         _write_csv(out / "shipped.csv", shipped),
         write_text(out / "table.md", _table(rows, seeds)),
-        write_text(out / "targets.md", _targets(shipped, seeds)),
+        write_text(out / "targets.md", _targets(shipped, seeds) + _residual_targets(shipped, len(learned))),
         _figure(rows, out / "acoustic.png"),
     ]
     meta = {
@@ -172,7 +189,8 @@ def run_acoustic(out: str | Path = "runs/acoustic", seeds=ACOUSTIC_TEST_SEEDS, p
         "seeds": seeds,
         "cycles": list(CYCLES),
         "losses": {k: list(v) for k, v in LOSSES.items()},
-        "contenders": list(CONTENDERS),
+        "contenders": list(CONTENDERS) + ([RESIDUAL] if learned else []),
+        "models": None if models is None else [str(p) for p in shipped_models(models)],
         "auv_env": version("auv-env"),
     }
     paths.append(write_json(out / "acoustic.json", meta))
@@ -255,6 +273,51 @@ def _targets(rows: list[dict], seeds) -> str:
                 f"{err / perfect:.3g} | {shown} | {_median(sel, 'progress_ratio'):.2f} | "
                 f"{_median(sel, 'course_change'):.0f} | {sum(kept_mission(r) for r in sel)}/{len(sel)} | "
                 f"{sum(kept_mission(r) for r in exact)}/{len(exact)} |"
+            )
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _residual_targets(rows: list[dict], n_models: int) -> str:
+    """The residual's targets on the shipped scenarios: per training seed, its medians over the test
+    seeds against the predictor's under the channel and the reference's under exact exchange, and the
+    verdict on the median training seed (the issue's rule)."""
+    if not n_models:
+        return ""
+    lines = [
+        "## The acoustic residual",
+        "",
+        f"Each of the {n_models} training seeds of `{ACOUSTIC_MODELS}`, medians over the test seeds; *x "
+        "predictor*: its error under the channel over the predictor's; *x reference*: its error under exact "
+        "exchange over the reference's. Target: at least "
+        f"{GAIN:.0%} below the predictor with no more collisions or effort under the channel (median "
+        f"training seed), and no harm under exact exchange (error within +{HARM_ERROR - 1:.0%}, effort "
+        f"within {HARM_EFFORT:g}x, no more collisions).",
+        "",
+        "| scenario | channel | per training seed: x predictor (or x reference), collisions, effort | "
+        "median seed | the contender's (predictor or reference) collisions, effort | target |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in SHIPPED:
+        for channel, rival in (("shipped", "predictor"), ("exact", "reference")):
+            base = _where(rows, scenario=name, contender=rival, channel=channel)
+            b_err, b_eff = _median(base, "rms_formation_error"), _median(base, "effort")
+            b_col = sum(r["collisions"] > 0 for r in base)
+            cells, ratios, efforts, collisions = [], [], [], []
+            for k in range(n_models):
+                sel = _where(rows, scenario=name, contender=RESIDUAL, channel=channel, training_seed=k)
+                ratios.append(_median(sel, "rms_formation_error") / b_err)
+                efforts.append(_median(sel, "effort") / b_eff)
+                collisions.append(sum(r["collisions"] > 0 for r in sel))
+                cells.append(f"{ratios[-1]:.2f}x, {collisions[-1]}, {efforts[-1]:.2f}x")
+            ratio, effort, col = (float(np.median(v)) for v in (ratios, efforts, collisions))
+            if channel == "shipped":
+                met = ratio <= 1.0 - GAIN and effort <= 1.0 and col <= b_col
+            else:
+                met = ratio <= HARM_ERROR and effort <= HARM_EFFORT and col <= b_col
+            lines.append(
+                f"| {name} | {channel} | {'; '.join(cells)} | {ratio:.2f}x, {col:g}, {effort:.2f}x | "
+                f"{b_col}, {b_eff:.3g} | {'met' if met else 'missed'} |"
             )
     lines.append("")
     return "\n".join(lines)

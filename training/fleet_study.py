@@ -22,7 +22,6 @@ Failures are charged as everywhere in the study (:func:`auv_env.metrics.episode_
 from __future__ import annotations
 
 import csv
-import json
 import math
 from importlib.metadata import version
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np
 from auv_env.io import write_json, write_text
 from training.episodes import run_episodes
 from training.protocol import TEST_SEEDS
+from training.shipping import shipped_models
 from training.statistics import RATIO_FLOOR, bootstrap_iqm, matrix
 
 __all__ = [
@@ -71,23 +71,11 @@ HARM_ERROR, HARM_EFFORT = 1.03, 1.10
 FIGURES = ("rms_formation_error", "effort", "collisions", "failed", "progress_ratio")
 
 
-def _models(folder: Path) -> list[Path]:
-    """The shipped seeds of a model folder (``selection.json``'s list, in seed order)."""
-    selection = folder / "selection.json"
-    if not selection.is_file():
-        raise ValueError(
-            f"{folder} holds no selection.json: give a folder that auv-env study ship wrote "
-            "(training/models/residual_fleet)"
-        )
-    listed = json.loads(selection.read_text())["seeds"]
-    return [folder / s["model"] for s in sorted(listed, key=lambda s: s["seed"])]
-
-
 def fleet_contenders(models: Path = FLEET_MODELS) -> dict[str, list[str]]:
     """Contender name -> its specs (one per training seed; one for a scripted contender)."""
     return {
         **{name: [name] for name in SCRIPTED},
-        "residual_fleet": [f"residual:{p}" for p in _models(models)],
+        "residual_fleet": [f"residual:{p}" for p in shipped_models(models)],
     }
 
 
@@ -97,7 +85,7 @@ def _jobs(contenders: dict, seeds) -> list[dict]:
         ("sizes", family, group, vehicles, n) for family, group, vehicles in FAMILIES for n in FLEET_SIZES
     ]
     cells += [("three", scenario, group, "", 3) for scenario, group in THREE_AUV]
-    three = {**contenders, "residual_robust": [f"residual:{p}" for p in _models(ROBUST_MODELS)]}
+    three = {**contenders, "residual_robust": [f"residual:{p}" for p in shipped_models(ROBUST_MODELS)]}
     jobs = []
     for table, scenario, group, vehicles, n in cells:
         for name, specs in (contenders if table == "sizes" else three).items():

@@ -13,12 +13,25 @@ from pathlib import Path
 from auv_env.io import write_json, write_text
 from training.checkpoint import read_metadata, write_summary
 
-__all__ = ["sha256", "ship"]
+__all__ = ["sha256", "ship", "shipped_models"]
 
 
 def sha256(path: Path) -> str:
     """The file's SHA-256, as ``selection.json`` and ``study.json`` record it."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def shipped_models(folder: str | Path, example: str = "training/models/residual_fleet") -> list[Path]:
+    """The shipped seeds' models of a folder that :func:`ship` wrote (``selection.json``'s list, in seed
+    order); a folder without ``selection.json`` is a ``ValueError`` that names it (and ``example``)."""
+    folder = Path(folder)
+    selection = folder / "selection.json"
+    if not selection.is_file():
+        raise ValueError(
+            f"{folder} holds no selection.json: give a folder that auv-env study ship wrote ({example})"
+        )
+    listed = json.loads(selection.read_text())["seeds"]
+    return [folder / s["model"] for s in sorted(listed, key=lambda s: s["seed"])]
 
 
 def ship(sweep_out: str | Path, models: str | Path) -> list[dict]:
