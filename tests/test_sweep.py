@@ -101,6 +101,10 @@ def _rows(out: Path) -> dict[str, dict]:
             lambda t: t.replace("seeds = [5000, 5001]", 'seeds = [5000]\nmetric = "speed"'),
             "validation.metric",
         ),
+        (
+            lambda t: t.replace("seeds = [5000, 5001]", 'seeds = [5000]\nbaseline = "apf"'),
+            "validation.baseline",
+        ),
         (lambda t: t.replace("max_failures = 1", "max_failures = -1"), "resources.max_failures"),
         (lambda t: t.replace("max_concurrent = 2", "gpus = 1"), r"unknown key\(s\) resources\.gpus"),
         (lambda t: t.replace('name = "tiny"', ""), "missing 'name'"),
@@ -131,6 +135,16 @@ def test_a_sweep_file_gives_its_grid_and_a_list_of_configurations(tmp_path):
     assert [(t.label, t.config["beta"], t.config["mode"]) for t in sweep.trials] == [
         ("beta=0.1", 0.1, "residual"), ("mode=plain", 0.3, "plain")
     ]  # fmt: skip
+
+
+def test_a_sweep_names_the_baseline_its_candidates_are_scored_against(tmp_path):
+    default = load_sweep(_sweep_file(tmp_path))
+    assert default.baseline == "reference" and "baseline" not in default.identity()["validation"]
+    named = TINY.replace("seeds = [5000, 5001]", 'seeds = [5000, 5001]\nbaseline = "predictor"')
+    sweep = load_sweep(_sweep_file(tmp_path, named, name="named.toml"))
+    assert sweep.baseline == "predictor" and sweep.identity()["validation"]["baseline"] == "predictor"
+    shipped = load_sweep(ROOT / "training" / "configs" / "study" / "residual_acoustic_neutral.toml")
+    assert shipped.baseline == "predictor"
 
 
 def test_an_output_directory_belongs_to_one_sweep(tmp_path):
@@ -379,6 +393,11 @@ def test_ship_copies_every_seeds_kept_checkpoint_with_its_record(tmp_path):
         assert s["timesteps"] == read_metadata(model)["timesteps"] and s["run_train_seconds"] > 0
         assert len(s["candidates"]) == 2 and str(s["timesteps"]) in s["candidates"]
     assert (tmp_path / "models" / "selection.md").read_text().count("\n") == 4
+    assert json.loads((tmp_path / "models" / "selection.json").read_text())["baseline"] == "reference"
+    (sweep / "sweep.json").write_text(json.dumps({"validation": {"baseline": "predictor"}}))
+    ship(sweep, tmp_path / "models")  # the baseline the sweep scored against is the one recorded
+    assert json.loads((tmp_path / "models" / "selection.json").read_text())["baseline"] == "predictor"
+    assert "relative to the predictor's" in (tmp_path / "models" / "selection.md").read_text()
     rows[1]["status"] = "failed"
     with open(sweep / "results.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))

@@ -77,10 +77,13 @@ def ship(sweep_out: str | Path, models: str | Path) -> list[dict]:
                 "sha256": sha256(target),
             }
         )
-    write_json(models / "selection.json", {"sweep": sweep_out.name, "seeds": shipped})
+    identity = sweep_out / "sweep.json"
+    validation = json.loads(identity.read_text()).get("validation", {}) if identity.is_file() else {}
+    baseline = validation.get("baseline", "reference")  # what the candidates were scored against
+    write_json(models / "selection.json", {"sweep": sweep_out.name, "baseline": baseline, "seeds": shipped})
     lines = [
         "| seed | kept (timesteps) | each candidate (timesteps): validation collision rate summed over the "
-        "scenarios / [scenarios where the fleet lost progress /] error relative to the reference's | run: "
+        f"scenarios / [scenarios where the fleet lost progress /] error relative to the {baseline}'s | run: "
         "wall time, timesteps/s |",
         "|---:|---:|---|---|",
     ]

@@ -100,10 +100,12 @@ def run_trial(spec: dict) -> dict:
         candidates = [model]
         if spec.get("select") == "checkpoint":
             candidates = [*files.checkpoint_models(), model]
-        # the reference on the same episodes: the relative error's denominator, and the progress a
-        # candidate must keep (a residual that slows its fleet down flies a cheap formation)
+        # the baseline (the reference unless the sweep names another) on the same episodes: the
+        # relative error's denominator, and the progress a candidate must keep (a residual that slows
+        # its fleet down flies a cheap formation)
+        baseline = spec.get("baseline", "reference")
         reference = _by_scenario(
-            evaluate(["reference"], spec["scenarios"], spec["seeds"], progress=False, motion=True)
+            evaluate([baseline], spec["scenarios"], spec["seeds"], progress=False, motion=True)
         )
         scored = []
         for candidate in candidates:
@@ -295,6 +297,7 @@ def _fit(sweep: Sweep, progress: bool) -> dict[str, str]:
             "seeds": sweep.validation_seeds,
             "metric": sweep.metric,
             "select": sweep.select,
+            "baseline": sweep.baseline,
             "cpus": sweep.cpus_per_trial,
         }
         for t in sweep.trials

@@ -29,9 +29,20 @@ from training.train_config import load_config
 __all__ = ["RELATIVE", "Sweep", "Trial", "load_sweep"]
 
 KEYS = ("name", "base", "seeds", "out", "set", "grid", "configs", "validation", "resources")
-VALIDATION = {"scenarios": None, "seeds": None, "metric": "rms_formation_error", "select": "final"}
+VALIDATION = {
+    "scenarios": None,
+    "seeds": None,
+    "metric": "rms_formation_error",
+    "select": "final",
+    "baseline": "reference",
+}
+#: The scripted contenders a sweep may score its candidates against (``[validation] baseline``): the
+#: relative error's denominator and the progress a candidate must keep. Under an acoustic channel the
+#: ``predictor`` (the reference itself under exact exchange) is the one that flies the mission.
+BASELINES = ("reference", "filtered", "predictor")
 #: A metric of the sweep alone: per scenario, the trial's mean RMS formation error over the mean RMS of
-#: the reference policy on the same seeds; averaged over the scenarios (scales differ 100x between them).
+#: the baseline (the reference unless [validation] baseline names another) on the same seeds; averaged
+#: over the scenarios (scales differ 100x between them).
 RELATIVE = "relative_rms_formation_error"
 RESOURCES = {"cpus_per_trial": 1, "max_concurrent": 0, "max_failures": 1}
 #: The checks of the top-level values, of ``[validation]`` and of ``[resources]``.
@@ -48,6 +59,7 @@ VALIDATION_CHECKS = {
     "seeds": Check("a non-empty list of integers >= 0", lambda v: True),  # check_seeds says what is wrong
     "metric": choice(*METRICS, RELATIVE),
     "select": choice("final", "checkpoint"),
+    "baseline": choice(*BASELINES),
 }
 RESOURCE_CHECKS = {"cpus_per_trial": integer(1), "max_concurrent": integer(0), "max_failures": integer(0)}
 #: Keys a sweep sets itself in every trial's training config.
@@ -80,18 +92,22 @@ class Sweep:
     cpus_per_trial: int
     max_concurrent: int
     max_failures: int
+    baseline: str = "reference"
 
     def identity(self) -> dict:
         """What makes two sweeps the same (resources may change between a run and its resume)."""
+        validation = {
+            "scenarios": self.scenarios,
+            "seeds": self.validation_seeds,
+            "metric": self.metric,
+            "select": self.select,
+        }
+        if self.baseline != "reference":  # the sweeps run before the key existed stay the same
+            validation["baseline"] = self.baseline
         return {
             "name": self.name,
             "trials": [{"name": t.name, "config": t.config} for t in self.trials],
-            "validation": {
-                "scenarios": self.scenarios,
-                "seeds": self.validation_seeds,
-                "metric": self.metric,
-                "select": self.select,
-            },
+            "validation": validation,
         }
 
 
@@ -211,4 +227,5 @@ def _sweep(raw: dict, path: Path) -> Sweep:
         cpus_per_trial=int(resources["cpus_per_trial"]),
         max_concurrent=int(resources["max_concurrent"]),
         max_failures=int(resources["max_failures"]),
+        baseline=validation["baseline"],
     )
