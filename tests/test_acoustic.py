@@ -554,3 +554,21 @@ def test_the_residual_targets_judge_the_median_training_seed_against_the_predict
     assert verdicts[("random_field_acoustic", "exact")] == "missed"
     assert "0.50x, 0, 0.90x; 0.60x, 0, 0.90x; 0.90x, 0, 0.90x | 0.60x, 0, 0.90x" in text
     assert _residual_targets(rows, 0) == ""
+
+
+def test_the_shipped_acoustic_residual_observes_ages_on_the_predictor_and_flies_deterministically():
+    from pathlib import Path
+
+    from training.contenders import load_contender
+    from training.episodes import run_episode
+    from training.shipping import shipped_models
+
+    root = Path(__file__).resolve().parent.parent
+    models = shipped_models(root / "training" / "models" / "residual_acoustic")
+    assert len(models) == 5 and all(p.stat().st_size < 1_000_000 for p in models)
+    residual = load_contender(f"residual:{models[0]}")
+    assert residual.spec.base == "predictor" and residual.spec.neutral
+    a = run_episode(residual, "formation_acoustic", 7400)
+    assert a == run_episode(residual, "formation_acoustic", 7400) and a["collisions"] == 0.0
+    predictor = run_episode(load_contender("predictor"), "formation_acoustic", 7400)
+    assert a["rms_formation_error"] != predictor["rms_formation_error"]  # the residual acts

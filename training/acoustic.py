@@ -185,7 +185,8 @@ def run_acoustic(
         _figure(rows, out / "acoustic.png"),
     ]
     meta = {
-        "command": f"auv-env study acoustic --out {out} --seeds {len(seeds)}",
+        "command": f"auv-env study acoustic --out {out} --seeds {len(seeds)}"
+        + ("" if models is None else f" --models {models}"),
         "seeds": seeds,
         "cycles": list(CYCLES),
         "losses": {k: list(v) for k, v in LOSSES.items()},
@@ -285,6 +286,7 @@ def _residual_targets(rows: list[dict], n_models: int) -> str:
     if not n_models:
         return ""
     lines = [
+        "",
         "## The acoustic residual",
         "",
         f"Each of the {n_models} training seeds of `{ACOUSTIC_MODELS}`, medians over the test seeds; *x "
