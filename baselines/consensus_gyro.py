@@ -332,6 +332,10 @@ class ConsensusGyroPolicy:
         model: the vehicle model the controller inverts for every AUV; by default each AUV's entry of the
             scenario's ``controller_models`` (the paper's linear model of its vehicle, with any
             ``[disturbance]`` model errors).
+        predict: under a channel, how each held neighbour state is brought to now (:data:`PREDICTIONS`):
+            ``None`` holds it; ``"twist"`` propagates it along its own twist; ``"relative"`` relative
+            to the receiver's own motion since the stamp; ``"model"`` (the ``predictor``'s) flies a
+            model of the fleet between packets and corrects it by each packet (design section 18).
 
     The virtual twin (paper sec. 4.3): created with the AUV's perceived pose and twist when the AUV comes
     within detection range of an obstacle; flown by the consensus law on the controller's model, under
