@@ -150,7 +150,8 @@ def run_acoustic(
     ``models``: a folder of shipped residuals (:data:`ACOUSTIC_MODELS`), each training seed's flown on
     the shipped scenarios under the channel and under exact exchange beside the scripted contenders."""
     seeds = [int(s) for s in seeds]
-    learned = [] if models is None else [load_contender(f"residual:{p}") for p in shipped_models(models)]
+    model_files = [] if models is None else shipped_models(models, example=str(ACOUSTIC_MODELS))
+    learned = [load_contender(f"residual:{p}") for p in model_files]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     factories = {spec: load_contender(spec) for spec in CONTENDERS}
@@ -191,7 +192,7 @@ def run_acoustic(
         "cycles": list(CYCLES),
         "losses": {k: list(v) for k, v in LOSSES.items()},
         "contenders": list(CONTENDERS) + ([RESIDUAL] if learned else []),
-        "models": None if models is None else [str(p) for p in shipped_models(models)],
+        "models": None if models is None else [str(p) for p in model_files],
         "auv_env": version("auv-env"),
     }
     paths.append(write_json(out / "acoustic.json", meta))
@@ -282,7 +283,8 @@ def _targets(rows: list[dict], seeds) -> str:
 def _residual_targets(rows: list[dict], n_models: int) -> str:
     """The residual's targets on the shipped scenarios: per training seed, its medians over the test
     seeds against the predictor's under the channel and the reference's under exact exchange, and the
-    verdict on the median training seed (the issue's rule)."""
+    verdict on the median over the training seeds of each figure (error ratio, collisions, effort
+    ratio; each its own median, as the study's tables give them)."""
     if not n_models:
         return ""
     lines = [
@@ -292,12 +294,12 @@ def _residual_targets(rows: list[dict], n_models: int) -> str:
         f"Each of the {n_models} training seeds of `{ACOUSTIC_MODELS}`, medians over the test seeds; *x "
         "predictor*: its error under the channel over the predictor's; *x reference*: its error under exact "
         "exchange over the reference's. Target: at least "
-        f"{GAIN:.0%} below the predictor with no more collisions or effort under the channel (median "
-        f"training seed), and no harm under exact exchange (error within +{HARM_ERROR - 1:.0%}, effort "
+        f"{GAIN:.0%} below the predictor with no more collisions or effort under the channel (medians over "
+        f"the training seeds), and no harm under exact exchange (error within +{HARM_ERROR - 1:.0%}, effort "
         f"within {HARM_EFFORT:g}x, no more collisions).",
         "",
         "| scenario | channel | per training seed: x predictor (or x reference), collisions, effort | "
-        "median seed | the contender's (predictor or reference) collisions, effort | target |",
+        "medians over the seeds | the contender's (predictor or reference) collisions, effort | target |",
         "|---|---|---|---|---|---|",
     ]
     for name in SHIPPED:
@@ -400,9 +402,9 @@ class _Predicting:
 
 
 def select_predictor(seeds, progress: bool = True) -> list[dict]:
-    """Each prediction (hold, ``twist``, ``relative``) on validation ``seeds`` over the sweep's channels
-    on its scenarios: per prediction, the episodes that kept the mission, and the median error of
-    those. The choice: the most missions kept, then the lower error."""
+    """Each prediction (hold, ``twist``, ``relative``, ``model``) on validation ``seeds`` over the
+    sweep's channels on its scenarios: per prediction, the episodes that kept the mission, and the
+    median error of those. The choice: the most missions kept, then the lower error."""
     runs = []
     for predict in ("model", "twist", "relative", None):
         factory = _Predicting(predict)
