@@ -572,3 +572,21 @@ def test_the_shipped_acoustic_residual_observes_ages_on_the_predictor_and_flies_
     assert a == run_episode(residual, "formation_acoustic", 7400) and a["collisions"] == 0.0
     predictor = run_episode(load_contender("predictor"), "formation_acoustic", 7400)
     assert a["rms_formation_error"] != predictor["rms_formation_error"]  # the residual acts
+
+
+@pytest.mark.slow
+def test_the_acoustic_study_of_one_seed_writes_every_table_with_the_residual(tmp_path):
+    import json
+    from pathlib import Path
+
+    from auv_env.cli import main
+
+    models = Path(__file__).resolve().parent.parent / "training" / "models" / "residual_acoustic"
+    args = ["study", "acoustic", "--out", str(tmp_path), "--seeds", "1", "--models", str(models), "--quiet"]
+    assert main(args) == 0
+    targets = (tmp_path / "targets.md").read_text()
+    assert "## The acoustic residual" in targets
+    assert targets.count("| met |") + targets.count("| missed |") == 8  # 4 scenarios, 2 channels
+    meta = json.loads((tmp_path / "acoustic.json").read_text())
+    assert meta["command"].endswith(f"--models {models}") and len(meta["models"]) == 5
+    assert {p.name for p in tmp_path.iterdir()} >= {"episodes.csv", "shipped.csv", "table.md", "acoustic.png"}
