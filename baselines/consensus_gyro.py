@@ -280,6 +280,21 @@ class ControllerMemory(NamedTuple):
     sent_estimate_pose: np.ndarray
     sent_estimate_twist: np.ndarray
 
+    @property
+    def broadcasts(self) -> tuple:
+        """``(sent_stamp, sent_twin, sent_pose, sent_twist)``: what each AUV's packets carried."""
+        return tuple(self[6:10])
+
+    @property
+    def own_states(self) -> tuple:
+        """``(own_stamp, own_pose, own_twist)``: each AUV's own recent states."""
+        return tuple(self[10:13])
+
+    @property
+    def estimates(self) -> tuple:
+        """The ``model`` predictor's six ``estimate_*`` and ``sent_estimate_*`` arrays."""
+        return tuple(self[13:])
+
     @classmethod
     def initial(cls, n: int, episodes: int | None = None, *, estimates: bool = False) -> ControllerMemory:
         """No twins, no avoidance: for ``n`` AUVs, or a batch ``(episodes, n)``. ``estimates``: room
@@ -570,7 +585,7 @@ class ConsensusGyroPolicy:
         if cfg.virtual_twin:
             self._update_twins(pose, twist, gyro.detected, twin_active, twin_pose, twin_twist, clear_time)
         out = ConsensusOutputs(np.empty((e, n, 6)), np.zeros((e, n, 6)))
-        history, own, estimates = memory[6:10], memory[10:13], memory[13:]
+        history, own, estimates = memory.broadcasts, memory.own_states, memory.estimates
         if views is None:
             consensus_batch(
                 pose,
@@ -706,7 +721,7 @@ class ConsensusGyroPolicy:
         t = views.t
         e, n = known.shape[:2]
         if estimates[0].shape[-1] != n:  # a memory made without room for the estimates: none yet
-            estimates = ControllerMemory.initial(n, e, estimates=True)[13:]
+            estimates = ControllerMemory.initial(n, e, estimates=True).estimates
         stamp, est_pose, est_twist, sent_stamp, sent_pose, sent_twist = (a.copy() for a in estimates)
         fresh = known & ~(held == stamp)  # NaN never equals: a first packet is fresh
         if fresh.any():

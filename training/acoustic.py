@@ -39,6 +39,7 @@ from auv_env.threads import for_training
 from baselines import ConsensusGyroPolicy
 from training.contenders import ScriptedContender, load_contender
 from training.episodes import run_episode
+from training.protocol import GAIN, HARM_EFFORT, HARM_ERROR
 from training.shipping import shipped_models
 
 __all__ = [
@@ -80,10 +81,6 @@ CONTENDERS = ("reference", "predictor")
 #: The acoustic residual's shipped models (one per training seed), flown on the shipped scenarios.
 ACOUSTIC_MODELS = Path("training/models/residual_acoustic")
 RESIDUAL = "residual_acoustic"
-#: Issue #28's targets for the residual: this much below the predictor's error under the channel ...
-GAIN = 0.30
-#: ... and under exact exchange no harm to the reference: error within +3%, effort within 1.1x.
-HARM_ERROR, HARM_EFFORT = 1.03, 1.10
 #: Fresh test seeds of the acoustic tables.
 ACOUSTIC_TEST_SEEDS = tuple(range(7400, 7420))
 #: A contender keeps the mission with at least this progress ratio ...

@@ -30,7 +30,7 @@ import numpy as np
 
 from auv_env.io import write_json, write_text
 from training.episodes import run_episodes
-from training.protocol import TEST_SEEDS
+from training.protocol import GAIN, HARM_EFFORT, HARM_ERROR, TEST_SEEDS
 from training.shipping import shipped_models
 from training.statistics import RATIO_FLOOR, bootstrap_iqm, matrix
 
@@ -64,10 +64,6 @@ ROBUST_MODELS = Path("training/models/residual_robust")
 SCRIPTED = ("reference", "filtered")
 #: the size table's compared contenders, after the reference
 LEARNED_ROW = ("filtered", "residual_fleet")
-#: Issue #27's targets: on the disturbed rows at least this much lower error than the reference ...
-GAIN = 0.30
-#: ... and where undisturbed no harm: error within +3%, effort within 1.1x.
-HARM_ERROR, HARM_EFFORT = 1.03, 1.10
 FIGURES = ("rms_formation_error", "effort", "collisions", "failed", "progress_ratio")
 
 

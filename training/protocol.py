@@ -49,6 +49,12 @@ PROGRESS_KEPT = 0.95
 #: the fleet away from the obstacles flies a cheaper formation on a mission it left.
 COURSE_SLACK = 10.0
 
+#: The fleet and acoustic issues' targets for a learned residual: at least this much lower error than
+#: the contender it sits on where it should gain (``training.fleet_study``, ``training.acoustic``) ...
+GAIN = 0.30
+#: ... and, where it should do no harm, an error within +3% and an effort within 1.1x of it.
+HARM_ERROR, HARM_EFFORT = 1.03, 1.10
+
 #: The per-episode figures every evaluation reports (:func:`auv_env.metrics.episode_metrics`, failures
 #: charged): RMS formation error, time to formation (s), effort (kN^2 s), least clearance (m),
 #: collisions and failed episodes (0 or 1).
