@@ -21,7 +21,14 @@ import numpy as np
 from auv_env.dynamics.rigid_body import inverse_dynamics_into
 from auv_env.jit import element_kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
-from auv_env.world.relative import heard_relative_into, pair_states_into, pair_table, seen_from_into
+from auv_env.world.relative import (
+    heard_from_into,
+    heard_relative_into,
+    pair_states_into,
+    pair_table,
+    seen_from_into,
+    viewer_t,
+)
 
 __all__ = [
     "ConsensusGains",
@@ -235,12 +242,12 @@ def _consensus_heard_episode(
                 )  # fmt: skip
                 _accumulate_pair(X, err, xit_own, 1.0, k1, k2, c_b, bracket, w)
             else:
+                viewer = viewer_t(own_pose, own_twist, slots[a], slots_inv[a])  # once for its neighbours
                 for k in range(n):
                     if weights[a, k] > 0.0 and rep_known[e, a, k]:
-                        heard_relative_into(
-                            own_pose, own_twist, rep_pose[e, a, k], rep_twist[e, a, k], slots[a],
-                            slots_inv[a], slots[k], slots_inv[k], X, err,
-                        )  # fmt: skip
+                        heard_from_into(
+                            viewer, rep_pose[e, a, k], rep_twist[e, a, k], slots[k], slots_inv[k], X, err
+                        )
                         _accumulate_pair(X, err, xit_own, weights[a, k], k1, k2, c_b, bracket, w)
             lk.Ad_inv_apply_into(slots[a], w, acc)
             if role == 0:

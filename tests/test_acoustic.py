@@ -444,6 +444,34 @@ def test_neighbour_ages_give_exact_exchange_the_channels_layout():
         auv_env.parallel_env("multi_obstacle", neighbour_ages="yes")
 
 
+def test_a_channels_rows_take_the_true_obstacle_slots_and_each_auvs_own_view_of_the_others():
+    # without a sonar or noise, the step writes each AUV's obstacle slots once, in the true pass, and
+    # its view of the others over them: the rows must be those of the full own-view pass
+    from auv_env.env.observation import build_heard_observations, observation_work
+
+    raw = auv_env.load_scenario("multi_obstacle_acoustic").raw
+    raw["communication"] = raw["communication"] | {"launch_known": False}  # unheard for a while
+    fleet = BatchedFleet(scenario_from_dict(raw), 2, terminate_on_failure=False, autoreset=False)
+    fleet.reset(seeds=[0, 1])
+    ctx, n = fleet._ctx.arrays, fleet.n_auvs
+    work = observation_work(n, fleet.n_obstacles)
+    obstacles_seen = unheard = 0
+    for _ in range(300):
+        unheard += np.isnan(fleet.knowledge.stamp[:, ~np.eye(n, dtype=bool)]).sum()
+        result = fleet.step(np.full((2, n, 6), 0.2))
+        for e in range(2):
+            rows = np.full((n, fleet.layout.size), np.nan, dtype=np.float32)
+            build_heard_observations(
+                e, fleet.t[e], fleet.pose[e], fleet.twist[e], fleet.knowledge, ctx.slots, ctx.slots_inv,
+                ctx.weights, ctx.neighbours, fleet.obstacle_velocity[e], fleet.obstacle_radius[e], ctx.axes,
+                ctx.sensing_range, ctx.n_obstacle_slots, False, True, rows, work, fleet.present[e],
+            )  # fmt: skip
+            np.testing.assert_array_equal(result.obs[e], rows)
+            obstacles_seen += unpack_observation(result.obs[e], fleet.layout)["obstacle_present"].sum()
+    # the comparison covered obstacle slots, neighbours never heard and views that are not the launch's
+    assert obstacles_seen > 0 and unheard > 0 and np.nanmax(fleet.perceived_views().age) > 0
+
+
 def test_the_residual_env_bootstraps_from_the_final_views():
     """The residual's VecEnv under a channel: its base acts on each AUV's view, and an episode that
     ends hands its final views to the terminal observation's base (not the restarted episode's)."""

@@ -569,11 +569,14 @@ class BatchedFleet:
         AUV then knows the shared :meth:`perceived_states`)."""
         if not self.scenario.informed:
             return None
+        return self._views_of(slice(None))
+
+    def _views_of(self, idx) -> FleetViews:
+        """The views of episodes ``idx`` (an index array or a slice), copied: only those rows."""
         kn = self.knowledge
-        return FleetViews(
-            self.t.copy(), kn.pose.copy(), kn.twist.copy(), kn.stamp.copy(), kn.sent.copy(),
-            kn.obstacle_center.copy(), kn.obstacle_seen.copy(),
-        )  # fmt: skip
+        return FleetViews(*(np.array(a[idx]) for a in (
+            self.t, kn.pose, kn.twist, kn.stamp, kn.sent, kn.obstacle_center, kn.obstacle_seen,
+        )))  # fmt: skip
 
     # ---- stepping ----------------------------------------------------------------------------------
     def _observe(self, idx: np.ndarray):
@@ -743,7 +746,7 @@ class BatchedFleet:
             final, final_perceived = self._none_ended
         final_views = None
         if n_done and self.scenario.informed:  # before their restart relaunches what they know
-            final_views = self.perceived_views().episodes(done)._replace(t=out.final_t[:n_done].copy())
+            final_views = self._views_of(done)._replace(t=out.final_t[:n_done].copy())
         reset_error = None
         if n_done and not self.autoreset:  # they stay as they ended until reset
             self._unrestarted(done, None)

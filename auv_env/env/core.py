@@ -240,7 +240,9 @@ def _observe_one(
             present_weights_into(ctx.weights, here, masked)
             weights = masked
             break
-    if ctx.informed:
+    # a channel without a sonar or noise: each AUV's obstacle slots are the true pass's, taken once
+    shared_obstacles = ctx.informed and not ctx.sonar and not noisy
+    if ctx.informed and not shared_obstacles:
         seen_pose_e = seen_pose[e] if noisy else pose[e]
         seen_twist_e = seen_twist[e] if noisy else twist[e]
         build_heard_observations(
@@ -259,12 +261,19 @@ def _observe_one(
             obs_work, here,
         )  # fmt: skip
     relative_states(pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work, here)
-    seen_elsewhere = noisy or ctx.informed  # the true pass then only gives the reward and the safety
+    # the true pass then only gives the reward and the safety
+    seen_elsewhere = noisy or (ctx.informed and not shared_obstacles)
     build_observations(
         pose[e], twist[e], weights, ctx.neighbours, ctx.pair_index, centers[e], velocities[e], radii[e],
         ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, spare_obs if seen_elsewhere else out.obs[e],
         out.formation_term[e], out.velocity_term[e], obs_work, here, not seen_elsewhere,
     )  # fmt: skip
+    if shared_obstacles:  # each AUV's own view of the others over the true pass's rows
+        build_heard_observations(
+            e, t[e], pose[e], twist[e], know, ctx.slots, ctx.slots_inv, weights, ctx.neighbours,
+            velocities[e], radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, ctx.sonar, ctx.ages,
+            out.obs[e], obs_work, here, False,
+        )  # fmt: skip
     pair_errors_into(
         pose[e], twist[e], ctx.slots, ctx.slots_inv, ctx.pair_i, ctx.pair_j, obs_work[2], obs_work[3], here,
         out.errors[e],

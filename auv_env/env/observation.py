@@ -38,11 +38,12 @@ from auv_env.jit import element_kernel, kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
 from auv_env.world.obstacles import NO_SECTION, distance3, relative_velocity_component, section_into
 from auv_env.world.relative import (
-    heard_relative_into,
+    heard_from_into,
     ordered_pair_into,
     pair_states_into,
     seen_from_into,
     transformed_into,
+    viewer_t,
 )
 
 __all__ = [
@@ -234,12 +235,16 @@ def _obstacle_slots_into(
 @noalloc_kernel  # called, not inlined: compiled once, not into each observing kernel
 def build_heard_observations(
     e, t, pose, twist, know, slots, slots_inv, weights, neighbours, velocities, radii, axes, sensing_range,
-    n_obstacle_slots, sonar, ages, out, work, present,
+    n_obstacle_slots, sonar, ages, out, work, present, obstacles=True,
 ):  # fmt: skip
     """Fill ``out (N, size)`` with each AUV's own view (design section 18): ``pose``, ``twist (N, ...)``
     what the AUVs perceive of themselves, ``know`` the batch's
     :class:`~auv_env.world.knowledge.Knowledge` (episode ``e``, time ``t``). ``work`` as for
-    :func:`build_observations` (its relative-state arrays are not read); ``present (N,)`` as there."""
+    :func:`build_observations` (its relative-state arrays are not read); ``present (N,)`` as there.
+
+    Without ``obstacles`` the rows already hold :func:`build_observations`' of the same ``pose`` and
+    ``twist``, whose obstacle slots are each AUV's own (exact obstacles, no sensing noise): only the
+    neighbour slots and the tail are written (the obstacle sections, a third of the work, not twice)."""
     n = pose.shape[0]
     n_slots = neighbours.shape[1]
     _, _, _, _, vecs, points, dist, d_all, centre_distance = work
@@ -250,20 +255,24 @@ def build_heard_observations(
     tail = obs_start + 5 * n_obstacle_slots
     for i in range(n):
         row = out[i]
-        row[:] = 0.0
+        if obstacles:
+            row[:] = 0.0
         if not present[i]:
             continue
+        if not obstacles:  # the neighbour slots and the tail are this view's, not the shared truth's
+            for m in range(6, obs_start):
+                row[m] = 0.0
+            for m in range(tail, row.shape[0]):
+                row[m] = 0.0
         for j in range(6):
             row[j] = twist[i, j]
             slot_err[j] = 0.0
+        viewer = viewer_t(pose[i], twist[i], slots[i], slots_inv[i])  # once for its neighbours
         for s in range(n_slots):
             k = neighbours[i, s]
             if k < 0 or not present[k] or math.isnan(know.stamp[e, i, k]):
                 continue
-            heard_relative_into(
-                pose[i], twist[i], know.pose[e, i, k], know.twist[e, i, k], slots[i], slots_inv[i], slots[k],
-                slots_inv[k], X, err,
-            )  # fmt: skip
+            heard_from_into(viewer, know.pose[e, i, k], know.twist[e, i, k], slots[k], slots_inv[k], X, err)
             base = 6 + 13 * s
             for j in range(6):
                 row[base + j] = X[j]
@@ -272,11 +281,12 @@ def build_heard_observations(
             row[base + 12] = 1.0
             if ages:
                 row[tail + 6 + s] = t - know.stamp[e, i, k]
-        _obstacle_slots_into(
-            row, pose[i], twist[i], know.obstacle_center[e, i], velocities, radii, axes, sensing_range,
-            n_obstacle_slots, obs_start, centre_distance[i], dist, d_all, points[0], points[1, 0:2],
-            know.obstacle_seen[e, i], sonar,
-        )  # fmt: skip
+        if obstacles:
+            _obstacle_slots_into(
+                row, pose[i], twist[i], know.obstacle_center[e, i], velocities, radii, axes, sensing_range,
+                n_obstacle_slots, obs_start, centre_distance[i], dist, d_all, points[0], points[1, 0:2],
+                know.obstacle_seen[e, i], sonar,
+            )  # fmt: skip
         for j in range(6):
             row[tail + j] = slot_err[j]
 

@@ -246,6 +246,16 @@ def draw_normals(generators, episodes, out):
             out[j, k] = rng.standard_normal()
 
 
+@kernel
+def _draw_range(lo, hi, generators, draws):
+    """``draws[e]`` from episode ``e``'s generator for ``lo <= e < hi`` (each generator is its
+    episode's alone, so chunks of episodes draw on different threads the numbers one thread would)."""
+    for e in range(lo, hi):
+        rng = generators[e]
+        for k in range(draws.shape[1]):
+            draws[e, k] = rng.standard_normal()
+
+
 @noalloc_kernel
 def _dynamics_range(lo, hi, inp, cfg, out):
     """Episodes ``lo <= e < hi``: the wrenches (the clipped action, scaled, saturated; or the wrench
@@ -553,9 +563,9 @@ def _ended_episodes(inp, cfg, out, obs):
 
 @kernel
 def _draw(generators, out):
-    """The step's standard normals, every episode in order (between the passes, on one thread)."""
+    """The step's standard normals, every episode in order (between the passes)."""
     if out.draws.shape[1]:
-        draw_normals(generators, np.arange(out.draws.shape[0]), out.draws)
+        _draw_range(0, out.draws.shape[0], generators, out.draws)
 
 
 @kernel
@@ -579,7 +589,9 @@ def _step_parallel(chunks, inp, generators, cfg, ctx, info, know, out, obs):
     worst = status.max()
     if worst >= STATUS_BAD_INPUT:
         return worst, 0
-    _draw(generators, out)
+    if out.draws.shape[1]:  # the step's standard normals, between the passes
+        for c in numba.prange(chunks):
+            _draw_range(c * n // chunks, (c + 1) * n // chunks, generators, out.draws)
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
         work = observe_scratch(out.pose, inp.centers, obs.obs, ctx)
         _outcome_range(c * n // chunks, (c + 1) * n // chunks, work, inp, cfg, ctx, info, know, out, obs)

@@ -17,12 +17,14 @@ from auv_env.jit import element_kernel, noalloc_kernel
 from auv_env.lie import kernels as lk
 
 __all__ = [
+    "heard_from_into",
     "heard_relative_into",
     "ordered_pair_into",
     "pair_states_into",
     "pair_table",
     "seen_from_into",
     "transformed_into",
+    "viewer_t",
 ]
 
 
@@ -76,21 +78,36 @@ def seen_from_into(i, k, pair_index, xit, rel, X, X_out, e_out):
 
 
 @element_kernel
+def viewer_t(pose, twist, slot, slot_inv):
+    """What :func:`heard_from_into` needs of the viewing AUV ``i``, once for all its neighbours:
+    ``(gt_i^-1, xit_i)`` as a 12-tuple pose and a 6-tuple twist."""
+    gt_inv = lk.se3_inv_t(lk.se3_compose_t(lk.load_pose(pose), lk.load_pose(slot_inv)))
+    return gt_inv, lk.Ad_apply_t(lk.load_pose(slot), lk.load6(twist))
+
+
+@element_kernel
+def heard_from_into(viewer, pose_k, twist_k, slot_k, slot_k_inv, X_out, e_out):
+    """``X_ik`` and ``e_ik`` as AUV ``i`` (``viewer``, from :func:`viewer_t`) sees them from what it
+    knows of ``k`` (a packet: not the pair's shared truth, so nothing is taken once per pair). The same
+    formulas as :func:`pair_states_into` and :func:`seen_from_into`, for one ordered pair."""
+    gt_i_inv, xit_i = viewer
+    gt_k = lk.se3_compose_t(lk.load_pose(pose_k), lk.load_pose(slot_k_inv))
+    rel = lk.se3_compose_t(gt_i_inv, gt_k)
+    lk.store6(lk.se3_log_t(rel), X_out)
+    e = lk.Ad_apply_t(rel, lk.Ad_apply_t(lk.load_pose(slot_k), lk.load6(twist_k)))
+    for j in range(6):
+        e_out[j] = e[j] - xit_i[j]
+
+
+@element_kernel
 def heard_relative_into(
     pose_i, twist_i, pose_k, twist_k, slot_i, slot_i_inv, slot_k, slot_k_inv, X_out, e_out
 ):
-    """``X_ik`` and ``e_ik`` as AUV ``i`` sees them from its own state and what it knows of ``k`` (a
-    packet: not the pair's shared truth, so nothing is taken once per pair). The same formulas as
-    :func:`pair_states_into` and :func:`seen_from_into`, for one ordered pair."""
-    gt_i = lk.se3_compose_t(lk.load_pose(pose_i), lk.load_pose(slot_i_inv))
-    gt_k = lk.se3_compose_t(lk.load_pose(pose_k), lk.load_pose(slot_k_inv))
-    rel = lk.se3_compose_t(lk.se3_inv_t(gt_i), gt_k)
-    lk.store6(lk.se3_log_t(rel), X_out)
-    xit_k = lk.Ad_apply_t(lk.load_pose(slot_k), lk.load6(twist_k))
-    xit_i = lk.Ad_apply_t(lk.load_pose(slot_i), lk.load6(twist_i))
-    e = lk.Ad_apply_t(rel, xit_k)
-    for j in range(6):
-        e_out[j] = e[j] - xit_i[j]
+    """:func:`heard_from_into` for one ordered pair, the viewer taken from its own state (a caller
+    with several neighbours per viewer takes :func:`viewer_t` once instead)."""
+    heard_from_into(
+        viewer_t(pose_i, twist_i, slot_i, slot_i_inv), pose_k, twist_k, slot_k, slot_k_inv, X_out, e_out
+    )
 
 
 @element_kernel

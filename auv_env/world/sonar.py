@@ -74,6 +74,13 @@ class Sonar:
 
 
 @element_kernel
+def _turned(c, s, angle):
+    """``(cos, sin)`` of an angle whose ``(cos, sin)`` are ``(c, s)``, plus ``angle`` (rad)."""
+    ca, sa = math.cos(angle), math.sin(angle)
+    return c * ca - s * sa, s * ca + c * sa
+
+
+@element_kernel
 def sonar_into(pose, center, radius, normals, sonar, out_center):
     """One AUV's sonar on one sphere: whether it is seen, and its measured centre (inertial, m) in
     ``out_center (3,)`` (untouched when unseen). ``pose (4, 4)`` true, ``normals (3,)`` standard."""
@@ -95,11 +102,17 @@ def sonar_into(pose, center, radius, normals, sonar, out_center):
         if below_pi and p0 < dist * (sonar.cos_half * c_b - sonar.sin_half * s_b):
             return False
     measured = max(dist + sonar.range_noise * normals[0], 0.0)
-    azimuth = math.atan2(p1, p0) + sonar.bearing_noise * normals[1]
-    elevation = math.atan2(p2, math.sqrt(p0 * p0 + p1 * p1)) + sonar.bearing_noise * normals[2]
-    b0 = measured * math.cos(elevation) * math.cos(azimuth)
-    b1 = measured * math.cos(elevation) * math.sin(azimuth)
-    b2 = measured * math.sin(elevation)
+    # the measured direction: azimuth and elevation of the true one (their cosines and sines from the
+    # components, no atan2), each turned by its noise angle; at the poles (rho = 0) the azimuth is 0
+    rho = math.sqrt(p0 * p0 + p1 * p1)
+    c_az, s_az = (p0 / rho, p1 / rho) if rho > 0.0 else (1.0, 0.0)
+    c_el, s_el = (rho / dist, p2 / dist) if dist > 0.0 else (1.0, 0.0)
+    if sonar.bearing_noise > 0.0:
+        c_az, s_az = _turned(c_az, s_az, sonar.bearing_noise * normals[1])
+        c_el, s_el = _turned(c_el, s_el, sonar.bearing_noise * normals[2])
+    b0 = measured * c_el * c_az
+    b1 = measured * c_el * s_az
+    b2 = measured * s_el
     for r in range(3):
         out_center[r] = pose[r, 3] + pose[r, 0] * b0 + pose[r, 1] * b1 + pose[r, 2] * b2
     return True
