@@ -17,7 +17,7 @@ from auv_env import threads as _threads
 
 _threads.configure()  # before anything imports numba: see auv_env.threads
 
-__version__ = "0.21.0"
+__version__ = "0.21.1"
 
 # The public names are imported when first used (PEP 562), so that `import auv_env` and `auv-env --help`
 # do not pay for numba and scipy (python benchmarks/bench_startup.py).

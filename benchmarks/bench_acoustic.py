@@ -1,12 +1,13 @@
 """What the acoustic channel and the sonar cost in a batch step, against the same step without them.
 
-Run: ``python -m benchmarks.bench_acoustic [--rounds 7]``. For ``N = 3`` and ``N = 10`` AUVs (random
+Run: ``python -m benchmarks.bench_acoustic [--rounds 11]``. For ``N = 3`` and ``N = 10`` AUVs (random
 fields of 6 spheres, about 3,000 AUVs per batch), the batch steps with zero actions (the env's step
 alone: no policy) under exact exchange, under random_field_acoustic's modem, with a sonar, and with
 both, taking turns over several rounds (this machine's speed drifts within minutes). The table gives
-each variant's median time per step and the share of the step the channel and the sonar take, ``(t -
-t_plain) / t``, against the issue's budget: at most 25% at N = 3 and 40% at N = 10. One process, the
-same run for every variant.
+each variant's median time per step and the share of the step the channel and the sonar take,
+``1 - t_plain / t``, with ``t / t_plain`` the median over the rounds of each round's ratio to the plain
+step timed beside it (so that the drift between rounds cancels), against the issue's budget: at most
+25% at N = 3 and 40% at N = 10. One process, the same run for every variant.
 
 A second table times the reference's controller under that modem (N = 3, 1,024 episodes): on held
 states, with the ``twist`` prediction and with the ``model`` prediction (the ``predictor``'s, design
@@ -80,14 +81,16 @@ def _controllers(rounds: int) -> list[tuple]:
             spent, run[2] = _time_controller(*run)
             times[name].append(spent)
     median = {name: statistics.median(t) for name, t in times.items()}
-    return [
-        (name, runs[name][0].n_episodes, median[name], median[name] / median["held"]) for name in predictions
-    ]
+    ratio = {  # per round, as for the step
+        name: statistics.median(t / h for t, h in zip(times[name], times["held"], strict=True))
+        for name in predictions
+    }
+    return [(name, runs[name][0].n_episodes, median[name], ratio[name]) for name in predictions]
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--rounds", type=int, default=11)
     args = parser.parse_args(argv)
     print_thread_settings()
     variants = {
@@ -106,9 +109,9 @@ def main(argv=None) -> int:
             for name, fleet in fleets.items():
                 times[name].append(_time(fleet))
         median = {name: statistics.median(t) for name, t in times.items()}
-        for name in variants:
-            share = (median[name] - median["plain"]) / median[name]
-            rows.append((n, fleets[name].n_episodes, name, median[name], share))
+        for name in variants:  # each round's ratio to that round's plain step: the drift cancels
+            ratio = statistics.median(t / p for t, p in zip(times[name], times["plain"], strict=True))
+            rows.append((n, fleets[name].n_episodes, name, median[name], 1.0 - 1.0 / ratio))
     print(f"\n{TOTAL_AUVS} AUVs per batch, {STEPS} steps per timing, median of {args.rounds} rounds\n")
     print("| N | episodes | variant | ms per step | share of the step | budget |")
     print("|---|---|---|---|---|---|")
