@@ -472,6 +472,36 @@ def test_a_channels_rows_take_the_true_obstacle_slots_and_each_auvs_own_view_of_
     assert obstacles_seen > 0 and unheard > 0 and np.nanmax(fleet.perceived_views().age) > 0
 
 
+def test_one_generator_shared_by_every_episode_draws_as_on_one_thread(monkeypatch):
+    # the step draws each episode's normals on any thread; a generator that serves several episodes
+    # must still be drawn from in episode order, as the serial step does
+    import numba
+
+    import auv_env.env.step as step_module
+    from auv_env.env.core import PARALLEL_EPISODES
+
+    if numba.get_num_threads() < 2:
+        pytest.skip("one thread: the step has no parallel draws to check")
+
+    def flown(serial: bool):
+        if serial:
+            monkeypatch.setattr(step_module, "acquire_parallel", lambda: False)
+        else:  # an explicit thread count: no governor choosing the serial kernels for a small batch
+            monkeypatch.setenv("AUV_ENV_THREADS", str(numba.get_num_threads()))
+        e = PARALLEL_EPISODES + 4
+        fleet = BatchedFleet("multi_obstacle_acoustic", e, terminate_on_failure=False, autoreset=False)
+        fleet.reset(generators=[np.random.default_rng(7)] * e)
+        for _ in range(60):
+            result = fleet.step(np.zeros((e, fleet.n_auvs, 6)))
+        monkeypatch.undo()
+        return fleet.knowledge.stamp.copy(), result.obs.copy()
+
+    (stamp_p, obs_p), (stamp_s, obs_s) = flown(False), flown(True)
+    np.testing.assert_array_equal(stamp_p, stamp_s)
+    np.testing.assert_array_equal(obs_p, obs_s)
+    assert np.isnan(stamp_s[:, ~np.eye(3, dtype=bool)]).sum() == 0  # packets came and went
+
+
 def test_the_residual_env_bootstraps_from_the_final_views():
     """The residual's VecEnv under a channel: its base acts on each AUV's view, and an episode that
     ends hands its final views to the terminal observation's base (not the restarted episode's)."""

@@ -270,6 +270,7 @@ class BatchedFleet:
         self.last_reset = None
         self._rngs = [seeding.np_random(None)[0] for _ in range(e)]
         self._typed_rngs = None  # the same generators as a numba typed list, built when first needed
+        self._shared_rngs = None  # whether one generator serves several episodes (known when needed)
         self._started = False
         self._unrestarted_episodes = np.zeros(0, dtype=np.int64)
         self._unrestarted_cause: ScenarioError | None = None
@@ -511,6 +512,13 @@ class BatchedFleet:
         if self._typed_rngs is not None:
             self._typed_rngs[e] = rng
         self._rngs[e] = rng
+        self._shared_rngs = None
+
+    def _generators_shared(self) -> bool:
+        """Whether one generator serves several episodes (their draws must then keep episode order)."""
+        if getattr(self, "_shared_rngs", None) is None:  # (absent from a fleet pickled by 0.21.0)
+            self._shared_rngs = len({id(g) for g in self._rngs}) < len(self._rngs)
+        return self._shared_rngs
 
     def _generators(self) -> numba.typed.List:
         """The episodes' generators (the same objects) as a list compiled code takes in one call."""
@@ -717,7 +725,9 @@ class BatchedFleet:
         out = self._outputs.renewed(self.perceived_pose, self.perceived_twist, self.steps, self.gone)
         seen = ObservationBuffers.empty(self.n_episodes, self.n_auvs, self.layout.size)
         rngs, ctx = self._generators(), self._ctx.arrays
-        status, n_done = step_batch(inputs, rngs, cfg, ctx, self._info, self.knowledge, out, seen)
+        status, n_done = step_batch(
+            inputs, rngs, cfg, ctx, self._info, self.knowledge, out, seen, self._generators_shared()
+        )
         if status == STATUS_BAD_ACTIONS:  # refused before anything changed, the generators' draws included
             raise self._bad_actions(actions)
         if status == STATUS_BAD_INPUT:

@@ -248,7 +248,7 @@ def _observe_one(
         build_heard_observations(
             e, t[e], seen_pose_e, seen_twist_e, know, ctx.slots, ctx.slots_inv, weights, ctx.neighbours,
             velocities[e], radii[e], ctx.axes, ctx.sensing_range, ctx.n_obstacle_slots, ctx.sonar, ctx.ages,
-            out.obs[e], obs_work, here,
+            out.obs[e], obs_work, here, True,
         )  # fmt: skip
     elif noisy:  # the observation from the perceived state; its reward terms are not used
         seen_pose_e, seen_twist_e = seen_pose[e], seen_twist[e]

@@ -581,7 +581,7 @@ def _step_serial(inp, generators, cfg, ctx, info, know, out, obs):
 
 
 @parallel_kernel
-def _step_parallel(chunks, inp, generators, cfg, ctx, info, know, out, obs):
+def _step_parallel(chunks, inp, generators, shared_generators, cfg, ctx, info, know, out, obs):
     n = inp.pose.shape[0]
     status = np.zeros(chunks, dtype=np.int64)
     for c in numba.prange(chunks):
@@ -589,7 +589,9 @@ def _step_parallel(chunks, inp, generators, cfg, ctx, info, know, out, obs):
     worst = status.max()
     if worst >= STATUS_BAD_INPUT:
         return worst, 0
-    if out.draws.shape[1]:  # the step's standard normals, between the passes
+    if shared_generators:  # a generator of several episodes: drawn from in episode order, on one thread
+        _draw(generators, out)
+    elif out.draws.shape[1]:  # the step's standard normals, between the passes
         for c in numba.prange(chunks):
             _draw_range(c * n // chunks, (c + 1) * n // chunks, generators, out.draws)
     for c in numba.prange(chunks):  # one scratch per chunk of episodes
@@ -599,7 +601,15 @@ def _step_parallel(chunks, inp, generators, cfg, ctx, info, know, out, obs):
 
 
 def step_batch(
-    inp: StepInputs, generators, cfg: StepSettings, ctx, info, know, out: StepOutputs, obs: ObservationBuffers
+    inp: StepInputs,
+    generators,
+    cfg: StepSettings,
+    ctx,
+    info,
+    know,
+    out: StepOutputs,
+    obs: ObservationBuffers,
+    shared_generators: bool = False,
 ) -> tuple[int, int]:
     """One step of every episode of ``inp`` into ``out`` and ``obs`` (``generators``: the episodes'
     ``numba.typed.List`` of NumPy generators, drawn from in place; ``ctx``: the scenario's
@@ -607,7 +617,9 @@ def step_batch(
     :class:`~auv_env.world.knowledge.InformSettings` and the episodes'
     :class:`~auv_env.world.knowledge.Knowledge`, updated in place), on all cores for a batch of at least
     :data:`~auv_env.env.core.PARALLEL_EPISODES` episodes when :func:`~auv_env.threads.acquire_parallel`
-    allows (the same numbers either way).
+    allows (the same numbers either way: each episode's draws come from its own generator, on any
+    thread, unless ``shared_generators`` says that one generator serves several episodes, which then
+    draw in episode order on one thread).
 
     Returns ``(status, n_done)``: ``STATUS_BAD_ACTIONS`` when an action is not finite, or
     ``STATUS_BAD_INPUT`` when the state given is not finite (then nothing the env owns has changed, its
@@ -621,7 +633,9 @@ def step_batch(
     try:
         if parallel:
             chunks = 4 * numba.get_num_threads()
-            status, n_done = _step_parallel(chunks, inp, generators, cfg, ctx, info, know, out, obs)
+            status, n_done = _step_parallel(
+                chunks, inp, generators, shared_generators, cfg, ctx, info, know, out, obs
+            )
         else:
             status, n_done = _step_serial(inp, generators, cfg, ctx, info, know, out, obs)
         return int(status), int(n_done)
