@@ -15,9 +15,10 @@ episodes take one thread.
 
 Between the passes the call draws the step's standard normals (a Gauss-Markov current's, then the
 sensing noise's, then a channel's ``N (N - 1)`` loss draws and a sonar's ``3 N K``) from each episode's
-generator, in episode order: the numbers and generator states of
-one :func:`draw_normals` call. Actions that are not finite are refused in the first pass, before
-anything the env owns changes and before any draw; the current's step itself stays with the env
+generator, chunks of episodes on every thread (in episode order on one thread when one generator serves
+several episodes): the numbers and generator states of one :func:`draw_normals` call. Actions that
+are not finite are refused in the first pass, before anything the env owns changes and before any
+draw; the current's step itself stays with the env
 (:meth:`~auv_env.world.disturbance.Disturbance.next_current`, one copy of its formula).
 """
 
